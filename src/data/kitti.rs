@@ -1,0 +1,255 @@
+//! The KITTI raw data layout: calibration files, OXTS GPS/IMU records turned into poses
+//! (as pykitti and the KITTI devkit do), and Monodepth2-style split lines.
+//!
+//! Layout: `DATE/calib_cam_to_cam.txt`, `DATE/calib_velo_to_cam.txt`,
+//! `DATE/calib_imu_to_velo.txt`, `DATE/DATE_drive_XXXX_sync/image_0{2,3}/data/%010d.png`,
+//! `.../oxts/data/%010d.txt`, `.../velodyne_points/data/%010d.bin`.
+
+use std::collections::BTreeMap;
+use std::fmt;
+use std::fs;
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, anyhow, bail};
+
+use crate::geometry::{Mat4, mat4_from_rt, mat4_identity, mat4_mul, mat4_rigid_inverse, rotation_xyz};
+
+/// A KITTI calibration text file: `KEY: v1 v2 ...` lines. Non-numeric values (such as
+/// `calib_time`) are kept as text.
+#[derive(Clone, Debug, Default)]
+pub struct CalibFile {
+    pub path: PathBuf,
+    pub values: BTreeMap<String, Vec<f64>>,
+}
+
+impl CalibFile {
+    pub fn read(path: &Path) -> Result<Self> {
+        let text = fs::read_to_string(path).with_context(|| format!("cannot read calibration {}", path.display()))?;
+        let mut values = BTreeMap::new();
+        for (n, line) in text.lines().enumerate() {
+            if line.trim().is_empty() {
+                continue;
+            }
+            let (key, rest) =
+                line.split_once(':').ok_or_else(|| anyhow!("{}:{}: expected `KEY: values`", path.display(), n + 1))?;
+            let nums: Result<Vec<f64>, _> = rest.split_whitespace().map(str::parse::<f64>).collect();
+            if let Ok(nums) = nums {
+                values.insert(key.trim().to_string(), nums);
+            }
+        }
+        Ok(Self { path: path.to_path_buf(), values })
+    }
+
+    /// The values of `key`, which must have exactly `n` numbers.
+    pub fn get(&self, key: &str, n: usize) -> Result<&[f64]> {
+        let v = self.values.get(key).ok_or_else(|| anyhow!("{}: no {key} entry", self.path.display()))?;
+        if v.len() != n {
+            bail!("{}: {key} has {} values, expected {n}", self.path.display(), v.len());
+        }
+        Ok(v)
+    }
+
+    fn mat3(&self, key: &str) -> Result<[[f64; 3]; 3]> {
+        let v = self.get(key, 9)?;
+        Ok([[v[0], v[1], v[2]], [v[3], v[4], v[5]], [v[6], v[7], v[8]]])
+    }
+
+    /// `[R | T]` from the `R` and `T` entries (velo-to-cam, imu-to-velo files).
+    pub fn rigid(&self) -> Result<Mat4> {
+        let r = self.mat3("R")?;
+        let t = self.get("T", 3)?;
+        Ok(mat4_from_rt(&r, [t[0], t[1], t[2]]))
+    }
+}
+
+/// Formats one calibration line as KITTI does (`%e` with 6 decimals).
+pub fn calib_line(key: &str, values: &[f64]) -> String {
+    let nums: Vec<String> = values.iter().map(|v| format_e(*v)).collect();
+    format!("{key}: {}", nums.join(" "))
+}
+
+/// C's `%e`: `1.234560e+02`.
+fn format_e(v: f64) -> String {
+    let s = format!("{v:.6e}");
+    let (mant, exp) = s.split_once('e').expect("exponent");
+    let exp: i32 = exp.parse().expect("exponent digits");
+    format!("{mant}e{}{:02}", if exp < 0 { '-' } else { '+' }, exp.abs())
+}
+
+/// The rectified colour camera 2 or 3 of a drive date.
+#[derive(Clone, Debug)]
+pub struct CameraCalib {
+    /// `P_rect_0{cam}` (3x4, row-major).
+    pub p_rect: [[f64; 4]; 3],
+    /// `R_rect_00` in a 4x4 identity.
+    pub r_rect: Mat4,
+    /// `velo -> cam0` rigid transform (`calib_velo_to_cam.txt`).
+    pub velo_to_cam: Mat4,
+    /// Image size `(width, height)` from `S_rect_0{cam}`.
+    pub size: (usize, usize),
+}
+
+impl CameraCalib {
+    /// Reads the calibration of camera `cam` (2 = left colour, 3 = right) from `date_dir`.
+    pub fn read(date_dir: &Path, cam: u8) -> Result<Self> {
+        let c2c = CalibFile::read(&date_dir.join("calib_cam_to_cam.txt"))?;
+        let v2c = CalibFile::read(&date_dir.join("calib_velo_to_cam.txt"))?;
+        let p = c2c.get(&format!("P_rect_0{cam}"), 12)?;
+        let mut p_rect = [[0.0; 4]; 3];
+        for (i, row) in p_rect.iter_mut().enumerate() {
+            row.copy_from_slice(&p[4 * i..4 * i + 4]);
+        }
+        let r = c2c.mat3("R_rect_00")?;
+        let s = c2c.get(&format!("S_rect_0{cam}"), 2)?;
+        if s[0] < 1.0 || s[1] < 1.0 {
+            bail!("{}: S_rect_0{cam} is not an image size", c2c.path.display());
+        }
+        Ok(Self {
+            p_rect,
+            r_rect: mat4_from_rt(&r, [0.0; 3]),
+            velo_to_cam: v2c.rigid()?,
+            size: (s[0].round() as usize, s[1].round() as usize),
+        })
+    }
+
+    /// Intrinsics `(fx, fy, cx, cy)` in pixels of the full-size image.
+    pub fn intrinsics(&self) -> (f64, f64, f64, f64) {
+        (self.p_rect[0][0], self.p_rect[1][1], self.p_rect[0][2], self.p_rect[1][2])
+    }
+
+    /// velo -> rectified camera `cam` (pykitti's `T_camN_velo`: the rectified camera-0 frame
+    /// shifted by the baseline `P_rect[0][3] / P_rect[0][0]`).
+    pub fn velo_to_rect_cam(&self) -> Mat4 {
+        let mut shift = mat4_identity();
+        shift[0][3] = self.p_rect[0][3] / self.p_rect[0][0];
+        mat4_mul(&shift, &mat4_mul(&self.r_rect, &self.velo_to_cam))
+    }
+}
+
+/// One OXTS record's pose fields (the first six of 30 numbers).
+#[derive(Clone, Copy, Debug)]
+pub struct Oxts {
+    pub lat: f64,
+    pub lon: f64,
+    pub alt: f64,
+    pub roll: f64,
+    pub pitch: f64,
+    pub yaw: f64,
+}
+
+impl Oxts {
+    pub fn read(path: &Path) -> Result<Self> {
+        let text = fs::read_to_string(path).with_context(|| format!("cannot read OXTS record {}", path.display()))?;
+        let v: Result<Vec<f64>, _> = text.split_whitespace().map(str::parse::<f64>).collect();
+        let v = v.with_context(|| format!("{}: not a list of numbers", path.display()))?;
+        if v.len() < 6 {
+            bail!("{}: expected at least 6 numbers, found {}", path.display(), v.len());
+        }
+        Ok(Self { lat: v[0], lon: v[1], alt: v[2], roll: v[3], pitch: v[4], yaw: v[5] })
+    }
+}
+
+/// Earth radius of the KITTI devkit's Mercator projection (metres).
+const EARTH_RADIUS: f64 = 6378137.0;
+
+/// IMU-to-world poses of a sequence of OXTS records (pykitti's `poses_from_oxts`): Mercator
+/// projection with the scale of the first record's latitude, rotation `Rz(yaw) Ry(pitch)
+/// Rx(roll)`, translation relative to the first record.
+pub fn poses_from_oxts(records: &[Oxts]) -> Vec<Mat4> {
+    let Some(first) = records.first() else { return Vec::new() };
+    let scale = (first.lat * std::f64::consts::PI / 180.0).cos();
+    let position = |o: &Oxts| {
+        let tx = scale * o.lon * std::f64::consts::PI * EARTH_RADIUS / 180.0;
+        let ty = scale * EARTH_RADIUS * ((90.0 + o.lat) * std::f64::consts::PI / 360.0).tan().ln();
+        [tx, ty, o.alt]
+    };
+    let origin = position(first);
+    records
+        .iter()
+        .map(|o| {
+            let p = position(o);
+            let r = rotation_xyz(o.roll, o.pitch, o.yaw);
+            mat4_from_rt(&r, [p[0] - origin[0], p[1] - origin[1], p[2] - origin[2]])
+        })
+        .collect()
+}
+
+/// Camera-to-world poses of rectified camera `cam` from IMU-to-world poses:
+/// `T_w_cam = T_w_imu * inv(T_cam_imu)` with `T_cam_imu = T_cam_velo * T_velo_imu`.
+pub fn camera_poses(imu_poses: &[Mat4], cam: &CameraCalib, imu_to_velo: &Mat4) -> Vec<Mat4> {
+    let cam_imu = mat4_mul(&cam.velo_to_rect_cam(), imu_to_velo);
+    let imu_cam = mat4_rigid_inverse(&cam_imu);
+    imu_poses.iter().map(|p| mat4_mul(p, &imu_cam)).collect()
+}
+
+/// Left (`l`, image_02) or right (`r`, image_03) camera.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum Side {
+    Left,
+    Right,
+}
+
+impl Side {
+    pub fn camera(self) -> u8 {
+        match self {
+            Side::Left => 2,
+            Side::Right => 3,
+        }
+    }
+    pub fn letter(self) -> char {
+        match self {
+            Side::Left => 'l',
+            Side::Right => 'r',
+        }
+    }
+}
+
+/// One line of a Monodepth2 split file: `2011_09_26/2011_09_26_drive_0002_sync 69 l`.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct SplitLine {
+    pub folder: String,
+    pub frame: u32,
+    pub side: Side,
+}
+
+impl SplitLine {
+    pub fn parse(line: &str) -> Result<Self> {
+        let parts: Vec<&str> = line.split_whitespace().collect();
+        if parts.len() != 3 {
+            bail!("expected `FOLDER FRAME l|r`, found {line:?}");
+        }
+        let frame = parts[1].parse().with_context(|| format!("frame index {:?} is not a number", parts[1]))?;
+        let side = match parts[2] {
+            "l" => Side::Left,
+            "r" => Side::Right,
+            s => bail!("side {s:?} is neither l nor r"),
+        };
+        Ok(Self { folder: parts[0].to_string(), frame, side })
+    }
+}
+
+impl fmt::Display for SplitLine {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "{} {:010} {}", self.folder, self.frame, self.side.letter())
+    }
+}
+
+/// Paths inside a drive folder `DATE/DRIVE_sync`.
+pub fn image_path(root: &Path, folder: &str, side: Side, frame: u32, ext: &str) -> PathBuf {
+    root.join(folder).join(format!("image_0{}", side.camera())).join("data").join(format!("{frame:010}.{ext}"))
+}
+
+pub fn gt_depth_path(root: &Path, folder: &str, side: Side, frame: u32) -> PathBuf {
+    root.join(folder)
+        .join("proj_depth/groundtruth")
+        .join(format!("image_0{}", side.camera()))
+        .join(format!("{frame:010}.png"))
+}
+
+pub fn velodyne_path(root: &Path, folder: &str, frame: u32) -> PathBuf {
+    root.join(folder).join("velodyne_points/data").join(format!("{frame:010}.bin"))
+}
+
+pub fn oxts_path(root: &Path, folder: &str, frame: u32) -> PathBuf {
+    root.join(folder).join("oxts/data").join(format!("{frame:010}.txt"))
+}

@@ -1,0 +1,3 @@
+//! Data sets: the KITTI raw layout (read for real data, written by the synthetic world).
+
+pub mod kitti;

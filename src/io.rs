@@ -1,0 +1,111 @@
+//! File helpers shared by every command: atomic writes (temporary file + rename, so no
+//! partial output is ever left behind), PNG images (8-bit RGB, 16-bit depth) and NumPy
+//! `.npy`/`.npz` arrays.
+
+use std::fs::{self, File};
+use std::io::{BufWriter, Write};
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, bail};
+
+/// Writes `path` through a temporary sibling that is renamed into place once `write`
+/// succeeded; on failure the temporary file is removed.
+pub fn write_atomic(path: &Path, write: impl FnOnce(&mut BufWriter<File>) -> Result<()>) -> Result<()> {
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        fs::create_dir_all(dir).with_context(|| format!("cannot create directory {}", dir.display()))?;
+    }
+    let tmp = tmp_path(path);
+    let result = (|| {
+        let file = File::create(&tmp).with_context(|| format!("cannot create {}", tmp.display()))?;
+        let mut w = BufWriter::new(file);
+        write(&mut w)?;
+        w.flush().with_context(|| format!("cannot write {}", tmp.display()))?;
+        w.into_inner().map_err(|e| e.into_error())?.sync_all().ok();
+        fs::rename(&tmp, path).with_context(|| format!("cannot rename {} to {}", tmp.display(), path.display()))
+    })();
+    if result.is_err() {
+        let _ = fs::remove_file(&tmp);
+    }
+    result
+}
+
+fn tmp_path(path: &Path) -> PathBuf {
+    let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    path.with_file_name(format!(".{name}.{}.tmp", std::process::id()))
+}
+
+/// Writes bytes atomically.
+pub fn write_bytes_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    write_atomic(path, |w| w.write_all(bytes).with_context(|| format!("cannot write {}", path.display())))
+}
+
+fn encode_png(path: &Path, w: u32, h: u32, bytes: &[u8], color: image::ExtendedColorType) -> Result<()> {
+    use image::ImageEncoder;
+    write_atomic(path, |out| {
+        image::codecs::png::PngEncoder::new(out)
+            .write_image(bytes, w, h, color)
+            .with_context(|| format!("cannot encode PNG {}", path.display()))
+    })
+}
+
+/// Saves interleaved 8-bit RGB (`h * w * 3` bytes) as PNG.
+pub fn save_rgb_png(path: &Path, w: usize, h: usize, rgb: &[u8]) -> Result<()> {
+    assert_eq!(rgb.len(), w * h * 3);
+    encode_png(path, w as u32, h as u32, rgb, image::ExtendedColorType::Rgb8)
+}
+
+/// Saves a 16-bit grayscale PNG (KITTI depth benchmark format: metres * 256, 0 = none).
+pub fn save_u16_png(path: &Path, w: usize, h: usize, values: &[u16]) -> Result<()> {
+    assert_eq!(values.len(), w * h);
+    // The encoder takes native-endian samples and stores them big-endian.
+    let bytes: Vec<u8> = values.iter().flat_map(|v| v.to_ne_bytes()).collect();
+    encode_png(path, w as u32, h as u32, &bytes, image::ExtendedColorType::L16)
+}
+
+/// An RGB image as `f32` in [0, 1], planar `[3, h, w]`.
+pub struct RgbImage {
+    pub width: usize,
+    pub height: usize,
+    pub data: Vec<f32>,
+}
+
+/// Loads a PNG or JPEG as planar RGB in [0, 1].
+pub fn load_rgb(path: &Path) -> Result<RgbImage> {
+    let img = image::open(path).with_context(|| format!("cannot read image {}", path.display()))?.to_rgb8();
+    let (w, h) = (img.width() as usize, img.height() as usize);
+    let mut data = vec![0.0f32; 3 * w * h];
+    for (i, p) in img.pixels().enumerate() {
+        for c in 0..3 {
+            data[c * w * h + i] = p.0[c] as f32 / 255.0;
+        }
+    }
+    Ok(RgbImage { width: w, height: h, data })
+}
+
+/// Loads a KITTI depth PNG (uint16, metres * 256, 0 = no depth) as metres.
+pub fn load_depth_png(path: &Path) -> Result<(usize, usize, Vec<f32>)> {
+    let img = image::open(path).with_context(|| format!("cannot read depth PNG {}", path.display()))?;
+    let image::DynamicImage::ImageLuma16(img) = img else {
+        bail!("{}: expected a 16-bit grayscale PNG (KITTI depth format)", path.display());
+    };
+    let (w, h) = (img.width() as usize, img.height() as usize);
+    Ok((w, h, img.into_raw().into_iter().map(|v| v as f32 / 256.0).collect()))
+}
+
+/// A float32 array read from NumPy files.
+pub struct NpyArray {
+    pub shape: Vec<usize>,
+    pub data: Vec<f32>,
+}
+
+/// Reads array `key` (without `.npy`) from an `.npz` archive as float32.
+pub fn read_npz_f32(path: &Path, key: &str) -> Result<NpyArray> {
+    let mut npz = npyz::npz::NpzArchive::open(path).with_context(|| format!("cannot open npz {}", path.display()))?;
+    let arr = npz
+        .by_name(key)
+        .with_context(|| format!("cannot read {} from {}", key, path.display()))?
+        .with_context(|| format!("{}: no array named {key}", path.display()))?;
+    let shape: Vec<usize> = arr.shape().iter().map(|&d| d as usize).collect();
+    let data: Vec<f32> = arr.into_vec().with_context(|| format!("{}: {key} is not float32", path.display()))?;
+    Ok(NpyArray { shape, data })
+}

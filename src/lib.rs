@@ -1,0 +1,11 @@
+//! swindepth: SwinDepth (Shim & Kim, ICRA 2023), self-supervised monocular depth
+//! estimation, on burn.
+
+pub mod data;
+pub mod device;
+pub mod geometry;
+pub mod io;
+pub mod loss;
+pub mod objective;
+pub mod ops;
+pub mod synth;

@@ -1,0 +1,109 @@
+//! The `swindepth` command line.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::time::Instant;
+
+use anyhow::Result;
+use clap::{Args, Parser, Subcommand};
+use indicatif::{ProgressBar, ProgressStyle};
+
+use swindepth::synth::{self, SynthOptions};
+
+#[derive(Parser)]
+#[command(
+    name = "swindepth",
+    version,
+    about = "SwinDepth: self-supervised monocular depth estimation (Shim & Kim, ICRA 2023)"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Render the synthetic driving world in KITTI raw layout (images, calibration, exact
+    /// depth, simulated LiDAR, poses, split files).
+    Synth(SynthArgs),
+}
+
+#[derive(Args)]
+struct SynthArgs {
+    /// Output folder (created if missing; existing files of the same names are replaced).
+    #[arg(long)]
+    out: PathBuf,
+    /// Random seed: the same seed gives the same bytes.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Number of drives (at least 2: the last drives are the test drives).
+    #[arg(long, default_value_t = 8)]
+    drives: usize,
+    /// Frames per drive (at least 3).
+    #[arg(long, default_value_t = 60)]
+    frames: usize,
+    /// Image width in pixels.
+    #[arg(long, default_value_t = 320)]
+    width: usize,
+    /// Image height in pixels.
+    #[arg(long, default_value_t = 96)]
+    height: usize,
+    /// Colour supersampling per axis (anti-aliasing); depth always uses the pixel centre.
+    #[arg(long, default_value_t = 2)]
+    supersample: usize,
+    /// Do not simulate the LiDAR scans (velodyne_points/).
+    #[arg(long)]
+    no_lidar: bool,
+}
+
+fn bar(len: u64, what: &str) -> ProgressBar {
+    let pb = ProgressBar::new(len);
+    pb.set_style(
+        ProgressStyle::with_template("{msg} [{bar:30}] {pos}/{len} ({per_sec}, ETA {eta})")
+            .expect("valid template")
+            .progress_chars("=> "),
+    );
+    pb.set_message(what.to_string());
+    pb
+}
+
+fn synth(args: SynthArgs) -> Result<()> {
+    let opts = SynthOptions {
+        seed: args.seed,
+        drives: args.drives,
+        frames: args.frames,
+        width: args.width,
+        height: args.height,
+        supersample: args.supersample,
+        lidar: !args.no_lidar,
+    };
+    opts.validate()?;
+    let start = Instant::now();
+    let pb = bar((opts.drives * opts.frames) as u64, "rendering");
+    synth::generate(&args.out, &opts, &|| pb.inc(1))?;
+    pb.finish_and_clear();
+    println!(
+        "wrote {} drives x {} frames at {}x{} to {} in {:.1} s",
+        opts.drives,
+        opts.frames,
+        opts.width,
+        opts.height,
+        args.out.display(),
+        start.elapsed().as_secs_f64()
+    );
+    Ok(())
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Synth(args) => synth(args),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::from(1)
+        }
+    }
+}

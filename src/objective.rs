@@ -1,0 +1,130 @@
+//! The multi-scale self-supervised view-synthesis objective of Monodepth2 / SwinDepth:
+//! for each decoder scale, the disparity is upsampled to the input resolution, turned into
+//! depth, back-projected, projected into every source frame, the sources are warped into
+//! the target view, and the per-pixel minimum reprojection error (with auto-masking) plus
+//! edge-aware smoothness is the loss at that scale.
+
+use burn::tensor::Tensor;
+use burn::tensor::module::interpolate;
+use burn::tensor::ops::{InterpolateMode, InterpolateOptions};
+use rand::Rng;
+
+use crate::geometry::{backproject, disp_to_depth, project};
+use crate::loss::{ReprojectionOptions, min_reprojection, normalised_smooth_loss, photometric_error};
+use crate::ops::grid_sample::grid_sample_border;
+
+/// How the per-scale losses are summed.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum ScaleWeighting {
+    /// The official SwinDepth code: scale `s` weighted by `10^-s`, the sum divided by 1.111.
+    #[default]
+    Official,
+    /// Monodepth2: the mean over scales.
+    Monodepth2,
+}
+
+/// Options of the objective (Monodepth2's defaults).
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct ObjectiveOptions {
+    pub min_depth: f32,
+    pub max_depth: f32,
+    /// Weight of the smoothness term at scale 0; scale `s` uses `smoothness / 2^s`.
+    pub smoothness: f32,
+    pub reprojection: ReprojectionOptions,
+    pub scale_weighting: ScaleWeighting,
+}
+
+impl Default for ObjectiveOptions {
+    fn default() -> Self {
+        Self {
+            min_depth: 0.1,
+            max_depth: 100.0,
+            smoothness: 1e-3,
+            reprojection: ReprojectionOptions::default(),
+            scale_weighting: ScaleWeighting::Official,
+        }
+    }
+}
+
+/// The images and cameras of one batch.
+pub struct Frames {
+    /// Target frame `[B, 3, H, W]` (un-augmented).
+    pub target: Tensor<4>,
+    /// Target frame resized to each decoder scale, `[B, 3, H/2^s, W/2^s]` (for smoothness).
+    pub target_scaled: Vec<Tensor<4>>,
+    /// Source frames `[B, 3, H, W]`.
+    pub sources: Vec<Tensor<4>>,
+    /// Intrinsics at the full resolution and their inverse, `[B, 4, 4]`.
+    pub k: Tensor<3>,
+    pub inv_k: Tensor<3>,
+}
+
+/// The loss and the per-scale terms.
+pub struct ObjectiveOutput {
+    pub total: Tensor<1>,
+    pub per_scale: Vec<Tensor<1>>,
+}
+
+/// Evaluates the objective. `disps[s]` is the sigmoid disparity at scale `s`,
+/// `[B, 1, H/2^s, W/2^s]`; `poses[i]` maps target-camera points into source `i`'s camera
+/// (`[B, 4, 4]`, Monodepth2's `cam_T_cam`).
+pub fn objective(
+    disps: &[Tensor<4>],
+    poses: &[Tensor<3>],
+    frames: &Frames,
+    opts: &ObjectiveOptions,
+    rng: &mut impl Rng,
+) -> ObjectiveOutput {
+    assert_eq!(poses.len(), frames.sources.len(), "objective: one pose per source frame");
+    assert_eq!(disps.len(), frames.target_scaled.len(), "objective: one target per scale");
+    let [_, _, h, w] = frames.target.dims();
+    // The un-warped sources compete in the minimum (auto-masking); they do not depend on the
+    // networks, so they are computed once for all scales.
+    let identity: Option<Vec<Tensor<4>>> = (!opts.reprojection.disable_automasking)
+        .then(|| frames.sources.iter().map(|s| photometric_error(s.clone(), frames.target.clone())).collect());
+    let mut per_scale = Vec::with_capacity(disps.len());
+    for (scale, disp) in disps.iter().enumerate() {
+        let full = interpolate(
+            disp.clone(),
+            InterpolateOptions::new(InterpolateMode::Bilinear).with_align_corners(false).with_output_size([h, w]),
+        );
+        let (_, depth) = disp_to_depth(full, opts.min_depth, opts.max_depth);
+        let points = backproject(depth, frames.inv_k.clone());
+        let reprojection: Vec<Tensor<4>> = frames
+            .sources
+            .iter()
+            .zip(poses)
+            .map(|(source, pose)| {
+                let grid = project(points.clone(), frames.k.clone(), pose.clone(), h, w);
+                let warped = grid_sample_border(source.clone(), grid);
+                photometric_error(warped, frames.target.clone())
+            })
+            .collect();
+        let (reproj_loss, _) = min_reprojection(reprojection, identity.clone(), opts.reprojection, rng);
+        let smooth = normalised_smooth_loss(disp.clone(), frames.target_scaled[scale].clone());
+        per_scale.push(reproj_loss + smooth.mul_scalar(opts.smoothness / (1u32 << scale) as f32));
+    }
+    let total = combine_scales(&per_scale, opts.scale_weighting);
+    ObjectiveOutput { total, per_scale }
+}
+
+/// Sums per-scale losses with the chosen weighting.
+pub fn combine_scales(per_scale: &[Tensor<1>], weighting: ScaleWeighting) -> Tensor<1> {
+    assert!(!per_scale.is_empty(), "combine_scales: no scales");
+    match weighting {
+        ScaleWeighting::Monodepth2 => {
+            let sum = per_scale.iter().cloned().reduce(|a, b| a + b).expect("non-empty");
+            sum.div_scalar(per_scale.len() as f32)
+        }
+        ScaleWeighting::Official => {
+            let sum = per_scale
+                .iter()
+                .enumerate()
+                .map(|(s, l)| l.clone().mul_scalar(10f32.powi(-(s as i32))))
+                .reduce(|a, b| a + b)
+                .expect("non-empty");
+            sum.div_scalar(1.111)
+        }
+    }
+}

@@ -1,0 +1,47 @@
+//! Project-owned kernels for the hot paths, each a backend operation with a hand-written
+//! backward registered with burn's autodiff (burn's `extension` feature). They run on the
+//! Flex backend; on any other backend the public functions fall back to composed burn ops
+//! with the same semantics, which the tests also use as the reference.
+
+pub mod grid_sample;
+pub mod photometric;
+
+use std::borrow::Cow;
+
+use burn::backend::DispatchDevice;
+use burn::backend::flex::FlexTensor;
+use burn::tensor::{Device, TensorData};
+
+/// Whether tensors on `device` (or the device an autodiff device wraps) live on Flex.
+pub fn is_flex(device: &Device) -> bool {
+    matches!(device.clone().inner().as_dispatch(), DispatchDevice::Flex(_))
+}
+
+/// A raw pointer that may cross rayon's thread boundary; every user writes disjoint indices.
+#[derive(Clone, Copy)]
+pub(crate) struct SendPtr(pub *mut f32);
+// SAFETY: only used for writes to disjoint elements from parallel tasks.
+unsafe impl Send for SendPtr {}
+unsafe impl Sync for SendPtr {}
+impl SendPtr {
+    #[inline]
+    pub(crate) fn get(self) -> *mut f32 {
+        self.0
+    }
+}
+
+pub(crate) fn dims(t: &FlexTensor) -> Vec<usize> {
+    t.layout().shape().to_vec()
+}
+
+/// The elements of a float32 tensor in row-major order, borrowed when already contiguous.
+pub(crate) fn flex_to_vec(t: &FlexTensor) -> Cow<'_, [f32]> {
+    match t.as_slice::<f32>() {
+        Some(s) => Cow::Borrowed(s),
+        None => Cow::Owned(t.to_contiguous().into_data().try_into_vec::<f32>().expect("float32 tensor")),
+    }
+}
+
+pub(crate) fn flex_from_vec(data: Vec<f32>, shape: Vec<usize>) -> FlexTensor {
+    FlexTensor::from_data(TensorData::new(data, shape))
+}
