@@ -31,12 +31,14 @@ pub struct SampleShape {
     pub w_out: usize,
 }
 
-/// One output location's source coordinates: the top-left corner, the bilinear fractions,
-/// and d(pixel coordinate)/d(grid coordinate), zero where the border clamp is active.
+/// One output location's source coordinates: the flat index of the top-left corner, the
+/// offsets to its right and lower neighbours, the bilinear fractions, and d(pixel
+/// coordinate)/d(grid coordinate), zero where the border clamp is active.
 #[derive(Clone, Copy)]
 struct Tap {
-    x0: usize,
-    y0: usize,
+    i00: usize,
+    right: usize,
+    down: usize,
     fx: f32,
     fy: f32,
     dx: f32,
@@ -45,42 +47,69 @@ struct Tap {
 
 /// Unnormalises one grid coordinate (`align_corners = false`) and clamps it to the border,
 /// as ATen's `grid_sampler_compute_source_index_set_grad`: the border itself counts as
-/// clamped, so its gradient is zero there.
-#[inline]
+/// clamped, so its gradient is zero there. NaN reads as the first pixel.
+#[inline(always)]
 fn source_index(g: f32, size: usize) -> (f32, f32) {
-    let scale = size as f32 * 0.5;
     let x = ((g + 1.0) * size as f32 - 1.0) * 0.5;
     let max = (size - 1) as f32;
-    if x <= 0.0 || x.is_nan() {
-        (0.0, 0.0)
+    if x > 0.0 && x < max {
+        (x, size as f32 * 0.5)
     } else if x >= max {
         (max, 0.0)
     } else {
-        (x, scale)
+        (0.0, 0.0)
     }
 }
 
-#[inline]
+/// The bilinear tap of grid point `(gx, gy)` in a `[h, w]` plane. Coordinates are clamped to
+/// `[0, size - 1]`, so truncation is the floor; a neighbour past the last row or column is
+/// replaced by the corner itself, which is exact because its weight is then zero.
+#[inline(always)]
 fn tap(gx: f32, gy: f32, w: usize, h: usize) -> Tap {
     let (x, dx) = source_index(gx, w);
     let (y, dy) = source_index(gy, h);
-    let x0 = x.floor();
-    let y0 = y.floor();
-    Tap { x0: x0 as usize, y0: y0 as usize, fx: x - x0, fy: y - y0, dx, dy }
+    let (x0, y0) = (x as usize, y as usize);
+    Tap {
+        i00: y0 * w + x0,
+        right: usize::from(x0 + 1 < w),
+        down: if y0 + 1 < h { w } else { 0 },
+        fx: x - x0 as f32,
+        fy: y - y0 as f32,
+        dx,
+        dy,
+    }
 }
 
-/// The four corner values of `plane` (`[h, w]`) around `t`; corners past the last row or
-/// column (only reached with a zero weight) read as zero.
-#[inline]
-fn corners(plane: &[f32], t: &Tap, w: usize, h: usize) -> [f32; 4] {
-    let i = t.y0 * w + t.x0;
-    let has_x1 = t.x0 + 1 < w;
-    let has_y1 = t.y0 + 1 < h;
-    let v00 = plane[i];
-    let v01 = if has_x1 { plane[i + 1] } else { 0.0 };
-    let v10 = if has_y1 { plane[i + w] } else { 0.0 };
-    let v11 = if has_x1 && has_y1 { plane[i + w + 1] } else { 0.0 };
-    [v00, v01, v10, v11]
+/// The four corner values `[v00, v01, v10, v11]` of `plane` around `t`.
+#[inline(always)]
+fn corners(plane: &[f32], t: &Tap) -> [f32; 4] {
+    let i = t.i00;
+    [plane[i], plane[i + t.right], plane[i + t.down], plane[i + t.down + t.right]]
+}
+
+/// One output row of one image: `out` points at its first element in channel 0.
+///
+/// # Safety
+/// `out` must be valid for writes at `ch * h_out * w_out + x` for every channel and column.
+#[inline(always)]
+unsafe fn forward_row(img: &[f32], g: &[f32], s: SampleShape, out: *mut f32) {
+    let (plane_in, plane_out) = (s.h_in * s.w_in, s.h_out * s.w_out);
+    for x in 0..s.w_out {
+        let t = tap(g[2 * x], g[2 * x + 1], s.w_in, s.h_in);
+        let (w00, w01, w10, w11) = ((1.0 - t.fx) * (1.0 - t.fy), t.fx * (1.0 - t.fy), (1.0 - t.fx) * t.fy, t.fx * t.fy);
+        for ch in 0..s.c {
+            let v = corners(&img[ch * plane_in..(ch + 1) * plane_in], &t);
+            // SAFETY: in bounds by the caller's contract.
+            unsafe { *out.add(ch * plane_out + x) = w00 * v[0] + w01 * v[1] + w10 * v[2] + w11 * v[3] };
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn forward_row_avx2(img: &[f32], g: &[f32], s: SampleShape, out: *mut f32) {
+    // SAFETY: same contract as `forward_row`.
+    unsafe { forward_row(img, g, s, out) }
 }
 
 /// Forward: `out[n, c, y, x] = bilinear(image[n, c], grid[n, y, x])`.
@@ -92,24 +121,88 @@ pub fn forward(image: &[f32], grid: &[f32], s: SampleShape) -> Vec<f32> {
     let plane_in = h_in * w_in;
     let plane_out = h_out * w_out;
     let ptr = SendPtr(out.as_mut_ptr());
+    let simd = super::has_avx2_fma();
     // One task per (batch, output row): each writes a disjoint set of output elements.
     (0..n * h_out).into_par_iter().for_each(|task| {
         let (b, y) = (task / h_out, task % h_out);
         let img = &image[b * c * plane_in..(b + 1) * c * plane_in];
         let g = &grid[(b * plane_out + y * w_out) * 2..(b * plane_out + (y + 1) * w_out) * 2];
-        for x in 0..w_out {
-            let t = tap(g[2 * x], g[2 * x + 1], w_in, h_in);
-            let (w00, w01, w10, w11) =
-                ((1.0 - t.fx) * (1.0 - t.fy), t.fx * (1.0 - t.fy), (1.0 - t.fx) * t.fy, t.fx * t.fy);
-            for ch in 0..c {
-                let v = corners(&img[ch * plane_in..(ch + 1) * plane_in], &t, w_in, h_in);
-                let o = b * c * plane_out + ch * plane_out + y * w_out + x;
-                // SAFETY: `o` is unique to this (b, y, x, ch) and inside `out`.
-                unsafe { *ptr.get().add(o) = w00 * v[0] + w01 * v[1] + w10 * v[2] + w11 * v[3] };
+        let row = b * c * plane_out + y * w_out;
+        // SAFETY: this task writes only row `y` of each channel of image `b`; AVX2/FMA are
+        // used only when the CPU has them.
+        unsafe {
+            #[cfg(target_arch = "x86_64")]
+            if simd {
+                forward_row_avx2(img, g, s, ptr.get().add(row));
+                return;
             }
+            let _ = simd;
+            forward_row(img, g, s, ptr.get().add(row));
         }
     });
     out
+}
+
+/// Backward over output rows `rows` of one image: grid gradients are written through `gg`
+/// (the image's first grid element); image gradients are accumulated into `acc` unless it
+/// is empty.
+///
+/// # Safety
+/// `gg` must be valid for writes at `2 * (y * w_out + x) + {0, 1}` for `y` in `rows`.
+#[inline(always)]
+unsafe fn backward_rows(
+    img: &[f32],
+    go: &[f32],
+    grid: &[f32],
+    s: SampleShape,
+    rows: std::ops::Range<usize>,
+    acc: &mut [f32],
+    gg: *mut f32,
+) {
+    let (plane_in, plane_out) = (s.h_in * s.w_in, s.h_out * s.w_out);
+    let want_image = !acc.is_empty();
+    for y in rows {
+        for x in 0..s.w_out {
+            let gi = (y * s.w_out + x) * 2;
+            let t = tap(grid[gi], grid[gi + 1], s.w_in, s.h_in);
+            let (mut dgx, mut dgy) = (0.0f32, 0.0f32);
+            for ch in 0..s.c {
+                let g = go[ch * plane_out + y * s.w_out + x];
+                let v = corners(&img[ch * plane_in..(ch + 1) * plane_in], &t);
+                dgx += g * ((v[1] - v[0]) * (1.0 - t.fy) + (v[3] - v[2]) * t.fy);
+                dgy += g * ((v[2] - v[0]) * (1.0 - t.fx) + (v[3] - v[1]) * t.fx);
+                if want_image {
+                    let a = &mut acc[ch * plane_in..(ch + 1) * plane_in];
+                    let i = t.i00;
+                    // Neighbours replaced by the corner itself get a zero weight.
+                    a[i] += g * (1.0 - t.fx) * (1.0 - t.fy);
+                    a[i + t.right] += g * t.fx * (1.0 - t.fy);
+                    a[i + t.down] += g * (1.0 - t.fx) * t.fy;
+                    a[i + t.down + t.right] += g * t.fx * t.fy;
+                }
+            }
+            // SAFETY: in bounds by the caller's contract.
+            unsafe {
+                *gg.add(gi) = dgx * t.dx;
+                *gg.add(gi + 1) = dgy * t.dy;
+            }
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn backward_rows_avx2(
+    img: &[f32],
+    go: &[f32],
+    grid: &[f32],
+    s: SampleShape,
+    rows: std::ops::Range<usize>,
+    acc: &mut [f32],
+    gg: *mut f32,
+) {
+    // SAFETY: same contract as `backward_rows`.
+    unsafe { backward_rows(img, go, grid, s, rows, acc, gg) }
 }
 
 /// Backward: gradients with respect to the grid (`[n, h_out, w_out, 2]`) and, when
@@ -129,48 +222,30 @@ pub fn backward(
     // Image gradients scatter: split each batch element's rows into bands, give every band
     // its own accumulator, and add the bands up afterwards.
     let threads = rayon::current_num_threads().max(1);
-    let bands = if want_image { threads.div_ceil(n).clamp(1, h_out) } else { threads.clamp(1, h_out) };
+    let bands = if want_image { threads.div_ceil(n) } else { 4 * threads }.clamp(1, h_out);
     let rows_per_band = h_out.div_ceil(bands);
     let gg = SendPtr(grad_grid.as_mut_ptr());
+    let simd = super::has_avx2_fma();
     let partial: Vec<(usize, Vec<f32>)> = (0..n * bands)
         .into_par_iter()
         .map(|task| {
             let (b, band) = (task / bands, task % bands);
             let img = &image[b * c * plane_in..(b + 1) * c * plane_in];
+            let go = &grad_out[b * c * plane_out..(b + 1) * c * plane_out];
             let mut acc = if want_image { vec![0.0f32; c * plane_in] } else { Vec::new() };
-            let y_end = ((band + 1) * rows_per_band).min(h_out);
-            for y in band * rows_per_band..y_end {
-                for x in 0..w_out {
-                    let gi = (b * plane_out + y * w_out + x) * 2;
-                    let t = tap(grid[gi], grid[gi + 1], w_in, h_in);
-                    let (mut dgx, mut dgy) = (0.0f32, 0.0f32);
-                    for ch in 0..c {
-                        let go = grad_out[b * c * plane_out + ch * plane_out + y * w_out + x];
-                        let plane = &img[ch * plane_in..(ch + 1) * plane_in];
-                        let v = corners(plane, &t, w_in, h_in);
-                        dgx += go * ((v[1] - v[0]) * (1.0 - t.fy) + (v[3] - v[2]) * t.fy);
-                        dgy += go * ((v[2] - v[0]) * (1.0 - t.fx) + (v[3] - v[1]) * t.fx);
-                        if want_image {
-                            let a = &mut acc[ch * plane_in..(ch + 1) * plane_in];
-                            let i = t.y0 * w_in + t.x0;
-                            a[i] += go * (1.0 - t.fx) * (1.0 - t.fy);
-                            if t.x0 + 1 < w_in {
-                                a[i + 1] += go * t.fx * (1.0 - t.fy);
-                            }
-                            if t.y0 + 1 < h_in {
-                                a[i + w_in] += go * (1.0 - t.fx) * t.fy;
-                                if t.x0 + 1 < w_in {
-                                    a[i + w_in + 1] += go * t.fx * t.fy;
-                                }
-                            }
-                        }
-                    }
-                    // SAFETY: each grid element belongs to exactly one (b, y, x).
-                    unsafe {
-                        *gg.get().add(gi) = dgx * t.dx;
-                        *gg.get().add(gi + 1) = dgy * t.dy;
-                    }
+            let rows = band * rows_per_band..((band + 1) * rows_per_band).min(h_out);
+            let grid_b = &grid[b * plane_out * 2..(b + 1) * plane_out * 2];
+            // SAFETY: this task writes the grid gradient of its own rows only; AVX2/FMA are
+            // used only when the CPU has them.
+            unsafe {
+                let gg_b = gg.get().add(b * plane_out * 2);
+                #[cfg(target_arch = "x86_64")]
+                if simd {
+                    backward_rows_avx2(img, go, grid_b, s, rows, &mut acc, gg_b);
+                    return (b, acc);
                 }
+                let _ = simd;
+                backward_rows(img, go, grid_b, s, rows, &mut acc, gg_b);
             }
             (b, acc)
         })

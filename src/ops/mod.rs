@@ -17,6 +17,18 @@ pub fn is_flex(device: &Device) -> bool {
     matches!(device.clone().inner().as_dispatch(), DispatchDevice::Flex(_))
 }
 
+/// Whether the CPU has AVX2 and FMA: kernels then run a copy compiled for them (the
+/// default binary stays portable to any x86-64).
+pub(crate) fn has_avx2_fma() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        static SIMD: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+        *SIMD.get_or_init(|| is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma"))
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    false
+}
+
 /// A raw pointer that may cross rayon's thread boundary; every user writes disjoint indices.
 #[derive(Clone, Copy)]
 pub(crate) struct SendPtr(pub *mut f32);

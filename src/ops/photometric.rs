@@ -17,7 +17,7 @@ use burn::backend::{Autodiff, Dispatch, Flex, backend_extension};
 use burn::tensor::Tensor;
 use rayon::prelude::*;
 
-use super::{SendPtr, dims, flex_from_vec, flex_to_vec, is_flex};
+use super::{dims, flex_from_vec, flex_to_vec, is_flex};
 
 /// SSIM stabilisers (Monodepth2's `SSIM.C1`, `SSIM.C2`).
 pub const C1: f32 = 0.01 * 0.01;
@@ -25,109 +25,93 @@ pub const C2: f32 = 0.03 * 0.03;
 /// Weight of the SSIM term; the L1 term gets `1 - SSIM_WEIGHT`.
 pub const SSIM_WEIGHT: f32 = 0.85;
 
-/// 3-tap mean along rows with 1-pixel reflection padding: `dst[j] = (x[j-1] + x[j] + x[j+1]) / 3`
-/// with `x[-1] = x[1]`, `x[w] = x[w-2]`.
-fn box_rows(src: &[f32], dst: &mut [f32], h: usize, w: usize) {
-    for y in 0..h {
-        let s = &src[y * w..(y + 1) * w];
-        let d = &mut dst[y * w..(y + 1) * w];
-        d[0] = (2.0 * s[1] + s[0]) / 3.0;
+/// Index of the left/upper and right/lower neighbour with 1-pixel reflection padding
+/// (`x[-1] = x[1]`, `x[n] = x[n-2]`).
+#[inline(always)]
+fn reflect(i: usize, n: usize) -> (usize, usize) {
+    (if i == 0 { 1 } else { i - 1 }, if i + 1 == n { n - 2 } else { i + 1 })
+}
+
+/// Horizontal 3-tap sums (reflection padded) of x, y, x^2, y^2, xy, kept for three rows at
+/// a time (a ring indexed by `row % 3`): the 3x3 means are the vertical 3-tap sums of these
+/// / 9, and a 3-row window stays in cache.
+struct RowSums {
+    w: usize,
+    sums: [Vec<f32>; 5],
+}
+
+impl RowSums {
+    fn new(w: usize) -> Self {
+        Self { w, sums: std::array::from_fn(|_| vec![0.0f32; 3 * w]) }
+    }
+
+    #[inline(always)]
+    fn compute(&mut self, x: &[f32], y: &[f32], r: usize) {
+        let w = self.w;
+        let (xr, yr) = (&x[r * w..(r + 1) * w], &y[r * w..(r + 1) * w]);
+        let o = (r % 3) * w;
+        let [s0, s1, s2, s3, s4] = &mut self.sums;
+        let mut put = |j: usize, l: usize, rr: usize| {
+            let (a, b, c) = (xr[l], xr[j], xr[rr]);
+            let (d, e, f) = (yr[l], yr[j], yr[rr]);
+            s0[o + j] = a + b + c;
+            s1[o + j] = d + e + f;
+            s2[o + j] = a * a + b * b + c * c;
+            s3[o + j] = d * d + e * e + f * f;
+            s4[o + j] = a * d + b * e + c * f;
+        };
+        put(0, 1, 1);
         for j in 1..w - 1 {
-            d[j] = (s[j - 1] + s[j] + s[j + 1]) / 3.0;
+            put(j, j - 1, j + 1);
         }
-        d[w - 1] = (2.0 * s[w - 2] + s[w - 1]) / 3.0;
+        put(w - 1, w - 2, w - 2);
     }
-}
 
-/// The same mean along columns.
-fn box_cols(src: &[f32], dst: &mut [f32], h: usize, w: usize) {
-    for y in 0..h {
-        let up = if y == 0 { 1 } else { y - 1 };
-        let down = if y == h - 1 { h - 2 } else { y + 1 };
-        let (a, b, c) = (&src[up * w..(up + 1) * w], &src[y * w..(y + 1) * w], &src[down * w..(down + 1) * w]);
-        for (j, d) in dst[y * w..(y + 1) * w].iter_mut().enumerate() {
-            *d = (a[j] + b[j] + c[j]) / 3.0;
-        }
-    }
-}
-
-/// Transpose (adjoint) of [`box_rows`].
-fn box_rows_t(src: &[f32], dst: &mut [f32], h: usize, w: usize) {
-    for y in 0..h {
-        let g = &src[y * w..(y + 1) * w];
-        let d = &mut dst[y * w..(y + 1) * w];
-        for j in 0..w {
-            let l = if j > 0 { g[j - 1] } else { 0.0 };
-            let r = if j + 1 < w { g[j + 1] } else { 0.0 };
-            d[j] = (l + g[j] + r) / 3.0;
-        }
-        // The reflected taps: x[-1] is x[1], x[w] is x[w-2].
-        d[1] += g[0] / 3.0;
-        d[w - 2] += g[w - 1] / 3.0;
-    }
-}
-
-/// Transpose (adjoint) of [`box_cols`].
-fn box_cols_t(src: &[f32], dst: &mut [f32], h: usize, w: usize) {
-    for y in 0..h {
-        for j in 0..w {
-            let u = if y > 0 { src[(y - 1) * w + j] } else { 0.0 };
-            let d = if y + 1 < h { src[(y + 1) * w + j] } else { 0.0 };
-            dst[y * w + j] = (u + src[y * w + j] + d) / 3.0;
+    /// Makes the rows around `r` available (call for r = 0, 1, 2, ... in order).
+    #[inline(always)]
+    fn advance(&mut self, x: &[f32], y: &[f32], r: usize, h: usize) {
+        if r == 0 {
+            self.compute(x, y, 0);
+            self.compute(x, y, 1);
+        } else if r + 1 < h {
+            self.compute(x, y, r + 1);
         }
     }
-    for j in 0..w {
-        dst[w + j] += src[j] / 3.0;
-        dst[(h - 2) * w + j] += src[(h - 1) * w + j] / 3.0;
+
+    /// Ring offsets of the reflected upper, own and lower rows of row `r`.
+    #[inline(always)]
+    fn rows(&self, r: usize, h: usize) -> (usize, usize, usize) {
+        let (u, d) = reflect(r, h);
+        ((u % 3) * self.w, (r % 3) * self.w, (d % 3) * self.w)
     }
-}
 
-/// Monodepth2's 3x3 reflection-padded mean pooling of one `[h, w]` plane.
-fn pool(src: &[f32], tmp: &mut [f32], dst: &mut [f32], h: usize, w: usize) {
-    box_rows(src, tmp, h, w);
-    box_cols(tmp, dst, h, w);
-}
-
-fn pool_t(src: &[f32], tmp: &mut [f32], dst: &mut [f32], h: usize, w: usize) {
-    box_cols_t(src, tmp, h, w);
-    box_rows_t(tmp, dst, h, w);
-}
-
-/// Local statistics of one plane pair: means, second moments and the cross moment.
-struct Stats {
-    mx: Vec<f32>,
-    my: Vec<f32>,
-    exx: Vec<f32>,
-    eyy: Vec<f32>,
-    exy: Vec<f32>,
-}
-
-fn stats(x: &[f32], y: &[f32], h: usize, w: usize) -> Stats {
-    let n = h * w;
-    let mut tmp = vec![0.0f32; n];
-    let mut prod = vec![0.0f32; n];
-    let mut out = |f: &dyn Fn(usize) -> f32, tmp: &mut Vec<f32>| {
-        for (i, p) in prod.iter_mut().enumerate() {
-            *p = f(i);
+    /// The local statistics of a whole row, one vector per statistic (vectorises better than
+    /// [`Self::stats`] where the per-pixel work is large).
+    #[inline(always)]
+    fn stats_row(&self, (up, mid, down): (usize, usize, usize), out: &mut [Vec<f32>; 5]) {
+        let k = 1.0 / 9.0;
+        for (q, o) in out.iter_mut().enumerate() {
+            let s = &self.sums[q];
+            for (j, v) in o.iter_mut().enumerate() {
+                *v = (s[up + j] + s[mid + j] + s[down + j]) * k;
+            }
         }
-        let mut dst = vec![0.0f32; n];
-        pool(&prod, tmp, &mut dst, h, w);
-        dst
-    };
-    Stats {
-        mx: out(&|i| x[i], &mut tmp),
-        my: out(&|i| y[i], &mut tmp),
-        exx: out(&|i| x[i] * x[i], &mut tmp),
-        eyy: out(&|i| y[i] * y[i], &mut tmp),
-        exy: out(&|i| x[i] * y[i], &mut tmp),
+    }
+
+    /// The local statistics `(mx, my, exx, eyy, exy)` at column `j` (3x3 means).
+    #[inline(always)]
+    fn stats(&self, (up, mid, down): (usize, usize, usize), j: usize) -> [f32; 5] {
+        let k = 1.0 / 9.0;
+        std::array::from_fn(|q| (self.sums[q][up + j] + self.sums[q][mid + j] + self.sums[q][down + j]) * k)
     }
 }
 
 /// The SSIM numerator and denominator factors at one pixel:
 /// `n = a * b`, `d = c * e` with `a = 2 mx my + C1`, `b = 2 sxy + C2`,
 /// `c = mx^2 + my^2 + C1`, `e = sx + sy + C2`.
-#[inline]
-fn ssim_parts(mx: f32, my: f32, exx: f32, eyy: f32, exy: f32) -> (f32, f32, f32, f32) {
+#[inline(always)]
+fn ssim_parts(st: [f32; 5]) -> (f32, f32, f32, f32) {
+    let [mx, my, exx, eyy, exy] = st;
     let sx = exx - mx * mx;
     let sy = eyy - my * my;
     let sxy = exy - mx * my;
@@ -143,6 +127,122 @@ pub struct PlaneShape {
     pub w: usize,
 }
 
+/// One plane's `SSIM_WEIGHT * ssim + (1 - SSIM_WEIGHT) * |x - y|`, scaled by `k`, added to `out`.
+#[inline(always)]
+fn plane_forward(x: &[f32], y: &[f32], h: usize, w: usize, k: f32, out: &mut [f32]) {
+    let mut sums = RowSums::new(w);
+    for r in 0..h {
+        sums.advance(x, y, r, h);
+        let rows = sums.rows(r, h);
+        let o = r * w;
+        for j in 0..w {
+            let (a, b, c, e) = ssim_parts(sums.stats(rows, j));
+            let ssim = ((1.0 - a * b / (c * e)) * 0.5).clamp(0.0, 1.0);
+            let i = o + j;
+            out[i] += k * (SSIM_WEIGHT * ssim + (1.0 - SSIM_WEIGHT) * (x[i] - y[i]).abs());
+        }
+    }
+}
+
+/// Adjoint of the 3-tap reflection-padded sum along a line: `dst[i] = src[i-1] + src[i] +
+/// src[i+1]` (zero outside), plus the reflected taps: `src[0]` also reached `x[1]`, and
+/// `src[n-1]` also reached `x[n-2]`. `get(i)` reads element `i` of the line.
+#[inline(always)]
+fn sum3_adjoint_row(src: &[f32], dst: &mut [f32]) {
+    let n = src.len();
+    dst[0] = src[0] + src[1];
+    for i in 1..n - 1 {
+        dst[i] = src[i - 1] + src[i] + src[i + 1];
+    }
+    dst[n - 1] = src[n - 2] + src[n - 1];
+    dst[1] += src[0];
+    dst[n - 2] += src[n - 1];
+}
+
+/// One plane's gradient with respect to `x`, given the output gradient `g` scaled by `k`.
+#[inline(always)]
+fn plane_backward(x: &[f32], y: &[f32], g: &[f32], h: usize, w: usize, k: f32, grad: &mut [f32]) {
+    let hw = h * w;
+    let mut sums = RowSums::new(w);
+    let mut st: [Vec<f32>; 5] = std::array::from_fn(|_| vec![0.0f32; w]);
+    // Gradients with respect to the pooled statistics mx, E[x^2], E[xy], already divided by
+    // 9 (the pooling weight).
+    let mut gs: [Vec<f32>; 3] = std::array::from_fn(|_| vec![0.0f32; hw]);
+    let scale = k * SSIM_WEIGHT / 9.0;
+    for r in 0..h {
+        sums.advance(x, y, r, h);
+        sums.stats_row(sums.rows(r, h), &mut st);
+        let o = r * w;
+        for j in 0..w {
+            let (mx, my) = (st[0][j], st[1][j]);
+            let (a, b, c, e) = ssim_parts([mx, my, st[2][j], st[3][j], st[4][j]]);
+            let (num, den) = (a * b, c * e);
+            let inv = 1.0 / den;
+            let v = (1.0 - num * inv) * 0.5;
+            let i = o + j;
+            // Zero gradient where the clamp to [0, 1] is active.
+            let live = f32::from(u8::from((0.0..=1.0).contains(&v)));
+            let gv = g[i] * scale * live;
+            let d_num = -gv * 0.5 * inv;
+            let d_den = gv * 0.5 * num * inv * inv;
+            // d num/d mx = 2 my (b - a); d den/d mx = 2 mx (e - c).
+            gs[0][i] = d_num * 2.0 * my * (b - a) + d_den * 2.0 * mx * (e - c);
+            gs[1][i] = d_den * c;
+            gs[2][i] = d_num * 2.0 * a;
+        }
+    }
+    let mut ts: [Vec<f32>; 3] = std::array::from_fn(|_| vec![0.0f32; hw]);
+    // Adjoint of the vertical sum.
+    for q in 0..3 {
+        let (src, dst) = (&gs[q], &mut ts[q]);
+        for r in 0..h {
+            let row = &mut dst[r * w..(r + 1) * w];
+            row.copy_from_slice(&src[r * w..(r + 1) * w]);
+            if r > 0 {
+                for (o, v) in row.iter_mut().zip(&src[(r - 1) * w..r * w]) {
+                    *o += v;
+                }
+            }
+            if r + 1 < h {
+                for (o, v) in row.iter_mut().zip(&src[(r + 1) * w..(r + 2) * w]) {
+                    *o += v;
+                }
+            }
+        }
+        for j in 0..w {
+            dst[w + j] += src[j];
+            dst[(h - 2) * w + j] += src[(h - 1) * w + j];
+        }
+    }
+    // Adjoint of the horizontal sum, then the chain rule through x, x^2 and xy.
+    let l1 = (1.0 - SSIM_WEIGHT) * k;
+    let mut rows: [Vec<f32>; 3] = std::array::from_fn(|_| vec![0.0f32; w]);
+    for r in 0..h {
+        let o = r * w;
+        for q in 0..3 {
+            sum3_adjoint_row(&ts[q][o..o + w], &mut rows[q]);
+        }
+        for j in 0..w {
+            let i = o + j;
+            let diff = x[i] - y[i];
+            let sign = f32::from(u8::from(diff > 0.0)) - f32::from(u8::from(diff < 0.0));
+            grad[i] = rows[0][j] + 2.0 * x[i] * rows[1][j] + y[i] * rows[2][j] + g[i] * l1 * sign;
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn plane_forward_avx2(x: &[f32], y: &[f32], h: usize, w: usize, k: f32, out: &mut [f32]) {
+    plane_forward(x, y, h, w, k, out)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn plane_backward_avx2(x: &[f32], y: &[f32], g: &[f32], h: usize, w: usize, k: f32, grad: &mut [f32]) {
+    plane_backward(x, y, g, h, w, k, grad)
+}
+
 /// Forward: `[n, c, h, w]` x2 -> `[n, 1, h, w]`.
 pub fn forward(pred: &[f32], target: &[f32], s: PlaneShape) -> Vec<f32> {
     let PlaneShape { n, c, h, w } = s;
@@ -150,28 +250,24 @@ pub fn forward(pred: &[f32], target: &[f32], s: PlaneShape) -> Vec<f32> {
     assert!(h >= 2 && w >= 2, "photometric error needs images of at least 2x2 (reflection padding)");
     assert_eq!(pred.len(), n * c * hw, "photometric: pred size");
     assert_eq!(target.len(), pred.len(), "photometric: target size");
-    let inv_c = 1.0 / c as f32;
-    let planes: Vec<Vec<f32>> = (0..n * c)
-        .into_par_iter()
-        .map(|p| {
-            let x = &pred[p * hw..(p + 1) * hw];
-            let y = &target[p * hw..(p + 1) * hw];
-            let st = stats(x, y, h, w);
-            (0..hw)
-                .map(|i| {
-                    let (a, b, cc, e) = ssim_parts(st.mx[i], st.my[i], st.exx[i], st.eyy[i], st.exy[i]);
-                    let ssim = ((1.0 - a * b / (cc * e)) * 0.5).clamp(0.0, 1.0);
-                    (SSIM_WEIGHT * ssim + (1.0 - SSIM_WEIGHT) * (x[i] - y[i]).abs()) * inv_c
-                })
-                .collect()
-        })
-        .collect();
+    let k = 1.0 / c as f32;
+    let simd = super::has_avx2_fma();
     let mut out = vec![0.0f32; n * hw];
-    for (p, plane) in planes.iter().enumerate() {
-        for (o, v) in out[(p / c) * hw..(p / c + 1) * hw].iter_mut().zip(plane) {
-            *o += *v;
+    // One task per image; its channels accumulate into its own output plane.
+    out.par_chunks_mut(hw).enumerate().for_each(|(b, o)| {
+        for ch in 0..c {
+            let p = (b * c + ch) * hw;
+            let (x, y) = (&pred[p..p + hw], &target[p..p + hw]);
+            #[cfg(target_arch = "x86_64")]
+            if simd {
+                // SAFETY: the CPU supports AVX2 and FMA (checked at run time).
+                unsafe { plane_forward_avx2(x, y, h, w, k, o) };
+                continue;
+            }
+            let _ = simd;
+            plane_forward(x, y, h, w, k, o);
         }
-    }
+    });
     out
 }
 
@@ -180,55 +276,20 @@ pub fn backward(pred: &[f32], target: &[f32], grad_out: &[f32], s: PlaneShape) -
     let PlaneShape { n, c, h, w } = s;
     let hw = h * w;
     assert_eq!(grad_out.len(), n * hw, "photometric: grad size");
-    let inv_c = 1.0 / c as f32;
+    let k = 1.0 / c as f32;
+    let simd = super::has_avx2_fma();
     let mut grad = vec![0.0f32; n * c * hw];
-    let gp = SendPtr(grad.as_mut_ptr());
-    (0..n * c).into_par_iter().for_each(|p| {
-        let x = &pred[p * hw..(p + 1) * hw];
-        let y = &target[p * hw..(p + 1) * hw];
+    grad.par_chunks_mut(hw).enumerate().for_each(|(p, gp)| {
+        let (x, y) = (&pred[p * hw..(p + 1) * hw], &target[p * hw..(p + 1) * hw]);
         let g = &grad_out[(p / c) * hw..(p / c + 1) * hw];
-        let st = stats(x, y, h, w);
-        // Gradients with respect to the pooled statistics mx, E[x^2], E[xy].
-        let mut g_mx = vec![0.0f32; hw];
-        let mut g_exx = vec![0.0f32; hw];
-        let mut g_exy = vec![0.0f32; hw];
-        for i in 0..hw {
-            let (mx, my) = (st.mx[i], st.my[i]);
-            let (a, b, cc, e) = ssim_parts(mx, my, st.exx[i], st.eyy[i], st.exy[i]);
-            let (num, den) = (a * b, cc * e);
-            let v = (1.0 - num / den) * 0.5;
-            if !(0.0..=1.0).contains(&v) {
-                continue;
-            }
-            let gs = g[i] * SSIM_WEIGHT * inv_c;
-            let d_num = -gs * 0.5 / den;
-            let d_den = gs * 0.5 * num / (den * den);
-            // d num/d mx = 2 my b - 2 my a ; d den/d mx = 2 mx e - 2 mx c
-            g_mx[i] = d_num * 2.0 * my * (b - a) + d_den * 2.0 * mx * (e - cc);
-            g_exx[i] = d_den * cc;
-            g_exy[i] = d_num * 2.0 * a;
+        #[cfg(target_arch = "x86_64")]
+        if simd {
+            // SAFETY: the CPU supports AVX2 and FMA (checked at run time).
+            unsafe { plane_backward_avx2(x, y, g, h, w, k, gp) };
+            return;
         }
-        let mut tmp = vec![0.0f32; hw];
-        let mut t_mx = vec![0.0f32; hw];
-        let mut t_exx = vec![0.0f32; hw];
-        let mut t_exy = vec![0.0f32; hw];
-        pool_t(&g_mx, &mut tmp, &mut t_mx, h, w);
-        pool_t(&g_exx, &mut tmp, &mut t_exx, h, w);
-        pool_t(&g_exy, &mut tmp, &mut t_exy, h, w);
-        let l1 = (1.0 - SSIM_WEIGHT) * inv_c;
-        for i in 0..hw {
-            let d = x[i] - y[i];
-            let sign = if d > 0.0 {
-                1.0
-            } else if d < 0.0 {
-                -1.0
-            } else {
-                0.0
-            };
-            let v = t_mx[i] + 2.0 * x[i] * t_exx[i] + y[i] * t_exy[i] + g[i] * l1 * sign;
-            // SAFETY: plane `p` owns grad[p*hw..(p+1)*hw].
-            unsafe { *gp.get().add(p * hw + i) = v };
-        }
+        let _ = simd;
+        plane_backward(x, y, g, h, w, k, gp);
     });
     grad
 }
