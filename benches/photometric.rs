@@ -18,6 +18,24 @@ fn random<const D: usize>(rng: &mut ChaCha8Rng, shape: [usize; D], lo: f32, hi: 
     Tensor::from_data(TensorData::new(v, shape), dev)
 }
 
+/// A realistic warp: the identity grid scaled by 3% about a point off-centre and shifted by
+/// a few pixels plus a smooth ripple, as view synthesis produces (locally coherent reads).
+fn warp_grid(batch: usize, dev: &Device) -> Tensor<4> {
+    let mut v = Vec::with_capacity(batch * H * W * 2);
+    for b in 0..batch {
+        for y in 0..H {
+            for x in 0..W {
+                let (fx, fy) = (x as f32, y as f32);
+                let px = 320.0 + (fx - 320.0) * 1.03 + 2.5 * (fy * 0.05).sin() + b as f32;
+                let py = 110.0 + (fy - 110.0) * 1.03 + 1.5 * (fx * 0.03).cos();
+                v.push((2.0 * px + 1.0) / W as f32 - 1.0);
+                v.push((2.0 * py + 1.0) / H as f32 - 1.0);
+            }
+        }
+    }
+    Tensor::from_data(TensorData::new(v, [batch, H, W, 2]), dev)
+}
+
 fn init_threads() {
     let n = std::env::var("RAYON_NUM_THREADS").ok().and_then(|v| v.parse().ok()).unwrap_or(2);
     let _ = rayon::ThreadPoolBuilder::new().num_threads(n).build_global();
@@ -29,31 +47,43 @@ fn sampler(c: &mut Criterion) {
     let dev = Device::flex().autodiff();
     let mut group = c.benchmark_group("grid_sample_192x640");
     group.sample_size(20);
+    // The loss is a weighted sum, so that the upstream gradient is a dense tensor as in
+    // training (a plain `sum()` hands back a broadcast view that burn first materialises).
     for batch in [2usize, 4] {
         let img = random(&mut rng, [batch, 3, H, W], 0.0, 1.0, &dev);
-        let grid = random(&mut rng, [batch, H, W, 2], -1.05, 1.05, &dev);
+        let weights = random(&mut rng, [batch, 3, H, W], 0.0, 1.0, &dev);
+        let random_grid = random(&mut rng, [batch, H, W, 2], -1.05, 1.05, &dev);
+        group.bench_function(format!("random_grid_fwd_bwd_image_and_grid_b{batch}"), |b| {
+            b.iter(|| {
+                let (i, g) = (img.clone().require_grad(), random_grid.clone().require_grad());
+                let grads = (grid_sample_border(i.clone(), g.clone()) * weights.clone()).sum().backward();
+                (i.grad(&grads).unwrap(), g.grad(&grads).unwrap())
+            })
+        });
+        let grid = warp_grid(batch, &dev);
         group.bench_function(format!("fwd_bwd_grid_only_b{batch}"), |b| {
             b.iter(|| {
                 let g = grid.clone().require_grad();
-                let grads = grid_sample_border(img.clone(), g.clone()).sum().backward();
+                let grads = (grid_sample_border(img.clone(), g.clone()) * weights.clone()).sum().backward();
                 g.grad(&grads).unwrap()
             })
         });
         group.bench_function(format!("fwd_bwd_image_and_grid_b{batch}"), |b| {
             b.iter(|| {
                 let (i, g) = (img.clone().require_grad(), grid.clone().require_grad());
-                let grads = grid_sample_border(i.clone(), g.clone()).sum().backward();
+                let grads = (grid_sample_border(i.clone(), g.clone()) * weights.clone()).sum().backward();
                 (i.grad(&grads).unwrap(), g.grad(&grads).unwrap())
             })
         });
     }
     let img = random(&mut rng, [4, 3, H, W], 0.0, 1.0, &dev);
-    let grid = random(&mut rng, [4, H, W, 2], -1.05, 1.05, &dev);
+    let weights = random(&mut rng, [4, 3, H, W], 0.0, 1.0, &dev);
+    let grid = warp_grid(4, &dev);
     group.sample_size(10);
     group.bench_function("burn_composed_fwd_bwd_image_and_grid_b4", |b| {
         b.iter(|| {
             let (i, g) = (img.clone().require_grad(), grid.clone().require_grad());
-            let grads = grid_sample::reference(i.clone(), g.clone()).sum().backward();
+            let grads = (grid_sample::reference(i.clone(), g.clone()) * weights.clone()).sum().backward();
             (i.grad(&grads).unwrap(), g.grad(&grads).unwrap())
         })
     });
@@ -73,9 +103,22 @@ fn full_loss(c: &mut Criterion) {
         k: mat4_tensor(&[k, k], &dev),
         inv_k: mat4_tensor(&[inv, inv], &dev),
     };
-    let disps: Vec<Tensor<4>> = (0..4).map(|s| random(&mut rng, [batch, 1, H >> s, W >> s], 0.05, 0.5, &dev)).collect();
+    // Realistic inputs: a smooth disparity (near at the bottom, far at the horizon, plus a
+    // ripple) and a forward motion of about a metre with a small rotation.
+    let disps: Vec<Tensor<4>> = (0..4)
+        .map(|s| {
+            let (h, w) = (H >> s, W >> s);
+            let v: Vec<f32> = (0..batch * h * w)
+                .map(|i| {
+                    let (y, x) = (((i / w) % h) as f32 / h as f32, (i % w) as f32 / w as f32);
+                    0.02 + 0.3 * y * y + 0.02 * (12.0 * x).sin()
+                })
+                .collect();
+            Tensor::from_data(TensorData::new(v, [batch, 1, h, w]), &dev)
+        })
+        .collect();
     let axis = random(&mut rng, [batch, 3], -0.01, 0.01, &dev);
-    let trans = random(&mut rng, [batch, 3], -0.5, 0.5, &dev);
+    let trans = Tensor::<2>::from_data(TensorData::new(vec![0.02f32, -0.01, 0.9, -0.03, 0.0, 1.1], [batch, 3]), &dev);
     let opts = ObjectiveOptions::default();
     let mut group = c.benchmark_group("photometric_loss_192x640");
     group.sample_size(10);

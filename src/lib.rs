@@ -9,3 +9,4 @@ pub mod loss;
 pub mod objective;
 pub mod ops;
 pub mod synth;
+pub mod viz;

@@ -54,6 +54,9 @@ struct SynthArgs {
     /// Do not simulate the LiDAR scans (velodyne_points/).
     #[arg(long)]
     no_lidar: bool,
+    /// Also write a PNG montage of a few frames and their depth to this file.
+    #[arg(long)]
+    preview: Option<PathBuf>,
 }
 
 fn bar(len: u64, what: &str) -> ProgressBar {
@@ -82,6 +85,9 @@ fn synth(args: SynthArgs) -> Result<()> {
     let pb = bar((opts.drives * opts.frames) as u64, "rendering");
     synth::generate(&args.out, &opts, &|| pb.inc(1))?;
     pb.finish_and_clear();
+    if let Some(path) = &args.preview {
+        synth::preview(&args.out, &opts, path)?;
+    }
     println!(
         "wrote {} drives x {} frames at {}x{} to {} in {:.1} s",
         opts.drives,

@@ -219,46 +219,57 @@ pub fn backward(
     let plane_in = h_in * w_in;
     let plane_out = h_out * w_out;
     let mut grad_grid = vec![0.0f32; grid.len()];
-    // Image gradients scatter: split each batch element's rows into bands, give every band
-    // its own accumulator, and add the bands up afterwards.
+    // Image gradients scatter. With at least as many images as threads, each task owns one
+    // image's gradient; otherwise each image's rows are split into bands with their own
+    // accumulators, added up afterwards.
     let threads = rayon::current_num_threads().max(1);
     let bands = if want_image { threads.div_ceil(n) } else { 4 * threads }.clamp(1, h_out);
     let rows_per_band = h_out.div_ceil(bands);
     let gg = SendPtr(grad_grid.as_mut_ptr());
     let simd = super::has_avx2_fma();
-    let partial: Vec<(usize, Vec<f32>)> = (0..n * bands)
-        .into_par_iter()
-        .map(|task| {
-            let (b, band) = (task / bands, task % bands);
-            let img = &image[b * c * plane_in..(b + 1) * c * plane_in];
-            let go = &grad_out[b * c * plane_out..(b + 1) * c * plane_out];
-            let mut acc = if want_image { vec![0.0f32; c * plane_in] } else { Vec::new() };
-            let rows = band * rows_per_band..((band + 1) * rows_per_band).min(h_out);
-            let grid_b = &grid[b * plane_out * 2..(b + 1) * plane_out * 2];
-            // SAFETY: this task writes the grid gradient of its own rows only; AVX2/FMA are
-            // used only when the CPU has them.
-            unsafe {
-                let gg_b = gg.get().add(b * plane_out * 2);
-                #[cfg(target_arch = "x86_64")]
-                if simd {
-                    backward_rows_avx2(img, go, grid_b, s, rows, &mut acc, gg_b);
-                    return (b, acc);
-                }
-                let _ = simd;
-                backward_rows(img, go, grid_b, s, rows, &mut acc, gg_b);
+    let run = |b: usize, rows: std::ops::Range<usize>, acc: &mut [f32]| {
+        let img = &image[b * c * plane_in..(b + 1) * c * plane_in];
+        let go = &grad_out[b * c * plane_out..(b + 1) * c * plane_out];
+        let grid_b = &grid[b * plane_out * 2..(b + 1) * plane_out * 2];
+        // SAFETY: a task writes the grid gradient of its own rows only; AVX2/FMA are used
+        // only when the CPU has them.
+        unsafe {
+            let gg_b = gg.get().add(b * plane_out * 2);
+            #[cfg(target_arch = "x86_64")]
+            if simd {
+                return backward_rows_avx2(img, go, grid_b, s, rows, acc, gg_b);
             }
-            (b, acc)
-        })
-        .collect();
-    let grad_image = want_image.then(|| {
-        let mut gi = vec![0.0f32; n * c * plane_in];
-        for (b, acc) in partial {
-            for (dst, src) in gi[b * c * plane_in..(b + 1) * c * plane_in].iter_mut().zip(&acc) {
-                *dst += *src;
-            }
+            let _ = simd;
+            backward_rows(img, go, grid_b, s, rows, acc, gg_b);
         }
-        gi
-    });
+    };
+    let grad_image = if !want_image {
+        (0..n * bands).into_par_iter().for_each(|task| {
+            let (b, band) = (task / bands, task % bands);
+            run(b, band * rows_per_band..((band + 1) * rows_per_band).min(h_out), &mut []);
+        });
+        None
+    } else if bands == 1 {
+        let mut gi = vec![0.0f32; n * c * plane_in];
+        gi.par_chunks_mut(c * plane_in).enumerate().for_each(|(b, acc)| run(b, 0..h_out, acc));
+        Some(gi)
+    } else {
+        let mut acc = vec![0.0f32; n * bands * c * plane_in];
+        acc.par_chunks_mut(c * plane_in).enumerate().for_each(|(task, a)| {
+            let (b, band) = (task / bands, task % bands);
+            run(b, band * rows_per_band..((band + 1) * rows_per_band).min(h_out), a);
+        });
+        let mut gi = vec![0.0f32; n * c * plane_in];
+        gi.par_chunks_mut(c * plane_in).enumerate().for_each(|(b, dst)| {
+            for band in 0..bands {
+                let src = &acc[(b * bands + band) * c * plane_in..(b * bands + band + 1) * c * plane_in];
+                for (d, v) in dst.iter_mut().zip(src) {
+                    *d += *v;
+                }
+            }
+        });
+        Some(gi)
+    };
     (grad_grid, grad_image)
 }
 

@@ -51,20 +51,27 @@ impl RowSums {
         let (xr, yr) = (&x[r * w..(r + 1) * w], &y[r * w..(r + 1) * w]);
         let o = (r % 3) * w;
         let [s0, s1, s2, s3, s4] = &mut self.sums;
-        let mut put = |j: usize, l: usize, rr: usize| {
-            let (a, b, c) = (xr[l], xr[j], xr[rr]);
-            let (d, e, f) = (yr[l], yr[j], yr[rr]);
-            s0[o + j] = a + b + c;
-            s1[o + j] = d + e + f;
-            s2[o + j] = a * a + b * b + c * c;
-            s3[o + j] = d * d + e * e + f * f;
-            s4[o + j] = a * d + b * e + c * f;
-        };
-        put(0, 1, 1);
+        let out = [&mut s0[o..o + w], &mut s1[o..o + w], &mut s2[o..o + w], &mut s3[o..o + w], &mut s4[o..o + w]];
+        let [s0, s1, s2, s3, s4] = out;
+        // Interior columns: plain 3-tap sums (vectorisable); the two edges reflect.
         for j in 1..w - 1 {
-            put(j, j - 1, j + 1);
+            let (a, b, c) = (xr[j - 1], xr[j], xr[j + 1]);
+            let (d, e, f) = (yr[j - 1], yr[j], yr[j + 1]);
+            s0[j] = a + b + c;
+            s1[j] = d + e + f;
+            s2[j] = a * a + b * b + c * c;
+            s3[j] = d * d + e * e + f * f;
+            s4[j] = a * d + b * e + c * f;
         }
-        put(w - 1, w - 2, w - 2);
+        for (j, n) in [(0, 1), (w - 1, w - 2)] {
+            let (a, b) = (xr[j], xr[n]);
+            let (d, e) = (yr[j], yr[n]);
+            s0[j] = a + 2.0 * b;
+            s1[j] = d + 2.0 * e;
+            s2[j] = a * a + 2.0 * b * b;
+            s3[j] = d * d + 2.0 * e * e;
+            s4[j] = a * d + 2.0 * b * e;
+        }
     }
 
     /// Makes the rows around `r` available (call for r = 0, 1, 2, ... in order).

@@ -180,7 +180,7 @@ fn beam_elevations() -> Vec<f64> {
 }
 
 /// Horizontal steps of one LiDAR revolution.
-const LIDAR_STEPS: usize = 1024;
+const LIDAR_STEPS: usize = 512;
 /// LiDAR range (metres).
 const LIDAR_RANGE: f32 = 120.0;
 
@@ -338,4 +338,24 @@ pub fn generate(out: &Path, opts: &SynthOptions, progress: &(dyn Fn() + Sync)) -
     write_split(&out.join("splits/val_files.txt"), &val)?;
     write_split(&out.join("splits/test_files.txt"), &test)?;
     Ok(())
+}
+
+/// Writes a PNG montage of the world under `out`: for the middle frame of up to four drives,
+/// the image beside its exact depth (magma on inverse depth; sky black).
+pub fn preview(out: &Path, opts: &SynthOptions, path: &Path) -> Result<()> {
+    use crate::viz::{Canvas, depth_to_rgb};
+    let drives = opts.drives.min(4);
+    let (w, h) = (opts.width, opts.height);
+    let mut canvas = Canvas::new(2 * w, drives * h);
+    let frame = (opts.frames / 2) as u32;
+    for d in 0..drives {
+        let folder = drive_folder(d);
+        let img = image::open(image_path(out, &folder, Side::Left, frame, "png"))
+            .with_context(|| format!("cannot read back drive {folder}"))?
+            .to_rgb8();
+        canvas.paste(0, d * h, w, h, img.as_raw());
+        let (_, _, depth) = crate::io::load_depth_png(&gt_depth_path(out, &folder, Side::Left, frame))?;
+        canvas.paste(w, d * h, w, h, &depth_to_rgb(&depth, 80.0));
+    }
+    save_rgb_png(path, canvas.width, canvas.height, &canvas.rgb)
 }

@@ -19,6 +19,9 @@ const CURB_WIDTH: f32 = 0.3;
 const CELL: f32 = 8.0;
 /// Rays that hit nothing closer than this see the sky.
 pub const FAR: f32 = 400.0;
+/// Objects stand within |x| < MAX_X and below y = -MAX_HEIGHT (buildings are at most 22 m).
+const MAX_X: f32 = 25.0;
+const MAX_HEIGHT: f32 = 23.0;
 
 #[derive(Clone, Debug)]
 pub enum Material {
@@ -184,7 +187,16 @@ impl World {
     /// and the incidence angle it gives the pixel's footprint on the surface, which
     /// band-limits the textures.
     pub fn trace(&self, o: [f32; 3], d: [f32; 3], pixel_angle: f32) -> Option<Hit> {
+        // Every object lies in the slab |x| < MAX_X, -MAX_HEIGHT < y <= 0: the cell walk
+        // stops where the ray leaves it (this keeps sky and side rays cheap).
         let mut best_t = FAR / dot(d, d).sqrt();
+        let mut slab = best_t;
+        if d[1] < 0.0 {
+            slab = slab.min((-MAX_HEIGHT - o[1]) / d[1]);
+        }
+        if d[0].abs() > 1e-9 {
+            slab = slab.min((MAX_X * d[0].signum() - o[0]) / d[0]);
+        }
         let mut best: Option<(f32, Surface)> = None;
         let mut consider = |t: f32, s: Surface, best_t: &mut f32| {
             if t > 1e-4 && t < *best_t {
@@ -224,21 +236,24 @@ impl World {
                 consider(t, Surface::Object(i, n), best_t);
             }
         };
-        if d[2] > 1e-6 {
-            let mut cell = ((o[2] - self.z0) / CELL).floor().max(0.0) as usize;
-            while cell < self.cells.len() {
-                for &i in &self.cells[cell] {
-                    test(i, &mut best_t);
-                }
-                let cell_end = self.z0 + (cell + 1) as f32 * CELL;
-                if o[2] + best_t * d[2] <= cell_end {
+        // Walk the z cells from the origin in the ray's z direction until the best hit (or
+        // the slab exit) lies inside the cell just tested.
+        let mut cell = ((o[2] - self.z0) / CELL).floor().clamp(0.0, (self.cells.len() - 1) as f32) as usize;
+        loop {
+            for &i in &self.cells[cell] {
+                test(i, &mut best_t);
+            }
+            let z_end = o[2] + best_t.min(slab) * d[2];
+            if d[2] >= 0.0 {
+                if z_end <= self.z0 + (cell + 1) as f32 * CELL || cell + 1 == self.cells.len() {
                     break;
                 }
                 cell += 1;
-            }
-        } else {
-            for i in 0..self.objects.len() {
-                test(i, &mut best_t);
+            } else {
+                if z_end >= self.z0 + cell as f32 * CELL || cell == 0 {
+                    break;
+                }
+                cell -= 1;
             }
         }
         let (t, surface) = best?;
