@@ -9,9 +9,10 @@ use burn::tensor::module::interpolate;
 use burn::tensor::ops::{InterpolateMode, InterpolateOptions};
 use rand::Rng;
 
-use crate::geometry::{backproject, disp_to_depth, project};
+use crate::geometry::disp_to_depth;
 use crate::loss::{ReprojectionOptions, min_reprojection, normalised_smooth_loss, photometric_error};
 use crate::ops::grid_sample::grid_sample_border;
+use crate::ops::projection::project_depth;
 
 /// How the per-scale losses are summed.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize, clap::ValueEnum)]
@@ -78,7 +79,7 @@ pub fn objective(
 ) -> ObjectiveOutput {
     assert_eq!(poses.len(), frames.sources.len(), "objective: one pose per source frame");
     assert_eq!(disps.len(), frames.target_scaled.len(), "objective: one target per scale");
-    let [_, _, h, w] = frames.target.dims();
+    let [b, _, h, w] = frames.target.dims();
     // The un-warped sources compete in the minimum (auto-masking); they do not depend on the
     // networks, so they are computed once for all scales.
     let identity: Option<Vec<Tensor<4>>> = (!opts.reprojection.disable_automasking)
@@ -90,13 +91,14 @@ pub fn objective(
             InterpolateOptions::new(InterpolateMode::Bilinear).with_align_corners(false).with_output_size([h, w]),
         );
         let (_, depth) = disp_to_depth(full, opts.min_depth, opts.max_depth);
-        let points = backproject(depth, frames.inv_k.clone());
         let reprojection: Vec<Tensor<4>> = frames
             .sources
             .iter()
             .zip(poses)
             .map(|(source, pose)| {
-                let grid = project(points.clone(), frames.k.clone(), pose.clone(), h, w);
+                // Monodepth2's Project3D matrix P = (K T)[:3, :], then the fused projection.
+                let p = frames.k.clone().matmul(pose.clone()).slice([0..b, 0..3, 0..4]);
+                let grid = project_depth(depth.clone(), frames.inv_k.clone(), p);
                 let warped = grid_sample_border(source.clone(), grid);
                 photometric_error(warped, frames.target.clone())
             })

@@ -5,6 +5,7 @@
 
 pub mod grid_sample;
 pub mod photometric;
+pub mod projection;
 
 use std::borrow::Cow;
 
