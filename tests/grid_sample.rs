@@ -97,19 +97,12 @@ fn backward_matches_finite_differences() {
     };
     let (gg, gi) = grid_sample::backward(&img, &grid, &weights, s, true);
     let gi = gi.unwrap();
-    let eps = 1e-3f32;
     for k in 0..grid.len() {
-        let (mut p, mut m) = (grid.clone(), grid.clone());
-        p[k] += eps;
-        m[k] -= eps;
-        let fd = ((f(&img, &p) - f(&img, &m)) / (2.0 * eps as f64)) as f32;
+        let fd = central_diff(|g| f(&img, g), &grid, k, 1e-3);
         assert!((fd - gg[k]).abs() < 2e-2 * (1.0 + fd.abs()), "grid[{k}]: fd {fd} vs {}", gg[k]);
     }
     for k in 0..img.len() {
-        let (mut p, mut m) = (img.clone(), img.clone());
-        p[k] += eps;
-        m[k] -= eps;
-        let fd = ((f(&p, &grid) - f(&m, &grid)) / (2.0 * eps as f64)) as f32;
+        let fd = central_diff(|i| f(i, &grid), &img, k, 1e-3);
         assert!((fd - gi[k]).abs() < 1e-2, "image[{k}]: fd {fd} vs {}", gi[k]);
     }
 }

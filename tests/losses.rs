@@ -75,12 +75,8 @@ fn fused_backward_matches_finite_differences() {
     let w = uniform(&mut r, 30, 0.0, 1.0);
     let f = |x: &[f32]| -> f64 { fused::forward(x, &y, s).iter().zip(&w).map(|(a, b)| *a as f64 * *b as f64).sum() };
     let g = fused::backward(&x, &y, &w, s);
-    let eps = 1e-3;
     for k in 0..n {
-        let (mut p, mut m) = (x.clone(), x.clone());
-        p[k] += eps;
-        m[k] -= eps;
-        let fd = ((f(&p) - f(&m)) / (2.0 * eps as f64)) as f32;
+        let fd = central_diff(f, &x, k, 1e-3);
         assert!((fd - g[k]).abs() < 2e-3 + 2e-2 * fd.abs(), "pred[{k}]: fd {fd} vs {}", g[k]);
     }
 }
@@ -135,12 +131,8 @@ fn smoothness_gradient_matches_finite_differences() {
             tensor(img.clone(), [1, 3, h, w], &dev),
         ))[0] as f64
     };
-    let eps = 1e-3;
     for k in 0..disp.len() {
-        let (mut p, mut m) = (disp.clone(), disp.clone());
-        p[k] += eps;
-        m[k] -= eps;
-        let fd = ((f(&p) - f(&m)) / (2.0 * eps as f64)) as f32;
+        let fd = central_diff(f, &disp, k, 1e-3);
         assert!((fd - g[k]).abs() < 5e-3 + 2e-2 * fd.abs(), "disp[{k}]: fd {fd} vs {}", g[k]);
     }
 }

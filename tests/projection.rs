@@ -68,19 +68,11 @@ fn backward_matches_finite_differences() {
     };
     let (gd, gp) = projection::backward(&depth, &inv_k, &p, &weights, s);
     for k in 0..depth.len() {
-        let eps = 1e-2;
-        let (mut a, mut b) = (depth.clone(), depth.clone());
-        a[k] += eps;
-        b[k] -= eps;
-        let fd = ((f(&a, &p) - f(&b, &p)) / (2.0 * eps as f64)) as f32;
+        let fd = central_diff(|d| f(d, &p), &depth, k, 1e-2);
         assert!((fd - gd[k]).abs() < 1e-4 + 1e-2 * fd.abs(), "depth[{k}]: fd {fd} vs {}", gd[k]);
     }
     for k in 0..p.len() {
-        let eps = 1e-3 * (1.0 + p[k].abs());
-        let (mut a, mut b) = (p.clone(), p.clone());
-        a[k] += eps;
-        b[k] -= eps;
-        let fd = ((f(&depth, &a) - f(&depth, &b)) / (2.0 * eps as f64)) as f32;
+        let fd = central_diff(|q| f(&depth, q), &p, k, 1e-3 * (1.0 + p[k].abs()));
         assert!((fd - gp[k]).abs() < 1e-3 + 1e-2 * fd.abs(), "p[{k}]: fd {fd} vs {}", gp[k]);
     }
 }

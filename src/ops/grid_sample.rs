@@ -105,12 +105,7 @@ unsafe fn forward_row(img: &[f32], g: &[f32], s: SampleShape, out: *mut f32) {
     }
 }
 
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-unsafe fn forward_row_avx2(img: &[f32], g: &[f32], s: SampleShape, out: *mut f32) {
-    // SAFETY: same contract as `forward_row`.
-    unsafe { forward_row(img, g, s, out) }
-}
+avx2_variant!(forward_row_avx2 => forward_row(img: &[f32], g: &[f32], s: SampleShape, out: *mut f32));
 
 /// Forward: `out[n, c, y, x] = bilinear(image[n, c], grid[n, y, x])`.
 pub fn forward(image: &[f32], grid: &[f32], s: SampleShape) -> Vec<f32> {
@@ -190,9 +185,7 @@ unsafe fn backward_rows(
     }
 }
 
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-unsafe fn backward_rows_avx2(
+avx2_variant!(backward_rows_avx2 => backward_rows(
     img: &[f32],
     go: &[f32],
     grid: &[f32],
@@ -200,10 +193,7 @@ unsafe fn backward_rows_avx2(
     rows: std::ops::Range<usize>,
     acc: &mut [f32],
     gg: *mut f32,
-) {
-    // SAFETY: same contract as `backward_rows`.
-    unsafe { backward_rows(img, go, grid, s, rows, acc, gg) }
-}
+));
 
 /// Backward: gradients with respect to the grid (`[n, h_out, w_out, 2]`) and, when
 /// `want_image` is set, the image (`[n, c, h_in, w_in]`).

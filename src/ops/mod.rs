@@ -3,6 +3,21 @@
 //! Flex backend; on any other backend the public functions fall back to composed burn ops
 //! with the same semantics, which the tests also use as the reference.
 
+/// Defines `$name` as a copy of `$inner` compiled with AVX2 and FMA enabled (`$inner` must be
+/// `#[inline(always)]` so that its body is compiled for those features). Call it only where
+/// [`has_avx2_fma`] holds.
+macro_rules! avx2_variant {
+    ($name:ident => $inner:ident($($arg:ident: $ty:ty),* $(,)?)) => {
+        #[cfg(target_arch = "x86_64")]
+        #[target_feature(enable = "avx2,fma")]
+        unsafe fn $name($($arg: $ty),*) {
+            // SAFETY: the caller upholds `$inner`'s contract.
+            #[allow(unused_unsafe)]
+            unsafe { $inner($($arg),*) }
+        }
+    };
+}
+
 pub mod grid_sample;
 pub mod photometric;
 pub mod projection;

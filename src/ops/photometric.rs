@@ -238,17 +238,9 @@ fn plane_backward(x: &[f32], y: &[f32], g: &[f32], h: usize, w: usize, k: f32, g
     }
 }
 
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-fn plane_forward_avx2(x: &[f32], y: &[f32], h: usize, w: usize, k: f32, out: &mut [f32]) {
-    plane_forward(x, y, h, w, k, out)
-}
+avx2_variant!(plane_forward_avx2 => plane_forward(x: &[f32], y: &[f32], h: usize, w: usize, k: f32, out: &mut [f32]));
 
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-fn plane_backward_avx2(x: &[f32], y: &[f32], g: &[f32], h: usize, w: usize, k: f32, grad: &mut [f32]) {
-    plane_backward(x, y, g, h, w, k, grad)
-}
+avx2_variant!(plane_backward_avx2 => plane_backward(x: &[f32], y: &[f32], g: &[f32], h: usize, w: usize, k: f32, grad: &mut [f32]));
 
 /// Forward: `[n, c, h, w]` x2 -> `[n, 1, h, w]`.
 pub fn forward(pred: &[f32], target: &[f32], s: PlaneShape) -> Vec<f32> {

@@ -73,3 +73,11 @@ impl Drop for TempDir {
         let _ = std::fs::remove_dir_all(&self.0);
     }
 }
+
+/// Central finite difference of `f` at `x` along coordinate `k` with step `eps`.
+pub fn central_diff(f: impl Fn(&[f32]) -> f64, x: &[f32], k: usize, eps: f32) -> f32 {
+    let (mut p, mut m) = (x.to_vec(), x.to_vec());
+    p[k] += eps;
+    m[k] -= eps;
+    ((f(&p) - f(&m)) / (2.0 * eps as f64)) as f32
+}
