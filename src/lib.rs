@@ -6,6 +6,7 @@ pub mod device;
 pub mod geometry;
 pub mod io;
 pub mod loss;
+pub mod model;
 pub mod objective;
 pub mod ops;
 pub mod synth;

@@ -1,0 +1,3 @@
+//! The networks. `swin`: SwinDepth's hierarchical Transformer encoder.
+
+pub mod swin;
