@@ -3,15 +3,15 @@
 
 mod common;
 
-use burn::module::Module;
 use burn::tensor::Device;
 use common::*;
 use swindepth::model::swin::SwinConfig;
+use swindepth::model::trainable_params;
 
 #[test]
 fn full_configuration_has_the_official_parameter_count() {
     let enc = SwinConfig::swindepth().init(&Device::flex());
-    assert_eq!(enc.num_params(), 21_729_976);
+    assert_eq!(trainable_params(&enc), 21_729_976);
 }
 
 fn small() -> SwinConfig {

@@ -1,3 +1,32 @@
-//! The networks. `swin`: SwinDepth's hierarchical Transformer encoder.
+//! The networks: `swin` (SwinDepth's hierarchical Transformer encoder), `dcmnet` (its decoder).
 
+pub mod dcmnet;
 pub mod swin;
+
+use burn::module::{Module, ModuleVisitor, Param};
+use burn::tensor::Tensor;
+
+/// The number of trainable parameters of `module` (PyTorch's `parameters()`): burn's
+/// `num_params` also counts BatchNorm running statistics, which are buffers.
+pub fn trainable_params<M: Module>(module: &M) -> usize {
+    struct Count {
+        path: Vec<String>,
+        total: usize,
+    }
+    impl ModuleVisitor for Count {
+        fn enter_module(&mut self, name: &str, _: &str) {
+            self.path.push(name.to_string());
+        }
+        fn exit_module(&mut self, _: &str, _: &str) {
+            self.path.pop();
+        }
+        fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+            if !matches!(self.path.last().map(String::as_str), Some("running_mean" | "running_var")) {
+                self.total += param.lazy_shape().num_elements();
+            }
+        }
+    }
+    let mut count = Count { path: Vec::new(), total: 0 };
+    module.visit(&mut count);
+    count.total
+}
