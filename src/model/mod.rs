@@ -1,7 +1,11 @@
-//! The networks: `swin` (SwinDepth's hierarchical Transformer encoder), `dcmnet` (its decoder).
+//! The networks: `swin` (SwinDepth's hierarchical Transformer encoder), `dcmnet` (its
+//! decoder), and Monodepth2's `resnet` encoders, U-Net `unet` decoder and `pose` decoder.
 
 pub mod dcmnet;
+pub mod pose;
+pub mod resnet;
 pub mod swin;
+pub mod unet;
 
 use burn::module::{Module, ModuleVisitor, Param};
 use burn::tensor::Tensor;

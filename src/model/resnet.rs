@@ -1,0 +1,153 @@
+//! ResNet-18/50 encoders in torchvision's layout, as Monodepth2's `ResnetEncoder` uses them
+//! (the paper's baselines and the pose encoder): input normalised (x - 0.45) / 0.225 inside,
+//! features after conv1 (1/2) and after each of the four layers (1/4 .. 1/32). The unused
+//! 1000-way classifier is left out. `in_images = 2` stacks two frames (6 input channels),
+//! as the pose encoder does.
+
+use burn::module::Module;
+use burn::nn::conv::{Conv2d, Conv2dConfig};
+use burn::nn::pool::{MaxPool2d, MaxPool2dConfig};
+use burn::nn::{BatchNorm, BatchNormConfig, PaddingConfig2d};
+use burn::tensor::activation::relu;
+use burn::tensor::{Device, Tensor};
+
+/// ResNet depth.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize, clap::ValueEnum)]
+pub enum ResnetDepth {
+    #[serde(rename = "18")]
+    #[value(name = "18")]
+    R18,
+    #[serde(rename = "50")]
+    #[value(name = "50")]
+    R50,
+}
+
+impl ResnetDepth {
+    fn blocks(self) -> [usize; 4] {
+        match self {
+            ResnetDepth::R18 => [2, 2, 2, 2],
+            ResnetDepth::R50 => [3, 4, 6, 3],
+        }
+    }
+
+    /// Monodepth2's `num_ch_enc`.
+    pub fn num_ch_enc(self) -> [usize; 5] {
+        match self {
+            ResnetDepth::R18 => [64, 64, 128, 256, 512],
+            ResnetDepth::R50 => [64, 256, 512, 1024, 2048],
+        }
+    }
+
+    pub fn init(self, in_images: usize, device: &Device) -> ResnetEncoder {
+        let expansion = if self == ResnetDepth::R18 { 1 } else { 4 };
+        let mut inplanes = 64;
+        let layers = self
+            .blocks()
+            .iter()
+            .enumerate()
+            .map(|(l, &n)| {
+                let planes = 64 << l;
+                (0..n)
+                    .map(|i| {
+                        let stride = if i == 0 && l > 0 { 2 } else { 1 };
+                        let block = ResBlock::new(self, inplanes, planes, stride, device);
+                        inplanes = planes * expansion;
+                        block
+                    })
+                    .collect()
+            })
+            .collect();
+        ResnetEncoder {
+            conv1: conv(3 * in_images, 64, 7, 2, device),
+            bn1: BatchNormConfig::new(64).init(device),
+            maxpool: MaxPool2dConfig::new([3, 3])
+                .with_strides([2, 2])
+                .with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1))
+                .init(),
+            layers,
+        }
+    }
+}
+
+/// A convolution without bias, padded by `k / 2` (torchvision's conv1, conv3x3, conv1x1).
+fn conv(cin: usize, cout: usize, k: usize, stride: usize, device: &Device) -> Conv2d {
+    let p = k / 2;
+    Conv2dConfig::new([cin, cout], [k, k])
+        .with_stride([stride, stride])
+        .with_padding(PaddingConfig2d::Explicit(p, p, p, p))
+        .with_bias(false)
+        .init(device)
+}
+
+/// torchvision's `BasicBlock` (ResNet-18: two 3x3) or `Bottleneck` (ResNet-50: 1x1, 3x3 with
+/// the stride, 1x1 expanding 4x), with the projection shortcut when the shape changes.
+#[derive(Module, Debug)]
+pub struct ResBlock {
+    pub convs: Vec<Conv2d>,
+    pub bns: Vec<BatchNorm>,
+    pub downsample: Option<(Conv2d, BatchNorm)>,
+}
+
+impl ResBlock {
+    fn new(depth: ResnetDepth, inplanes: usize, planes: usize, stride: usize, device: &Device) -> Self {
+        let (convs, out) = match depth {
+            ResnetDepth::R18 => {
+                (vec![conv(inplanes, planes, 3, stride, device), conv(planes, planes, 3, 1, device)], planes)
+            }
+            ResnetDepth::R50 => (
+                vec![
+                    conv(inplanes, planes, 1, 1, device),
+                    conv(planes, planes, 3, stride, device),
+                    conv(planes, planes * 4, 1, 1, device),
+                ],
+                planes * 4,
+            ),
+        };
+        let bns = convs.iter().map(|c| BatchNormConfig::new(c.weight.dims()[0]).init(device)).collect();
+        let downsample = (stride != 1 || inplanes != out)
+            .then(|| (conv(inplanes, out, 1, stride, device), BatchNormConfig::new(out).init(device)));
+        Self { convs, bns, downsample }
+    }
+
+    pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
+        let shortcut = match &self.downsample {
+            Some((c, bn)) => bn.forward(c.forward(x.clone())),
+            None => x.clone(),
+        };
+        let last = self.convs.len() - 1;
+        let mut y = x;
+        for (i, (c, bn)) in self.convs.iter().zip(&self.bns).enumerate() {
+            y = bn.forward(c.forward(y));
+            if i < last {
+                y = relu(y);
+            }
+        }
+        relu(y + shortcut)
+    }
+}
+
+/// Monodepth2's `ResnetEncoder`.
+#[derive(Module, Debug)]
+pub struct ResnetEncoder {
+    pub conv1: Conv2d,
+    pub bn1: BatchNorm,
+    pub maxpool: MaxPool2d,
+    /// `layer1` .. `layer4`.
+    pub layers: Vec<Vec<ResBlock>>,
+}
+
+impl ResnetEncoder {
+    /// `img` `[B, 3 * in_images, H, W]` in [0, 1] -> five feature maps, 1/2 .. 1/32.
+    pub fn forward(&self, img: Tensor<4>) -> Vec<Tensor<4>> {
+        let x = img.sub_scalar(0.45).div_scalar(0.225);
+        let mut feats = vec![relu(self.bn1.forward(self.conv1.forward(x)))];
+        let mut x = self.maxpool.forward(feats[0].clone());
+        for layer in &self.layers {
+            for block in layer {
+                x = block.forward(x);
+            }
+            feats.push(x.clone());
+        }
+        feats
+    }
+}

@@ -1,0 +1,83 @@
+//! Monodepth2's U-Net `DepthDecoder`: from the coarsest feature, five stages of (3x3 conv +
+//! ELU, nearest 2x upsampling, skip concatenation, 3x3 conv + ELU), all 3x3 convolutions
+//! reflection-padded, and sigmoid disparity heads at scales 0..3.
+
+use burn::module::Module;
+use burn::nn::PaddingConfig2d;
+use burn::nn::conv::{Conv2d, Conv2dConfig};
+use burn::tensor::activation::{elu, sigmoid};
+use burn::tensor::module::interpolate;
+use burn::tensor::ops::{InterpolateMode, InterpolateOptions, PadMode};
+use burn::tensor::{Device, Tensor};
+
+/// Monodepth2's `num_ch_dec`.
+pub const NUM_CH_DEC: [usize; 5] = [16, 32, 64, 128, 256];
+
+/// Monodepth2's `Conv3x3`: reflection pad 1 + 3x3 convolution with bias.
+#[derive(Module, Debug)]
+pub struct Conv3x3 {
+    pub conv: Conv2d,
+}
+
+impl Conv3x3 {
+    pub fn new(cin: usize, cout: usize, device: &Device) -> Self {
+        Self { conv: Conv2dConfig::new([cin, cout], [3, 3]).with_padding(PaddingConfig2d::Valid).init(device) }
+    }
+
+    pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
+        self.conv.forward(x.pad([(1, 1), (1, 1)], PadMode::Reflect))
+    }
+}
+
+/// `upconv_i_0` and `upconv_i_1` of one decoder stage (each Conv3x3 + ELU).
+#[derive(Module, Debug)]
+pub struct UpStage {
+    pub upconv0: Conv3x3,
+    pub upconv1: Conv3x3,
+}
+
+#[derive(Module, Debug)]
+pub struct DepthDecoder {
+    /// Stages for i = 4, 3, 2, 1, 0 (coarse to fine).
+    pub stages: Vec<UpStage>,
+    /// `dispconv_0` .. `dispconv_3`.
+    pub dispconvs: Vec<Conv3x3>,
+}
+
+impl DepthDecoder {
+    /// `num_ch_enc`: encoder channels, finest first (five entries, skips on).
+    pub fn new(num_ch_enc: &[usize], device: &Device) -> Self {
+        assert_eq!(num_ch_enc.len(), 5, "DepthDecoder expects five encoder features");
+        let stages = (0..5)
+            .rev()
+            .map(|i| {
+                let cin = if i == 4 { num_ch_enc[4] } else { NUM_CH_DEC[i + 1] };
+                let skip = if i > 0 { num_ch_enc[i - 1] } else { 0 };
+                UpStage {
+                    upconv0: Conv3x3::new(cin, NUM_CH_DEC[i], device),
+                    upconv1: Conv3x3::new(NUM_CH_DEC[i] + skip, NUM_CH_DEC[i], device),
+                }
+            })
+            .collect();
+        Self { stages, dispconvs: (0..4).map(|s| Conv3x3::new(NUM_CH_DEC[s], 1, device)).collect() }
+    }
+
+    /// Five encoder features (finest first) -> sigmoid disparities at scales 0..3, finest first.
+    pub fn forward(&self, feats: &[Tensor<4>]) -> Vec<Tensor<4>> {
+        let mut x = feats[4].clone();
+        let mut disps = vec![None, None, None, None];
+        for (stage, i) in self.stages.iter().zip((0..5).rev()) {
+            x = elu(stage.upconv0.forward(x), 1.0);
+            let [_, _, h, w] = x.dims();
+            x = interpolate(x, InterpolateOptions::new(InterpolateMode::Nearest).with_output_size([2 * h, 2 * w]));
+            if i > 0 {
+                x = Tensor::cat(vec![x, feats[i - 1].clone()], 1);
+            }
+            x = elu(stage.upconv1.forward(x), 1.0);
+            if i < 4 {
+                disps[i] = Some(sigmoid(self.dispconvs[i].forward(x.clone())));
+            }
+        }
+        disps.into_iter().map(|d| d.expect("every scale")).collect()
+    }
+}
