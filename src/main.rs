@@ -26,6 +26,38 @@ enum Command {
     /// Render the synthetic driving world in KITTI raw layout (images, calibration, exact
     /// depth, simulated LiDAR, poses, split files).
     Synth(SynthArgs),
+    /// Print an architecture's parameter counts (trainable parameters, as PyTorch counts
+    /// them) and configuration.
+    Info(InfoArgs),
+}
+
+#[derive(Args)]
+struct InfoArgs {
+    /// The depth architecture (each comes with Monodepth2's ResNet-18 pose network).
+    #[arg(long, value_enum, default_value = "swindepth")]
+    model: swindepth::model::Architecture,
+    /// Print one JSON object (keys encoder, depth_decoder, depth_total, pose, config).
+    #[arg(long)]
+    json: bool,
+    /// Compute device.
+    #[arg(long, value_enum, default_value = "flex")]
+    device: swindepth::device::DeviceKind,
+}
+
+fn info(args: InfoArgs) -> Result<()> {
+    let info = args.model.info(&args.device.device());
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&info)?);
+    } else {
+        let name = serde_json::to_value(info.model)?;
+        println!("model          {}", name.as_str().unwrap_or_default());
+        println!("encoder        {:>12}", info.encoder);
+        println!("depth decoder  {:>12}", info.depth_decoder);
+        println!("depth total    {:>12}", info.depth_total);
+        println!("pose network   {:>12}", info.pose);
+        println!("config         {}", serde_json::to_string(&info.config)?);
+    }
+    Ok(())
 }
 
 #[derive(Args)]
@@ -104,6 +136,7 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Synth(args) => synth(args),
+        Command::Info(args) => info(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -71,3 +71,19 @@ fn synth_runs() {
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     assert!(dir.0.join("splits/test_files.txt").exists());
 }
+
+#[test]
+fn info_json_has_the_parameter_counts() {
+    let out = swindepth(&["info", "--model", "swindepth", "--json"]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("JSON");
+    assert_eq!(v["encoder"].as_u64(), Some(21_729_976));
+    assert_eq!(v["depth_decoder"].as_u64(), Some(3_420_420));
+    assert_eq!(v["depth_total"].as_u64(), Some(25_150_396));
+    assert_eq!(v["pose"].as_u64(), Some(12_500_492));
+    assert_eq!(v["config"]["encoder"]["depths"], serde_json::json!([2, 2, 18, 2]));
+    let out = swindepth(&["info", "--model", "monodepth2-r18", "--json"]);
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("JSON");
+    assert_eq!(v["depth_total"].as_u64(), Some(14_329_236));
+    assert_eq!(swindepth(&["info", "--model", "vgg"]).status.code(), Some(2));
+}

@@ -34,3 +34,62 @@ pub fn trainable_params<M: Module>(module: &M) -> usize {
     module.visit(&mut count);
     count.total
 }
+
+/// The depth architectures `swindepth info` (and later training) knows.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Architecture {
+    /// Swin-style Transformer encoder + DCMNet (the paper's network).
+    Swindepth,
+    /// Monodepth2: ResNet-18 encoder + U-Net decoder.
+    Monodepth2R18,
+    /// Monodepth2 with a ResNet-50 encoder.
+    Monodepth2R50,
+}
+
+/// Parameter counts (trainable, as PyTorch's `parameters()`) and the configuration of an
+/// architecture with its ResNet-18 pose network.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct ModelInfo {
+    pub model: Architecture,
+    pub encoder: usize,
+    pub depth_decoder: usize,
+    pub depth_total: usize,
+    pub pose: usize,
+    pub config: serde_json::Value,
+}
+
+impl Architecture {
+    pub fn info(self, device: &burn::tensor::Device) -> ModelInfo {
+        use serde_json::json;
+        let (encoder, depth_decoder, config) = match self {
+            Architecture::Swindepth => {
+                let (e, d) = (swin::SwinConfig::swindepth(), dcmnet::DcmConfig::swindepth());
+                (
+                    trainable_params(&e.init(device)),
+                    trainable_params(&d.init(device)),
+                    json!({"encoder": e, "decoder": d}),
+                )
+            }
+            Architecture::Monodepth2R18 | Architecture::Monodepth2R50 => {
+                let depth = if self == Architecture::Monodepth2R18 {
+                    resnet::ResnetDepth::R18
+                } else {
+                    resnet::ResnetDepth::R50
+                };
+                let dec = unet::DepthDecoder::new(&depth.num_ch_enc(), device);
+                (
+                    trainable_params(&depth.init(1, device)),
+                    trainable_params(&dec),
+                    json!({"encoder": {"resnet": depth, "num_ch_enc": depth.num_ch_enc()}, "decoder": {"unet": {"num_ch_dec": unet::NUM_CH_DEC}}}),
+                )
+            }
+        };
+        let pose = trainable_params(&resnet::ResnetDepth::R18.init(2, device))
+            + trainable_params(&pose::PoseDecoder::new(512, device));
+        let mut config = config;
+        config["pose"] =
+            json!({"encoder": {"resnet": resnet::ResnetDepth::R18, "input_images": 2}, "frames": pose::POSE_FRAMES});
+        ModelInfo { model: self, encoder, depth_decoder, depth_total: encoder + depth_decoder, pose, config }
+    }
+}
