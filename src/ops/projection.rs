@@ -40,13 +40,14 @@ fn mats(inv_k: &[f32], p: &[f32], b: usize) -> ([f32; 9], [f32; 12]) {
     (ik, pm)
 }
 
-/// Camera point `X = depth * inv_k (x, y, 1)` and its projection `c = P [X; 1]`.
+/// The ray `r = inv_k (x, y, 1)`, the camera point `X = depth * r` and its projection
+/// `c = P [X; 1]`.
 #[inline(always)]
-fn point(ik: &[f32; 9], p: &[f32; 12], x: f32, y: f32, d: f32) -> ([f32; 3], [f32; 3]) {
+fn point(ik: &[f32; 9], p: &[f32; 12], x: f32, y: f32, d: f32) -> ([f32; 3], [f32; 3], [f32; 3]) {
     let r = [ik[0] * x + ik[1] * y + ik[2], ik[3] * x + ik[4] * y + ik[5], ik[6] * x + ik[7] * y + ik[8]];
     let xp = [d * r[0], d * r[1], d * r[2]];
     let c = std::array::from_fn(|i| p[4 * i] * xp[0] + p[4 * i + 1] * xp[1] + p[4 * i + 2] * xp[2] + p[4 * i + 3]);
-    (xp, c)
+    (r, xp, c)
 }
 
 /// Forward: grid `[b, h, w, 2]` from depth `[b, h*w]`, `inv_k` `[b, 4, 4]`, `p` `[b, 3, 4]`.
@@ -61,7 +62,7 @@ pub fn forward(depth: &[f32], inv_k: &[f32], p: &[f32], s: ProjShape) -> Vec<f32
         let (ik, pm) = mats(inv_k, p, bi);
         let d = &depth[row * w..(row + 1) * w];
         for x in 0..w {
-            let (_, c) = point(&ik, &pm, x as f32, y as f32, d[x]);
+            let (_, _, c) = point(&ik, &pm, x as f32, y as f32, d[x]);
             let z = c[2] + EPS;
             g[2 * x] = c[0] / z * sx - 1.0;
             g[2 * x + 1] = c[1] / z * sy - 1.0;
@@ -86,16 +87,11 @@ pub fn backward(depth: &[f32], inv_k: &[f32], p: &[f32], grad: &[f32], s: ProjSh
             let g = &grad[row * w * 2..(row + 1) * w * 2];
             let mut acc = [0.0f64; 12];
             for x in 0..w {
-                let (xp, c) = point(&ik, &pm, x as f32, y as f32, d[x]);
+                let (r, xp, c) = point(&ik, &pm, x as f32, y as f32, d[x]);
                 let z = c[2] + EPS;
                 let (gu, gv) = (g[2 * x] * sx, g[2 * x + 1] * sy);
                 let dc = [gu / z, gv / z, -(gu * c[0] + gv * c[1]) / (z * z)];
-                // dc/d depth = P3 r = P3 X / depth; computed without dividing by the depth.
-                let r = [
-                    ik[0] * x as f32 + ik[1] * y as f32 + ik[2],
-                    ik[3] * x as f32 + ik[4] * y as f32 + ik[5],
-                    ik[6] * x as f32 + ik[7] * y as f32 + ik[8],
-                ];
+                // dc/d depth = P3 r (the ray), without dividing X by the depth.
                 let mut dd = 0.0f32;
                 for i in 0..3 {
                     dd += dc[i] * (pm[4 * i] * r[0] + pm[4 * i + 1] * r[1] + pm[4 * i + 2] * r[2]);
