@@ -109,3 +109,34 @@ pub fn read_npz_f32(path: &Path, key: &str) -> Result<NpyArray> {
     let data: Vec<f32> = arr.into_vec().with_context(|| format!("{}: {key} is not float32", path.display()))?;
     Ok(NpyArray { shape, data })
 }
+
+/// Reads a float32 `.npy` file.
+pub fn read_npy_f32(path: &Path) -> Result<NpyArray> {
+    let file = File::open(path).with_context(|| format!("cannot open {}", path.display()))?;
+    let npy = npyz::NpyFile::new(std::io::BufReader::new(file))
+        .with_context(|| format!("{}: not a NumPy .npy file", path.display()))?;
+    let shape: Vec<usize> = npy.shape().iter().map(|&d| d as usize).collect();
+    let data: Vec<f32> = npy.into_vec().with_context(|| format!("{}: not a float32 array", path.display()))?;
+    Ok(NpyArray { shape, data })
+}
+
+/// A float32 array in `.npy` format (C order).
+pub fn npy_f32_bytes(shape: &[usize], data: &[f32]) -> Result<Vec<u8>> {
+    use npyz::WriterBuilder;
+    anyhow::ensure!(
+        shape.iter().product::<usize>() == data.len(),
+        "npy: shape {shape:?} does not hold {} values",
+        data.len()
+    );
+    let mut bytes = Vec::new();
+    let dims: Vec<u64> = shape.iter().map(|&d| d as u64).collect();
+    let mut w = npyz::WriteOptions::<f32>::new().default_dtype().shape(&dims).writer(&mut bytes).begin_nd()?;
+    w.extend(data.iter().copied())?;
+    w.finish()?;
+    Ok(bytes)
+}
+
+/// Writes a float32 `.npy` file (temporary file + rename).
+pub fn write_npy_f32(path: &Path, shape: &[usize], data: &[f32]) -> Result<()> {
+    write_bytes_atomic(path, &npy_f32_bytes(shape, data)?)
+}

@@ -11,3 +11,4 @@ pub mod objective;
 pub mod ops;
 pub mod synth;
 pub mod viz;
+pub mod weights;

@@ -2,6 +2,8 @@
 //! decoder), and Monodepth2's `resnet` encoders, U-Net `unet` decoder and `pose` decoder.
 
 pub mod dcmnet;
+pub mod network;
+pub mod norm;
 pub mod pose;
 pub mod resnet;
 pub mod swin;

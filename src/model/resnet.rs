@@ -11,6 +11,8 @@ use burn::nn::{BatchNorm, BatchNormConfig, PaddingConfig2d};
 use burn::tensor::activation::relu;
 use burn::tensor::{Device, Tensor};
 
+use super::norm::batch_norm;
+
 /// ResNet depth.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize, clap::ValueEnum)]
 pub enum ResnetDepth {
@@ -111,13 +113,13 @@ impl ResBlock {
 
     pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
         let shortcut = match &self.downsample {
-            Some((c, bn)) => bn.forward(c.forward(x.clone())),
+            Some((c, bn)) => batch_norm(bn, c.forward(x.clone())),
             None => x.clone(),
         };
         let last = self.convs.len() - 1;
         let mut y = x;
         for (i, (c, bn)) in self.convs.iter().zip(&self.bns).enumerate() {
-            y = bn.forward(c.forward(y));
+            y = batch_norm(bn, c.forward(y));
             if i < last {
                 y = relu(y);
             }
@@ -140,7 +142,7 @@ impl ResnetEncoder {
     /// `img` `[B, 3 * in_images, H, W]` in [0, 1] -> five feature maps, 1/2 .. 1/32.
     pub fn forward(&self, img: Tensor<4>) -> Vec<Tensor<4>> {
         let x = img.sub_scalar(0.45).div_scalar(0.225);
-        let mut feats = vec![relu(self.bn1.forward(self.conv1.forward(x)))];
+        let mut feats = vec![relu(batch_norm(&self.bn1, self.conv1.forward(x)))];
         let mut x = self.maxpool.forward(feats[0].clone());
         for layer in &self.layers {
             for block in layer {

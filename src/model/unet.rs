@@ -45,13 +45,16 @@ pub struct DepthDecoder {
 }
 
 impl DepthDecoder {
-    /// `num_ch_enc`: encoder channels, finest first (five entries, skips on).
+    /// `num_ch_enc`: encoder channels, finest (1/2) first. Monodepth2's ResNets give five levels
+    /// (1/2 .. 1/32); the Swin encoder gives four (1/2 .. 1/16), for which the decoder has four
+    /// stages (i = 3 .. 0, channels `NUM_CH_DEC[i]`) and the same four heads.
     pub fn new(num_ch_enc: &[usize], device: &Device) -> Self {
-        assert_eq!(num_ch_enc.len(), 5, "DepthDecoder expects five encoder features");
-        let stages = (0..5)
+        let levels = num_ch_enc.len();
+        assert!((4..=5).contains(&levels), "DepthDecoder expects four or five encoder features");
+        let stages = (0..levels)
             .rev()
             .map(|i| {
-                let cin = if i == 4 { num_ch_enc[4] } else { NUM_CH_DEC[i + 1] };
+                let cin = if i == levels - 1 { num_ch_enc[i] } else { NUM_CH_DEC[i + 1] };
                 let skip = if i > 0 { num_ch_enc[i - 1] } else { 0 };
                 UpStage {
                     upconv0: Conv3x3::new(cin, NUM_CH_DEC[i], device),
@@ -62,11 +65,13 @@ impl DepthDecoder {
         Self { stages, dispconvs: (0..4).map(|s| Conv3x3::new(NUM_CH_DEC[s], 1, device)).collect() }
     }
 
-    /// Five encoder features (finest first) -> sigmoid disparities at scales 0..3, finest first.
+    /// Encoder features (finest first) -> sigmoid disparities at scales 0..3, finest first.
     pub fn forward(&self, feats: &[Tensor<4>]) -> Vec<Tensor<4>> {
-        let mut x = feats[4].clone();
+        let levels = self.stages.len();
+        assert_eq!(feats.len(), levels, "DepthDecoder: expected {levels} feature maps");
+        let mut x = feats[levels - 1].clone();
         let mut disps = vec![None, None, None, None];
-        for (stage, i) in self.stages.iter().zip((0..5).rev()) {
+        for (stage, i) in self.stages.iter().zip((0..levels).rev()) {
             x = elu(stage.upconv0.forward(x), 1.0);
             let [_, _, h, w] = x.dims();
             x = interpolate(x, InterpolateOptions::new(InterpolateMode::Nearest).with_output_size([2 * h, 2 * w]));

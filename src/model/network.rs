@@ -1,0 +1,193 @@
+//! The assembled networks: a depth network (encoder + decoder) and the pose network, built
+//! from one serialisable [`NetConfig`] that checkpoints carry in their metadata.
+
+use anyhow::{Result, bail, ensure};
+use burn::module::Module;
+use burn::tensor::{Device, Tensor};
+
+use super::dcmnet::{DcmConfig, DcmNet};
+use super::pose::PoseDecoder;
+use super::resnet::{ResnetDepth, ResnetEncoder};
+use super::swin::{SwinConfig, SwinEncoder};
+use super::unet::DepthDecoder;
+
+/// The depth encoder.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum EncoderConfig {
+    /// SwinDepth's hierarchical Transformer.
+    Swin(SwinConfig),
+    /// Monodepth2's ResNet encoder (torchvision layout).
+    Resnet(ResnetDepth),
+}
+
+/// The depth decoder.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum DecoderConfig {
+    /// SwinDepth's DCMNet (with the ablation switches).
+    Dcmnet(DcmConfig),
+    /// Monodepth2's U-Net `DepthDecoder`.
+    Unet,
+}
+
+/// Everything needed to rebuild the networks: architecture and the input size they were
+/// trained at (the official `encoder.pth` stores `height` and `width` for the same reason).
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct NetConfig {
+    pub encoder: EncoderConfig,
+    pub decoder: DecoderConfig,
+    /// Network input height and width.
+    pub height: usize,
+    pub width: usize,
+    /// Whether the pose network (ResNet-18 on two frames + PoseDecoder) is included.
+    pub pose: bool,
+}
+
+impl NetConfig {
+    /// The paper's network at 192x640 with its pose network.
+    pub fn swindepth() -> Self {
+        Self {
+            encoder: EncoderConfig::Swin(SwinConfig::swindepth()),
+            decoder: DecoderConfig::Dcmnet(DcmConfig::swindepth()),
+            height: 192,
+            width: 640,
+            pose: true,
+        }
+    }
+
+    /// Monodepth2's network (ResNet-18/50 + U-Net) at 192x640 with its pose network.
+    pub fn monodepth2(depth: ResnetDepth) -> Self {
+        Self {
+            encoder: EncoderConfig::Resnet(depth),
+            decoder: DecoderConfig::Unet,
+            height: 192,
+            width: 640,
+            pose: true,
+        }
+    }
+
+    /// Channels of the encoder's features, finest first.
+    pub fn encoder_channels(&self) -> Vec<usize> {
+        match &self.encoder {
+            EncoderConfig::Swin(c) => c.num_features(),
+            EncoderConfig::Resnet(d) => d.num_ch_enc().to_vec(),
+        }
+    }
+
+    /// Checks that the parts fit together; every `init` goes through it.
+    pub fn validate(&self) -> Result<()> {
+        ensure!(
+            self.height >= 32 && self.width >= 32 && self.height % 32 == 0 && self.width % 32 == 0,
+            "input size {}x{} (height x width) must be multiples of 32",
+            self.height,
+            self.width
+        );
+        if let EncoderConfig::Swin(c) = &self.encoder {
+            ensure!(c.embed_dim > 0 && c.window_size > 0, "Swin encoder: embed_dim and window must be positive");
+            ensure!(
+                c.depths.len() == c.num_heads.len() && !c.depths.is_empty(),
+                "Swin encoder: depths {:?} and heads {:?} differ in length",
+                c.depths,
+                c.num_heads
+            );
+            for (s, (&h, dim)) in c.num_heads.iter().zip(c.num_features()).enumerate() {
+                ensure!(h > 0 && dim % h == 0, "Swin encoder stage {s}: {dim} channels do not split into {h} heads");
+            }
+        }
+        match (&self.encoder, &self.decoder) {
+            (EncoderConfig::Resnet(_), DecoderConfig::Dcmnet(_)) => {
+                bail!("DCMNet on a ResNet encoder is not supported (its five levels do not give the four scales)")
+            }
+            (EncoderConfig::Swin(_), DecoderConfig::Dcmnet(d)) => {
+                ensure!(
+                    d.in_channels == self.encoder_channels(),
+                    "DCMNet in_channels {:?} do not match the encoder's features {:?}",
+                    d.in_channels,
+                    self.encoder_channels()
+                );
+                ensure!(d.in_channels.len() == 4, "DCMNet needs four encoder levels");
+                ensure!(!d.ppm || !d.pool_scales.is_empty(), "DCMNet PPM needs pool scales");
+            }
+            (EncoderConfig::Swin(c), DecoderConfig::Unet) => {
+                ensure!(c.depths.len() == 4, "the U-Net decoder on the Swin encoder needs four stages")
+            }
+            (EncoderConfig::Resnet(_), DecoderConfig::Unet) => {}
+        }
+        Ok(())
+    }
+
+    pub fn init(&self, device: &Device) -> Result<Networks> {
+        self.validate()?;
+        let encoder = match &self.encoder {
+            EncoderConfig::Swin(c) => Encoder::Swin(c.init(device)),
+            EncoderConfig::Resnet(d) => Encoder::Resnet(d.init(1, device)),
+        };
+        let decoder = match &self.decoder {
+            DecoderConfig::Dcmnet(c) => Decoder::Dcmnet(c.init(device)),
+            DecoderConfig::Unet => Decoder::Unet(DepthDecoder::new(&self.encoder_channels(), device)),
+        };
+        let pose = self.pose.then(|| PoseNet {
+            encoder: ResnetDepth::R18.init(2, device),
+            decoder: PoseDecoder::new(ResnetDepth::R18.num_ch_enc()[4], device),
+        });
+        Ok(Networks { depth: DepthNet { encoder, decoder }, pose })
+    }
+}
+
+#[derive(Module, Debug)]
+pub enum Encoder {
+    Swin(SwinEncoder),
+    Resnet(ResnetEncoder),
+}
+
+#[derive(Module, Debug)]
+pub enum Decoder {
+    Dcmnet(DcmNet),
+    Unet(DepthDecoder),
+}
+
+/// The depth network (the official code's `encoder` + `depth` models).
+#[derive(Module, Debug)]
+pub struct DepthNet {
+    pub encoder: Encoder,
+    pub decoder: Decoder,
+}
+
+impl DepthNet {
+    /// `img` `[B, 3, H, W]` in [0, 1] -> sigmoid disparities at scales 0..3, `[B, 1, H/2^s, W/2^s]`.
+    pub fn forward(&self, img: Tensor<4>) -> Vec<Tensor<4>> {
+        let feats = match &self.encoder {
+            Encoder::Swin(e) => e.forward(img),
+            Encoder::Resnet(e) => e.forward(img),
+        };
+        match &self.decoder {
+            Decoder::Dcmnet(d) => d.forward(&feats),
+            Decoder::Unet(d) => d.forward(&feats),
+        }
+    }
+}
+
+/// The pose network (`pose_encoder` + `pose`): ResNet-18 on two frames stacked.
+#[derive(Module, Debug)]
+pub struct PoseNet {
+    pub encoder: ResnetEncoder,
+    pub decoder: PoseDecoder,
+}
+
+impl PoseNet {
+    /// Two frames in temporal order stacked `[B, 6, H, W]` -> `(axisangle, translation)`,
+    /// each `[B, 2, 3]` (only slot 0 is used by the objective, as in Monodepth2).
+    pub fn forward(&self, pair: Tensor<4>) -> (Tensor<3>, Tensor<3>) {
+        let mut feats = self.encoder.forward(pair);
+        self.decoder.forward(feats.pop().expect("five features"))
+    }
+}
+
+/// Depth and (optionally) pose networks in one module, so one optimizer and one checkpoint
+/// cover both.
+#[derive(Module, Debug)]
+pub struct Networks {
+    pub depth: DepthNet,
+    pub pose: Option<PoseNet>,
+}
