@@ -71,7 +71,25 @@ pub struct RgbImage {
 
 /// Loads a PNG or JPEG as planar RGB in [0, 1].
 pub fn load_rgb(path: &Path) -> Result<RgbImage> {
-    let img = image::open(path).with_context(|| format!("cannot read image {}", path.display()))?.to_rgb8();
+    Ok(rgb_planar(&open_rgb8(path)?))
+}
+
+/// Loads a PNG or JPEG as 8-bit RGB.
+pub fn open_rgb8(path: &Path) -> Result<image::RgbImage> {
+    Ok(image::open(path).with_context(|| format!("cannot read image {}", path.display()))?.to_rgb8())
+}
+
+/// Resizes to `w x h` with a Lanczos-3 filter (PIL's `LANCZOS`/`ANTIALIAS`, which the official
+/// code uses), returning the image unchanged when it already has that size.
+pub fn resize_lanczos(img: image::RgbImage, w: usize, h: usize) -> image::RgbImage {
+    if (img.width() as usize, img.height() as usize) == (w, h) {
+        return img;
+    }
+    image::imageops::resize(&img, w as u32, h as u32, image::imageops::FilterType::Lanczos3)
+}
+
+/// 8-bit RGB -> planar `[3, h, w]` in [0, 1].
+pub fn rgb_planar(img: &image::RgbImage) -> RgbImage {
     let (w, h) = (img.width() as usize, img.height() as usize);
     let mut data = vec![0.0f32; 3 * w * h];
     for (i, p) in img.pixels().enumerate() {
@@ -79,7 +97,7 @@ pub fn load_rgb(path: &Path) -> Result<RgbImage> {
             data[c * w * h + i] = p.0[c] as f32 / 255.0;
         }
     }
-    Ok(RgbImage { width: w, height: h, data })
+    RgbImage { width: w, height: h, data }
 }
 
 /// Loads a KITTI depth PNG (uint16, metres * 256, 0 = no depth) as metres.

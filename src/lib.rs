@@ -9,6 +9,7 @@ pub mod loss;
 pub mod model;
 pub mod objective;
 pub mod ops;
+pub mod predict;
 pub mod synth;
 pub mod viz;
 pub mod weights;

@@ -49,3 +49,61 @@ fn shapes_of_depth_and_pose_networks() {
     // The 0.01 scaling keeps initial motions small.
     assert!(values(translation).iter().all(|v| v.abs() < 0.1));
 }
+
+#[test]
+fn swin_with_unet_decoder_gives_four_scales() {
+    use swindepth::model::network::{DecoderConfig, EncoderConfig, NetConfig};
+    use swindepth::model::swin::SwinConfig;
+    let dev = Device::flex();
+    let swin =
+        SwinConfig { embed_dim: 16, depths: vec![2, 2, 2, 2], num_heads: vec![1, 2, 2, 4], ..SwinConfig::swindepth() };
+    let config = NetConfig {
+        encoder: EncoderConfig::Swin(swin),
+        decoder: DecoderConfig::Unet,
+        height: 64,
+        width: 96,
+        pose: false,
+    };
+    let nets = config.init(&dev).unwrap();
+    let mut r = rng(51);
+    let disps = nets.depth.forward(tensor(uniform(&mut r, 3 * 64 * 96, 0.0, 1.0), [1, 3, 64, 96], &dev));
+    assert_eq!(disps.len(), 4);
+    for (s, d) in disps.iter().enumerate() {
+        assert_eq!(d.dims(), [1, 1, 64 >> s, 96 >> s]);
+    }
+    // ResNet + DCMNet is refused with a reason rather than built wrong.
+    let bad = NetConfig {
+        decoder: DecoderConfig::Dcmnet(swindepth::model::dcmnet::DcmConfig::swindepth()),
+        ..NetConfig::monodepth2(ResnetDepth::R18)
+    };
+    assert!(format!("{:#}", bad.init(&dev).err().unwrap()).contains("not supported"));
+}
+
+#[test]
+fn batch_norm_running_variance_is_unbiased_as_in_pytorch() {
+    use swindepth::model::norm::batch_norm;
+    let dev = ad();
+    let bn = burn::nn::BatchNormConfig::new(2).init(&dev);
+    let mut r = rng(52);
+    let (b, h, w) = (2, 3, 4);
+    let x = uniform(&mut r, b * 2 * h * w, -1.0, 3.0);
+    let _ = batch_norm(&bn, tensor(x.clone(), [b, 2, h, w], &dev));
+    let n = (b * h * w) as f64;
+    let var = values(bn.running_var.value_sync());
+    let mean = values(bn.running_mean.value_sync());
+    for c in 0..2 {
+        let vals: Vec<f64> = (0..b)
+            .flat_map(|i| (0..h * w).map(move |k| (i, k)))
+            .map(|(i, k)| x[(i * 2 + c) * h * w + k] as f64)
+            .collect();
+        let m = vals.iter().sum::<f64>() / n;
+        let unbiased = vals.iter().map(|v| (v - m).powi(2)).sum::<f64>() / (n - 1.0);
+        assert!((mean[c] as f64 - 0.1 * m).abs() < 1e-5, "running mean {c}");
+        assert!(
+            (var[c] as f64 - (0.9 + 0.1 * unbiased)).abs() < 1e-5,
+            "running var {c}: {} vs {}",
+            var[c],
+            0.9 + 0.1 * unbiased
+        );
+    }
+}

@@ -87,3 +87,95 @@ fn info_json_has_the_parameter_counts() {
     assert_eq!(v["depth_total"].as_u64(), Some(14_329_236));
     assert_eq!(swindepth(&["info", "--model", "vgg"]).status.code(), Some(2));
 }
+
+#[test]
+fn import_then_predict_writes_disparity_png_and_npy() {
+    let dir = TempDir::new("cli-predict");
+    let t = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/official_tiny");
+    let w = dir.0.join("tiny.safetensors");
+    let out = swindepth(&[
+        "import",
+        "--encoder",
+        t.join("encoder.pth").to_str().unwrap(),
+        "--depth",
+        t.join("depth.pth").to_str().unwrap(),
+        "--out",
+        w.to_str().unwrap(),
+    ]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    // Two images of other sizes than the network's 64x96 (one png, one jpg) and a non-image.
+    let imgs = dir.0.join("imgs");
+    std::fs::create_dir_all(&imgs).unwrap();
+    let img = image::RgbImage::from_fn(150, 50, |x, y| image::Rgb([(x * 3) as u8, (y * 5) as u8, 128]));
+    img.save(imgs.join("a.png")).unwrap();
+    img.save(imgs.join("b.jpg")).unwrap();
+    std::fs::write(imgs.join("notes.txt"), "not an image").unwrap();
+    let res = dir.0.join("res");
+    let out = swindepth(&[
+        "predict",
+        "--weights",
+        w.to_str().unwrap(),
+        "--input",
+        imgs.to_str().unwrap(),
+        "--out",
+        res.to_str().unwrap(),
+        "--save-npy",
+    ]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    for stem in ["a", "b"] {
+        let png = image::open(res.join(format!("{stem}_disp.png"))).unwrap().to_rgb8();
+        assert_eq!(png.dimensions(), (150, 50));
+        let npy = swindepth::io::read_npy_f32(&res.join(format!("{stem}_disp.npy"))).unwrap();
+        assert_eq!(npy.shape, vec![50, 150]);
+        assert!(npy.data.iter().all(|d| *d > 0.0 && *d < 1.0), "sigmoid disparity");
+        // magma spans dark to bright between the minimum and the 95th percentile.
+        let lum: Vec<u32> = png.pixels().map(|p| p.0.iter().map(|&c| c as u32).sum()).collect();
+        assert!(lum.iter().min().unwrap() < &60 && lum.iter().max().unwrap() > &500);
+    }
+    assert_eq!(std::fs::read_dir(&res).unwrap().count(), 4);
+    // A checkpoint that is not ours: exit 1 naming the file.
+    let out = swindepth(&[
+        "predict",
+        "--weights",
+        t.join("encoder.pth").to_str().unwrap(),
+        "--input",
+        imgs.to_str().unwrap(),
+    ]);
+    assert_eq!(out.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("encoder.pth"));
+}
+
+#[test]
+fn predict_on_the_shared_test_images() {
+    let Some(images) = common::shared_data("test_images") else { return };
+    let dir = TempDir::new("cli-predict-real");
+    let t = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/official_tiny");
+    let w = dir.0.join("tiny.safetensors");
+    let e = t.join("encoder.pth");
+    let d = t.join("depth.pth");
+    let out = swindepth(&[
+        "import",
+        "--encoder",
+        e.to_str().unwrap(),
+        "--depth",
+        d.to_str().unwrap(),
+        "--out",
+        w.to_str().unwrap(),
+    ]);
+    assert!(out.status.success());
+    let img = images.join("kitti_eigen_028.jpg");
+    let out = swindepth(&[
+        "predict",
+        "--weights",
+        w.to_str().unwrap(),
+        "--input",
+        img.to_str().unwrap(),
+        "--out",
+        dir.0.to_str().unwrap(),
+        "--save-npy",
+    ]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let (iw, ih) = image::image_dimensions(&img).unwrap();
+    let npy = swindepth::io::read_npy_f32(&dir.0.join("kitti_eigen_028_disp.npy")).unwrap();
+    assert_eq!(npy.shape, vec![ih as usize, iw as usize]);
+}

@@ -85,7 +85,7 @@ fn saved_checkpoint_round_trips_config_and_outputs() {
 
 #[test]
 fn bad_checkpoints_are_errors_naming_the_tensor() {
-    let err = |depth: &str| format!("{:#}", import_with(depth).err().expect("must fail"));
+    let err = |depth: &str| format!("{:#}", import_with(depth).expect_err("must fail"));
     let missing = err("depth_f16_missing.pth");
     assert!(missing.contains("fpn_convs.1.bn.running_var") && missing.contains("depth_f16_missing.pth"), "{missing}");
     let extra = err("depth_f16_extra.pth");
@@ -96,11 +96,10 @@ fn bad_checkpoints_are_errors_naming_the_tensor() {
     let (dep, enc) = (data("depth.pth"), data("depth.pth"));
     let paths = ImportPaths { encoder: &enc, depth: &dep, pose_encoder: None, pose: None };
     let e = weights::import(ImportFormat::Official, &paths, &ImportOptions::default(), &burn::tensor::Device::flex())
-        .err()
-        .expect("must fail");
+        .expect_err("must fail");
     assert!(format!("{e:#}").contains("height"), "{e:#}");
     // A non-checkpoint file given to load.
     let bogus = data("input.npy");
-    let e = weights::load(&bogus, &burn::tensor::Device::flex()).err().expect("must fail");
+    let e = weights::load(&bogus, &burn::tensor::Device::flex()).expect_err("must fail");
     assert!(format!("{e:#}").contains("input.npy"), "{e:#}");
 }

@@ -78,7 +78,7 @@ impl NetConfig {
     /// Checks that the parts fit together; every `init` goes through it.
     pub fn validate(&self) -> Result<()> {
         ensure!(
-            self.height >= 32 && self.width >= 32 && self.height % 32 == 0 && self.width % 32 == 0,
+            self.height >= 32 && self.width >= 32 && self.height.is_multiple_of(32) && self.width.is_multiple_of(32),
             "input size {}x{} (height x width) must be multiples of 32",
             self.height,
             self.width
@@ -135,12 +135,15 @@ impl NetConfig {
     }
 }
 
+#[allow(clippy::large_enum_variant)]
 #[derive(Module, Debug)]
 pub enum Encoder {
     Swin(SwinEncoder),
     Resnet(ResnetEncoder),
 }
 
+// One instance per network: the size difference between variants does not matter.
+#[allow(clippy::large_enum_variant)]
 #[derive(Module, Debug)]
 pub enum Decoder {
     Dcmnet(DcmNet),
