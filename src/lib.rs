@@ -2,14 +2,17 @@
 //! estimation, on burn.
 
 pub mod data;
+pub mod demo;
 pub mod device;
 pub mod geometry;
 pub mod io;
 pub mod loss;
+pub mod metrics;
 pub mod model;
 pub mod objective;
 pub mod ops;
 pub mod predict;
 pub mod synth;
+pub mod train;
 pub mod viz;
 pub mod weights;

@@ -35,6 +35,269 @@ enum Command {
     /// Predict disparity for an image or a folder of images: `<stem>_disp.png` (magma) and
     /// optionally `<stem>_disp.npy` (float32, the image's size).
     Predict(PredictArgs),
+    /// Train depth and pose networks self-supervised from monocular video (KITTI raw layout).
+    Train(Box<TrainArgs>),
+    /// The embedded default job, no downloads: render the synthetic world (cached), train a
+    /// small SwinDepth on it self-supervised, evaluate on its test drives against the exact
+    /// depth beside a constant-depth baseline, write depth PNGs and the loss plot.
+    Demo(DemoArgs),
+}
+
+#[derive(Args)]
+struct DemoArgs {
+    /// Where the synthetic world is rendered (reused when it is already there).
+    #[arg(long, default_value = "data/synth")]
+    data: PathBuf,
+    /// The run folder (replaced if it holds an earlier demo run).
+    #[arg(long, default_value = "runs/demo")]
+    out: PathBuf,
+    /// Minutes of training.
+    #[arg(long, default_value_t = 11.0)]
+    train_minutes: f64,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Also write {"model": {...}, "baseline": {...}, "minutes": M} to this file.
+    #[arg(long)]
+    json: Option<PathBuf>,
+    #[arg(long, value_enum, default_value = "flex")]
+    device: swindepth::device::DeviceKind,
+}
+
+fn demo(args: DemoArgs) -> Result<()> {
+    let report = swindepth::demo::demo(&swindepth::demo::DemoOptions {
+        data: args.data,
+        out: args.out.clone(),
+        train_minutes: args.train_minutes,
+        device: args.device,
+        seed: args.seed,
+    })?;
+    let row = |name: &str, m: &swindepth::metrics::DepthMetrics| {
+        let v: Vec<String> = m.values().iter().map(|v| format!("{v:8.3}")).collect();
+        format!("{name:<16}{}", v.join(" "))
+    };
+    let head: Vec<String> = swindepth::metrics::DepthMetrics::NAMES.iter().map(|n| format!("{n:>8}")).collect();
+    println!("synthetic test drives, median-scaled, depth < 80 m");
+    println!("{:<16}{}", "", head.join(" "));
+    println!("{}", row("swindepth-small", &report.model));
+    println!("{}", row("constant depth", &report.baseline));
+    println!(
+        "{:.1} minutes; depth PNGs in {}, loss plot {}",
+        report.minutes,
+        args.out.join("depth").display(),
+        args.out.join("loss.png").display()
+    );
+    if let Some(path) = &args.json {
+        swindepth::io::write_bytes_atomic(path, serde_json::to_string_pretty(&report)?.as_bytes())?;
+    }
+    Ok(())
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+enum EncoderKind {
+    Swindepth,
+    Resnet18,
+    Resnet50,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+enum DecoderKind {
+    Dcmnet,
+    Unet,
+}
+
+#[derive(Args)]
+struct TrainArgs {
+    /// The data folder (KITTI raw layout; a `swindepth synth` world is one).
+    #[arg(long, required_unless_present = "resume")]
+    data_path: Option<PathBuf>,
+    /// Training split file (Monodepth2 format: `folder frame side`).
+    #[arg(long, required_unless_present = "resume")]
+    split_file: Option<PathBuf>,
+    /// Validation split file (validated on at the end of every epoch).
+    #[arg(long)]
+    val_split_file: Option<PathBuf>,
+    /// Run folder (options.json, log.jsonl, weights.safetensors, checkpoints/, loss.png).
+    #[arg(long, required_unless_present = "resume", conflicts_with = "resume")]
+    out: Option<PathBuf>,
+    /// Continue the run in this folder from its newest checkpoint, with its options (only
+    /// --epochs, --steps, --max-minutes, --num-workers and --device may change).
+    #[arg(long)]
+    resume: Option<PathBuf>,
+    /// Defaults for everything not given: `paper` (SwinDepth at 192x640, batch 12, 40 epochs)
+    /// or `demo` (a small SwinDepth at 96x320 that trains in minutes on a CPU).
+    #[arg(long, value_enum, default_value = "paper")]
+    preset: swindepth::demo::Preset,
+    #[arg(long, value_enum)]
+    encoder: Option<EncoderKind>,
+    #[arg(long, value_enum)]
+    decoder: Option<DecoderKind>,
+    /// DCMNet ablation: a plain 1x1 lateral instead of the pyramid pooling module.
+    #[arg(long)]
+    no_ppm: bool,
+    /// DCMNet ablation: no top-down cascade addition.
+    #[arg(long)]
+    no_top_down: bool,
+    /// DCMNet ablation: each scale uses only its own level (no dense concatenation).
+    #[arg(long)]
+    no_dense: bool,
+    #[arg(long)]
+    height: Option<usize>,
+    #[arg(long)]
+    width: Option<usize>,
+    /// Frame offsets, the target first (comma separated).
+    #[arg(long, value_delimiter = ',', allow_hyphen_values = true)]
+    frame_ids: Option<Vec<i32>>,
+    /// Images are .png (default .jpg, as Monodepth2's KITTI conversion).
+    #[arg(long)]
+    png: bool,
+    /// Monodepth2's normalised KITTI intrinsics instead of the calibration files.
+    #[arg(long)]
+    kitti_default_k: bool,
+    #[arg(long)]
+    batch_size: Option<usize>,
+    #[arg(long)]
+    epochs: Option<usize>,
+    #[arg(long)]
+    learning_rate: Option<f64>,
+    /// Multiply the learning rate by 0.1 every this many epochs.
+    #[arg(long)]
+    scheduler_step: Option<usize>,
+    /// Per-scale loss weighting.
+    #[arg(long, value_enum)]
+    scale_weighting: Option<swindepth::objective::ScaleWeighting>,
+    #[arg(long)]
+    disparity_smoothness: Option<f32>,
+    #[arg(long)]
+    min_depth: Option<f32>,
+    #[arg(long)]
+    max_depth: Option<f32>,
+    /// Average the reprojection errors over sources instead of the per-pixel minimum.
+    #[arg(long)]
+    avg_reprojection: bool,
+    #[arg(long)]
+    disable_automasking: bool,
+    #[arg(long)]
+    seed: Option<u64>,
+    /// Threads decoding and augmenting images in the background.
+    #[arg(long)]
+    num_workers: Option<usize>,
+    #[arg(long)]
+    log_every: Option<usize>,
+    /// Stop after this many steps in all (a checkpoint is written).
+    #[arg(long)]
+    steps: Option<usize>,
+    /// Stop after this many minutes of training (a checkpoint is written).
+    #[arg(long)]
+    max_minutes: Option<f64>,
+    /// Initial weights: one of our checkpoints (`swindepth import` for official ones).
+    #[arg(long)]
+    weights_init: Option<PathBuf>,
+    /// Which part of --weights-init to take.
+    #[arg(long, value_enum, default_value = "all")]
+    weights_init_part: swindepth::weights::InitPart,
+    /// Validate on at most this many samples.
+    #[arg(long)]
+    val_samples: Option<usize>,
+    #[arg(long, value_enum, default_value = "flex")]
+    device: swindepth::device::DeviceKind,
+}
+
+impl TrainArgs {
+    /// The options of a new run: the preset's, overridden by what was given.
+    fn options(&self) -> Result<swindepth::train::TrainOptions> {
+        use swindepth::model::network::{DecoderConfig, EncoderConfig};
+        use swindepth::model::resnet::ResnetDepth;
+        let mut o =
+            self.preset.options(self.data_path.clone().expect("required"), self.split_file.clone().expect("required"));
+        o.val_split_file = self.val_split_file.clone();
+        if let Some(e) = self.encoder {
+            o.net.encoder = match e {
+                EncoderKind::Swindepth => EncoderConfig::Swin(swindepth::model::swin::SwinConfig::swindepth()),
+                EncoderKind::Resnet18 => EncoderConfig::Resnet(ResnetDepth::R18),
+                EncoderKind::Resnet50 => EncoderConfig::Resnet(ResnetDepth::R50),
+            };
+        }
+        let decoder = self.decoder.unwrap_or(match o.net.decoder {
+            DecoderConfig::Unet => DecoderKind::Unet,
+            DecoderConfig::Dcmnet(_) => DecoderKind::Dcmnet,
+        });
+        o.net.decoder = match decoder {
+            DecoderKind::Unet => DecoderConfig::Unet,
+            DecoderKind::Dcmnet => {
+                let mut d = match &o.net.decoder {
+                    DecoderConfig::Dcmnet(d) => d.clone(),
+                    DecoderConfig::Unet => swindepth::model::dcmnet::DcmConfig::swindepth(),
+                };
+                d.in_channels = o.net.encoder_channels();
+                d.ppm &= !self.no_ppm;
+                d.top_down &= !self.no_top_down;
+                d.dense &= !self.no_dense;
+                DecoderConfig::Dcmnet(d)
+            }
+        };
+        anyhow::ensure!(
+            decoder == DecoderKind::Dcmnet || !(self.no_ppm || self.no_top_down || self.no_dense),
+            "--no-ppm, --no-top-down and --no-dense are DCMNet ablations"
+        );
+        o.net.height = self.height.unwrap_or(o.net.height);
+        o.net.width = self.width.unwrap_or(o.net.width);
+        o.net.validate()?;
+        o.frame_ids = self.frame_ids.clone().unwrap_or(o.frame_ids);
+        o.png |= self.png;
+        o.kitti_default_k |= self.kitti_default_k;
+        o.batch_size = self.batch_size.unwrap_or(o.batch_size);
+        o.epochs = self.epochs.unwrap_or(o.epochs);
+        o.learning_rate = self.learning_rate.unwrap_or(o.learning_rate);
+        o.scheduler_step = self.scheduler_step.unwrap_or(o.scheduler_step);
+        o.objective.scale_weighting = self.scale_weighting.unwrap_or(o.objective.scale_weighting);
+        o.objective.smoothness = self.disparity_smoothness.unwrap_or(o.objective.smoothness);
+        o.objective.min_depth = self.min_depth.unwrap_or(o.objective.min_depth);
+        o.objective.max_depth = self.max_depth.unwrap_or(o.objective.max_depth);
+        o.objective.reprojection.avg_reprojection |= self.avg_reprojection;
+        o.objective.reprojection.disable_automasking |= self.disable_automasking;
+        o.seed = self.seed.unwrap_or(o.seed);
+        self.apply_run_limits(&mut o);
+        o.log_every = self.log_every.unwrap_or(o.log_every);
+        o.weights_init = self.weights_init.clone();
+        o.weights_init_part = self.weights_init_part;
+        o.val_samples = self.val_samples.or(o.val_samples);
+        Ok(o)
+    }
+
+    /// What may change on --resume.
+    fn apply_run_limits(&self, o: &mut swindepth::train::TrainOptions) {
+        o.epochs = self.epochs.unwrap_or(o.epochs);
+        o.steps = self.steps.or(o.steps);
+        o.max_minutes = self.max_minutes.or(o.max_minutes);
+        o.num_workers = self.num_workers.unwrap_or(o.num_workers);
+    }
+}
+
+fn train(args: TrainArgs) -> Result<()> {
+    use anyhow::Context;
+    let (opts, out, resume) = match &args.resume {
+        Some(run) => {
+            let path = run.join("options.json");
+            let text = std::fs::read_to_string(&path).with_context(|| format!("cannot read {}", path.display()))?;
+            let mut o: swindepth::train::TrainOptions =
+                serde_json::from_str(&text).with_context(|| format!("{}: not a run's options", path.display()))?;
+            // A resumed run stops where it is told to now, not where it was told before.
+            o.steps = None;
+            o.max_minutes = None;
+            args.apply_run_limits(&mut o);
+            (o, run.clone(), true)
+        }
+        None => (args.options()?, args.out.clone().expect("required"), false),
+    };
+    let summary = swindepth::demo::run_training(opts, &out, resume, args.device, true)?;
+    println!(
+        "trained to epoch {} step {}{}; weights {}",
+        summary.position.epoch,
+        summary.position.step,
+        if summary.stopped_early { " (stopped early, resumable)" } else { "" },
+        out.join("weights.safetensors").display()
+    );
+    Ok(())
 }
 
 #[derive(Args)]
@@ -266,6 +529,8 @@ fn main() -> ExitCode {
         Command::Info(args) => info(args),
         Command::Import(args) => import(args),
         Command::Predict(args) => predict(args),
+        Command::Train(args) => train(*args),
+        Command::Demo(args) => demo(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

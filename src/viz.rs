@@ -29,6 +29,74 @@ impl Canvas {
             self.rgb[dst..dst + n].copy_from_slice(&rgb[y * w * 3..y * w * 3 + n]);
         }
     }
+
+    pub fn fill(&mut self, color: [u8; 3]) {
+        self.rgb.chunks_mut(3).for_each(|p| p.copy_from_slice(&color));
+    }
+
+    pub fn set(&mut self, x: i64, y: i64, color: [u8; 3]) {
+        if x >= 0 && y >= 0 && (x as usize) < self.width && (y as usize) < self.height {
+            let i = (y as usize * self.width + x as usize) * 3;
+            self.rgb[i..i + 3].copy_from_slice(&color);
+        }
+    }
+
+    /// A line from `(x0, y0)` to `(x1, y1)` (Bresenham), `thick` pixels wide.
+    pub fn line(&mut self, (x0, y0): (f64, f64), (x1, y1): (f64, f64), color: [u8; 3], thick: i64) {
+        let steps = ((x1 - x0).abs().max((y1 - y0).abs()).ceil() as i64).max(1);
+        for i in 0..=steps {
+            let t = i as f64 / steps as f64;
+            let (x, y) = ((x0 + (x1 - x0) * t).round() as i64, (y0 + (y1 - y0) * t).round() as i64);
+            for dy in 0..thick {
+                for dx in 0..thick {
+                    self.set(x + dx - thick / 2, y + dy - thick / 2, color);
+                }
+            }
+        }
+    }
+}
+
+/// The loss curve of a training log (`log.jsonl`) as a PNG: training loss per logged step
+/// (blue line) and validation loss per epoch (orange dots) on a log scale, with a grid line per
+/// decade (grey) and per epoch boundary of validation (light). No text: the numbers are in
+/// the log.
+pub fn plot_losses(log: &std::path::Path, png: &std::path::Path) -> anyhow::Result<()> {
+    let (train, val) = crate::train::read_log(log)?;
+    let (w, h, m) = (800usize, 400usize, 30f64);
+    let mut c = Canvas::new(w, h);
+    c.fill([255, 255, 255]);
+    let all: Vec<(usize, f64)> = train.iter().chain(&val).copied().filter(|(_, l)| *l > 0.0 && l.is_finite()).collect();
+    if !all.is_empty() {
+        let max_step = all.iter().map(|p| p.0).max().unwrap_or(1).max(1) as f64;
+        let (lo, hi) =
+            all.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), p| (a.min(p.1.log10()), b.max(p.1.log10())));
+        let (lo, hi) = if hi - lo < 1e-3 { (lo - 0.5, hi + 0.5) } else { (lo, hi) };
+        let x = |s: usize| m + (s as f64 / max_step) * (w as f64 - 2.0 * m);
+        let y = |l: f64| (h as f64 - m) - (l.log10() - lo) / (hi - lo) * (h as f64 - 2.0 * m);
+        for d in (lo.floor() as i64)..=(hi.ceil() as i64) {
+            let yy = y(10f64.powi(d as i32));
+            if yy >= m - 1.0 && yy <= h as f64 - m + 1.0 {
+                c.line((m, yy), (w as f64 - m, yy), [200, 200, 200], 1);
+            }
+            // Minor lines at 2x and 5x.
+            for k in [2.0, 5.0] {
+                let yy = y(k * 10f64.powi(d as i32));
+                if yy >= m && yy <= h as f64 - m {
+                    c.line((m, yy), (w as f64 - m, yy), [235, 235, 235], 1);
+                }
+            }
+        }
+        c.line((m, h as f64 - m), (w as f64 - m, h as f64 - m), [0, 0, 0], 1);
+        c.line((m, m), (m, h as f64 - m), [0, 0, 0], 1);
+        let pts: Vec<(f64, f64)> = train.iter().filter(|p| p.1 > 0.0).map(|&(s, l)| (x(s), y(l))).collect();
+        for p in pts.windows(2) {
+            c.line(p[0], p[1], [31, 119, 180], 2);
+        }
+        for &(s, l) in val.iter().filter(|p| p.1 > 0.0) {
+            c.line((x(s) - 3.0, y(l)), (x(s) + 3.0, y(l)), [255, 127, 14], 6);
+        }
+    }
+    crate::io::save_rgb_png(png, w, h, &c.rgb)
 }
 
 /// A depth map (metres, 0 = none) as magma on inverse depth (near = bright), none = black.

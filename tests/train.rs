@@ -1,0 +1,291 @@
+//! The data reader and the trainer on a tiny synthetic world: intrinsics, augmentation
+//! determinism, split validation, resume-equals-uninterrupted, the NaN stop; the reader on
+//! real KITTI frames.
+
+mod common;
+
+use std::path::Path;
+
+use common::TempDir;
+use swindepth::data::dataset::{ColorJitter, Dataset, DatasetOptions, hsv_to_rgb, rgb_to_hsv};
+use swindepth::demo::Preset;
+use swindepth::model::dcmnet::DcmConfig;
+use swindepth::model::network::{DecoderConfig, EncoderConfig, NetConfig};
+use swindepth::model::swin::SwinConfig;
+use swindepth::synth::SynthOptions;
+use swindepth::train::{TrainOptions, Trainer, read_log};
+
+const W: usize = 96;
+const H: usize = 64;
+
+/// 3 drives x 9 frames at 96x64: 7 training samples, 7 validation, 7 test.
+fn tiny_world(dir: &Path) -> SynthOptions {
+    let o =
+        SynthOptions { drives: 3, frames: 9, width: W, height: H, supersample: 1, lidar: false, ..Default::default() };
+    swindepth::synth::generate(dir, &o, &|| {}).unwrap();
+    o
+}
+
+fn tiny_net() -> NetConfig {
+    let swin =
+        SwinConfig { embed_dim: 8, depths: vec![1, 1, 1, 1], num_heads: vec![1, 1, 2, 2], ..SwinConfig::swindepth() };
+    let dcm = DcmConfig { in_channels: swin.num_features(), channels: 8, ..DcmConfig::swindepth() };
+    NetConfig {
+        encoder: EncoderConfig::Swin(swin),
+        decoder: DecoderConfig::Dcmnet(dcm),
+        height: H,
+        width: W,
+        pose: true,
+    }
+}
+
+fn tiny_options(world: &Path) -> TrainOptions {
+    let mut o = Preset::Demo.options(world.to_path_buf(), world.join("splits/train_files.txt"));
+    o.net = tiny_net();
+    o.batch_size = 2;
+    o.epochs = 2;
+    o.num_workers = 2;
+    o
+}
+
+fn dataset(world: &Path, split: &str) -> Dataset {
+    let opts = DatasetOptions {
+        root: world.to_path_buf(),
+        height: H,
+        width: W,
+        frame_ids: vec![0, -1, 1],
+        ext: "png".into(),
+        scales: 4,
+        kitti_default_k: false,
+    };
+    Dataset::open(opts, &world.join("splits").join(split)).unwrap()
+}
+
+fn train(opts: &TrainOptions, run: &Path, resume: bool) -> anyhow::Result<swindepth::train::TrainSummary> {
+    let mut t = Trainer {
+        opts: opts.clone(),
+        run: swindepth::train::RunDir(run.to_path_buf()),
+        device: swindepth::device::DeviceKind::Flex.autodiff(),
+        on_step: None,
+        on_message: None,
+    };
+    t.run(resume)
+}
+
+#[test]
+fn reader_gives_scaled_intrinsics_targets_and_depth() {
+    let dir = TempDir::new("reader");
+    let world = tiny_world(&dir.0);
+    let d = dataset(&dir.0, "val_files.txt");
+    let s = d.load(0, None, true).unwrap();
+    assert_eq!(s.color.len(), 3);
+    assert_eq!(s.color[0].len(), 3 * H * W);
+    let sizes: Vec<usize> = s.target_scaled.iter().map(Vec::len).collect();
+    assert_eq!(sizes, vec![3 * H * W / 4, 3 * H * W / 16, 3 * H * W / 64]);
+    let (fx, fy, cx, cy) = world.intrinsics();
+    for (got, want) in [(s.k[0], fx), (s.k[5], fy), (s.k[2], cx), (s.k[6], cy)] {
+        assert!((got as f64 - want).abs() < 1e-3, "{got} vs {want}");
+    }
+    // Without augmentation the network sees the plain frames.
+    assert_eq!(s.color, s.color_aug);
+    let (gh, gw, gt) = s.depth_gt.expect("the world has exact depth");
+    assert_eq!((gh, gw), (H, W));
+    assert!(gt.iter().filter(|d| **d > 0.0).count() > H * W / 2);
+    // The previous frame is a different image.
+    assert_ne!(s.color[0], s.color[1]);
+}
+
+#[test]
+fn augmentation_is_deterministic_given_the_seed_and_the_same_for_all_frames() {
+    let dir = TempDir::new("augment");
+    tiny_world(&dir.0);
+    let d = dataset(&dir.0, "train_files.txt");
+    let a = d.load(3, Some(42), false).unwrap();
+    let b = d.load(3, Some(42), false).unwrap();
+    assert_eq!(a.color_aug, b.color_aug);
+    assert_eq!(a.color, b.color);
+    // Over many seeds both flips and jitters happen, about half the time each.
+    let plain = d.load(3, None, false).unwrap();
+    let (mut flipped, mut jittered) = (0, 0);
+    for seed in 0..40 {
+        let s = d.load(3, Some(seed), false).unwrap();
+        let is_flipped = s.color[0] != plain.color[0];
+        let is_jittered = s.color_aug[0] != s.color[0];
+        flipped += is_flipped as usize;
+        jittered += is_jittered as usize;
+        if is_flipped {
+            // A horizontal flip: row 5 reversed.
+            let row = |img: &[f32]| img[5 * W..6 * W].to_vec();
+            let mut r = row(&plain.color[0]);
+            r.reverse();
+            let diff: f32 = r.iter().zip(row(&s.color[0])).map(|(a, b)| (a - b).abs()).sum::<f32>() / W as f32;
+            assert!(diff < 0.02, "flipped row differs by {diff}");
+        }
+        if is_jittered {
+            // The same jitter on every frame: the source frames are jittered too.
+            assert!(s.color_aug[1] != s.color[1] && s.color_aug[2] != s.color[2]);
+        } else {
+            assert_eq!(s.color_aug, s.color);
+        }
+    }
+    assert!((10..=30).contains(&flipped) && (10..=30).contains(&jittered), "flips {flipped}, jitters {jittered}");
+}
+
+#[test]
+fn colour_jitter_parts_behave_as_torchvision() {
+    for &(r, g, b) in &[(0.2f32, 0.5f32, 0.9f32), (0.9, 0.1, 0.1), (0.3, 0.3, 0.3), (0.0, 1.0, 0.5)] {
+        let (h, s, v) = rgb_to_hsv(r, g, b);
+        let (r2, g2, b2) = hsv_to_rgb(h, s, v);
+        assert!((r - r2).abs() + (g - g2).abs() + (b - b2).abs() < 1e-5, "hsv round trip of {r},{g},{b}");
+    }
+    let img = vec![0.2, 0.6, 0.4, 0.8, 0.1, 0.3];
+    let id = ColorJitter { order: [0, 1, 2, 3], brightness: 1.0, contrast: 1.0, saturation: 1.0, hue: 0.0 };
+    let out = id.apply(&img, 2);
+    assert!(out.iter().zip(&img).all(|(a, b)| (a - b).abs() < 1e-6), "identity jitter");
+    let bright = ColorJitter { brightness: 1.2, ..id.clone() }.apply(&img, 2);
+    assert!((bright[1] - 0.72).abs() < 1e-6 && (bright[3] - 0.96).abs() < 1e-6);
+    // Saturation 0 is grey: all channels equal to the luma.
+    let grey = ColorJitter { saturation: 0.0, ..id }.apply(&img, 2);
+    let luma = 0.299 * 0.2 + 0.587 * 0.4 + 0.114 * 0.1;
+    assert!((grey[0] - luma).abs() < 1e-6 && (grey[2] - luma).abs() < 1e-6 && (grey[4] - luma).abs() < 1e-6);
+}
+
+#[test]
+fn split_validation_names_the_file_and_line() {
+    let dir = TempDir::new("split-check");
+    tiny_world(&dir.0);
+    let opts = |split: &Path| {
+        let d = DatasetOptions {
+            root: dir.0.clone(),
+            height: H,
+            width: W,
+            frame_ids: vec![0, -1, 1],
+            ext: "png".into(),
+            scales: 4,
+            kitti_default_k: false,
+        };
+        Dataset::open(d, split).and_then(|d| d.validate())
+    };
+    let good = std::fs::read_to_string(dir.0.join("splits/train_files.txt")).unwrap();
+    let first = good.lines().next().unwrap().to_string();
+    let folder = first.split(' ').next().unwrap();
+    let cases: [(&str, String, &str); 4] = [
+        ("missing.txt", format!("{first}\n{folder} 0000000008 l\n"), "missing image"),
+        ("first.txt", format!("{first}\n{first}\n{folder} 0000000000 l\n"), "before the first frame"),
+        ("malformed.txt", format!("{first}\n{folder} notanumber l\n"), "malformed"),
+        ("nodrive.txt", format!("{first}\n2000_01_01/no_such_drive 0000000003 l\n"), "missing image"),
+    ];
+    for (name, text, what) in cases {
+        let path = dir.0.join(name);
+        std::fs::write(&path, text).unwrap();
+        let err = format!("{:#}", opts(&path).expect_err(name));
+        let line = if name == "first.txt" { 3 } else { 2 };
+        assert!(err.contains(&format!("{name}:{line}")) && err.contains(what), "{name}: {err}");
+    }
+    // A frame file that is not an image.
+    let bad = dir.0.join(swindepth::synth::drive_folder(0)).join("image_02/data/0000000004.png");
+    std::fs::write(&bad, b"not a png").unwrap();
+    let err = format!("{:#}", opts(&dir.0.join("splits/train_files.txt")).unwrap_err());
+    assert!(err.contains("cannot decode") && err.contains("0000000004.png"), "{err}");
+}
+
+fn train_losses(run: &Path) -> Vec<(usize, f64)> {
+    read_log(&run.join("log.jsonl")).unwrap().0
+}
+
+#[test]
+fn resume_after_a_stop_equals_the_uninterrupted_run() {
+    let dir = TempDir::new("resume");
+    tiny_world(&dir.0.join("world"));
+    let opts = tiny_options(&dir.0.join("world"));
+    // Uninterrupted: 2 epochs x 3 batches.
+    let full = dir.0.join("full");
+    let s = train(&opts, &full, false).unwrap();
+    assert_eq!((s.position.epoch, s.position.step), (2, 6));
+    let reference = train_losses(&full);
+    assert_eq!(reference.len(), 6);
+    // Stopped mid-epoch after 4 steps (a checkpoint is written), then resumed.
+    let part = dir.0.join("part");
+    let s = train(&TrainOptions { steps: Some(4), ..opts.clone() }, &part, false).unwrap();
+    assert!(s.stopped_early);
+    assert_eq!(s.position.step, 4);
+    assert!(part.join("checkpoints/step_00000004/optim.bin").is_file());
+    // A kill after the checkpoint leaves log lines the resumed run replaces.
+    let s = train(&opts, &part, true).unwrap();
+    assert_eq!(s.position.step, 6);
+    let resumed = train_losses(&part);
+    assert_eq!(resumed.len(), 6, "{resumed:?}");
+    for ((sa, a), (sb, b)) in reference.iter().zip(&resumed) {
+        assert_eq!(sa, sb);
+        assert!((a - b).abs() <= 1e-5 * a.abs(), "step {sa}: {a} vs {b}");
+    }
+    // The loss moves (training happens) and the run folder has its files.
+    assert!(reference.iter().any(|(_, l)| (l - reference[0].1).abs() > 1e-6));
+    for f in ["options.json", "weights.safetensors", "loss.png", "checkpoints/step_00000006/model.bpk"] {
+        assert!(part.join(f).is_file(), "{f}");
+    }
+    let (config, _) =
+        swindepth::weights::load(&part.join("weights.safetensors"), &burn::tensor::Device::flex()).unwrap();
+    assert_eq!(config, opts.net);
+}
+
+#[test]
+fn validation_reports_loss_and_depth_metrics() {
+    let dir = TempDir::new("val");
+    tiny_world(&dir.0.join("world"));
+    let mut opts = tiny_options(&dir.0.join("world"));
+    opts.epochs = 1;
+    opts.val_split_file = Some(dir.0.join("world/splits/val_files.txt"));
+    let s = train(&opts, &dir.0.join("run"), false).unwrap();
+    let v = s.last_val.expect("validation ran");
+    assert_eq!(v.samples, 7);
+    let d = v.depth.expect("the world has depth");
+    assert!(d.abs_rel > 0.0 && d.abs_rel < 1.0 && d.a1 > 0.0 && d.a1 <= 1.0, "{d:?}");
+    let (_, val) = read_log(&dir.0.join("run/log.jsonl")).unwrap();
+    assert_eq!(val.len(), 1);
+}
+
+#[test]
+fn non_finite_loss_stops_naming_the_step() {
+    let dir = TempDir::new("nan");
+    tiny_world(&dir.0.join("world"));
+    let mut opts = tiny_options(&dir.0.join("world"));
+    // Adam's first step moves every weight by ~1e30: the next forward overflows.
+    opts.learning_rate = 1e30;
+    let err = format!("{:#}", train(&opts, &dir.0.join("run"), false).unwrap_err());
+    assert!(err.contains("non-finite loss") && err.contains("at step 1"), "{err}");
+    assert!(!dir.0.join("run/weights.safetensors").exists(), "no weights from a diverged run");
+}
+
+#[test]
+fn kitti_tiny_reader_uses_calibration_and_projected_lidar() {
+    let Some(root) = common::shared_data("kitti_tiny") else { return };
+    let dir = TempDir::new("kitti-reader");
+    let split = dir.0.join("split.txt");
+    let lines: String = (1..=5).map(|f| format!("2011_09_26/2011_09_26_drive_0023_sync {f:010} l\n")).collect();
+    std::fs::write(&split, lines).unwrap();
+    let opts = DatasetOptions {
+        root: root.clone(),
+        height: 192,
+        width: 640,
+        frame_ids: vec![0, -1, 1],
+        ext: "png".into(),
+        scales: 4,
+        kitti_default_k: false,
+    };
+    let d = Dataset::open(opts.clone(), &split).unwrap();
+    d.validate().unwrap();
+    let s = d.load(2, None, true).unwrap();
+    let calib = swindepth::data::kitti::CameraCalib::read(&root.join("2011_09_26"), 2).unwrap();
+    let (fx, _, cx, _) = calib.intrinsics();
+    assert!((s.k[0] as f64 - fx / calib.size.0 as f64 * 640.0).abs() < 1e-2);
+    assert!((s.k[2] as f64 - cx / calib.size.0 as f64 * 640.0).abs() < 1e-2);
+    // KITTI's normalised fx is about Monodepth2's 0.58.
+    assert!((s.k[0] / 640.0 - 0.58).abs() < 0.03);
+    let (gh, gw, gt) = s.depth_gt.unwrap();
+    assert_eq!((gh, gw), (375, 1242));
+    assert!(gt.iter().filter(|d| **d > 0.0).count() > 10_000);
+    // --kitti-default-k
+    let d = Dataset::open(DatasetOptions { kitti_default_k: true, ..opts }, &split).unwrap();
+    assert!((d.load(0, None, false).unwrap().k[0] - 0.58 * 640.0).abs() < 1e-3);
+}
