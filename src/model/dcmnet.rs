@@ -4,6 +4,7 @@
 //! concatenation of the coarser levels, a 3x3 ConvModule, a 1x1 conv and a sigmoid.
 //! Disparities at 1/1, 1/2, 1/4, 1/8 of the input.
 
+use crate::ops::conv::conv2d;
 use burn::module::Module;
 use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::nn::{BatchNorm, BatchNormConfig, PaddingConfig2d};
@@ -89,7 +90,7 @@ impl ConvModule {
     }
 
     pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
-        relu(batch_norm(&self.bn, self.conv.forward(x)))
+        relu(batch_norm(&self.bn, conv2d(&self.conv, x)))
     }
 }
 
@@ -176,7 +177,7 @@ impl DcmNet {
             let (h, w) = (2 * h, 2 * w);
             let used = if self.dense { &fpn[s..] } else { &fpn[s..s + 1] };
             let x = Tensor::cat(used.iter().map(|f| resize(f.clone(), h, w)).collect(), 1);
-            disps[s] = Some(sigmoid(self.last_layer[s].forward(self.fpn_bottleneck[s].forward(x))));
+            disps[s] = Some(sigmoid(conv2d(&self.last_layer[s], self.fpn_bottleneck[s].forward(x))));
         }
         disps.into_iter().map(|d| d.expect("every scale")).collect()
     }

@@ -2,6 +2,7 @@
 //! 1x1 to 256 + ReLU, 3x3 + ReLU, 3x3 + ReLU, 1x1 to 12, spatial mean, x0.01 -> axis-angle and
 //! translation of the transform for each of the two frame slots.
 
+use crate::ops::conv::conv2d;
 use burn::module::Module;
 use burn::nn::PaddingConfig2d;
 use burn::nn::conv::{Conv2d, Conv2dConfig};
@@ -33,9 +34,9 @@ impl PoseDecoder {
     /// The encoder's last feature `[B, C, h, w]` -> `(axisangle, translation)`, each
     /// `[B, POSE_FRAMES, 3]`.
     pub fn forward(&self, last: Tensor<4>) -> (Tensor<3>, Tensor<3>) {
-        let mut x = relu(self.squeeze.forward(last));
+        let mut x = relu(conv2d(&self.squeeze, last));
         for (i, c) in self.convs.iter().enumerate() {
-            x = c.forward(x);
+            x = conv2d(c, x);
             if i + 1 < self.convs.len() {
                 x = relu(x);
             }

@@ -4,6 +4,7 @@
 //! 1000-way classifier is left out. `in_images = 2` stacks two frames (6 input channels),
 //! as the pose encoder does.
 
+use crate::ops::conv::conv2d;
 use burn::module::Module;
 use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::nn::pool::{MaxPool2d, MaxPool2dConfig};
@@ -113,13 +114,13 @@ impl ResBlock {
 
     pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
         let shortcut = match &self.downsample {
-            Some((c, bn)) => batch_norm(bn, c.forward(x.clone())),
+            Some((c, bn)) => batch_norm(bn, conv2d(c, x.clone())),
             None => x.clone(),
         };
         let last = self.convs.len() - 1;
         let mut y = x;
         for (i, (c, bn)) in self.convs.iter().zip(&self.bns).enumerate() {
-            y = batch_norm(bn, c.forward(y));
+            y = batch_norm(bn, conv2d(c, y));
             if i < last {
                 y = relu(y);
             }

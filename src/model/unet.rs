@@ -2,6 +2,7 @@
 //! ELU, nearest 2x upsampling, skip concatenation, 3x3 conv + ELU), all 3x3 convolutions
 //! reflection-padded, and sigmoid disparity heads at scales 0..3.
 
+use crate::ops::conv::conv2d;
 use burn::module::Module;
 use burn::nn::PaddingConfig2d;
 use burn::nn::conv::{Conv2d, Conv2dConfig};
@@ -25,7 +26,7 @@ impl Conv3x3 {
     }
 
     pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
-        self.conv.forward(x.pad([(1, 1), (1, 1)], PadMode::Reflect))
+        conv2d(&self.conv, x.pad([(1, 1), (1, 1)], PadMode::Reflect))
     }
 }
 
