@@ -27,12 +27,13 @@ use crate::weights::InitPart;
 pub enum Preset {
     /// The paper: SwinDepth at 192x640, batch 12, Adam 1e-4 for 40 epochs, x0.1 after 15.
     Paper,
-    /// The demo: a small SwinDepth at 96x320 that learns the synthetic world in minutes.
+    /// The demo: a small SwinDepth at 64x224 that learns the synthetic world in minutes.
     Demo,
 }
 
 /// The demo's network: C = 32, depths (2, 2, 2, 2), heads (1, 2, 4, 8), window 4; DCMNet with
-/// C' = 32; 96x320.
+/// C' = 32; input 64x224 (the 96x320 world resized: 2.1x fewer pixels, so about twice the
+/// steps in the demo's minutes).
 pub fn demo_net() -> NetConfig {
     let swin = SwinConfig {
         embed_dim: 32,
@@ -46,8 +47,8 @@ pub fn demo_net() -> NetConfig {
     NetConfig {
         encoder: EncoderConfig::Swin(swin),
         decoder: DecoderConfig::Dcmnet(dcm),
-        height: 96,
-        width: 320,
+        height: 64,
+        width: 224,
         pose: true,
     }
 }
@@ -85,9 +86,9 @@ impl Preset {
                 net: demo_net(),
                 png: true,
                 batch_size: 6,
-                epochs: 12,
+                epochs: 8,
                 learning_rate: 3e-4,
-                scheduler_step: 9,
+                scheduler_step: 6,
                 val_samples: Some(48),
                 pose_downscale: 2,
                 ..paper
@@ -238,7 +239,8 @@ pub fn demo(opts: &DemoOptions) -> Result<DemoReport> {
     Ok(DemoReport { model, baseline, minutes: start.elapsed().as_secs_f64() / 60.0 })
 }
 
-/// Image | predicted depth | exact depth for four test frames, one PNG each.
+/// Image | predicted depth | exact depth for four test frames, one PNG each (at the network's
+/// input size).
 fn write_depth_pngs(nets: &Networks, config: &NetConfig, test: &Dataset, dir: &Path) -> Result<()> {
     std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
     let device = crate::device::DeviceKind::Flex.device();
@@ -257,21 +259,19 @@ fn write_depth_pngs(nets: &Networks, config: &NetConfig, test: &Dataset, dir: &P
             .map(|(c, p)| (s.color[0][c * h * w + p] * 255.0) as u8)
             .collect();
         canvas.paste(0, 0, w, h, &rgb);
-        if let Some((gh, gw, gt)) = &s.depth_gt
-            && (*gh, *gw) == (h, w)
-        {
-            {
-                // Median-scale the prediction for display, as the metrics do.
-                let valid: Vec<(f32, f32)> =
-                    gt.iter().zip(&depth).filter(|(g, _)| **g > 1e-3).map(|(g, d)| (*g, *d)).collect();
-                if !valid.is_empty() {
-                    let g: Vec<f32> = valid.iter().map(|v| v.0).collect();
-                    let p: Vec<f32> = valid.iter().map(|v| v.1).collect();
-                    let ratio = crate::metrics::median(&g) / crate::metrics::median(&p);
-                    depth.iter_mut().for_each(|d| *d *= ratio);
-                }
-                canvas.paste(2 * w, 0, w, h, &crate::viz::depth_to_rgb(gt, 80.0));
+        if let Some((gh, gw, gt)) = &s.depth_gt {
+            // The exact depth at the network's size (nearest), and the prediction
+            // median-scaled against it for display, as the metrics do.
+            let gt: Vec<f32> = (0..h * w).map(|p| gt[(p / w) * gh / h * gw + (p % w) * gw / w]).collect();
+            let valid: Vec<(f32, f32)> =
+                gt.iter().zip(&depth).filter(|(g, _)| **g > 1e-3).map(|(g, d)| (*g, *d)).collect();
+            if !valid.is_empty() {
+                let g: Vec<f32> = valid.iter().map(|v| v.0).collect();
+                let p: Vec<f32> = valid.iter().map(|v| v.1).collect();
+                let ratio = crate::metrics::median(&g) / crate::metrics::median(&p);
+                depth.iter_mut().for_each(|d| *d *= ratio);
             }
+            canvas.paste(2 * w, 0, w, h, &crate::viz::depth_to_rgb(&gt, 80.0));
         }
         canvas.paste(w, 0, w, h, &crate::viz::depth_to_rgb(&depth, 80.0));
         crate::io::save_rgb_png(&dir.join(format!("test_{k}.png")), w * 3, h, &canvas.rgb)?;

@@ -4,6 +4,7 @@
 pub mod data;
 pub mod demo;
 pub mod device;
+pub mod eval;
 pub mod geometry;
 pub mod io;
 pub mod loss;

@@ -41,6 +41,161 @@ enum Command {
     /// small SwinDepth on it self-supervised, evaluate on its test drives against the exact
     /// depth beside a constant-depth baseline, write depth PNGs and the loss plot.
     Demo(DemoArgs),
+    /// Export ground-truth depth for a KITTI test split as Monodepth2's export_gt_depth.py.
+    ExportGt(ExportGtArgs),
+    /// Evaluate disparities (precomputed, or predicted by a model) on a KITTI test split.
+    Eval(EvalArgs),
+}
+
+#[derive(Args)]
+struct ExportGtArgs {
+    /// KITTI raw folder.
+    #[arg(long)]
+    data_path: PathBuf,
+    /// Ground truth: projected raw LiDAR (eigen) or the improved ground truth (eigen_benchmark).
+    #[arg(long, value_enum)]
+    split: swindepth::eval::Protocol,
+    /// The split's frame list.
+    #[arg(long, conflicts_with = "splits_dir", required_unless_present = "splits_dir")]
+    split_file: Option<PathBuf>,
+    /// A Monodepth2-style `splits/` folder: the list is DIR/<split>/test_files.txt.
+    #[arg(long)]
+    splits_dir: Option<PathBuf>,
+    /// Output .npz (one float32 (H, W) array per line, keys 000000, 000001, ...).
+    #[arg(long)]
+    out: PathBuf,
+}
+
+fn split_name(p: swindepth::eval::Protocol) -> &'static str {
+    match p {
+        swindepth::eval::Protocol::Eigen => "eigen",
+        swindepth::eval::Protocol::EigenBenchmark => "eigen_benchmark",
+    }
+}
+
+fn export_gt(args: ExportGtArgs) -> Result<()> {
+    use rayon::prelude::*;
+    let list = args.split_file.clone().unwrap_or_else(|| {
+        args.splits_dir.clone().expect("required").join(split_name(args.split)).join("test_files.txt")
+    });
+    let lines = swindepth::eval::read_split(&list)?;
+    let pb = bar(lines.len() as u64, "exporting");
+    let maps: Vec<swindepth::eval::Map> = lines
+        .par_iter()
+        .map(|l| {
+            let m = swindepth::eval::ground_truth(&args.data_path, l, args.split);
+            pb.inc(1);
+            m.map_err(|e| e.context(format!("{}: '{l}'", list.display())))
+        })
+        .collect::<Result<_>>()?;
+    pb.finish_and_clear();
+    swindepth::eval::write_gt_npz(&args.out, &maps)?;
+    println!("wrote {} ground-truth maps to {}", maps.len(), args.out.display());
+    Ok(())
+}
+
+#[derive(Args)]
+struct EvalArgs {
+    #[arg(long, value_enum)]
+    split: swindepth::eval::Protocol,
+    /// Ground truth from `swindepth export-gt` (or Monodepth2's gt_depths.npz).
+    #[arg(long, required_unless_present = "weights")]
+    gt: Option<PathBuf>,
+    /// Precomputed disparities: float32 (N, h, w) .npy in split order.
+    #[arg(long, conflicts_with = "weights")]
+    disps: Option<PathBuf>,
+    /// Predict with this checkpoint instead (needs --data-path and a split list).
+    #[arg(long)]
+    weights: Option<PathBuf>,
+    /// KITTI raw folder (with --weights).
+    #[arg(long)]
+    data_path: Option<PathBuf>,
+    /// The split's frame list (with --weights; default DIR/<split>/test_files.txt of --splits-dir).
+    #[arg(long)]
+    split_file: Option<PathBuf>,
+    #[arg(long)]
+    splits_dir: Option<PathBuf>,
+    /// Images are .png (default .jpg).
+    #[arg(long)]
+    png: bool,
+    /// Save the predicted disparities (float32 (N, h, w) .npy).
+    #[arg(long)]
+    save_disps: Option<PathBuf>,
+    /// Evaluate without per-image median scaling.
+    #[arg(long)]
+    no_median_scaling: bool,
+    /// Multiply predicted depths by this first.
+    #[arg(long, default_value_t = 1.0)]
+    pred_depth_scale: f32,
+    /// Also write the metrics as JSON.
+    #[arg(long)]
+    json: Option<PathBuf>,
+    #[arg(long, value_enum, default_value = "flex")]
+    device: swindepth::device::DeviceKind,
+}
+
+fn eval(args: EvalArgs) -> Result<()> {
+    use anyhow::Context;
+    let (disps, gts) = if let Some(weights) = &args.weights {
+        let data = args.data_path.clone().context("--weights needs --data-path")?;
+        let list = match (&args.split_file, &args.splits_dir) {
+            (Some(f), _) => f.clone(),
+            (None, Some(d)) => d.join(split_name(args.split)).join("test_files.txt"),
+            (None, None) => anyhow::bail!("--weights needs --split-file or --splits-dir"),
+        };
+        let lines = swindepth::eval::read_split(&list)?;
+        let predictor = swindepth::predict::Predictor::load(weights, &args.device.device())?;
+        let pb = bar(lines.len() as u64, "predicting");
+        let mut disps = Vec::with_capacity(lines.len());
+        for l in &lines {
+            let ext = if args.png { "png" } else { "jpg" };
+            let path = swindepth::data::kitti::image_path(&data, &l.folder, l.side, l.frame, ext);
+            disps.push(predictor.scaled_disparity(swindepth::io::open_rgb8(&path)?));
+            pb.inc(1);
+        }
+        pb.finish_and_clear();
+        if let Some(out) = &args.save_disps {
+            let (h, w) = (disps[0].height, disps[0].width);
+            let flat: Vec<f32> = disps.iter().flat_map(|d| d.data.iter().copied()).collect();
+            swindepth::io::write_npy_f32(out, &[disps.len(), h, w], &flat)?;
+        }
+        let gts = match &args.gt {
+            Some(gt) => swindepth::eval::read_gt_npz(gt)?,
+            None => {
+                let pb = bar(lines.len() as u64, "ground truth");
+                let g = lines
+                    .iter()
+                    .map(|l| {
+                        pb.inc(1);
+                        swindepth::eval::ground_truth(&data, l, args.split)
+                    })
+                    .collect::<Result<Vec<_>>>()?;
+                pb.finish_and_clear();
+                g
+            }
+        };
+        (disps, gts)
+    } else {
+        let disps = swindepth::eval::read_disps_npy(&args.disps.clone().context("give --disps or --weights")?)?;
+        (disps, swindepth::eval::read_gt_npz(args.gt.as_ref().expect("required"))?)
+    };
+    let report = swindepth::eval::evaluate(
+        &gts,
+        &disps,
+        swindepth::eval::EvalOptions {
+            protocol: args.split,
+            median_scaling: !args.no_median_scaling,
+            pred_depth_scale: args.pred_depth_scale,
+        },
+    )?;
+    if !args.no_median_scaling {
+        println!(" Scaling ratios | med: {:0.3} | std: {:0.3}", report.ratio_median, report.ratio_std);
+    }
+    println!("{}", report.metrics.table());
+    if let Some(path) = &args.json {
+        swindepth::io::write_bytes_atomic(path, serde_json::to_string_pretty(&report.metrics)?.as_bytes())?;
+    }
+    Ok(())
 }
 
 #[derive(Args)]
@@ -124,7 +279,7 @@ struct TrainArgs {
     #[arg(long)]
     resume: Option<PathBuf>,
     /// Defaults for everything not given: `paper` (SwinDepth at 192x640, batch 12, 40 epochs)
-    /// or `demo` (a small SwinDepth at 96x320 that trains in minutes on a CPU).
+    /// or `demo` (a small SwinDepth at 64x224 that trains in minutes on a CPU).
     #[arg(long, value_enum, default_value = "paper")]
     preset: swindepth::demo::Preset,
     #[arg(long, value_enum)]
@@ -531,6 +686,8 @@ fn main() -> ExitCode {
         Command::Predict(args) => predict(args),
         Command::Train(args) => train(*args),
         Command::Demo(args) => demo(args),
+        Command::ExportGt(args) => export_gt(args),
+        Command::Eval(args) => eval(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -46,6 +46,18 @@ impl Predictor {
     }
 }
 
+impl Predictor {
+    /// The evaluation disparity of `img` at the network's size: `disp_to_depth`'s scaled
+    /// disparity (depth range 0.1–100), which Monodepth2's `evaluate_depth.py` stores and inverts.
+    pub fn scaled_disparity(&self, img: image::RgbImage) -> crate::eval::Map {
+        let (h, w) = (self.config.height, self.config.width);
+        let input = crate::io::rgb_planar(&crate::io::resize_lanczos(img, w, h));
+        let x = Tensor::<4>::from_data(TensorData::new(input.data, [1, 3, h, w]), &self.device);
+        let (scaled, _) = crate::geometry::disp_to_depth(self.nets.depth.forward(x).swap_remove(0), 0.1, 100.0);
+        crate::eval::Map { height: h, width: w, data: scaled.into_data().try_to_vec::<f32>().expect("float32") }
+    }
+}
+
 /// NumPy's default (linear) percentile of `values`, `q` in [0, 100].
 pub fn percentile(values: &[f32], q: f64) -> f32 {
     let mut v: Vec<f32> = values.to_vec();

@@ -1,0 +1,301 @@
+//! Evaluation protocol: metrics with known answers, medians of even counts, the Garg crop,
+//! bilinear resizing, median scaling, the LiDAR projection's duplicate-pixel rule, npz/npy
+//! round trips, and `export-gt` on a synthetic world against its exact depth.
+
+mod common;
+
+use common::TempDir;
+use swindepth::data::kitti::CameraCalib;
+use swindepth::eval::{self, EvalOptions, Map, Protocol};
+use swindepth::metrics::{DepthMetrics, median};
+
+#[test]
+fn metrics_of_hand_made_arrays() {
+    let m = DepthMetrics::compute(&[1.0, 2.0, 4.0], &[1.0, 1.0, 8.0]);
+    let ln2 = 2f64.ln();
+    let want = [0.5, 1.5, (17.0f64 / 3.0).sqrt(), (2.0 * ln2 * ln2 / 3.0).sqrt(), 1.0 / 3.0, 1.0 / 3.0, 1.0 / 3.0];
+    for ((name, got), want) in DepthMetrics::NAMES.iter().zip(m.values()).zip(want) {
+        assert!((got - want).abs() < 1e-9, "{name}: {got} vs {want}");
+    }
+    // Ratios just under 1.25^k count, 1.25^k itself does not.
+    let m = DepthMetrics::compute(&[1.0, 1.0, 1.0, 1.0], &[1.2499, 1.25, 1.5624, 1.95]);
+    assert_eq!((m.a1, m.a2, m.a3), (0.25, 0.75, 1.0));
+    assert_eq!(DepthMetrics::mean(&[m, DepthMetrics::default()]).a3, 0.5);
+}
+
+#[test]
+fn median_of_even_counts_is_the_mean_of_the_middle_two() {
+    assert_eq!(median(&[4.0, 1.0, 3.0, 2.0]), 2.5);
+    assert_eq!(median(&[5.0, 1.0, 3.0]), 3.0);
+    assert_eq!(median(&[7.0]), 7.0);
+}
+
+#[test]
+fn garg_crop_of_kitti_is_monodepth2s() {
+    // evaluate_depth.py's crop on 375x1242, which trainer.py hard-codes as [153:371, 44:1197].
+    assert_eq!(eval::garg_crop(375, 1242), (153..371, 44..1197));
+    assert_eq!(eval::garg_crop(100, 100), (40..99, 3..96));
+}
+
+#[test]
+fn bilinear_resize_uses_half_pixel_centres() {
+    let src = Map { height: 1, width: 2, data: vec![0.0, 1.0] };
+    assert_eq!(eval::resize_bilinear(&src, 1, 4).data, vec![0.0, 0.25, 0.75, 1.0]);
+    let src = Map { height: 2, width: 2, data: vec![0.0, 2.0, 4.0, 6.0] };
+    let up = eval::resize_bilinear(&src, 4, 4);
+    assert_eq!(&up.data[..4], &[0.0, 0.5, 1.5, 2.0]);
+    // Row 1 samples y = 0.25: column 1 (x = 0.25) is 0.75 * 0.5 + 0.25 * 4.5.
+    assert_eq!(up.data[5], 1.5);
+    // Downsampling by 2 averages pairs.
+    let down = eval::resize_bilinear(&Map { height: 1, width: 4, data: vec![0.0, 2.0, 4.0, 6.0] }, 1, 2);
+    assert_eq!(down.data, vec![1.0, 5.0]);
+}
+
+fn eigen_gt(h: usize, w: usize, depth: impl Fn(usize, usize) -> f32) -> Map {
+    Map { height: h, width: w, data: (0..h * w).map(|i| depth(i / w, i % w)).collect() }
+}
+
+#[test]
+fn median_scaling_and_masks() {
+    let gt = eigen_gt(40, 60, |r, c| 5.0 + r as f32 * 0.5 + c as f32 * 0.1);
+    // Disparity of twice the depth at half the resolution: exact after median scaling.
+    let disp = eigen_gt(20, 30, |_, _| 0.0);
+    let disp = Map { data: (0..20 * 30).map(|_| 1.0).collect(), ..disp };
+    let truth = Map { data: gt.data.iter().map(|d| 1.0 / (2.0 * d)).collect(), ..gt.clone() };
+    let opts = EvalOptions { protocol: Protocol::EigenBenchmark, median_scaling: true, pred_depth_scale: 1.0 };
+    let r = eval::evaluate(std::slice::from_ref(&gt), std::slice::from_ref(&truth), opts).unwrap();
+    assert!(r.metrics.abs_rel < 1e-6 && r.metrics.a1 == 1.0, "{:?}", r.metrics);
+    assert!((r.ratio_median - 0.5).abs() < 1e-6 && r.ratio_std < 1e-6);
+    let r = eval::evaluate(
+        std::slice::from_ref(&gt),
+        std::slice::from_ref(&truth),
+        EvalOptions { median_scaling: false, ..opts },
+    )
+    .unwrap();
+    assert!((r.metrics.abs_rel - 1.0).abs() < 1e-5);
+    // --pred-depth-scale 0.5 undoes the factor.
+    let r = eval::evaluate(
+        std::slice::from_ref(&gt),
+        &[truth],
+        EvalOptions { median_scaling: false, pred_depth_scale: 0.5, ..opts },
+    )
+    .unwrap();
+    assert!(r.metrics.abs_rel < 1e-6);
+    // A constant prediction: median scaling makes it the median depth; the Eigen mask ignores
+    // depths outside (1e-3, 80) and pixels outside the crop.
+    let mut gt2 = gt.clone();
+    gt2.data[0] = 500.0; // row 0 is outside the crop anyway
+    gt2.data[30 * 60 + 30] = 90.0; // inside the crop but beyond 80 m
+    let r_eigen = eval::evaluate(
+        std::slice::from_ref(&gt2),
+        std::slice::from_ref(&disp),
+        EvalOptions { protocol: Protocol::Eigen, ..opts },
+    )
+    .unwrap();
+    let (rows, cols) = eval::garg_crop(40, 60);
+    let kept: Vec<f32> = rows
+        .flat_map(|r| cols.clone().map(move |c| (r, c)))
+        .map(|(r, c)| gt2.data[r * 60 + c])
+        .filter(|&d| d < 80.0)
+        .collect();
+    let m = median(&kept);
+    let want = DepthMetrics::compute(&kept, &vec![m; kept.len()]);
+    assert!((r_eigen.metrics.abs_rel - want.abs_rel).abs() < 1e-6, "{} vs {}", r_eigen.metrics.abs_rel, want.abs_rel);
+    assert!((r_eigen.metrics.rmse - want.rmse).abs() < 1e-4);
+    // Predictions are clamped to 80 m after scaling.
+    let far = Map { data: vec![1e-6; 20 * 30], ..disp };
+    let r = eval::evaluate(std::slice::from_ref(&gt), &[far], EvalOptions { median_scaling: false, ..opts }).unwrap();
+    let want = DepthMetrics::compute(&gt.data, &vec![80.0; gt.data.len()]);
+    assert!((r.metrics.abs_rel - want.abs_rel).abs() < 1e-6 && (r.metrics.rmse - want.rmse).abs() < 1e-4);
+}
+
+/// A calibration where camera (x, y, z) = velodyne (y, z, x) and P is the identity
+/// projection on a 5x4 image: pixel col = round(y / x) - 1, row = round(z / x) - 1.
+fn toy_calib() -> CameraCalib {
+    let mut v = swindepth::geometry::mat4_identity();
+    v[0] = [0.0, 1.0, 0.0, 0.0];
+    v[1] = [0.0, 0.0, 1.0, 0.0];
+    v[2] = [1.0, 0.0, 0.0, 0.0];
+    CameraCalib {
+        p_rect: [[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0]],
+        r_rect: swindepth::geometry::mat4_identity(),
+        velo_to_cam: v,
+        size: (5, 4),
+    }
+}
+
+/// A point at pixel (row, col) of the toy calibration with LiDAR depth `x`.
+fn at(row: f32, col: f32, x: f32) -> [f32; 4] {
+    [x, (col + 1.0) * x, (row + 1.0) * x, 0.3]
+}
+
+#[test]
+fn lidar_projection_reproduces_monodepth2s_duplicate_rule() {
+    let points = vec![
+        at(0.0, 1.0, 10.0),
+        at(0.0, 1.0, 5.0),                // same pixel: the first point's pixel gets the minimum
+        at(0.0, 4.0, 7.0),                // (0, W-1) ...
+        at(1.0, 0.0, 3.0),                // ... and (1, 0) share index 0*(W-1) + 4 - 1 = 1*(W-1) + 0 - 1 = 3
+        [-1.0, 1.0, 1.0, 0.0],            // behind the scanner
+        [2.0, 2.0 * 3.5, 2.0 * 4.5, 0.0], // u = 3.5 -> 4 (half to even) -> col 3; v = 4.5 -> 4 -> row 3
+        [2.0, 2.0 * 0.4, 2.0 * 1.0, 0.0], // u = 0.4 -> 0 -> col -1: outside
+        at(2.0, 2.0, 6.0),
+        at(2.0, 2.0, 4.0),
+        at(2.0, 2.0, 8.0), // three at one pixel: min 4 at it
+    ];
+    let m = eval::lidar_depth_map(&points, &toy_calib());
+    assert_eq!((m.height, m.width), (4, 5));
+    let px = |r: usize, c: usize| m.data[r * 5 + c];
+    assert_eq!(px(0, 1), 5.0);
+    assert_eq!(px(0, 4), 3.0, "the first of the index pair takes the minimum of both");
+    assert_eq!(px(1, 0), 3.0);
+    assert_eq!(px(3, 3), 2.0);
+    assert_eq!(px(2, 2), 4.0);
+    let nonzero = m.data.iter().filter(|d| **d > 0.0).count();
+    assert_eq!(nonzero, 5);
+    // In the other file order the pair's first point is the (1, 0) one: (0, 4) keeps its own 7.
+    let swapped = vec![at(1.0, 0.0, 3.0), at(0.0, 4.0, 7.0)];
+    let m = eval::lidar_depth_map(&swapped, &toy_calib());
+    assert_eq!((m.data[4], m.data[5]), (7.0, 3.0));
+    let swapped = vec![at(1.0, 0.0, 9.0), at(0.0, 4.0, 7.0)];
+    let m = eval::lidar_depth_map(&swapped, &toy_calib());
+    assert_eq!((m.data[4], m.data[5]), (7.0, 7.0));
+}
+
+#[test]
+fn npz_and_npy_round_trips() {
+    let dir = TempDir::new("npz");
+    let maps = vec![
+        Map { height: 2, width: 3, data: vec![1.0, 2.0, 3.0, 4.0, 5.0, 6.0] },
+        Map { height: 1, width: 2, data: vec![7.0, 8.0] },
+    ];
+    let path = dir.0.join("gt.npz");
+    eval::write_gt_npz(&path, &maps).unwrap();
+    assert_eq!(eval::read_gt_npz(&path).unwrap(), maps);
+    // Monodepth2's layout: one (N, H, W) array under "data".
+    let mono = dir.0.join("mono.npz");
+    {
+        let mut zip = zip::ZipWriter::new(std::fs::File::create(&mono).unwrap());
+        zip.start_file("data.npy", zip::write::FileOptions::default()).unwrap();
+        let bytes = swindepth::io::npy_f32_bytes(&[2, 1, 2], &[1.0, 2.0, 3.0, 4.0]).unwrap();
+        std::io::Write::write_all(&mut zip, &bytes).unwrap();
+        zip.finish().unwrap();
+    }
+    let read = eval::read_gt_npz(&mono).unwrap();
+    assert_eq!(read.len(), 2);
+    assert_eq!(read[1], Map { height: 1, width: 2, data: vec![3.0, 4.0] });
+    let npy = dir.0.join("disps.npy");
+    swindepth::io::write_npy_f32(&npy, &[2, 1, 3], &[1.0, 2.0, 3.0, 4.0, 5.0, 6.0]).unwrap();
+    let d = eval::read_disps_npy(&npy).unwrap();
+    assert_eq!(d[1].data, vec![4.0, 5.0, 6.0]);
+    // A 2-D array is not a stack of disparities.
+    swindepth::io::write_npy_f32(&npy, &[2, 3], &[0.0; 6]).unwrap();
+    assert!(format!("{:#}", eval::read_disps_npy(&npy).unwrap_err()).contains("expected (N, h, w)"));
+}
+
+#[test]
+fn export_gt_on_a_synthetic_world_agrees_with_its_exact_depth() {
+    let dir = TempDir::new("export-gt");
+    let world = dir.0.join("world");
+    let o = swindepth::synth::SynthOptions {
+        drives: 2,
+        frames: 4,
+        width: 320,
+        height: 96,
+        supersample: 1,
+        ..Default::default()
+    };
+    swindepth::synth::generate(&world, &o, &|| {}).unwrap();
+    let out = dir.0.join("gt.npz");
+    let status = std::process::Command::new(env!("CARGO_BIN_EXE_swindepth"))
+        .args(["export-gt", "--data-path", world.to_str().unwrap(), "--split", "eigen", "--split-file"])
+        .arg(world.join("splits/test_files.txt"))
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(status.status.success(), "{}", String::from_utf8_lossy(&status.stderr));
+    let lines = eval::read_split(&world.join("splits/test_files.txt")).unwrap();
+    let gts = eval::read_gt_npz(&out).unwrap();
+    assert_eq!(gts.len(), lines.len());
+    for (l, g) in lines.iter().zip(&gts) {
+        let exact = eval::ground_truth(&world, l, Protocol::EigenBenchmark).unwrap();
+        assert_eq!((g.height, g.width), (exact.height, exact.width));
+        // Monodepth2's pixel (r, c) is the true pixel (r + 1, c + 1); the LiDAR's x is the
+        // camera's z plus the scanner's 0.27 m offset behind the camera.
+        let mut rel = Vec::new();
+        for r in 0..g.height - 1 {
+            for c in 0..g.width - 1 {
+                let (lidar, z) = (g.data[r * g.width + c], exact.data[(r + 1) * g.width + c + 1]);
+                if lidar > 0.0 && z > 0.0 {
+                    rel.push(((lidar - 0.27 - z) / z).abs());
+                }
+            }
+        }
+        assert!(rel.len() > 500, "{} LiDAR pixels", rel.len());
+        let med = median(&rel);
+        assert!(med < 0.02, "{l}: median relative difference {med}");
+    }
+}
+
+#[test]
+fn eval_cli_on_exported_benchmark_ground_truth() {
+    let dir = TempDir::new("eval-cli");
+    let world = dir.0.join("world");
+    let o = swindepth::synth::SynthOptions {
+        drives: 2,
+        frames: 4,
+        width: 64,
+        height: 32,
+        supersample: 1,
+        lidar: false,
+        ..Default::default()
+    };
+    swindepth::synth::generate(&world, &o, &|| {}).unwrap();
+    // A Monodepth2-style splits folder: DIR/eigen_benchmark/test_files.txt.
+    let splits = dir.0.join("splits");
+    std::fs::create_dir_all(splits.join("eigen_benchmark")).unwrap();
+    std::fs::copy(world.join("splits/test_files.txt"), splits.join("eigen_benchmark/test_files.txt")).unwrap();
+    let run = |args: &[&str]| {
+        let out = std::process::Command::new(env!("CARGO_BIN_EXE_swindepth")).args(args).output().unwrap();
+        assert!(out.status.success(), "{args:?}: {}", String::from_utf8_lossy(&out.stderr));
+        String::from_utf8_lossy(&out.stdout).to_string()
+    };
+    let gt = dir.0.join("gt.npz");
+    let p = |x: &std::path::Path| x.to_str().unwrap().to_string();
+    run(&[
+        "export-gt",
+        "--data-path",
+        &p(&world),
+        "--split",
+        "eigen-benchmark",
+        "--splits-dir",
+        &p(&splits),
+        "--out",
+        &p(&gt),
+    ]);
+    let gts = eval::read_gt_npz(&gt).unwrap();
+    // Disparities at half resolution proportional to the exact inverse depth.
+    let (h, w) = (16, 32);
+    let mut flat = Vec::new();
+    for g in &gts {
+        let inv = Map { data: g.data.iter().map(|&d| if d > 0.0 { 0.3 / d } else { 0.01 }).collect(), ..g.clone() };
+        flat.extend(eval::resize_bilinear(&inv, h, w).data);
+    }
+    let disps = dir.0.join("disps.npy");
+    swindepth::io::write_npy_f32(&disps, &[gts.len(), h, w], &flat).unwrap();
+    let json = dir.0.join("m.json");
+    let out = run(&["eval", "--split", "eigen-benchmark", "--gt", &p(&gt), "--disps", &p(&disps), "--json", &p(&json)]);
+    assert!(out.contains("abs_rel") && out.contains("Scaling ratios"), "{out}");
+    let m: DepthMetrics = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    // Resizing blurs depth edges; most pixels are still within 25%.
+    assert!(m.abs_rel < 0.15 && m.a1 > 0.8, "{m:?}");
+    // Mismatched counts are an error.
+    swindepth::io::write_npy_f32(&disps, &[1, h, w], &flat[..h * w]).unwrap();
+    let bad = std::process::Command::new(env!("CARGO_BIN_EXE_swindepth"))
+        .args(["eval", "--split", "eigen-benchmark", "--gt", &p(&gt), "--disps", &p(&disps)])
+        .output()
+        .unwrap();
+    assert_eq!(bad.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("disparities"));
+}
