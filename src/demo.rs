@@ -50,6 +50,7 @@ pub fn demo_net() -> NetConfig {
         height: 64,
         width: 224,
         pose: true,
+        pose_input_scale: 2,
     }
 }
 
@@ -78,7 +79,6 @@ impl Preset {
             weights_init_part: InitPart::All,
             val_samples: Some(500),
             eval_max_depth: 80.0,
-            pose_downscale: 1,
         };
         match self {
             Preset::Paper => paper,
@@ -90,7 +90,6 @@ impl Preset {
                 learning_rate: 3e-4,
                 scheduler_step: 6,
                 val_samples: Some(48),
-                pose_downscale: 2,
                 ..paper
             },
         }
@@ -150,8 +149,9 @@ pub struct DemoOptions {
     pub data: PathBuf,
     /// The run folder.
     pub out: PathBuf,
-    /// Training time budget in minutes.
-    pub train_minutes: f64,
+    /// Time budget of the whole demo in minutes: training gets what rendering the world
+    /// (first run only) leaves, less a minute for evaluation.
+    pub minutes: f64,
     pub device: DeviceKind,
     pub seed: u64,
 }
@@ -214,7 +214,9 @@ pub fn demo(opts: &DemoOptions) -> Result<DemoReport> {
     let mut t = Preset::Demo.options(opts.data.clone(), splits.join("train_files.txt"));
     t.val_split_file = Some(splits.join("val_files.txt"));
     t.seed = opts.seed;
-    t.max_minutes = Some(opts.train_minutes);
+    let left = opts.minutes - start.elapsed().as_secs_f64() / 60.0 - 1.0;
+    anyhow::ensure!(left > 0.5, "the demo's {} minutes leave no time to train", opts.minutes);
+    t.max_minutes = Some(left);
     if opts.out.join("options.json").is_file() {
         let _ = std::fs::remove_dir_all(&opts.out);
     }

@@ -274,3 +274,177 @@ pub fn write_gt_npz(path: &Path, maps: &[Map]) -> Result<()> {
         Ok(())
     })
 }
+
+/// Make3D's metrics (Monodepth2's Make3D evaluation): abs_rel, sq_rel, rmse and the rmse of
+/// log10 depths.
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Make3dMetrics {
+    pub abs_rel: f64,
+    pub sq_rel: f64,
+    pub rmse: f64,
+    pub rmse_log10: f64,
+}
+
+/// Make3D's depth cap.
+pub const MAKE3D_MAX_DEPTH: f32 = 70.0;
+
+/// `depth = Position3DGrid[:, :, 3]` of a Make3D laser file (55x305x4, stored column-major)
+/// as a row-major 55x305 map.
+pub fn read_make3d_depth(path: &Path) -> Result<Map> {
+    let file = std::fs::File::open(path).with_context(|| format!("cannot open {}", path.display()))?;
+    let mat = matfile::MatFile::parse(std::io::BufReader::new(file))
+        .map_err(|e| anyhow::anyhow!("{}: not a readable MATLAB v5 file: {e}", path.display()))?;
+    let a = mat.find_by_name("Position3DGrid").with_context(|| format!("{}: no Position3DGrid", path.display()))?;
+    let size = a.size().clone();
+    ensure!(
+        size.len() == 3 && size[2] >= 4,
+        "{}: Position3DGrid has size {size:?}, expected (H, W, 4)",
+        path.display()
+    );
+    let (h, w) = (size[0], size[1]);
+    let values: Vec<f64> = match a.data() {
+        matfile::NumericData::Double { real, .. } => real.clone(),
+        matfile::NumericData::Single { real, .. } => real.iter().map(|&v| v as f64).collect(),
+        _ => bail!("{}: Position3DGrid is not floating point", path.display()),
+    };
+    ensure!(values.len() == size.iter().product::<usize>(), "{}: Position3DGrid data is truncated", path.display());
+    // Column-major: element (i, j, k) at i + j*h + k*h*w.
+    let data = (0..h * w).map(|p| values[(p / w) + (p % w) * h + 3 * h * w] as f32).collect();
+    Ok(Map { height: h, width: w, data })
+}
+
+/// OpenCV's `INTER_NEAREST`: source index `floor(dst * in / out)`.
+pub fn resize_nearest(src: &Map, height: usize, width: usize) -> Map {
+    let (sy, sx) = (src.height as f64 / height as f64, src.width as f64 / width as f64);
+    let data = (0..height * width)
+        .map(|p| {
+            let (y, x) = (p / width, p % width);
+            let (iy, ix) =
+                (((y as f64 * sy) as usize).min(src.height - 1), ((x as f64 * sx) as usize).min(src.width - 1));
+            src.data[iy * src.width + ix]
+        })
+        .collect();
+    Map { height, width, data }
+}
+
+/// One Make3D image: the ground truth's rows 17..38 (21x305), the predicted depth resized to
+/// that nearest, `0 < gt < 70`, median scaling, the prediction capped at 70.
+pub fn make3d_image(gt: &Map, pred_depth: &Map) -> Option<Make3dMetrics> {
+    ensure_rows(gt)?;
+    let crop = Map { height: 21, width: gt.width, data: gt.data[17 * gt.width..38 * gt.width].to_vec() };
+    let pred = resize_nearest(pred_depth, crop.height, crop.width);
+    let (g, p): (Vec<f32>, Vec<f32>) = crop
+        .data
+        .iter()
+        .zip(&pred.data)
+        .filter(|(g, _)| **g > 0.0 && **g < MAKE3D_MAX_DEPTH)
+        .map(|(g, p)| (*g, *p))
+        .unzip();
+    if g.is_empty() {
+        return None;
+    }
+    let ratio = median(&g) / median(&p);
+    let n = g.len() as f64;
+    let mut m = Make3dMetrics::default();
+    let (mut se, mut sle) = (0.0, 0.0);
+    for (&g, &p) in g.iter().zip(&p) {
+        let (g, p) = (g as f64, (p * ratio).min(MAKE3D_MAX_DEPTH) as f64);
+        m.abs_rel += (g - p).abs() / g / n;
+        m.sq_rel += (g - p).powi(2) / g / n;
+        se += (g - p).powi(2) / n;
+        sle += (g.log10() - p.log10()).powi(2) / n;
+    }
+    m.rmse = se.sqrt();
+    m.rmse_log10 = sle.sqrt();
+    Some(m)
+}
+
+fn ensure_rows(gt: &Map) -> Option<()> {
+    (gt.height >= 38).then_some(())
+}
+
+/// The 2:1 crop of a Make3D image (rows 710..1562 of the 2272-row originals).
+pub fn make3d_crop(img: image::RgbImage) -> Result<image::RgbImage> {
+    ensure!(img.height() >= 1562, "a Make3D image has 2272 rows; this one has {}", img.height());
+    Ok(image::imageops::crop_imm(&img, 0, 710, img.width(), 852).to_image())
+}
+
+/// The mean of per-image Make3D metrics.
+pub fn make3d_mean(all: &[Make3dMetrics]) -> Make3dMetrics {
+    let n = all.len().max(1) as f64;
+    all.iter().fold(Make3dMetrics::default(), |a, m| Make3dMetrics {
+        abs_rel: a.abs_rel + m.abs_rel / n,
+        sq_rel: a.sq_rel + m.sq_rel / n,
+        rmse: a.rmse + m.rmse / n,
+        rmse_log10: a.rmse_log10 + m.rmse_log10 / n,
+    })
+}
+
+/// Camera positions along a chain of relative transforms (Monodepth2's `dump_xyz`): starting
+/// at the origin, `cam_to_world = cam_to_world · T` for each `T`.
+pub fn dump_xyz(transforms: &[crate::geometry::Mat4]) -> Vec<[f64; 3]> {
+    let mut m = crate::geometry::mat4_identity();
+    let mut out = vec![[0.0; 3]];
+    for t in transforms {
+        m = crate::geometry::mat4_mul(&m, t);
+        out.push([m[0][3], m[1][3], m[2][3]]);
+    }
+    out
+}
+
+/// Monodepth2's `compute_ate`: align the first positions, least-squares scale, then
+/// `sqrt(sum |err|^2) / N`.
+pub fn compute_ate(gt: &[[f64; 3]], pred: &[[f64; 3]]) -> f64 {
+    let n = gt.len().min(pred.len());
+    let offset: [f64; 3] = std::array::from_fn(|k| gt[0][k] - pred[0][k]);
+    let pred: Vec<[f64; 3]> = pred[..n].iter().map(|p| std::array::from_fn(|k| p[k] + offset[k])).collect();
+    let dot: f64 = (0..n).map(|i| (0..3).map(|k| gt[i][k] * pred[i][k]).sum::<f64>()).sum();
+    let norm: f64 = pred.iter().map(|p| p.iter().map(|v| v * v).sum::<f64>()).sum();
+    let scale = if norm > 0.0 { dot / norm } else { 0.0 };
+    let err: f64 = (0..n).map(|i| (0..3).map(|k| (pred[i][k] * scale - gt[i][k]).powi(2)).sum::<f64>()).sum();
+    err.sqrt() / n as f64
+}
+
+/// ATE over 5-frame snippets as `evaluate_pose.py`: `pred[i]` is the predicted transform
+/// from frame i+1 to frame i (the pose network on frames (i, i+1)); ground-truth local poses
+/// are `inv(inv(G[i-1]) G[i])`; snippets `i..i+4` (shorter at the end). Returns (mean, std).
+pub fn snippet_ate(gt_global: &[crate::geometry::Mat4], pred: &[crate::geometry::Mat4]) -> (f64, f64) {
+    use crate::geometry::{mat4_mul, mat4_rigid_inverse};
+    let gt_local: Vec<_> = (1..gt_global.len())
+        .map(|i| mat4_rigid_inverse(&mat4_mul(&mat4_rigid_inverse(&gt_global[i - 1]), &gt_global[i])))
+        .collect();
+    let track = 5;
+    let ates: Vec<f64> = (0..gt_global.len().saturating_sub(1))
+        .map(|i| {
+            let p = &pred[i.min(pred.len())..(i + track - 1).min(pred.len())];
+            let g = &gt_local[i.min(gt_local.len())..(i + track - 1).min(gt_local.len())];
+            compute_ate(&dump_xyz(g), &dump_xyz(p))
+        })
+        .collect();
+    let n = ates.len().max(1) as f64;
+    let mean = ates.iter().sum::<f64>() / n;
+    let std = (ates.iter().map(|a| (a - mean).powi(2)).sum::<f64>() / n).sqrt();
+    (mean, std)
+}
+
+/// KITTI odometry poses (`poses/NN.txt`: 12 numbers per line, a 3x4 camera-to-world matrix).
+pub fn read_odometry_poses(path: &Path) -> Result<Vec<crate::geometry::Mat4>> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+    text.lines()
+        .enumerate()
+        .filter(|(_, l)| !l.trim().is_empty())
+        .map(|(i, l)| {
+            let v: Vec<f64> = l
+                .split_whitespace()
+                .map(|x| x.parse::<f64>())
+                .collect::<std::result::Result<_, _>>()
+                .with_context(|| format!("{}:{}: not numbers", path.display(), i + 1))?;
+            ensure!(v.len() == 12, "{}:{}: {} numbers, expected 12", path.display(), i + 1, v.len());
+            let mut m = crate::geometry::mat4_identity();
+            for r in 0..3 {
+                m[r].copy_from_slice(&v[4 * r..4 * r + 4]);
+            }
+            Ok(m)
+        })
+        .collect()
+}

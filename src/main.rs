@@ -43,8 +43,59 @@ enum Command {
     Demo(DemoArgs),
     /// Export ground-truth depth for a KITTI test split as Monodepth2's export_gt_depth.py.
     ExportGt(ExportGtArgs),
-    /// Evaluate disparities (precomputed, or predicted by a model) on a KITTI test split.
+    /// Evaluate disparities (precomputed, or predicted by a model) on a KITTI test split, or a
+    /// model on Make3D.
     Eval(EvalArgs),
+    /// Evaluate the pose network on a KITTI odometry sequence (ATE over 5-frame snippets).
+    EvalPose(EvalPoseArgs),
+}
+
+#[derive(Args)]
+struct EvalPoseArgs {
+    /// KITTI odometry folder (sequences/NN/image_2, poses/NN.txt).
+    #[arg(long)]
+    data_path: PathBuf,
+    #[arg(long)]
+    sequence: u32,
+    /// A checkpoint with the pose network.
+    #[arg(long)]
+    weights: PathBuf,
+    /// Images are .png (default .jpg).
+    #[arg(long)]
+    png: bool,
+    #[arg(long)]
+    json: Option<PathBuf>,
+    #[arg(long, value_enum, default_value = "flex")]
+    device: swindepth::device::DeviceKind,
+}
+
+fn eval_pose(args: EvalPoseArgs) -> Result<()> {
+    use anyhow::Context;
+    let predictor = swindepth::predict::Predictor::load(&args.weights, &args.device.device())?;
+    anyhow::ensure!(predictor.nets.pose.is_some(), "{}: the checkpoint has no pose network", args.weights.display());
+    let seq = args.data_path.join("sequences").join(format!("{:02}", args.sequence));
+    let gt_path = args.data_path.join("poses").join(format!("{:02}.txt", args.sequence));
+    let gt = swindepth::eval::read_odometry_poses(&gt_path)?;
+    let ext = if args.png { "png" } else { "jpg" };
+    let frame = |i: usize| seq.join("image_2").join(format!("{i:06}.{ext}"));
+    anyhow::ensure!(gt.len() >= 2, "{}: fewer than two poses", gt_path.display());
+    let pb = bar((gt.len() - 1) as u64, "poses");
+    let mut pred = Vec::with_capacity(gt.len() - 1);
+    let mut prev = swindepth::io::open_rgb8(&frame(0)).with_context(|| format!("sequence {:02}", args.sequence))?;
+    for i in 1..gt.len() {
+        let next = swindepth::io::open_rgb8(&frame(i))?;
+        pred.push(predictor.relative_pose(prev, next.clone()));
+        prev = next;
+        pb.inc(1);
+    }
+    pb.finish_and_clear();
+    let (mean, std) = swindepth::eval::snippet_ate(&gt, &pred);
+    println!("   Trajectory error: {mean:0.3}, std: {std:0.3}");
+    if let Some(path) = &args.json {
+        let v = serde_json::json!({"ate_mean": mean, "ate_std": std, "frames": gt.len()});
+        swindepth::io::write_bytes_atomic(path, serde_json::to_string_pretty(&v)?.as_bytes())?;
+    }
+    Ok(())
 }
 
 #[derive(Args)]
@@ -94,10 +145,18 @@ fn export_gt(args: ExportGtArgs) -> Result<()> {
     Ok(())
 }
 
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+enum EvalSplit {
+    Eigen,
+    EigenBenchmark,
+    Make3d,
+}
+
 #[derive(Args)]
 struct EvalArgs {
+    /// eigen / eigen-benchmark (KITTI) or make3d (Test134 with --data-path and --weights).
     #[arg(long, value_enum)]
-    split: swindepth::eval::Protocol,
+    split: EvalSplit,
     /// Ground truth from `swindepth export-gt` (or Monodepth2's gt_depths.npz).
     #[arg(long, required_unless_present = "weights")]
     gt: Option<PathBuf>,
@@ -130,17 +189,77 @@ struct EvalArgs {
     /// Also write the metrics as JSON.
     #[arg(long)]
     json: Option<PathBuf>,
+    /// Make3D: skip (and count) unreadable ground-truth files instead of stopping.
+    #[arg(long)]
+    skip_bad: bool,
     #[arg(long, value_enum, default_value = "flex")]
     device: swindepth::device::DeviceKind,
 }
 
+fn eval_make3d(args: &EvalArgs) -> Result<()> {
+    use anyhow::Context;
+    let root = args.data_path.clone().context("--split make3d needs --data-path (the Make3D folder)")?;
+    let weights = args.weights.clone().context("--split make3d needs --weights")?;
+    let list = args.split_file.clone().context("--split make3d needs --split-file (Test134 names)")?;
+    let names: Vec<String> = std::fs::read_to_string(&list)
+        .with_context(|| format!("cannot read {}", list.display()))?
+        .lines()
+        .map(str::trim)
+        .filter(|l| !l.is_empty())
+        .map(String::from)
+        .collect();
+    let predictor = swindepth::predict::Predictor::load(&weights, &args.device.device())?;
+    let pb = bar(names.len() as u64, "make3d");
+    let (mut all, mut skipped) = (Vec::new(), 0);
+    for name in &names {
+        pb.inc(1);
+        let mat = root.join("Gridlaserdata").join(format!("depth_sph_corr-{name}.mat"));
+        let gt = match swindepth::eval::read_make3d_depth(&mat) {
+            Ok(g) => g,
+            Err(e) if args.skip_bad => {
+                pb.suspend(|| eprintln!("skipping: {e:#}"));
+                skipped += 1;
+                continue;
+            }
+            Err(e) => return Err(e.context("use --skip-bad to skip unreadable files")),
+        };
+        let img_path = root.join("Test134").join(format!("img-{name}.jpg"));
+        let img = swindepth::eval::make3d_crop(swindepth::io::open_rgb8(&img_path)?)
+            .with_context(|| img_path.display().to_string())?;
+        let disp = predictor.scaled_disparity(img);
+        let depth = swindepth::eval::Map { data: disp.data.iter().map(|d| 1.0 / d).collect(), ..disp };
+        if let Some(m) = swindepth::eval::make3d_image(&gt, &depth) {
+            all.push(m);
+        }
+    }
+    pb.finish_and_clear();
+    anyhow::ensure!(!all.is_empty(), "no Make3D image could be evaluated");
+    let m = swindepth::eval::make3d_mean(&all);
+    println!("Make3D: {} images evaluated, {skipped} skipped", all.len());
+    println!("  abs_rel |   sq_rel |     rmse | rmse_log10");
+    println!("& {:8.3} & {:8.3} & {:8.3} & {:8.3}  \\\\", m.abs_rel, m.sq_rel, m.rmse, m.rmse_log10);
+    if let Some(path) = &args.json {
+        let v = serde_json::json!({"abs_rel": m.abs_rel, "sq_rel": m.sq_rel, "rmse": m.rmse,
+            "rmse_log10": m.rmse_log10, "images": all.len(), "skipped": skipped});
+        swindepth::io::write_bytes_atomic(path, serde_json::to_string_pretty(&v)?.as_bytes())?;
+    }
+    Ok(())
+}
+
 fn eval(args: EvalArgs) -> Result<()> {
     use anyhow::Context;
+    if args.split == EvalSplit::Make3d {
+        return eval_make3d(&args);
+    }
+    let protocol = match args.split {
+        EvalSplit::Eigen => swindepth::eval::Protocol::Eigen,
+        _ => swindepth::eval::Protocol::EigenBenchmark,
+    };
     let (disps, gts) = if let Some(weights) = &args.weights {
         let data = args.data_path.clone().context("--weights needs --data-path")?;
         let list = match (&args.split_file, &args.splits_dir) {
             (Some(f), _) => f.clone(),
-            (None, Some(d)) => d.join(split_name(args.split)).join("test_files.txt"),
+            (None, Some(d)) => d.join(split_name(protocol)).join("test_files.txt"),
             (None, None) => anyhow::bail!("--weights needs --split-file or --splits-dir"),
         };
         let lines = swindepth::eval::read_split(&list)?;
@@ -167,7 +286,7 @@ fn eval(args: EvalArgs) -> Result<()> {
                     .iter()
                     .map(|l| {
                         pb.inc(1);
-                        swindepth::eval::ground_truth(&data, l, args.split)
+                        swindepth::eval::ground_truth(&data, l, protocol)
                     })
                     .collect::<Result<Vec<_>>>()?;
                 pb.finish_and_clear();
@@ -183,7 +302,7 @@ fn eval(args: EvalArgs) -> Result<()> {
         &gts,
         &disps,
         swindepth::eval::EvalOptions {
-            protocol: args.split,
+            protocol,
             median_scaling: !args.no_median_scaling,
             pred_depth_scale: args.pred_depth_scale,
         },
@@ -206,9 +325,9 @@ struct DemoArgs {
     /// The run folder (replaced if it holds an earlier demo run).
     #[arg(long, default_value = "runs/demo")]
     out: PathBuf,
-    /// Minutes of training.
-    #[arg(long, default_value_t = 11.0)]
-    train_minutes: f64,
+    /// Time budget in minutes (rendering the world the first time, training, evaluation).
+    #[arg(long, default_value_t = 14.0)]
+    minutes: f64,
     #[arg(long, default_value_t = 0)]
     seed: u64,
     /// Also write {"model": {...}, "baseline": {...}, "minutes": M} to this file.
@@ -222,7 +341,7 @@ fn demo(args: DemoArgs) -> Result<()> {
     let report = swindepth::demo::demo(&swindepth::demo::DemoOptions {
         data: args.data,
         out: args.out.clone(),
-        train_minutes: args.train_minutes,
+        minutes: args.minutes,
         device: args.device,
         seed: args.seed,
     })?;
@@ -688,6 +807,7 @@ fn main() -> ExitCode {
         Command::Demo(args) => demo(args),
         Command::ExportGt(args) => export_gt(args),
         Command::Eval(args) => eval(args),
+        Command::EvalPose(args) => eval_pose(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

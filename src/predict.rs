@@ -58,6 +58,25 @@ impl Predictor {
     }
 }
 
+impl Predictor {
+    /// The pose network on frames (`first`, `second`) at the network's size: the transform of
+    /// slot 0 (`transformation_from_parameters(axisangle[:, 0], translation[:, 0])`, as
+    /// `evaluate_pose.py`), row-major 4x4.
+    pub fn relative_pose(&self, first: image::RgbImage, second: image::RgbImage) -> crate::geometry::Mat4 {
+        let (h, w) = (self.config.height, self.config.width);
+        let a = crate::io::rgb_planar(&crate::io::resize_lanczos(first, w, h)).data;
+        let b = crate::io::rgb_planar(&crate::io::resize_lanczos(second, w, h)).data;
+        let x = Tensor::<4>::from_data(TensorData::new([a, b].concat(), [1, 6, h, w]), &self.device);
+        let pose = self.nets.pose.as_ref().expect("a pose network");
+        let (aa, t) = pose.forward(x);
+        let aa = aa.slice([0..1, 0..1, 0..3]).reshape([1, 3]);
+        let t = t.slice([0..1, 0..1, 0..3]).reshape([1, 3]);
+        let m = crate::geometry::transformation_from_parameters(aa, t, false);
+        let v = m.into_data().try_to_vec::<f32>().expect("float32");
+        std::array::from_fn(|r| std::array::from_fn(|c| v[r * 4 + c] as f64))
+    }
+}
+
 /// NumPy's default (linear) percentile of `values`, `q` in [0, 100].
 pub fn percentile(values: &[f32], q: f64) -> f32 {
     let mut v: Vec<f32> = values.to_vec();

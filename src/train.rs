@@ -63,14 +63,6 @@ pub struct TrainOptions {
     pub val_samples: Option<usize>,
     /// Depth cap for the validation metrics.
     pub eval_max_depth: f32,
-    /// The pose network sees the frames average-pooled by this factor (1 = full size, as the
-    /// paper); the demo uses 2 to spend its few CPU minutes on the depth network.
-    #[serde(default = "one")]
-    pub pose_downscale: usize,
-}
-
-fn one() -> usize {
-    1
 }
 
 /// Where a run stands: the next (epoch, batch) to train and the global step.
@@ -174,7 +166,6 @@ pub fn batch_loss(
     batch: &BatchTensors,
     frame_ids: &[i32],
     opts: &ObjectiveOptions,
-    pose_downscale: usize,
     rng: &mut ChaCha8Rng,
 ) -> (Tensor<1>, Vec<Tensor<1>>, Vec<Tensor<4>>) {
     let disps = nets.depth.forward(batch.color_aug[0].clone());
@@ -189,12 +180,7 @@ pub fn batch_loss(
             } else {
                 (batch.color_aug[0].clone(), batch.color_aug[i + 1].clone())
             };
-            let mut pair = Tensor::cat(vec![first, second], 1);
-            if pose_downscale > 1 {
-                let k = [pose_downscale, pose_downscale];
-                pair = burn::tensor::module::avg_pool2d(pair, burn::tensor::ops::AvgPoolOptions::new(k));
-            }
-            let (axisangle, translation) = pose.forward(pair);
+            let (axisangle, translation) = pose.forward(Tensor::cat(vec![first, second], 1));
             let aa = axisangle.slice([0..b, 0..1, 0..3]).reshape([b, 3]);
             let t = translation.slice([0..b, 0..1, 0..3]).reshape([b, 3]);
             transformation_from_parameters(aa, t, f < 0)
@@ -449,8 +435,7 @@ impl Trainer {
                 let batch = collate(&samples, h, w, &self.device);
                 self.device.seed(mix(opts.seed ^ 0xD0D0, pos.step as u64));
                 let mut rng = ChaCha8Rng::seed_from_u64(mix(opts.seed ^ 0x10CC, pos.step as u64));
-                let (loss, per_scale, _) =
-                    batch_loss(&nets, &batch, &opts.frame_ids, &opts.objective, opts.pose_downscale, &mut rng);
+                let (loss, per_scale, _) = batch_loss(&nets, &batch, &opts.frame_ids, &opts.objective, &mut rng);
                 let value = scalar(loss.clone());
                 if !value.is_finite() {
                     bail!(
@@ -539,8 +524,7 @@ pub fn validate(nets: &Networks, data: &Arc<Dataset>, opts: &TrainOptions, devic
     for samples in loader {
         let samples = samples?;
         let batch = collate(&samples, h, w, device);
-        let (loss, _, disps) =
-            batch_loss(nets, &batch, &opts.frame_ids, &opts.objective, opts.pose_downscale, &mut rng);
+        let (loss, _, disps) = batch_loss(nets, &batch, &opts.frame_ids, &opts.objective, &mut rng);
         loss_sum += scalar(loss) * samples.len() as f64;
         count += samples.len();
         let disp0 = disps.into_iter().next().expect("scale 0");

@@ -380,7 +380,7 @@ pub fn import(
         }
         ImportFormat::Monodepth2 => (EncoderConfig::Resnet(infer_resnet(&enc, "encoder.", 3)?), DecoderConfig::Unet),
     };
-    let config = NetConfig { encoder, decoder, height, width, pose: paths.pose.is_some() };
+    let config = NetConfig { encoder, decoder, height, width, pose: paths.pose.is_some(), pose_input_scale: 1 };
     config.validate().with_context(|| format!("{}: inferred configuration", paths.encoder.display()))?;
     let mut nets = config.init(device)?;
     let mut out = Converted::default();

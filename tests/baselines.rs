@@ -63,6 +63,7 @@ fn swin_with_unet_decoder_gives_four_scales() {
         height: 64,
         width: 96,
         pose: false,
+        pose_input_scale: 1,
     };
     let nets = config.init(&dev).unwrap();
     let mut r = rng(51);

@@ -299,3 +299,181 @@ fn eval_cli_on_exported_benchmark_ground_truth() {
     assert_eq!(bad.status.code(), Some(1));
     assert!(String::from_utf8_lossy(&bad.stderr).contains("disparities"));
 }
+
+/// A minimal MATLAB v5 file (uncompressed) holding one double array `name` of size `dims`
+/// with `values` in column-major order.
+fn write_mat(path: &std::path::Path, name: &str, dims: &[usize], values: &[f64]) {
+    fn element(kind: u32, data: &[u8]) -> Vec<u8> {
+        let mut v = Vec::new();
+        v.extend(kind.to_le_bytes());
+        v.extend((data.len() as u32).to_le_bytes());
+        v.extend(data);
+        while v.len() % 8 != 0 {
+            v.push(0);
+        }
+        v
+    }
+    let mut header = vec![b' '; 128];
+    let text = b"MATLAB 5.0 MAT-file, written by swindepth's tests";
+    header[..text.len()].copy_from_slice(text);
+    header[116..124].fill(0);
+    header[124..126].copy_from_slice(&0x0100u16.to_le_bytes());
+    header[126..128].copy_from_slice(b"IM");
+    let mut body = Vec::new();
+    body.extend(element(6, &[6u32.to_le_bytes(), 0u32.to_le_bytes()].concat())); // flags: mxDOUBLE_CLASS
+    body.extend(element(5, &dims.iter().flat_map(|&d| (d as i32).to_le_bytes()).collect::<Vec<u8>>()));
+    body.extend(element(1, name.as_bytes()));
+    body.extend(element(9, &values.iter().flat_map(|v| v.to_le_bytes()).collect::<Vec<u8>>()));
+    let mut file = header;
+    file.extend(14u32.to_le_bytes());
+    file.extend((body.len() as u32).to_le_bytes());
+    file.extend(body);
+    std::fs::write(path, file).unwrap();
+}
+
+#[test]
+fn make3d_ground_truth_reads_position3dgrid_depth_column_major() {
+    let dir = TempDir::new("make3d");
+    let (h, w) = (55, 305);
+    let value = |i: usize, j: usize, k: usize| (k * 1000 + i) as f64 + j as f64 * 1e-3;
+    let mut values = vec![0.0; h * w * 4];
+    for k in 0..4 {
+        for j in 0..w {
+            for i in 0..h {
+                values[i + j * h + k * h * w] = value(i, j, k);
+            }
+        }
+    }
+    let path = dir.0.join("depth_sph_corr-test.mat");
+    write_mat(&path, "Position3DGrid", &[h, w, 4], &values);
+    let m = eval::read_make3d_depth(&path).unwrap();
+    assert_eq!((m.height, m.width), (h, w));
+    for (i, j) in [(0, 0), (17, 100), (54, 304), (30, 7)] {
+        assert_eq!(m.data[i * w + j], value(i, j, 3) as f32, "({i}, {j})");
+    }
+    // A corrupt file is an error naming it.
+    let bad = dir.0.join("depth_sph_corr-bad.mat");
+    std::fs::write(&bad, b"MATLAB 5.0 MAT-file, truncated").unwrap();
+    assert!(format!("{:#}", eval::read_make3d_depth(&bad).unwrap_err()).contains("depth_sph_corr-bad.mat"));
+    // The protocol: rows 17..38, nearest resize of the prediction, median scaling, cap 70.
+    let gt = Map { height: h, width: w, data: (0..h * w).map(|p| 5.0 + (p % w) as f32 * 0.1).collect() };
+    let pred = Map {
+        height: 42,
+        width: 610,
+        data: (0..42 * 610).map(|p| 2.0 * (5.0 + ((p % 610) / 2) as f32 * 0.1)).collect(),
+    };
+    let r = eval::make3d_image(&gt, &pred).unwrap();
+    assert!(r.abs_rel < 1e-6 && r.rmse < 1e-4 && r.rmse_log10 < 1e-6, "{r:?}");
+    let far = Map { height: 21, width: 305, data: vec![1e4; 21 * 305] };
+    let mut gt_far = gt.clone();
+    gt_far.data.iter_mut().for_each(|d| *d = 60.0);
+    gt_far.data[20 * w] = 80.0; // beyond 70: masked
+    let r = eval::make3d_image(&gt_far, &far).unwrap();
+    assert!(r.abs_rel < 1e-6, "a constant prediction scaled to the constant ground truth: {r:?}");
+}
+
+#[test]
+fn ate_of_known_trajectories() {
+    let line = |s: f64| -> Vec<[f64; 3]> { (0..5).map(|i| [i as f64 * s, 0.0, 0.5 * i as f64 * s]).collect() };
+    // Scale and the first position are aligned away.
+    let gt = line(1.0);
+    let shifted: Vec<[f64; 3]> = line(0.3).iter().map(|p| [p[0] + 4.0, p[1] - 1.0, p[2]]).collect();
+    assert!(eval::compute_ate(&gt, &shifted) < 1e-12);
+    // A sideways error of 1 at the last frame only: sqrt(1 - projection onto the scale) / N.
+    let mut bent = gt.clone();
+    bent[4][1] = 1.0;
+    let ate = eval::compute_ate(&gt, &bent);
+    let dot: f64 = gt.iter().zip(&bent).map(|(a, b)| a.iter().zip(b).map(|(x, y)| x * y).sum::<f64>()).sum();
+    let norm: f64 = bent.iter().map(|p| p.iter().map(|v| v * v).sum::<f64>()).sum();
+    let s = dot / norm;
+    let err: f64 =
+        gt.iter().zip(&bent).map(|(a, b)| a.iter().zip(b).map(|(x, y)| (y * s - x).powi(2)).sum::<f64>()).sum();
+    assert!((ate - err.sqrt() / 5.0).abs() < 1e-12 && ate > 0.0);
+    // Snippets: predictions equal to the ground-truth local motions (up to scale) score 0.
+    let global: Vec<swindepth::geometry::Mat4> = (0..8)
+        .map(|i| {
+            let r = swindepth::geometry::rotation_xyz(0.0, 0.05 * i as f64, 0.0);
+            swindepth::geometry::mat4_from_rt(&r, [0.2 * i as f64, 0.0, 1.0 * i as f64])
+        })
+        .collect();
+    use swindepth::geometry::{mat4_mul, mat4_rigid_inverse};
+    let local: Vec<_> =
+        (1..8).map(|i| mat4_rigid_inverse(&mat4_mul(&mat4_rigid_inverse(&global[i - 1]), &global[i]))).collect();
+    let scaled: Vec<_> = local
+        .iter()
+        .map(|m| {
+            let mut m = *m;
+            (0..3).for_each(|k| m[k][3] *= 0.25);
+            m
+        })
+        .collect();
+    let (mean, std) = eval::snippet_ate(&global, &scaled);
+    assert!(mean < 1e-9 && std < 1e-9, "{mean} {std}");
+    let still = vec![swindepth::geometry::mat4_identity(); 7];
+    assert!(eval::snippet_ate(&global, &still).0 > 0.1);
+}
+
+#[test]
+fn eval_pose_runs_on_an_odometry_layout() {
+    let dir = TempDir::new("eval-pose");
+    let world = dir.0.join("world");
+    let o = swindepth::synth::SynthOptions {
+        drives: 2,
+        frames: 6,
+        width: 96,
+        height: 64,
+        supersample: 1,
+        lidar: false,
+        ..Default::default()
+    };
+    swindepth::synth::generate(&world, &o, &|| {}).unwrap();
+    // KITTI odometry layout: sequences/09/image_2/%06d.png and poses/09.txt.
+    let odom = dir.0.join("odom");
+    let images = odom.join("sequences/09/image_2");
+    std::fs::create_dir_all(&images).unwrap();
+    std::fs::create_dir_all(odom.join("poses")).unwrap();
+    let folder = swindepth::synth::drive_folder(0);
+    for f in 0..6u32 {
+        let src = swindepth::data::kitti::image_path(&world, &folder, swindepth::data::kitti::Side::Left, f, "png");
+        std::fs::copy(src, images.join(format!("{f:06}.png"))).unwrap();
+    }
+    std::fs::copy(world.join(&folder).join("poses.txt"), odom.join("poses/09.txt")).unwrap();
+    // A tiny depth network with the (full-size) pose network, untrained.
+    let swin = swindepth::model::swin::SwinConfig {
+        embed_dim: 8,
+        depths: vec![1, 1, 1, 1],
+        num_heads: vec![1, 1, 1, 1],
+        ..swindepth::model::swin::SwinConfig::swindepth()
+    };
+    let dcm = swindepth::model::dcmnet::DcmConfig {
+        in_channels: swin.num_features(),
+        channels: 8,
+        ..swindepth::model::dcmnet::DcmConfig::swindepth()
+    };
+    let config = swindepth::model::network::NetConfig {
+        encoder: swindepth::model::network::EncoderConfig::Swin(swin),
+        decoder: swindepth::model::network::DecoderConfig::Dcmnet(dcm),
+        height: 64,
+        width: 96,
+        pose: true,
+        pose_input_scale: 1,
+    };
+    let nets = config.init(&burn::tensor::Device::flex()).unwrap();
+    let w = dir.0.join("w.safetensors");
+    swindepth::weights::save(&w, &nets, &config).unwrap();
+    let json = dir.0.join("ate.json");
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_swindepth"))
+        .args(["eval-pose", "--sequence", "9", "--png"])
+        .arg("--data-path")
+        .arg(&odom)
+        .arg("--weights")
+        .arg(&w)
+        .arg("--json")
+        .arg(&json)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(String::from_utf8_lossy(&out.stdout).contains("Trajectory error"));
+    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    assert!(v["ate_mean"].as_f64().unwrap().is_finite() && v["frames"] == 6);
+}

@@ -36,6 +36,7 @@ fn tiny_net() -> NetConfig {
         height: H,
         width: W,
         pose: true,
+        pose_input_scale: 2,
     }
 }
 
@@ -61,7 +62,12 @@ fn dataset(world: &Path, split: &str) -> Dataset {
     Dataset::open(opts, &world.join("splits").join(split)).unwrap()
 }
 
+/// burn-flex's random generator is process-wide: tests that initialise or train networks
+/// run one at a time so that seeding one run is not disturbed by another's draws.
+static RNG_LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
 fn train(opts: &TrainOptions, run: &Path, resume: bool) -> anyhow::Result<swindepth::train::TrainSummary> {
+    let _guard = RNG_LOCK.lock().unwrap_or_else(|e| e.into_inner());
     let mut t = Trainer {
         opts: opts.clone(),
         run: swindepth::train::RunDir(run.to_path_buf()),
@@ -288,4 +294,28 @@ fn kitti_tiny_reader_uses_calibration_and_projected_lidar() {
     // --kitti-default-k
     let d = Dataset::open(DatasetOptions { kitti_default_k: true, ..opts }, &split).unwrap();
     assert!((d.load(0, None, false).unwrap().k[0] - 0.58 * 640.0).abs() < 1e-3);
+}
+
+#[test]
+fn demo_evaluation_scores_the_constant_baseline_as_the_median_depth() {
+    let dir = TempDir::new("demo-eval");
+    tiny_world(&dir.0);
+    let d = dataset(&dir.0, "test_files.txt");
+    let config = tiny_net();
+    let _guard = RNG_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+    let nets = config.init(&burn::tensor::Device::flex()).unwrap();
+    let (model, baseline) = swindepth::demo::evaluate_split(&nets, &config, &d, 80.0).unwrap();
+    // The baseline by hand: per image, every valid pixel predicted at the median depth.
+    let mut per_image = Vec::new();
+    for i in 0..d.len() {
+        let (_, _, gt) = d.load(i, None, true).unwrap().depth_gt.unwrap();
+        let g: Vec<f32> = gt.into_iter().filter(|g| *g > 1e-3 && *g < 80.0).collect();
+        let m = swindepth::metrics::median(&g);
+        per_image.push(swindepth::metrics::DepthMetrics::compute(&g, &vec![m; g.len()]));
+    }
+    let want = swindepth::metrics::DepthMetrics::mean(&per_image);
+    for (a, b) in baseline.values().iter().zip(want.values()) {
+        assert!((a - b).abs() < 1e-6, "{baseline:?} vs {want:?}");
+    }
+    assert!(model.values().iter().all(|v| v.is_finite()) && model.a1 > 0.0);
 }

@@ -42,6 +42,14 @@ pub struct NetConfig {
     pub width: usize,
     /// Whether the pose network (ResNet-18 on two frames + PoseDecoder) is included.
     pub pose: bool,
+    /// The pose network sees its two frames average-pooled by this factor (1 = full size, as
+    /// the paper; the demo uses 2 to spend its few CPU minutes on the depth network).
+    #[serde(default = "one")]
+    pub pose_input_scale: usize,
+}
+
+fn one() -> usize {
+    1
 }
 
 impl NetConfig {
@@ -53,6 +61,7 @@ impl NetConfig {
             height: 192,
             width: 640,
             pose: true,
+            pose_input_scale: 1,
         }
     }
 
@@ -64,6 +73,7 @@ impl NetConfig {
             height: 192,
             width: 640,
             pose: true,
+            pose_input_scale: 1,
         }
     }
 
@@ -127,9 +137,11 @@ impl NetConfig {
             DecoderConfig::Dcmnet(c) => Decoder::Dcmnet(c.init(device)),
             DecoderConfig::Unet => Decoder::Unet(DepthDecoder::new(&self.encoder_channels(), device)),
         };
+        ensure!(self.pose_input_scale >= 1, "pose_input_scale must be at least 1");
         let pose = self.pose.then(|| PoseNet {
             encoder: ResnetDepth::R18.init(2, device),
             decoder: PoseDecoder::new(ResnetDepth::R18.num_ch_enc()[4], device),
+            input_scale: self.pose_input_scale,
         });
         Ok(Networks { depth: DepthNet { encoder, decoder }, pose })
     }
@@ -176,12 +188,21 @@ impl DepthNet {
 pub struct PoseNet {
     pub encoder: ResnetEncoder,
     pub decoder: PoseDecoder,
+    /// Average-pooling factor of the input ([`NetConfig::pose_input_scale`]).
+    #[module(skip)]
+    pub input_scale: usize,
 }
 
 impl PoseNet {
     /// Two frames in temporal order stacked `[B, 6, H, W]` -> `(axisangle, translation)`,
     /// each `[B, 2, 3]` (only slot 0 is used by the objective, as in Monodepth2).
     pub fn forward(&self, pair: Tensor<4>) -> (Tensor<3>, Tensor<3>) {
+        let pair = if self.input_scale > 1 {
+            let k = [self.input_scale, self.input_scale];
+            burn::tensor::module::avg_pool2d(pair, burn::tensor::ops::AvgPoolOptions::new(k))
+        } else {
+            pair
+        };
         let mut feats = self.encoder.forward(pair);
         self.decoder.forward(feats.pop().expect("five features"))
     }

@@ -1,0 +1,69 @@
+//! One full training step (depth + pose networks, 3 frames, 4 scales, backward, Adam) on
+//! random images: the demo's configuration (batch 6 at 64x224) and the paper's network at
+//! 640x192, batch 2 (`SWINDEPTH_BENCH_FULL=1`; about a minute per step on 2 cores).
+//! `RAYON_NUM_THREADS` sets the threads (default 2).
+
+use burn::optim::{AdamConfig, GradientsParams};
+use burn::tensor::{Distribution, Tensor, TensorData};
+use criterion::{Criterion, criterion_group, criterion_main};
+use rand::SeedableRng;
+use swindepth::model::network::NetConfig;
+use swindepth::objective::{Frames, ObjectiveOptions};
+use swindepth::train::{BatchTensors, batch_loss};
+
+fn batch(b: usize, h: usize, w: usize, dev: &burn::tensor::Device) -> BatchTensors {
+    let img = || Tensor::<4>::random([b, 3, h, w], Distribution::Uniform(0.0, 1.0), dev);
+    let (fx, fy, cx, cy) = (0.58 * w as f32, 1.92 * h as f32, 0.5 * w as f32, 0.5 * h as f32);
+    let k: Vec<f32> = (0..b).flat_map(|_| [fx, 0., cx, 0., 0., fy, cy, 0., 0., 0., 1., 0., 0., 0., 0., 1.]).collect();
+    let inv: Vec<f32> = (0..b)
+        .flat_map(|_| [1. / fx, 0., -cx / fx, 0., 0., 1. / fy, -cy / fy, 0., 0., 0., 1., 0., 0., 0., 0., 1.])
+        .collect();
+    let target = img();
+    let target_scaled =
+        (0..4)
+            .map(|s| {
+                if s == 0 { target.clone() } else { Tensor::random([b, 3, h >> s, w >> s], Distribution::Default, dev) }
+            })
+            .collect();
+    BatchTensors {
+        color_aug: vec![target.clone(), img(), img()],
+        frames: Frames {
+            target,
+            target_scaled,
+            sources: vec![img(), img()],
+            k: Tensor::from_data(TensorData::new(k, [b, 4, 4]), dev),
+            inv_k: Tensor::from_data(TensorData::new(inv, [b, 4, 4]), dev),
+        },
+    }
+}
+
+fn step(c: &mut Criterion, name: &str, config: NetConfig, b: usize) {
+    let dev = burn::tensor::Device::flex().autodiff();
+    let mut nets = config.init(&dev).unwrap();
+    let mut optim = AdamConfig::new().with_epsilon(1e-8).init();
+    let data = batch(b, config.height, config.width, &dev);
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
+    let opts = ObjectiveOptions::default();
+    let mut group = c.benchmark_group("train_step");
+    group.sample_size(10);
+    group.bench_function(name, |bench| {
+        bench.iter(|| {
+            let (loss, _, _) = batch_loss(&nets, &data, &[0, -1, 1], &opts, &mut rng);
+            let grads = GradientsParams::from_grads(loss.backward(), &nets);
+            nets = optim.step(1e-4, nets.clone(), grads);
+        })
+    });
+    group.finish();
+}
+
+fn train_step(c: &mut Criterion) {
+    let n = std::env::var("RAYON_NUM_THREADS").ok().and_then(|v| v.parse().ok()).unwrap_or(2);
+    let _ = rayon::ThreadPoolBuilder::new().num_threads(n).build_global();
+    step(c, "demo_64x224_b6", swindepth::demo::demo_net(), 6);
+    if std::env::var("SWINDEPTH_BENCH_FULL").is_ok() {
+        step(c, "swindepth_640x192_b2", NetConfig::swindepth(), 2);
+    }
+}
+
+criterion_group!(benches, train_step);
+criterion_main!(benches);
