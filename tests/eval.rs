@@ -477,3 +477,176 @@ fn eval_pose_runs_on_an_odometry_layout() {
     let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
     assert!(v["ate_mean"].as_f64().unwrap().is_finite() && v["frames"] == 6);
 }
+
+#[test]
+fn agrees_with_monodepth2s_own_evaluation_code() {
+    let data = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/monodepth2_eval");
+    let dir = TempDir::new("mono-ref");
+    let world = dir.0.join("world");
+    let o = swindepth::synth::SynthOptions {
+        drives: 2,
+        frames: 6,
+        width: 320,
+        height: 96,
+        supersample: 1,
+        ..Default::default()
+    };
+    swindepth::synth::generate(&world, &o, &|| {}).unwrap();
+    let lines = eval::read_split(&world.join("splits/test_files.txt")).unwrap();
+    // Ground truth: Monodepth2's generate_depth_map, saved as its export_gt_depth.py does.
+    let reference = eval::read_gt_npz(&data.join("gt_eigen.npz")).unwrap();
+    assert_eq!(reference.len(), lines.len());
+    let ours: Vec<Map> = lines.iter().map(|l| eval::ground_truth(&world, l, Protocol::Eigen).unwrap()).collect();
+    for (i, (a, b)) in ours.iter().zip(&reference).enumerate() {
+        assert_eq!((a.height, a.width), (b.height, b.width));
+        let differing = a.data.iter().zip(&b.data).filter(|(x, y)| x != y).count();
+        assert_eq!(differing, 0, "line {i}: {differing} pixels differ from generate_depth_map");
+    }
+    let benchmark: Vec<Map> =
+        lines.iter().map(|l| eval::ground_truth(&world, l, Protocol::EigenBenchmark).unwrap()).collect();
+    let disps = eval::read_disps_npy(&data.join("disps.npy")).unwrap();
+    let expected: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(data.join("expected.json")).unwrap()).unwrap();
+    for (split, protocol, gts) in
+        [("eigen", Protocol::Eigen, &ours), ("eigen_benchmark", Protocol::EigenBenchmark, &benchmark)]
+    {
+        for (mode, median_scaling, scale) in
+            [("median", true, 1.0), ("no_median", false, 1.0), ("scaled_2", false, 2.0)]
+        {
+            let r =
+                eval::evaluate(gts, &disps, EvalOptions { protocol, median_scaling, pred_depth_scale: scale }).unwrap();
+            let want = &expected[split][mode];
+            for (name, got) in DepthMetrics::NAMES.iter().zip(r.metrics.values()) {
+                let w = want[name].as_f64().unwrap();
+                assert!((got - w).abs() <= 1e-4 * w.abs().max(1e-3), "{split}/{mode}/{name}: {got} vs Monodepth2 {w}");
+            }
+            if median_scaling {
+                for (name, got) in [("ratio_median", r.ratio_median), ("ratio_std", r.ratio_std)] {
+                    let w = want[name].as_f64().unwrap();
+                    assert!((got - w).abs() <= 1e-4 * w.abs().max(1e-3), "{split}/{name}: {got} vs {w}");
+                }
+            }
+        }
+    }
+}
+
+/// A tiny depth network (with or without the pose network) saved as a checkpoint.
+fn tiny_checkpoint(path: &std::path::Path, height: usize, width: usize) {
+    let swin = swindepth::model::swin::SwinConfig {
+        embed_dim: 8,
+        depths: vec![1, 1, 1, 1],
+        num_heads: vec![1, 1, 1, 1],
+        ..swindepth::model::swin::SwinConfig::swindepth()
+    };
+    let dcm = swindepth::model::dcmnet::DcmConfig {
+        in_channels: swin.num_features(),
+        channels: 8,
+        ..swindepth::model::dcmnet::DcmConfig::swindepth()
+    };
+    let config = swindepth::model::network::NetConfig {
+        encoder: swindepth::model::network::EncoderConfig::Swin(swin),
+        decoder: swindepth::model::network::DecoderConfig::Dcmnet(dcm),
+        height,
+        width,
+        pose: false,
+        pose_input_scale: 1,
+    };
+    let nets = config.init(&burn::tensor::Device::flex()).unwrap();
+    swindepth::weights::save(path, &nets, &config).unwrap();
+}
+
+#[test]
+fn eval_with_a_model_on_kitti_layout_and_on_make3d() {
+    let dir = TempDir::new("eval-model");
+    let world = dir.0.join("world");
+    let o = swindepth::synth::SynthOptions {
+        drives: 2,
+        frames: 4,
+        width: 96,
+        height: 64,
+        supersample: 1,
+        ..Default::default()
+    };
+    swindepth::synth::generate(&world, &o, &|| {}).unwrap();
+    let w = dir.0.join("w.safetensors");
+    tiny_checkpoint(&w, 32, 64);
+    let disps = dir.0.join("disps.npy");
+    let json = dir.0.join("m.json");
+    let run = |args: &[&std::ffi::OsStr]| {
+        std::process::Command::new(env!("CARGO_BIN_EXE_swindepth")).args(args).output().unwrap()
+    };
+    let os = |s: &str| std::ffi::OsString::from(s);
+    let out = run(&[
+        &os("eval"),
+        &os("--split"),
+        &os("eigen"),
+        &os("--png"),
+        &os("--weights"),
+        w.as_os_str(),
+        &os("--data-path"),
+        world.as_os_str(),
+        &os("--split-file"),
+        world.join("splits/test_files.txt").as_os_str(),
+        &os("--save-disps"),
+        disps.as_os_str(),
+        &os("--json"),
+        json.as_os_str(),
+    ]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let saved = eval::read_disps_npy(&disps).unwrap();
+    assert_eq!(saved.len(), 2);
+    assert_eq!((saved[0].height, saved[0].width), (32, 64));
+    // disp_to_depth's scaled disparity: within [1/100, 1/0.1].
+    assert!(saved.iter().flat_map(|m| &m.data).all(|d| *d >= 0.01 && *d <= 10.0));
+    let m: DepthMetrics = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    assert!(m.abs_rel.is_finite() && m.a1 >= 0.0);
+
+    // Make3D: Test134/img-NAME.jpg (1704x2272) and Gridlaserdata/depth_sph_corr-NAME.mat.
+    let make3d = dir.0.join("make3d");
+    std::fs::create_dir_all(make3d.join("Test134")).unwrap();
+    std::fs::create_dir_all(make3d.join("Gridlaserdata")).unwrap();
+    let img = image::RgbImage::from_fn(1704, 2272, |x, y| image::Rgb([(x / 7) as u8, (y / 9) as u8, 90]));
+    let (h, wd) = (55, 305);
+    let mut grid = vec![0.0; h * wd * 4];
+    for j in 0..wd {
+        for i in 0..h {
+            grid[i + j * h + 3 * h * wd] = 5.0 + i as f64 * 0.5;
+        }
+    }
+    for name in ["a", "b"] {
+        img.save(make3d.join(format!("Test134/img-{name}.jpg"))).unwrap();
+    }
+    write_mat(&make3d.join("Gridlaserdata/depth_sph_corr-a.mat"), "Position3DGrid", &[h, wd, 4], &grid);
+    std::fs::write(make3d.join("Gridlaserdata/depth_sph_corr-b.mat"), b"corrupt").unwrap();
+    let names = dir.0.join("make3d_files.txt");
+    std::fs::write(&names, "a\nb\n").unwrap();
+    let args = |skip: bool| {
+        let mut v = vec![
+            os("eval"),
+            os("--split"),
+            os("make3d"),
+            os("--data-path"),
+            make3d.clone().into_os_string(),
+            os("--weights"),
+            w.clone().into_os_string(),
+            os("--split-file"),
+            names.clone().into_os_string(),
+            os("--json"),
+            json.clone().into_os_string(),
+        ];
+        if skip {
+            v.push(os("--skip-bad"));
+        }
+        v
+    };
+    let strict: Vec<std::ffi::OsString> = args(false);
+    let out = run(&strict.iter().map(|s| s.as_os_str()).collect::<Vec<_>>());
+    assert_eq!(out.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("depth_sph_corr-b.mat"));
+    let lenient = args(true);
+    let out = run(&lenient.iter().map(|s| s.as_os_str()).collect::<Vec<_>>());
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    assert_eq!((v["images"].as_u64(), v["skipped"].as_u64()), (Some(1), Some(1)));
+    assert!(v["abs_rel"].as_f64().unwrap().is_finite() && v["rmse_log10"].as_f64().unwrap() >= 0.0);
+}
