@@ -9,6 +9,22 @@ use swindepth::data::kitti::CameraCalib;
 use swindepth::eval::{self, EvalOptions, Map, Protocol};
 use swindepth::metrics::{DepthMetrics, median};
 
+/// A synthetic world of 2 drives under `dir/world` (`frames` each, `width x height`).
+fn world(dir: &TempDir, frames: usize, width: usize, height: usize, lidar: bool) -> std::path::PathBuf {
+    let path = dir.0.join("world");
+    let o = swindepth::synth::SynthOptions {
+        drives: 2,
+        frames,
+        width,
+        height,
+        supersample: 1,
+        lidar,
+        ..Default::default()
+    };
+    swindepth::synth::generate(&path, &o, &|| {}).unwrap();
+    path
+}
+
 #[test]
 fn metrics_of_hand_made_arrays() {
     let m = DepthMetrics::compute(&[1.0, 2.0, 4.0], &[1.0, 1.0, 8.0]);
@@ -196,16 +212,7 @@ fn npz_and_npy_round_trips() {
 #[test]
 fn export_gt_on_a_synthetic_world_agrees_with_its_exact_depth() {
     let dir = TempDir::new("export-gt");
-    let world = dir.0.join("world");
-    let o = swindepth::synth::SynthOptions {
-        drives: 2,
-        frames: 4,
-        width: 320,
-        height: 96,
-        supersample: 1,
-        ..Default::default()
-    };
-    swindepth::synth::generate(&world, &o, &|| {}).unwrap();
+    let world = world(&dir, 4, 320, 96, true);
     let out = dir.0.join("gt.npz");
     let status = std::process::Command::new(env!("CARGO_BIN_EXE_swindepth"))
         .args(["export-gt", "--data-path", world.to_str().unwrap(), "--split", "eigen", "--split-file"])
@@ -241,17 +248,7 @@ fn export_gt_on_a_synthetic_world_agrees_with_its_exact_depth() {
 #[test]
 fn eval_cli_on_exported_benchmark_ground_truth() {
     let dir = TempDir::new("eval-cli");
-    let world = dir.0.join("world");
-    let o = swindepth::synth::SynthOptions {
-        drives: 2,
-        frames: 4,
-        width: 64,
-        height: 32,
-        supersample: 1,
-        lidar: false,
-        ..Default::default()
-    };
-    swindepth::synth::generate(&world, &o, &|| {}).unwrap();
+    let world = world(&dir, 4, 64, 32, false);
     // A Monodepth2-style splits folder: DIR/eigen_benchmark/test_files.txt.
     let splits = dir.0.join("splits");
     std::fs::create_dir_all(splits.join("eigen_benchmark")).unwrap();
@@ -416,17 +413,7 @@ fn ate_of_known_trajectories() {
 #[test]
 fn eval_pose_runs_on_an_odometry_layout() {
     let dir = TempDir::new("eval-pose");
-    let world = dir.0.join("world");
-    let o = swindepth::synth::SynthOptions {
-        drives: 2,
-        frames: 6,
-        width: 96,
-        height: 64,
-        supersample: 1,
-        lidar: false,
-        ..Default::default()
-    };
-    swindepth::synth::generate(&world, &o, &|| {}).unwrap();
+    let world = world(&dir, 6, 96, 64, false);
     // KITTI odometry layout: sequences/09/image_2/%06d.png and poses/09.txt.
     let odom = dir.0.join("odom");
     let images = odom.join("sequences/09/image_2");
@@ -439,28 +426,8 @@ fn eval_pose_runs_on_an_odometry_layout() {
     }
     std::fs::copy(world.join(&folder).join("poses.txt"), odom.join("poses/09.txt")).unwrap();
     // A tiny depth network with the (full-size) pose network, untrained.
-    let swin = swindepth::model::swin::SwinConfig {
-        embed_dim: 8,
-        depths: vec![1, 1, 1, 1],
-        num_heads: vec![1, 1, 1, 1],
-        ..swindepth::model::swin::SwinConfig::swindepth()
-    };
-    let dcm = swindepth::model::dcmnet::DcmConfig {
-        in_channels: swin.num_features(),
-        channels: 8,
-        ..swindepth::model::dcmnet::DcmConfig::swindepth()
-    };
-    let config = swindepth::model::network::NetConfig {
-        encoder: swindepth::model::network::EncoderConfig::Swin(swin),
-        decoder: swindepth::model::network::DecoderConfig::Dcmnet(dcm),
-        height: 64,
-        width: 96,
-        pose: true,
-        pose_input_scale: 1,
-    };
-    let nets = config.init(&burn::tensor::Device::flex()).unwrap();
     let w = dir.0.join("w.safetensors");
-    swindepth::weights::save(&w, &nets, &config).unwrap();
+    tiny_checkpoint(&w, 64, 96, true);
     let json = dir.0.join("ate.json");
     let out = std::process::Command::new(env!("CARGO_BIN_EXE_swindepth"))
         .args(["eval-pose", "--sequence", "9", "--png"])
@@ -482,16 +449,7 @@ fn eval_pose_runs_on_an_odometry_layout() {
 fn agrees_with_monodepth2s_own_evaluation_code() {
     let data = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/monodepth2_eval");
     let dir = TempDir::new("mono-ref");
-    let world = dir.0.join("world");
-    let o = swindepth::synth::SynthOptions {
-        drives: 2,
-        frames: 6,
-        width: 320,
-        height: 96,
-        supersample: 1,
-        ..Default::default()
-    };
-    swindepth::synth::generate(&world, &o, &|| {}).unwrap();
+    let world = world(&dir, 6, 320, 96, true);
     let lines = eval::read_split(&world.join("splits/test_files.txt")).unwrap();
     // Ground truth: Monodepth2's generate_depth_map, saved as its export_gt_depth.py does.
     let reference = eval::read_gt_npz(&data.join("gt_eigen.npz")).unwrap();
@@ -531,7 +489,7 @@ fn agrees_with_monodepth2s_own_evaluation_code() {
 }
 
 /// A tiny depth network (with or without the pose network) saved as a checkpoint.
-fn tiny_checkpoint(path: &std::path::Path, height: usize, width: usize) {
+fn tiny_checkpoint(path: &std::path::Path, height: usize, width: usize, pose: bool) {
     let swin = swindepth::model::swin::SwinConfig {
         embed_dim: 8,
         depths: vec![1, 1, 1, 1],
@@ -548,7 +506,7 @@ fn tiny_checkpoint(path: &std::path::Path, height: usize, width: usize) {
         decoder: swindepth::model::network::DecoderConfig::Dcmnet(dcm),
         height,
         width,
-        pose: false,
+        pose,
         pose_input_scale: 1,
     };
     let nets = config.init(&burn::tensor::Device::flex()).unwrap();
@@ -558,18 +516,9 @@ fn tiny_checkpoint(path: &std::path::Path, height: usize, width: usize) {
 #[test]
 fn eval_with_a_model_on_kitti_layout_and_on_make3d() {
     let dir = TempDir::new("eval-model");
-    let world = dir.0.join("world");
-    let o = swindepth::synth::SynthOptions {
-        drives: 2,
-        frames: 4,
-        width: 96,
-        height: 64,
-        supersample: 1,
-        ..Default::default()
-    };
-    swindepth::synth::generate(&world, &o, &|| {}).unwrap();
+    let world = world(&dir, 4, 96, 64, true);
     let w = dir.0.join("w.safetensors");
-    tiny_checkpoint(&w, 32, 64);
+    tiny_checkpoint(&w, 32, 64, false);
     let disps = dir.0.join("disps.npy");
     let json = dir.0.join("m.json");
     let run = |args: &[&std::ffi::OsStr]| {

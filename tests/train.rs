@@ -49,8 +49,8 @@ fn tiny_options(world: &Path) -> TrainOptions {
     o
 }
 
-fn dataset(world: &Path, split: &str) -> Dataset {
-    let opts = DatasetOptions {
+fn dataset_options(world: &Path) -> DatasetOptions {
+    DatasetOptions {
         root: world.to_path_buf(),
         height: H,
         width: W,
@@ -58,8 +58,11 @@ fn dataset(world: &Path, split: &str) -> Dataset {
         ext: "png".into(),
         scales: 4,
         kitti_default_k: false,
-    };
-    Dataset::open(opts, &world.join("splits").join(split)).unwrap()
+    }
+}
+
+fn dataset(world: &Path, split: &str) -> Dataset {
+    Dataset::open(dataset_options(world), &world.join("splits").join(split)).unwrap()
 }
 
 /// burn-flex's random generator is process-wide: tests that initialise or train networks
@@ -160,18 +163,7 @@ fn colour_jitter_parts_behave_as_torchvision() {
 fn split_validation_names_the_file_and_line() {
     let dir = TempDir::new("split-check");
     tiny_world(&dir.0);
-    let opts = |split: &Path| {
-        let d = DatasetOptions {
-            root: dir.0.clone(),
-            height: H,
-            width: W,
-            frame_ids: vec![0, -1, 1],
-            ext: "png".into(),
-            scales: 4,
-            kitti_default_k: false,
-        };
-        Dataset::open(d, split).and_then(|d| d.validate())
-    };
+    let opts = |split: &Path| Dataset::open(dataset_options(&dir.0), split).and_then(|d| d.validate());
     let good = std::fs::read_to_string(dir.0.join("splits/train_files.txt")).unwrap();
     let first = good.lines().next().unwrap().to_string();
     let folder = first.split(' ').next().unwrap();
