@@ -311,3 +311,40 @@ fn demo_evaluation_scores_the_constant_baseline_as_the_median_depth() {
     }
     assert!(model.values().iter().all(|v| v.is_finite()) && model.a1 > 0.0);
 }
+
+#[test]
+fn short_fit_on_real_kitti_frames_beats_a_constant_depth() {
+    let Some(root) = common::shared_data("kitti_tiny") else { return };
+    let dir = TempDir::new("kitti-fit");
+    let split = dir.0.join("split.txt");
+    let lines: String = (1..=5).map(|f| format!("2011_09_26/2011_09_26_drive_0023_sync {f:010} l\n")).collect();
+    std::fs::write(&split, lines).unwrap();
+    // The demo preset at 96x320 on the five frames (one batch), 30 steps.
+    let mut opts = Preset::Demo.options(root.clone(), split.clone());
+    opts.png = true;
+    opts.net.height = 96;
+    opts.net.width = 320;
+    opts.batch_size = 5;
+    opts.epochs = 30;
+    let run = dir.0.join("run");
+    train(&opts, &run, false).unwrap();
+    let (config, nets) =
+        swindepth::weights::load(&run.join("weights.safetensors"), &burn::tensor::Device::flex()).unwrap();
+    let data = Dataset::open(
+        DatasetOptions {
+            root,
+            height: 96,
+            width: 320,
+            frame_ids: vec![0, -1, 1],
+            ext: "png".into(),
+            scales: 4,
+            kitti_default_k: false,
+        },
+        &split,
+    )
+    .unwrap();
+    let (model, constant) =
+        swindepth::demo::evaluate_split(&burn::module::Module::valid(&nets), &config, &data, 80.0).unwrap();
+    println!("kitti_tiny fit: abs_rel {:.3} vs constant {:.3}", model.abs_rel, constant.abs_rel);
+    assert!(model.abs_rel < 0.9 * constant.abs_rel, "abs_rel {} vs constant {}", model.abs_rel, constant.abs_rel);
+}
