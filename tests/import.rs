@@ -1,5 +1,5 @@
-//! Official-checkpoint import: a tiny SwinDepth (C = 16, depths 2,2,2,2, heads 1,2,4,4,
-//! window 4, DCMNet C' = 16) saved by PyTorch in the official layout, with PyTorch's outputs
+//! Official-checkpoint import: a tiny SwinDepth (C = 8, depths 2,2,2,2, heads 1,1,2,2,
+//! window 4, DCMNet C' = 8) saved by PyTorch in the official layout, with PyTorch's outputs
 //! for one 64x96 input (`tests/data/official_tiny/`, generated outside the repository with a
 //! restatement of dsshim0125/SwinDepth's `H_Transformer` and `DCMNet` on torch 2.9.0).
 
@@ -43,13 +43,13 @@ fn official_tiny_imports_with_inferred_config_and_matches_pytorch() {
     let (config, nets) = import_with("depth.pth").expect("import");
     assert_eq!((config.height, config.width), (64, 96));
     let EncoderConfig::Swin(swin) = &config.encoder else { panic!("expected a Swin encoder") };
-    assert_eq!((swin.embed_dim, swin.window_size), (16, 4));
+    assert_eq!((swin.embed_dim, swin.window_size), (8, 4));
     assert_eq!(swin.depths, vec![2, 2, 2, 2]);
-    assert_eq!(swin.num_heads, vec![1, 2, 4, 4]);
+    assert_eq!(swin.num_heads, vec![1, 1, 2, 2]);
     assert_eq!(swin.mlp_ratio, 4.0);
     let DecoderConfig::Dcmnet(dcm) = &config.decoder else { panic!("expected DCMNet") };
-    assert_eq!((dcm.channels, dcm.ppm, dcm.dense, dcm.top_down), (16, true, true, true));
-    assert_eq!(dcm.in_channels, vec![16, 32, 64, 128]);
+    assert_eq!((dcm.channels, dcm.ppm, dcm.dense, dcm.top_down), (8, true, true, true));
+    assert_eq!(dcm.in_channels, vec![8, 16, 32, 64]);
     assert!(!config.pose);
 
     // Encoder features and disparities agree with PyTorch's (eval-mode BatchNorm).
@@ -91,7 +91,7 @@ fn bad_checkpoints_are_errors_naming_the_tensor() {
     let extra = err("depth_f16_extra.pth");
     assert!(extra.contains("extra_head.weight") && extra.contains("unexpected"), "{extra}");
     let shape = err("depth_f16_badshape.pth");
-    assert!(shape.contains("last_layer.2.weight") && shape.contains("[1, 8, 1, 1]"), "{shape}");
+    assert!(shape.contains("last_layer.2.weight") && shape.contains("[1, 4, 1, 1]"), "{shape}");
     // The decoder file given as the encoder: no input size, named.
     let (dep, enc) = (data("depth.pth"), data("depth.pth"));
     let paths = ImportPaths { encoder: &enc, depth: &dep, pose_encoder: None, pose: None };
