@@ -39,9 +39,8 @@ pub fn demo_net() -> NetConfig {
         embed_dim: 32,
         depths: vec![2, 2, 2, 2],
         num_heads: vec![1, 2, 4, 8],
-        window_size: 4,
-        mlp_ratio: 4.0,
         drop_path_rate: 0.1,
+        ..SwinConfig::swindepth()
     };
     let dcm = DcmConfig { in_channels: swin.num_features(), channels: 32, ..DcmConfig::swindepth() };
     NetConfig {
@@ -229,7 +228,8 @@ pub fn demo(opts: &DemoOptions) -> Result<DemoReport> {
             root: opts.data.clone(),
             height: config.height,
             width: config.width,
-            frame_ids: t.frame_ids.clone(),
+            // Evaluation needs the target frames only.
+            frame_ids: vec![0],
             ext: "png".into(),
             scales: 4,
             kitti_default_k: false,

@@ -225,13 +225,21 @@ pub fn evaluate(gts: &[Map], disps: &[Map], opts: EvalOptions) -> Result<EvalRep
 /// single `(N, H, W)` array under `data`.
 pub fn read_gt_npz(path: &Path) -> Result<Vec<Map>> {
     let file = std::fs::File::open(path).with_context(|| format!("cannot open {}", path.display()))?;
-    let npz = npyz::npz::NpzArchive::new(std::io::BufReader::new(file))
+    let mut npz = npyz::npz::NpzArchive::new(std::io::BufReader::new(file))
         .with_context(|| format!("{}: not an npz archive", path.display()))?;
     let mut names: Vec<String> = npz.array_names().map(String::from).collect();
     names.sort();
     ensure!(!names.is_empty(), "{}: no arrays", path.display());
-    let arrays: Vec<crate::io::NpyArray> =
-        names.iter().map(|n| crate::io::read_npz_f32(path, n)).collect::<Result<_>>()?;
+    let mut arrays = Vec::with_capacity(names.len());
+    for n in &names {
+        let arr = npz
+            .by_name(n)
+            .with_context(|| format!("{}: cannot read '{n}'", path.display()))?
+            .with_context(|| format!("{}: no array '{n}'", path.display()))?;
+        let shape: Vec<usize> = arr.shape().iter().map(|&d| d as usize).collect();
+        let data: Vec<f32> = arr.into_vec().with_context(|| format!("{}: '{n}' is not float32", path.display()))?;
+        arrays.push(crate::io::NpyArray { shape, data });
+    }
     if names == ["data"] && arrays[0].shape.len() == 3 {
         let a = &arrays[0];
         let (n, h, w) = (a.shape[0], a.shape[1], a.shape[2]);
@@ -330,7 +338,9 @@ pub fn resize_nearest(src: &Map, height: usize, width: usize) -> Map {
 /// One Make3D image: the ground truth's rows 17..38 (21x305), the predicted depth resized to
 /// that nearest, `0 < gt < 70`, median scaling, the prediction capped at 70.
 pub fn make3d_image(gt: &Map, pred_depth: &Map) -> Option<Make3dMetrics> {
-    ensure_rows(gt)?;
+    if gt.height < 38 {
+        return None;
+    }
     let crop = Map { height: 21, width: gt.width, data: gt.data[17 * gt.width..38 * gt.width].to_vec() };
     let pred = resize_nearest(pred_depth, crop.height, crop.width);
     let (g, p): (Vec<f32>, Vec<f32>) = crop
@@ -357,10 +367,6 @@ pub fn make3d_image(gt: &Map, pred_depth: &Map) -> Option<Make3dMetrics> {
     m.rmse = se.sqrt();
     m.rmse_log10 = sle.sqrt();
     Some(m)
-}
-
-fn ensure_rows(gt: &Map) -> Option<()> {
-    (gt.height >= 38).then_some(())
 }
 
 /// The 2:1 crop of a Make3D image (rows 710..1562 of the 2272-row originals).

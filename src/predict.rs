@@ -33,40 +33,41 @@ impl Predictor {
         Ok(Self { config, nets: nets.valid(), device: device.clone() })
     }
 
+    /// `img` resized to the network's input size (Lanczos), planar in [0, 1].
+    fn planar(&self, img: image::RgbImage) -> Vec<f32> {
+        crate::io::rgb_planar(&crate::io::resize_lanczos(img, self.config.width, self.config.height)).data
+    }
+
+    /// The depth network's scale-0 sigmoid disparity `[1, 1, h, w]` at the network's size.
+    fn forward(&self, img: image::RgbImage) -> Tensor<4> {
+        let (h, w) = (self.config.height, self.config.width);
+        let x = Tensor::<4>::from_data(TensorData::new(self.planar(img), [1, 3, h, w]), &self.device);
+        self.nets.depth.forward(x).swap_remove(0)
+    }
+
     /// The scale-0 disparity of `img` at the image's own size.
     pub fn disparity(&self, img: image::RgbImage) -> Disparity {
         let (w0, h0) = (img.width() as usize, img.height() as usize);
-        let (h, w) = (self.config.height, self.config.width);
-        let input = crate::io::rgb_planar(&crate::io::resize_lanczos(img, w, h));
-        let x = Tensor::<4>::from_data(TensorData::new(input.data, [1, 3, h, w]), &self.device);
-        let disp = self.nets.depth.forward(x).swap_remove(0);
-        let disp = resize(disp, h0, w0);
+        let disp = resize(self.forward(img), h0, w0);
         let data = disp.into_data().try_to_vec::<f32>().expect("float32 disparity");
         Disparity { width: w0, height: h0, data }
     }
-}
 
-impl Predictor {
     /// The evaluation disparity of `img` at the network's size: `disp_to_depth`'s scaled
     /// disparity (depth range 0.1–100), which Monodepth2's `evaluate_depth.py` stores and inverts.
     pub fn scaled_disparity(&self, img: image::RgbImage) -> crate::eval::Map {
         let (h, w) = (self.config.height, self.config.width);
-        let input = crate::io::rgb_planar(&crate::io::resize_lanczos(img, w, h));
-        let x = Tensor::<4>::from_data(TensorData::new(input.data, [1, 3, h, w]), &self.device);
-        let (scaled, _) = crate::geometry::disp_to_depth(self.nets.depth.forward(x).swap_remove(0), 0.1, 100.0);
+        let (scaled, _) = crate::geometry::disp_to_depth(self.forward(img), 0.1, 100.0);
         crate::eval::Map { height: h, width: w, data: scaled.into_data().try_to_vec::<f32>().expect("float32") }
     }
-}
 
-impl Predictor {
     /// The pose network on frames (`first`, `second`) at the network's size: the transform of
     /// slot 0 (`transformation_from_parameters(axisangle[:, 0], translation[:, 0])`, as
     /// `evaluate_pose.py`), row-major 4x4.
     pub fn relative_pose(&self, first: image::RgbImage, second: image::RgbImage) -> crate::geometry::Mat4 {
         let (h, w) = (self.config.height, self.config.width);
-        let a = crate::io::rgb_planar(&crate::io::resize_lanczos(first, w, h)).data;
-        let b = crate::io::rgb_planar(&crate::io::resize_lanczos(second, w, h)).data;
-        let x = Tensor::<4>::from_data(TensorData::new([a, b].concat(), [1, 6, h, w]), &self.device);
+        let pair = [self.planar(first), self.planar(second)].concat();
+        let x = Tensor::<4>::from_data(TensorData::new(pair, [1, 6, h, w]), &self.device);
         let pose = self.nets.pose.as_ref().expect("a pose network");
         let (aa, t) = pose.forward(x);
         let aa = aa.slice([0..1, 0..1, 0..3]).reshape([1, 3]);

@@ -361,6 +361,11 @@ impl Trainer {
         ensure!(opts.batch_size > 0 && opts.epochs > 0, "batch size and epochs must be positive");
         ensure!(opts.learning_rate.is_finite() && opts.learning_rate > 0.0, "the learning rate must be positive");
         ensure!(opts.net.pose, "training needs the pose network");
+        ensure!(
+            opts.frame_ids.len() >= 2 && opts.frame_ids[0] == 0,
+            "frame ids {:?}: the target 0 first and at least one source frame",
+            opts.frame_ids
+        );
         let train = Arc::new(self.dataset(&opts.split_file)?);
         train.validate()?;
         ensure!(

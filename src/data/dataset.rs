@@ -28,7 +28,7 @@ pub struct DatasetOptions {
     /// Training size.
     pub height: usize,
     pub width: usize,
-    /// Frame offsets, the target (0) first: Monodepth2's `[0, -1, 1]`.
+    /// Frame offsets, the target (0) first: Monodepth2's `[0, -1, 1]` (`[0]` to read targets only).
     pub frame_ids: Vec<i32>,
     /// Image extension: `jpg` (Monodepth2's default) or `png`.
     pub ext: String,
@@ -66,7 +66,6 @@ impl Dataset {
     /// Reads `split_file`; a malformed line is an error naming the file and line number.
     pub fn open(opts: DatasetOptions, split_file: &Path) -> Result<Self> {
         ensure!(opts.frame_ids.first() == Some(&0), "frame ids {:?} must start with 0 (the target)", opts.frame_ids);
-        ensure!(opts.frame_ids.len() >= 2, "frame ids {:?}: at least one source frame is needed", opts.frame_ids);
         ensure!(
             opts.height.is_multiple_of(1 << (opts.scales - 1)) && opts.width.is_multiple_of(1 << (opts.scales - 1)),
             "training size {}x{} must be divisible by {}",

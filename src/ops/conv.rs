@@ -9,6 +9,7 @@
 //! layers do not need gigabytes. burn's generic conv backward goes through a 3-D transposed
 //! convolution, which is what made training slow.
 
+use burn::backend::autodiff::NodeId;
 use burn::backend::autodiff::checkpoint::base::Checkpointer;
 use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;
 use burn::backend::autodiff::grads::Gradients;
@@ -347,6 +348,31 @@ impl ConvBackend for Flex {
     }
 }
 
+/// Computes and registers the gradients of one convolution for the parents that want them
+/// (`[input, weight, bias]` node ids).
+fn register(
+    grads: &mut Gradients,
+    x: &FlexTensor,
+    w: &FlexTensor,
+    grad: &FlexTensor,
+    pad: usize,
+    ids: [Option<NodeId>; 3],
+) {
+    let [id_x, id_w, id_b] = ids;
+    let s = shape_of(&dims(x), &dims(w), pad);
+    let (dx, dw, db) =
+        backward(&flex_to_vec(x), &flex_to_vec(w), &flex_to_vec(grad), s, id_x.is_some(), id_b.is_some());
+    if let (Some(id), Some(dx)) = (id_x, dx) {
+        grads.register::<Flex>(id, flex_from_vec(dx, vec![s.n, s.cin, s.h, s.w]));
+    }
+    if let Some(id) = id_w {
+        grads.register::<Flex>(id, flex_from_vec(dw, vec![s.cout, s.cin, s.k, s.k]));
+    }
+    if let (Some(id), Some(db)) = (id_b, db) {
+        grads.register::<Flex>(id, flex_from_vec(db, vec![s.cout]));
+    }
+}
+
 #[derive(Debug)]
 struct ConvBackward;
 
@@ -357,24 +383,8 @@ impl Backward<Flex, 3> for ConvBackward {
         let [node_x, node_w, node_b] = ops.parents;
         let grad = grads.consume::<Flex>(&ops.node);
         let (x, w, pad, has_bias) = ops.state;
-        let s = shape_of(&dims(&x), &dims(&w), pad);
-        let (dx, dw, db) = backward(
-            &flex_to_vec(&x),
-            &flex_to_vec(&w),
-            &flex_to_vec(&grad),
-            s,
-            node_x.is_some(),
-            has_bias && node_b.is_some(),
-        );
-        if let (Some(node), Some(dx)) = (node_x, dx) {
-            grads.register::<Flex>(node.id, flex_from_vec(dx, vec![s.n, s.cin, s.h, s.w]));
-        }
-        if let Some(node) = node_w {
-            grads.register::<Flex>(node.id, flex_from_vec(dw, vec![s.cout, s.cin, s.k, s.k]));
-        }
-        if let (Some(node), Some(db)) = (node_b, db) {
-            grads.register::<Flex>(node.id, flex_from_vec(db, vec![s.cout]));
-        }
+        let ids = [node_x.map(|n| n.id), node_w.map(|n| n.id), node_b.filter(|_| has_bias).map(|n| n.id)];
+        register(grads, &x, &w, &grad, pad, ids);
     }
 }
 
@@ -388,14 +398,7 @@ impl Backward<Flex, 2> for ConvNoBiasBackward {
         let [node_x, node_w] = ops.parents;
         let grad = grads.consume::<Flex>(&ops.node);
         let (x, w, pad) = ops.state;
-        let s = shape_of(&dims(&x), &dims(&w), pad);
-        let (dx, dw, _) = backward(&flex_to_vec(&x), &flex_to_vec(&w), &flex_to_vec(&grad), s, node_x.is_some(), false);
-        if let (Some(node), Some(dx)) = (node_x, dx) {
-            grads.register::<Flex>(node.id, flex_from_vec(dx, vec![s.n, s.cin, s.h, s.w]));
-        }
-        if let Some(node) = node_w {
-            grads.register::<Flex>(node.id, flex_from_vec(dw, vec![s.cout, s.cin, s.k, s.k]));
-        }
+        register(grads, &x, &w, &grad, pad, [node_x.map(|n| n.id), node_w.map(|n| n.id), None]);
     }
 }
 
