@@ -65,9 +65,15 @@ fn dataset(world: &Path, split: &str) -> Dataset {
     Dataset::open(dataset_options(world), &world.join("splits").join(split)).unwrap()
 }
 
-/// burn-flex's random generator is process-wide: tests that initialise or train networks
-/// run one at a time so that seeding one run is not disturbed by another's draws.
+/// burn-flex's random generator is process-wide: every test here that creates networks
+/// (training, `config.init`, and `weights::load`, which initialises before it loads) holds
+/// this lock, so that a seeded run is not disturbed by another test's draws.
 static RNG_LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn load_weights(path: &Path) -> (NetConfig, swindepth::model::network::Networks) {
+    let _guard = RNG_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+    swindepth::weights::load(path, &burn::tensor::Device::flex()).unwrap()
+}
 
 fn train(opts: &TrainOptions, run: &Path, resume: bool) -> anyhow::Result<swindepth::train::TrainSummary> {
     let _guard = RNG_LOCK.lock().unwrap_or_else(|e| e.into_inner());
@@ -222,8 +228,7 @@ fn resume_after_a_stop_equals_the_uninterrupted_run() {
     for f in ["options.json", "weights.safetensors", "loss.png", "checkpoints/step_00000006/model.bpk"] {
         assert!(part.join(f).is_file(), "{f}");
     }
-    let (config, _) =
-        swindepth::weights::load(&part.join("weights.safetensors"), &burn::tensor::Device::flex()).unwrap();
+    let (config, _) = load_weights(&part.join("weights.safetensors"));
     assert_eq!(config, opts.net);
 }
 
@@ -328,8 +333,7 @@ fn short_fit_on_real_kitti_frames_beats_a_constant_depth() {
     opts.epochs = 30;
     let run = dir.0.join("run");
     train(&opts, &run, false).unwrap();
-    let (config, nets) =
-        swindepth::weights::load(&run.join("weights.safetensors"), &burn::tensor::Device::flex()).unwrap();
+    let (config, nets) = load_weights(&run.join("weights.safetensors"));
     let data = Dataset::open(
         DatasetOptions {
             root,
