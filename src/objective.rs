@@ -5,14 +5,13 @@
 //! edge-aware smoothness is the loss at that scale.
 
 use burn::tensor::Tensor;
-use burn::tensor::module::interpolate;
-use burn::tensor::ops::{InterpolateMode, InterpolateOptions};
 use rand::Rng;
 
 use crate::geometry::disp_to_depth;
 use crate::loss::{ReprojectionOptions, min_reprojection, normalised_smooth_loss, photometric_error};
 use crate::ops::grid_sample::grid_sample_border;
 use crate::ops::projection::project_depth;
+use crate::ops::resize::resize;
 
 /// How the per-scale losses are summed.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize, clap::ValueEnum)]
@@ -86,10 +85,7 @@ pub fn objective(
         .then(|| frames.sources.iter().map(|s| photometric_error(s.clone(), frames.target.clone())).collect());
     let mut per_scale = Vec::with_capacity(disps.len());
     for (scale, disp) in disps.iter().enumerate() {
-        let full = interpolate(
-            disp.clone(),
-            InterpolateOptions::new(InterpolateMode::Bilinear).with_align_corners(false).with_output_size([h, w]),
-        );
+        let full = resize(disp.clone(), h, w);
         let (_, depth) = disp_to_depth(full, opts.min_depth, opts.max_depth);
         let reprojection: Vec<Tensor<4>> = frames
             .sources

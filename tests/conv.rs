@@ -1,5 +1,5 @@
 //! The stride-1 convolution kernel against burn's convolution (forward and all gradients),
-//! with and without bias, padded and not, tiled and not, and against finite differences.
+//! with and without bias, padded and not, edge shapes, and against finite differences.
 
 mod common;
 
@@ -57,30 +57,20 @@ fn matches_burn_convolution_forward_and_backward() {
 }
 
 #[test]
-fn tiling_gives_the_same_result_as_one_tile() {
-    let mut r = rng(7);
-    let s = ConvShape { n: 2, cin: 3, h: 10, w: 7, cout: 4, k: 3, pad: 1, tile_floats: conv::TILE_FLOATS };
-    let x = uniform(&mut r, s.n * s.cin * s.h * s.w, -1.0, 1.0);
-    let wt = uniform(&mut r, s.cout * s.cin * 9, -1.0, 1.0);
-    let b = uniform(&mut r, s.cout, -1.0, 1.0);
-    let g = uniform(&mut r, s.n * s.cout * s.ho() * s.wo(), -1.0, 1.0);
-    let whole = conv::forward(&x, &wt, Some(&b), s);
-    let (dx, dw, db) = conv::backward(&x, &wt, &g, s, true, true);
-    // 27 * 7 floats per output row: tiles of 1, 2 and 3 rows.
-    for rows in [1, 2, 3] {
-        let t = ConvShape { tile_floats: 27 * 7 * rows, ..s };
-        assert_close(&conv::forward(&x, &wt, Some(&b), t), &whole, 1e-5, 1e-5, "tiled forward");
-        let (dx2, dw2, db2) = conv::backward(&x, &wt, &g, t, true, true);
-        assert_close(&dx2.unwrap(), dx.as_ref().unwrap(), 1e-5, 1e-5, "tiled input gradient");
-        assert_close(&dw2, &dw, 1e-4, 1e-5, "tiled weight gradient");
-        assert_close(&db2.unwrap(), db.as_ref().unwrap(), 1e-5, 1e-5, "tiled bias gradient");
-    }
+fn edge_shapes_of_the_shifted_products() {
+    // One-pixel-wide and one-row images, padding wider than the kernel needs, a kernel as
+    // large as the padded image, several images (the padded buffer is reused).
+    check(2, 3, 2, 4, 1, 3, 1, true, 9);
+    check(1, 2, 3, 1, 6, 3, 1, false, 10);
+    check(2, 2, 2, 5, 4, 3, 2, true, 11);
+    check(1, 3, 2, 3, 3, 5, 1, true, 12);
+    check(3, 4, 5, 6, 7, 1, 1, true, 13);
 }
 
 #[test]
 fn gradients_match_finite_differences() {
     let mut r = rng(8);
-    let s = ConvShape { n: 1, cin: 2, h: 5, w: 6, cout: 3, k: 3, pad: 1, tile_floats: conv::TILE_FLOATS };
+    let s = ConvShape { n: 1, cin: 2, h: 5, w: 6, cout: 3, k: 3, pad: 1 };
     let x = uniform(&mut r, s.n * s.cin * s.h * s.w, -1.0, 1.0);
     let wt = uniform(&mut r, s.cout * s.cin * 9, -1.0, 1.0);
     let g = uniform(&mut r, s.n * s.cout * s.ho() * s.wo(), -1.0, 1.0);

@@ -9,8 +9,7 @@ use burn::module::Module;
 use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::nn::{BatchNorm, BatchNormConfig, PaddingConfig2d};
 use burn::tensor::activation::{relu, sigmoid};
-use burn::tensor::module::{adaptive_avg_pool2d, interpolate};
-use burn::tensor::ops::{InterpolateMode, InterpolateOptions};
+use burn::tensor::module::adaptive_avg_pool2d;
 use burn::tensor::{Device, Tensor};
 
 use super::norm::batch_norm;
@@ -127,17 +126,7 @@ pub struct DcmNet {
     pub dense: bool,
 }
 
-/// Bilinear resize with half-pixel centres (`align_corners = False`).
-pub fn resize(x: Tensor<4>, h: usize, w: usize) -> Tensor<4> {
-    let [_, _, ih, iw] = x.dims();
-    if (ih, iw) == (h, w) {
-        return x;
-    }
-    interpolate(
-        x,
-        InterpolateOptions::new(InterpolateMode::Bilinear).with_align_corners(false).with_output_size([h, w]),
-    )
-}
+pub use crate::ops::resize::resize;
 
 impl Top {
     fn forward(&self, x: Tensor<4>) -> Tensor<4> {

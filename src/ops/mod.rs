@@ -22,6 +22,7 @@ pub mod conv;
 pub mod grid_sample;
 pub mod photometric;
 pub mod projection;
+pub mod resize;
 
 use std::borrow::Cow;
 
