@@ -264,7 +264,8 @@ fn write_depth_pngs(nets: &Networks, config: &NetConfig, test: &Dataset, dir: &P
         if let Some((gh, gw, gt)) = &s.depth_gt {
             // The exact depth at the network's size (nearest), and the prediction
             // median-scaled against it for display, as the metrics do.
-            let gt: Vec<f32> = (0..h * w).map(|p| gt[(p / w) * gh / h * gw + (p % w) * gw / w]).collect();
+            let gt = crate::eval::Map { height: *gh, width: *gw, data: gt.clone() };
+            let gt = crate::eval::resize_nearest(&gt, h, w).data;
             let valid: Vec<(f32, f32)> =
                 gt.iter().zip(&depth).filter(|(g, _)| **g > 1e-3).map(|(g, d)| (*g, *d)).collect();
             if !valid.is_empty() {

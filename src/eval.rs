@@ -116,46 +116,13 @@ pub fn ground_truth(root: &Path, line: &SplitLine, protocol: Protocol) -> Result
     }
 }
 
-/// Reads a split file (`folder frame side` lines), naming a bad line.
-pub fn read_split(path: &Path) -> Result<Vec<SplitLine>> {
-    let text = std::fs::read_to_string(path).with_context(|| format!("cannot read split file {}", path.display()))?;
-    text.lines()
-        .enumerate()
-        .filter(|(_, l)| !l.trim().is_empty())
-        .map(|(i, l)| {
-            SplitLine::parse(l).with_context(|| format!("{}:{}: malformed split line '{l}'", path.display(), i + 1))
-        })
-        .collect()
-}
-
 /// Bilinear resize with half-pixel centres (OpenCV `INTER_LINEAR`, PyTorch
-/// `align_corners=False`): source coordinate `(x + 0.5) * in / out - 0.5`, clamped to the
-/// image.
+/// `align_corners=False`), as [`crate::ops::resize::forward`].
 pub fn resize_bilinear(src: &Map, height: usize, width: usize) -> Map {
     if (src.height, src.width) == (height, width) {
         return src.clone();
     }
-    let axis = |out: usize, inp: usize| -> Vec<(usize, usize, f32)> {
-        let scale = inp as f64 / out as f64;
-        (0..out)
-            .map(|o| {
-                let s = ((o as f64 + 0.5) * scale - 0.5).max(0.0);
-                let i0 = (s.floor() as usize).min(inp - 1);
-                let i1 = (i0 + 1).min(inp - 1);
-                (i0, i1, (s - i0 as f64) as f32)
-            })
-            .collect()
-    };
-    let (ys, xs) = (axis(height, src.height), axis(width, src.width));
-    let mut data = Vec::with_capacity(height * width);
-    for &(y0, y1, fy) in &ys {
-        let (r0, r1) = (&src.data[y0 * src.width..], &src.data[y1 * src.width..]);
-        for &(x0, x1, fx) in &xs {
-            let top = r0[x0] * (1.0 - fx) + r0[x1] * fx;
-            let bottom = r1[x0] * (1.0 - fx) + r1[x1] * fx;
-            data.push(top * (1.0 - fy) + bottom * fy);
-        }
-    }
+    let data = crate::ops::resize::forward(&src.data, 1, src.height, src.width, height, width);
     Map { height, width, data }
 }
 
@@ -431,26 +398,4 @@ pub fn snippet_ate(gt_global: &[crate::geometry::Mat4], pred: &[crate::geometry:
     let mean = ates.iter().sum::<f64>() / n;
     let std = (ates.iter().map(|a| (a - mean).powi(2)).sum::<f64>() / n).sqrt();
     (mean, std)
-}
-
-/// KITTI odometry poses (`poses/NN.txt`: 12 numbers per line, a 3x4 camera-to-world matrix).
-pub fn read_odometry_poses(path: &Path) -> Result<Vec<crate::geometry::Mat4>> {
-    let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
-    text.lines()
-        .enumerate()
-        .filter(|(_, l)| !l.trim().is_empty())
-        .map(|(i, l)| {
-            let v: Vec<f64> = l
-                .split_whitespace()
-                .map(|x| x.parse::<f64>())
-                .collect::<std::result::Result<_, _>>()
-                .with_context(|| format!("{}:{}: not numbers", path.display(), i + 1))?;
-            ensure!(v.len() == 12, "{}:{}: {} numbers, expected 12", path.display(), i + 1, v.len());
-            let mut m = crate::geometry::mat4_identity();
-            for r in 0..3 {
-                m[r].copy_from_slice(&v[4 * r..4 * r + 4]);
-            }
-            Ok(m)
-        })
-        .collect()
 }

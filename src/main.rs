@@ -75,7 +75,7 @@ fn eval_pose(args: EvalPoseArgs) -> Result<()> {
     anyhow::ensure!(predictor.nets.pose.is_some(), "{}: the checkpoint has no pose network", args.weights.display());
     let seq = args.data_path.join("sequences").join(format!("{:02}", args.sequence));
     let gt_path = args.data_path.join("poses").join(format!("{:02}.txt", args.sequence));
-    let gt = swindepth::eval::read_odometry_poses(&gt_path)?;
+    let gt = swindepth::data::kitti::read_poses(&gt_path)?;
     let ext = if args.png { "png" } else { "jpg" };
     let frame = |i: usize| seq.join("image_2").join(format!("{i:06}.{ext}"));
     anyhow::ensure!(gt.len() >= 2, "{}: fewer than two poses", gt_path.display());
@@ -117,19 +117,27 @@ struct ExportGtArgs {
     out: PathBuf,
 }
 
-fn split_name(p: swindepth::eval::Protocol) -> &'static str {
-    match p {
+/// The frame list: `--split-file`, or `DIR/<split>/test_files.txt` of `--splits-dir`.
+fn split_list(
+    split_file: &Option<PathBuf>,
+    splits_dir: &Option<PathBuf>,
+    protocol: swindepth::eval::Protocol,
+) -> Result<PathBuf> {
+    let name = match protocol {
         swindepth::eval::Protocol::Eigen => "eigen",
         swindepth::eval::Protocol::EigenBenchmark => "eigen_benchmark",
+    };
+    match (split_file, splits_dir) {
+        (Some(f), _) => Ok(f.clone()),
+        (None, Some(d)) => Ok(d.join(name).join("test_files.txt")),
+        (None, None) => anyhow::bail!("give --split-file or --splits-dir"),
     }
 }
 
 fn export_gt(args: ExportGtArgs) -> Result<()> {
     use rayon::prelude::*;
-    let list = args.split_file.clone().unwrap_or_else(|| {
-        args.splits_dir.clone().expect("required").join(split_name(args.split)).join("test_files.txt")
-    });
-    let lines = swindepth::eval::read_split(&list)?;
+    let list = split_list(&args.split_file, &args.splits_dir, args.split)?;
+    let lines = swindepth::data::kitti::read_split(&list)?;
     let pb = bar(lines.len() as u64, "exporting");
     let maps: Vec<swindepth::eval::Map> = lines
         .par_iter()
@@ -257,12 +265,8 @@ fn eval(args: EvalArgs) -> Result<()> {
     };
     let (disps, gts) = if let Some(weights) = &args.weights {
         let data = args.data_path.clone().context("--weights needs --data-path")?;
-        let list = match (&args.split_file, &args.splits_dir) {
-            (Some(f), _) => f.clone(),
-            (None, Some(d)) => d.join(split_name(protocol)).join("test_files.txt"),
-            (None, None) => anyhow::bail!("--weights needs --split-file or --splits-dir"),
-        };
-        let lines = swindepth::eval::read_split(&list)?;
+        let list = split_list(&args.split_file, &args.splits_dir, protocol)?;
+        let lines = swindepth::data::kitti::read_split(&list)?;
         let predictor = swindepth::predict::Predictor::load(weights, &args.device.device())?;
         let pb = bar(lines.len() as u64, "predicting");
         let mut disps = Vec::with_capacity(lines.len());

@@ -9,8 +9,8 @@ use anyhow::Result;
 use burn::module::Module;
 use burn::tensor::{Device, Tensor, TensorData};
 
-use crate::model::dcmnet::resize;
 use crate::model::network::{NetConfig, Networks};
+use crate::ops::resize::resize;
 
 /// A loaded depth network ready for inference.
 pub struct Predictor {

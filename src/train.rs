@@ -26,9 +26,9 @@ use rand_chacha::ChaCha8Rng;
 use crate::data::dataset::{Dataset, DatasetOptions, Loader, Sample};
 use crate::geometry::{disp_to_depth, transformation_from_parameters};
 use crate::metrics::{DepthMetrics, evaluate_image};
-use crate::model::dcmnet::resize;
 use crate::model::network::{NetConfig, Networks};
 use crate::objective::{Frames, ObjectiveOptions, objective};
+use crate::ops::resize::resize;
 use crate::weights::InitPart;
 
 /// Everything a run is configured with (written to `RUN/options.json`).

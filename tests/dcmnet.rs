@@ -6,9 +6,10 @@ mod common;
 use burn::tensor::Device;
 use burn::tensor::module::adaptive_avg_pool2d;
 use common::*;
-use swindepth::model::dcmnet::{DcmConfig, resize};
+use swindepth::model::dcmnet::DcmConfig;
 use swindepth::model::swin::SwinConfig;
 use swindepth::model::trainable_params;
+use swindepth::ops::resize::resize;
 
 #[test]
 fn parameter_counts_match_the_official_network() {

@@ -222,7 +222,7 @@ fn export_gt_on_a_synthetic_world_agrees_with_its_exact_depth() {
         .output()
         .unwrap();
     assert!(status.status.success(), "{}", String::from_utf8_lossy(&status.stderr));
-    let lines = eval::read_split(&world.join("splits/test_files.txt")).unwrap();
+    let lines = swindepth::data::kitti::read_split(&world.join("splits/test_files.txt")).unwrap();
     let gts = eval::read_gt_npz(&out).unwrap();
     assert_eq!(gts.len(), lines.len());
     for (l, g) in lines.iter().zip(&gts) {
@@ -450,7 +450,7 @@ fn agrees_with_monodepth2s_own_evaluation_code() {
     let data = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/monodepth2_eval");
     let dir = TempDir::new("mono-ref");
     let world = world(&dir, 6, 320, 96, true);
-    let lines = eval::read_split(&world.join("splits/test_files.txt")).unwrap();
+    let lines = swindepth::data::kitti::read_split(&world.join("splits/test_files.txt")).unwrap();
     // Ground truth: Monodepth2's generate_depth_map, saved as its export_gt_depth.py does.
     let reference = eval::read_gt_npz(&data.join("gt_eigen.npz")).unwrap();
     assert_eq!(reference.len(), lines.len());

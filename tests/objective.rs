@@ -4,22 +4,14 @@
 
 mod common;
 
-use burn::tensor::module::interpolate;
-use burn::tensor::ops::{InterpolateMode, InterpolateOptions};
 use burn::tensor::{Device, Tensor};
 use common::*;
 use swindepth::data::kitti::{CameraCalib, Side, gt_depth_path, image_path};
 use swindepth::geometry::{intrinsics, mat4_mul, mat4_rigid_inverse, mat4_tensor};
 use swindepth::io::{load_depth_png, load_rgb};
 use swindepth::objective::{Frames, ObjectiveOptions, ScaleWeighting, combine_scales, objective};
+use swindepth::ops::resize::resize;
 use swindepth::synth::{self, SynthOptions, drive_folder};
-
-fn resize(t: Tensor<4>, h: usize, w: usize) -> Tensor<4> {
-    interpolate(
-        t,
-        InterpolateOptions::new(InterpolateMode::Bilinear).with_align_corners(false).with_output_size([h, w]),
-    )
-}
 
 #[test]
 fn exact_geometry_scores_far_better_than_constant_depth() {
@@ -36,7 +28,7 @@ fn exact_geometry_scores_far_better_than_constant_depth() {
     let calib = CameraCalib::read(&dir.0.join(synth::DATE), 2).unwrap();
     let (fx, fy, cx, cy) = calib.intrinsics();
     let (k, inv_k) = intrinsics(fx, fy, cx, cy);
-    let poses = synth::read_poses(&dir.0.join(&folder).join("poses.txt")).unwrap();
+    let poses = swindepth::data::kitti::read_poses(&dir.0.join(&folder).join("poses.txt")).unwrap();
     let rel = |s: usize| mat4_tensor(&[mat4_mul(&mat4_rigid_inverse(&poses[s]), &poses[1])], &dev);
     let target = img(1);
     let frames = Frames {

@@ -16,7 +16,7 @@ fn small() -> SynthOptions {
 }
 
 fn read_split(path: &Path) -> Vec<SplitLine> {
-    std::fs::read_to_string(path).unwrap().lines().map(|l| SplitLine::parse(l).unwrap()).collect()
+    swindepth::data::kitti::read_split(path).unwrap()
 }
 
 fn all_files(dir: &Path) -> Vec<(String, Vec<u8>)> {
@@ -83,7 +83,7 @@ fn layout_calibration_and_splits() {
     let text = std::fs::read_to_string(dir.0.join("splits/test_files.txt")).unwrap();
     assert!(text.lines().next().unwrap().starts_with(&format!("{} 0000000001 l", drive_folder(2))));
     // Poses: 0.5-1.5 m forward per frame.
-    let poses = synth::read_poses(&dir.0.join(drive_folder(0)).join("poses.txt")).unwrap();
+    let poses = swindepth::data::kitti::read_poses(&dir.0.join(drive_folder(0)).join("poses.txt")).unwrap();
     assert_eq!(poses.len(), opts.frames);
     for p in poses.windows(2) {
         let rel = swindepth::geometry::mat4_mul(&mat4_rigid_inverse(&p[0]), &p[1]);

@@ -260,22 +260,32 @@ fn non_finite_loss_stops_naming_the_step() {
     assert!(!dir.0.join("run/weights.safetensors").exists(), "no weights from a diverged run");
 }
 
-#[test]
-fn kitti_tiny_reader_uses_calibration_and_projected_lidar() {
-    let Some(root) = common::shared_data("kitti_tiny") else { return };
-    let dir = TempDir::new("kitti-reader");
-    let split = dir.0.join("split.txt");
+/// A split of kitti_tiny's frames 1..=5 (the frames with both neighbours), written into `dir`.
+fn kitti_tiny_split(dir: &Path) -> std::path::PathBuf {
+    let split = dir.join("split.txt");
     let lines: String = (1..=5).map(|f| format!("2011_09_26/2011_09_26_drive_0023_sync {f:010} l\n")).collect();
     std::fs::write(&split, lines).unwrap();
-    let opts = DatasetOptions {
-        root: root.clone(),
-        height: 192,
-        width: 640,
+    split
+}
+
+fn kitti_tiny_options(root: &Path, height: usize, width: usize) -> DatasetOptions {
+    DatasetOptions {
+        root: root.to_path_buf(),
+        height,
+        width,
         frame_ids: vec![0, -1, 1],
         ext: "png".into(),
         scales: 4,
         kitti_default_k: false,
-    };
+    }
+}
+
+#[test]
+fn kitti_tiny_reader_uses_calibration_and_projected_lidar() {
+    let Some(root) = common::shared_data("kitti_tiny") else { return };
+    let dir = TempDir::new("kitti-reader");
+    let split = kitti_tiny_split(&dir.0);
+    let opts = kitti_tiny_options(&root, 192, 640);
     let d = Dataset::open(opts.clone(), &split).unwrap();
     d.validate().unwrap();
     let s = d.load(2, None, true).unwrap();
@@ -321,9 +331,7 @@ fn demo_evaluation_scores_the_constant_baseline_as_the_median_depth() {
 fn short_fit_on_real_kitti_frames_beats_a_constant_depth() {
     let Some(root) = common::shared_data("kitti_tiny") else { return };
     let dir = TempDir::new("kitti-fit");
-    let split = dir.0.join("split.txt");
-    let lines: String = (1..=5).map(|f| format!("2011_09_26/2011_09_26_drive_0023_sync {f:010} l\n")).collect();
-    std::fs::write(&split, lines).unwrap();
+    let split = kitti_tiny_split(&dir.0);
     // The demo preset at 96x320 on the five frames (one batch), 30 steps.
     let mut opts = Preset::Demo.options(root.clone(), split.clone());
     opts.png = true;
@@ -334,19 +342,7 @@ fn short_fit_on_real_kitti_frames_beats_a_constant_depth() {
     let run = dir.0.join("run");
     train(&opts, &run, false).unwrap();
     let (config, nets) = load_weights(&run.join("weights.safetensors"));
-    let data = Dataset::open(
-        DatasetOptions {
-            root,
-            height: 96,
-            width: 320,
-            frame_ids: vec![0, -1, 1],
-            ext: "png".into(),
-            scales: 4,
-            kitti_default_k: false,
-        },
-        &split,
-    )
-    .unwrap();
+    let data = Dataset::open(kitti_tiny_options(&root, 96, 320), &split).unwrap();
     let (model, constant) =
         swindepth::demo::evaluate_split(&burn::module::Module::valid(&nets), &config, &data, 80.0).unwrap();
     println!("kitti_tiny fit: abs_rel {:.3} vs constant {:.3}", model.abs_rel, constant.abs_rel);

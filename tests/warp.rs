@@ -47,7 +47,7 @@ fn exact_depth_and_pose_reproduce_the_target_frame() {
     let folder = drive_folder(0);
     let calib = CameraCalib::read(&dir.0.join(synth::DATE), 2).unwrap();
     assert_eq!(calib.size, (opts.width, opts.height));
-    let poses = synth::read_poses(&dir.0.join(&folder).join("poses.txt")).unwrap();
+    let poses = swindepth::data::kitti::read_poses(&dir.0.join(&folder).join("poses.txt")).unwrap();
     let (w, h, depth) = load_depth_png(&gt_depth_path(&dir.0, &folder, Side::Left, 1)).unwrap();
     let depth_src_all = [0u32, 2].map(|f| load_depth_png(&gt_depth_path(&dir.0, &folder, Side::Left, f)).unwrap().2);
     let target = image_tensor(&image_path(&dir.0, &folder, Side::Left, 1, "png"), &dev);

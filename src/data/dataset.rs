@@ -73,17 +73,7 @@ impl Dataset {
             opts.width,
             1 << (opts.scales - 1)
         );
-        let text = std::fs::read_to_string(split_file)
-            .with_context(|| format!("cannot read split file {}", split_file.display()))?;
-        let mut lines = Vec::new();
-        for (i, line) in text.lines().enumerate() {
-            if line.trim().is_empty() {
-                continue;
-            }
-            let parsed = SplitLine::parse(line)
-                .with_context(|| format!("{}:{}: malformed split line '{line}'", split_file.display(), i + 1))?;
-            lines.push(parsed);
-        }
+        let lines = crate::data::kitti::read_split(split_file)?;
         ensure!(!lines.is_empty(), "{}: no samples", split_file.display());
         let mut k_norm = HashMap::new();
         if !opts.kitti_default_k {

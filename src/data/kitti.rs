@@ -253,3 +253,40 @@ pub fn velodyne_path(root: &Path, folder: &str, frame: u32) -> PathBuf {
 pub fn oxts_path(root: &Path, folder: &str, frame: u32) -> PathBuf {
     root.join(folder).join("oxts/data").join(format!("{frame:010}.txt"))
 }
+
+/// Reads a pose file in KITTI odometry's format (`poses/NN.txt`, and the synthetic world's
+/// `poses.txt`): one camera-to-world 3x4 row-major matrix per line, 12 numbers.
+pub fn read_poses(path: &Path) -> Result<Vec<Mat4>> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("cannot read poses {}", path.display()))?;
+    text.lines()
+        .enumerate()
+        .filter(|(_, l)| !l.trim().is_empty())
+        .map(|(n, l)| {
+            let v: Vec<f64> = l
+                .split_whitespace()
+                .map(str::parse)
+                .collect::<Result<_, _>>()
+                .with_context(|| format!("{}:{}: not a list of numbers", path.display(), n + 1))?;
+            if v.len() != 12 {
+                bail!("{}:{}: expected 12 numbers, found {}", path.display(), n + 1, v.len());
+            }
+            let mut m = mat4_identity();
+            for i in 0..3 {
+                m[i].copy_from_slice(&v[4 * i..4 * i + 4]);
+            }
+            Ok(m)
+        })
+        .collect()
+}
+
+/// Reads a split file (`folder frame side` lines), naming a bad line.
+pub fn read_split(path: &Path) -> Result<Vec<SplitLine>> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("cannot read split file {}", path.display()))?;
+    text.lines()
+        .enumerate()
+        .filter(|(_, l)| !l.trim().is_empty())
+        .map(|(i, l)| {
+            SplitLine::parse(l).with_context(|| format!("{}:{}: malformed split line '{l}'", path.display(), i + 1))
+        })
+        .collect()
+}

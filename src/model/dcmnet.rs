@@ -5,6 +5,7 @@
 //! Disparities at 1/1, 1/2, 1/4, 1/8 of the input.
 
 use crate::ops::conv::conv2d;
+use crate::ops::resize::resize;
 use burn::module::Module;
 use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::nn::{BatchNorm, BatchNormConfig, PaddingConfig2d};
@@ -125,8 +126,6 @@ pub struct DcmNet {
     pub top_down: bool,
     pub dense: bool,
 }
-
-pub use crate::ops::resize::resize;
 
 impl Top {
     fn forward(&self, x: Tensor<4>) -> Tensor<4> {

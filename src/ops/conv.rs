@@ -144,13 +144,18 @@ fn wide_copy(wide: &mut [f32], plane: usize, stride: usize, out: &mut [f32], ho:
     });
 }
 
+/// Index in the per-tap layout `[k*k, Cout, Cin]` of element `i` of a `[Cout, Cin, k, k]` weight.
+fn tap_index(i: usize, s: &ConvShape) -> usize {
+    let kk = s.k * s.k;
+    let (t, ci, co) = (i % kk, (i / kk) % s.cin, i / (kk * s.cin));
+    (t * s.cout + co) * s.cin + ci
+}
+
 /// `weight` `[Cout, Cin, k, k]` regrouped per tap: `[k*k, Cout, Cin]`.
 fn weights_per_tap(weight: &[f32], s: &ConvShape) -> Vec<f32> {
-    let kk = s.k * s.k;
-    let mut taps = vec![0f32; kk * s.cout * s.cin];
+    let mut taps = vec![0f32; weight.len()];
     for (i, v) in weight.iter().enumerate() {
-        let (t, ci, co) = (i % kk, (i / kk) % s.cin, i / (kk * s.cin));
-        taps[(t * s.cout + co) * s.cin + ci] = *v;
+        taps[tap_index(i, s)] = *v;
     }
     taps
 }
@@ -333,8 +338,7 @@ pub fn backward(
             }
         }
         for (i, v) in dw.iter_mut().enumerate() {
-            let (t, ci, co) = (i % kk, (i / kk) % s.cin, i / (kk * s.cin));
-            *v = dtaps[(t * s.cout + co) * s.cin + ci];
+            *v = dtaps[tap_index(i, &s)];
         }
     }
     let db = want_bias.then(|| {

@@ -244,30 +244,6 @@ fn write_calib(date_dir: &Path, opts: &SynthOptions) -> Result<()> {
     write_bytes_atomic(&date_dir.join("calib_velo_to_cam.txt"), text.as_bytes())
 }
 
-/// Reads `poses.txt` (one camera-to-world 3x4 row-major matrix per line).
-pub fn read_poses(path: &Path) -> Result<Vec<Mat4>> {
-    let text = std::fs::read_to_string(path).with_context(|| format!("cannot read poses {}", path.display()))?;
-    text.lines()
-        .enumerate()
-        .filter(|(_, l)| !l.trim().is_empty())
-        .map(|(n, l)| {
-            let v: Vec<f64> = l
-                .split_whitespace()
-                .map(str::parse)
-                .collect::<Result<_, _>>()
-                .with_context(|| format!("{}:{}: not a list of numbers", path.display(), n + 1))?;
-            if v.len() != 12 {
-                bail!("{}:{}: expected 12 numbers, found {}", path.display(), n + 1, v.len());
-            }
-            let mut m = crate::geometry::mat4_identity();
-            for i in 0..3 {
-                m[i].copy_from_slice(&v[4 * i..4 * i + 4]);
-            }
-            Ok(m)
-        })
-        .collect()
-}
-
 /// Split assignment: the last `max(1, drives / 8)` drives are the test drives; with three or
 /// more drives the drive before them is the validation drive, otherwise every tenth training
 /// frame is held out for validation. Only frames with both neighbours are listed.
