@@ -6,6 +6,7 @@
 
 use crate::ops::conv::conv2d;
 use crate::ops::resize::resize;
+use crate::ops::resize_conv::conv3x3_of_resized;
 use burn::module::Module;
 use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::nn::{BatchNorm, BatchNormConfig, PaddingConfig2d};
@@ -92,6 +93,12 @@ impl ConvModule {
     pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
         relu(batch_norm(&self.bn, conv2d(&self.conv, x)))
     }
+
+    /// `forward(cat(resize(parts[i], h, w)))` for a 3x3 module, with the convolution computed
+    /// at each part's own resolution (see [`conv3x3_of_resized`]).
+    pub fn forward_resized(&self, parts: &[Tensor<4>], h: usize, w: usize) -> Tensor<4> {
+        relu(batch_norm(&self.bn, conv3x3_of_resized(parts, self.conv.weight.val(), h, w)))
+    }
 }
 
 /// The last stage's lateral: PPM + bottleneck, or a plain 1x1 ConvModule (ablation).
@@ -164,8 +171,8 @@ impl DcmNet {
             let [_, _, h, w] = fpn[s].dims();
             let (h, w) = (2 * h, 2 * w);
             let used = if self.dense { &fpn[s..] } else { &fpn[s..s + 1] };
-            let x = Tensor::cat(used.iter().map(|f| resize(f.clone(), h, w)).collect(), 1);
-            disps[s] = Some(sigmoid(conv2d(&self.last_layer[s], self.fpn_bottleneck[s].forward(x))));
+            let x = self.fpn_bottleneck[s].forward_resized(used, h, w);
+            disps[s] = Some(sigmoid(conv2d(&self.last_layer[s], x)));
         }
         disps.into_iter().map(|d| d.expect("every scale")).collect()
     }

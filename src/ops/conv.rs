@@ -80,7 +80,7 @@ fn par() -> Parallelism {
 /// `dst (m x n, row stride dst_rs) (+)= lhs (m x k) · rhs (k x n)`, all row-major with the
 /// given row strides; `lhs_t`/`rhs_t` read the operand transposed (its rows are columns).
 #[allow(clippy::too_many_arguments)]
-unsafe fn matmul(
+pub(super) unsafe fn matmul(
     m: usize,
     n: usize,
     k: usize,

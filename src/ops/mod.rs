@@ -23,6 +23,7 @@ pub mod grid_sample;
 pub mod photometric;
 pub mod projection;
 pub mod resize;
+pub mod resize_conv;
 
 use std::borrow::Cow;
 

@@ -23,7 +23,7 @@ use rayon::prelude::*;
 use super::{dims, flex_from_vec, flex_to_vec, is_flex};
 
 /// Per output coordinate: the two source indices and the weight of the second.
-fn taps(input: usize, output: usize) -> Vec<(usize, usize, f32)> {
+pub(super) fn taps(input: usize, output: usize) -> Vec<(usize, usize, f32)> {
     let ratio = input as f64 / output as f64;
     (0..output)
         .map(|o| {
