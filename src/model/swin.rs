@@ -9,8 +9,10 @@
 use burn::module::{Module, Param};
 use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::nn::{LayerNorm, LayerNormConfig, Linear, LinearConfig};
-use burn::tensor::activation::{gelu, softmax};
+use burn::tensor::activation::softmax;
 use burn::tensor::{Device, Distribution, Int, Tensor, TensorData};
+
+use crate::ops::gelu::gelu;
 
 /// Encoder configuration (the official defaults for SwinDepth in [`SwinConfig::swindepth`]).
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]

@@ -19,6 +19,7 @@ macro_rules! avx2_variant {
 }
 
 pub mod conv;
+pub mod gelu;
 pub mod grid_sample;
 pub mod photometric;
 pub mod projection;

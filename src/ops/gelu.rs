@@ -1,0 +1,163 @@
+//! The exact (erf) GELU, `x * Φ(x)` with `Φ(x) = (1 + erf(x / √2)) / 2` (PyTorch's `nn.GELU()`
+//! default, used by the Swin MLPs), forward and backward. burn-flex evaluates `erf` through
+//! scalar libm calls (16% of the encoder's forward); here `erf` is a branch-free rational
+//! approximation (Eigen's `generic_fast_erf_float`: odd degree-13 numerator, even degree-8
+//! denominator; a few ulp; exactly ±1 beyond ±3.95 as float32 erf) and `exp` a
+//! Cephes polynomial, so the loops vectorise. Backward: `Φ(x) + x φ(x)`, `φ` the normal density.
+
+use burn::backend::autodiff::checkpoint::base::Checkpointer;
+use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;
+use burn::backend::autodiff::grads::Gradients;
+use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
+use burn::backend::flex::FlexTensor;
+use burn::backend::tensor::FloatTensor;
+use burn::backend::{Autodiff, Dispatch, Flex, backend_extension};
+use burn::tensor::Tensor;
+use rayon::prelude::*;
+
+use super::{dims, flex_from_vec, flex_to_vec, is_flex};
+
+/// erf(x), branch-free (see the module documentation).
+#[inline(always)]
+pub fn erf(x: f32) -> f32 {
+    let x = x.clamp(-4.0, 4.0);
+    let x2 = x * x;
+    let mut p = -2.726_142_3e-10f32;
+    p = p.mul_add(x2, 2.770_681_4e-8);
+    p = p.mul_add(x2, -2.101_024e-6);
+    p = p.mul_add(x2, -5.692_506_4e-5);
+    p = p.mul_add(x2, -7.349_906_3e-4);
+    p = p.mul_add(x2, -2.954_6e-3);
+    p = p.mul_add(x2, -1.609_603_3e-2);
+    let mut q = -1.456_607_2e-5f32;
+    q = q.mul_add(x2, -2.133_740_6e-4);
+    q = q.mul_add(x2, -1.682_827e-3);
+    q = q.mul_add(x2, -7.373_329e-3);
+    q = q.mul_add(x2, -1.426_474e-2);
+    // Beyond 3.95 float32 erf is exactly ±1 (the rational form is 1 ulp short of it there,
+    // which would leave GELU(-1e4) at -6e-4 instead of 0).
+    if x.abs() > 3.95 { 1f32.copysign(x) } else { x * p / q }
+}
+
+/// exp(x) for x <= 0 down to float32 underflow (Cephes `expf`: range reduction by ln 2 and a
+/// degree-6 polynomial), branch-free.
+#[inline(always)]
+fn exp_neg(x: f32) -> f32 {
+    let x = x.max(-87.0);
+    let n = (x * std::f32::consts::LOG2_E).round();
+    let r = n.mul_add(-0.693_359_4, x);
+    let r = n.mul_add(2.121_944_4e-4, r);
+    let mut y = 1.987_569_1e-4f32;
+    y = y.mul_add(r, 1.398_2e-3);
+    y = y.mul_add(r, 8.333_452e-3);
+    y = y.mul_add(r, 4.166_579_6e-2);
+    y = y.mul_add(r, 0.166_666_65);
+    y = y.mul_add(r, 0.5);
+    let y = y.mul_add(r * r, r) + 1.0;
+    y * f32::from_bits(((n as i32 + 127) as u32) << 23)
+}
+
+#[inline(always)]
+fn forward_chunk(x: &[f32], y: &mut [f32]) {
+    for (o, &v) in y.iter_mut().zip(x) {
+        *o = 0.5 * v * (1.0 + erf(v * std::f32::consts::FRAC_1_SQRT_2));
+    }
+}
+
+#[inline(always)]
+fn backward_chunk(x: &[f32], g: &mut [f32]) {
+    const INV_SQRT_2PI: f32 = 0.398_942_3;
+    for (d, &v) in g.iter_mut().zip(x) {
+        let cdf = 0.5 * (1.0 + erf(v * std::f32::consts::FRAC_1_SQRT_2));
+        let pdf = INV_SQRT_2PI * exp_neg(-0.5 * v * v);
+        *d *= cdf + v * pdf;
+    }
+}
+
+avx2_variant!(forward_chunk_avx2 => forward_chunk(x: &[f32], y: &mut [f32]));
+avx2_variant!(backward_chunk_avx2 => backward_chunk(x: &[f32], g: &mut [f32]));
+
+const CHUNK: usize = 1 << 14;
+
+/// GELU of every element.
+pub fn forward(x: &[f32]) -> Vec<f32> {
+    let simd = super::has_avx2_fma();
+    let mut y = vec![0f32; x.len()];
+    y.par_chunks_mut(CHUNK).zip(x.par_chunks(CHUNK)).for_each(|(y, x)| {
+        #[cfg(target_arch = "x86_64")]
+        if simd {
+            // SAFETY: the CPU supports AVX2 and FMA (checked at run time).
+            return unsafe { forward_chunk_avx2(x, y) };
+        }
+        let _ = simd;
+        forward_chunk(x, y)
+    });
+    y
+}
+
+/// The input gradient given the output gradient `g` (consumed).
+pub fn backward(x: &[f32], mut g: Vec<f32>) -> Vec<f32> {
+    let simd = super::has_avx2_fma();
+    g.par_chunks_mut(CHUNK).zip(x.par_chunks(CHUNK)).for_each(|(g, x)| {
+        #[cfg(target_arch = "x86_64")]
+        if simd {
+            // SAFETY: the CPU supports AVX2 and FMA (checked at run time).
+            return unsafe { backward_chunk_avx2(x, g) };
+        }
+        let _ = simd;
+        backward_chunk(x, g)
+    });
+    g
+}
+
+/// GELU as a backend operation.
+#[backend_extension(Flex, Autodiff)]
+pub trait GeluBackend: burn::backend::Backend {
+    fn gelu_erf(x: FloatTensor<Self>) -> FloatTensor<Self>;
+}
+
+fn flex_forward(x: &FlexTensor) -> FlexTensor {
+    flex_from_vec(forward(&flex_to_vec(x)), dims(x))
+}
+
+impl GeluBackend for Flex {
+    fn gelu_erf(x: FlexTensor) -> FlexTensor {
+        flex_forward(&x)
+    }
+}
+
+#[derive(Debug)]
+struct GeluBackward;
+
+impl Backward<Flex, 1> for GeluBackward {
+    type State = FlexTensor;
+
+    fn backward(self, ops: Ops<Self::State, 1>, grads: &mut Gradients, _: &mut Checkpointer) {
+        let [node] = ops.parents;
+        let grad = grads.consume::<Flex>(&ops.node);
+        let Some(node) = node else { return };
+        let shape = dims(&grad);
+        let dx = backward(&flex_to_vec(&ops.state), flex_to_vec(&grad).into_owned());
+        grads.register::<Flex>(node.id, flex_from_vec(dx, shape));
+    }
+}
+
+impl<C: CheckpointStrategy> GeluBackend for Autodiff<Flex, C> {
+    fn gelu_erf(x: FloatTensor<Self>) -> FloatTensor<Self> {
+        match GeluBackward.prepare::<C>([x.node()]).compute_bound().stateful() {
+            OpsKind::Tracked(prep) => {
+                let out = flex_forward(x.primitive());
+                prep.finish(x.into_primitive(), out)
+            }
+            OpsKind::UnTracked(prep) => prep.finish(flex_forward(x.primitive())),
+        }
+    }
+}
+
+/// The exact GELU of `x`: the project kernel on Flex, burn's `gelu` elsewhere.
+pub fn gelu<const D: usize>(x: Tensor<D>) -> Tensor<D> {
+    if is_flex(&x.device()) {
+        return Tensor::from_dispatch(<Dispatch as GeluBackend>::gelu_erf(x.into_dispatch()));
+    }
+    burn::tensor::activation::gelu(x)
+}
