@@ -13,6 +13,7 @@ use burn::tensor::activation::softmax;
 use burn::tensor::{Device, Distribution, Int, Tensor, TensorData};
 
 use crate::ops::gelu::gelu;
+use crate::ops::window_attention;
 
 /// Encoder configuration (the official defaults for SwinDepth in [`SwinConfig::swindepth`]).
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -225,6 +226,16 @@ pub fn window_reverse(windows: Tensor<3>, w: usize, b: usize, h: usize, wd: usiz
 }
 
 impl WindowAttention {
+    /// The relative position bias of every (query, key) pair, `[heads, N, N]`.
+    pub fn bias(&self) -> Tensor<3> {
+        let n = self.window_size * self.window_size;
+        let index = Tensor::<1, Int>::from_data(
+            TensorData::new(relative_position_index(self.window_size), [n * n]),
+            &self.bias_table.device(),
+        );
+        self.bias_table.val().select(0, index).reshape([n, n, self.num_heads]).permute([2, 0, 1])
+    }
+
     /// `x` `[B_, N, C]` windows; `mask` `[nW, N, N]` for shifted windows.
     pub fn forward(&self, x: Tensor<3>, mask: Option<Tensor<3>>) -> Tensor<3> {
         let [bw, n, c] = x.dims();
@@ -234,11 +245,7 @@ impl WindowAttention {
         let part = |i: usize| qkv.clone().slice([i..i + 1, 0..bw, 0..h, 0..n, 0..hd]).reshape([bw, h, n, hd]);
         let (q, k, v) = (part(0).mul_scalar((hd as f64).powf(-0.5)), part(1), part(2));
         let mut attn = q.matmul(k.swap_dims(2, 3)); // [B_, h, N, N]
-        let device = attn.device();
-        let index =
-            Tensor::<1, Int>::from_data(TensorData::new(relative_position_index(self.window_size), [n * n]), &device);
-        let bias = self.bias_table.val().select(0, index).reshape([n, n, h]).permute([2, 0, 1]).unsqueeze_dim::<4>(0);
-        attn = attn + bias;
+        attn = attn + self.bias().unsqueeze_dim::<4>(0);
         if let Some(mask) = mask {
             let nw = mask.dims()[0];
             attn = (attn.reshape([bw / nw, nw, h, n, n]) + mask.unsqueeze_dim::<4>(1).unsqueeze_dim::<5>(0))
@@ -295,6 +302,42 @@ impl Block {
 
     /// `x` `[B, H, W, C]`; `mask` is the stage's shift mask (used by shifted blocks).
     pub fn forward(&self, x: Tensor<4>, mask: Option<Tensor<3>>) -> Tensor<4> {
+        if window_attention::available(&x.device(), self.window_size) {
+            return self.forward_fused(x, mask);
+        }
+        self.forward_composed(x, mask)
+    }
+
+    /// [`Block::forward`] with the attention core as the project kernel, on the token map in
+    /// image layout (no partition, roll or reverse copies).
+    pub fn forward_fused(&self, x: Tensor<4>, mask: Option<Tensor<3>>) -> Tensor<4> {
+        let [b, h, w, c] = x.dims();
+        let win = self.window_size;
+        let shortcut = x.clone();
+        let y = self.norm1.forward(x);
+        let (hp, wp) = (h.div_ceil(win) * win, w.div_ceil(win) * win);
+        let padded = (hp, wp) != (h, w);
+        let y = if padded {
+            y.pad([(0, hp - h), (0, wp - w), (0, 0)], burn::tensor::ops::PadMode::Constant(0.0))
+        } else {
+            y
+        };
+        let shifted = self.shifted.then(|| (mask.expect("shifted blocks need the stage's mask"), win / 2));
+        let y = window_attention::window_attention(
+            self.attn.qkv.forward(y),
+            self.attn.bias(),
+            shifted,
+            self.attn.num_heads,
+        );
+        let y = if padded { y.slice([0..b, 0..h, 0..w, 0..c]) } else { y };
+        let x = shortcut + self.drop_path(self.attn.proj.forward(y));
+        let mlp = self.fc2.forward(gelu(self.fc1.forward(self.norm2.forward(x.clone()))));
+        x + self.drop_path(mlp)
+    }
+
+    /// [`Block::forward`] composed of burn ops as the official code: pad, roll, partition,
+    /// [`WindowAttention::forward`], reverse, roll back, crop (the reference of the kernel).
+    pub fn forward_composed(&self, x: Tensor<4>, mask: Option<Tensor<3>>) -> Tensor<4> {
         let [b, h, w, c] = x.dims();
         let win = self.window_size;
         let shortcut = x.clone();

@@ -42,7 +42,7 @@ pub fn erf(x: f32) -> f32 {
 /// exp(x) for x <= 0 down to float32 underflow (Cephes `expf`: range reduction by ln 2 and a
 /// degree-6 polynomial), branch-free.
 #[inline(always)]
-fn exp_neg(x: f32) -> f32 {
+pub(crate) fn exp_neg(x: f32) -> f32 {
     let x = x.max(-87.0);
     let n = (x * std::f32::consts::LOG2_E).round();
     let r = n.mul_add(-0.693_359_4, x);

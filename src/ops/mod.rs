@@ -25,6 +25,7 @@ pub mod photometric;
 pub mod projection;
 pub mod resize;
 pub mod resize_conv;
+pub mod window_attention;
 
 use std::borrow::Cow;
 
