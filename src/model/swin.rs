@@ -13,7 +13,11 @@ use burn::tensor::activation::softmax;
 use burn::tensor::{Device, Distribution, Int, Tensor, TensorData};
 
 use crate::ops::gelu::gelu;
+use crate::ops::layer_norm::layer_norm;
 use crate::ops::window_attention;
+
+/// Epsilon of every LayerNorm of the encoder (the official value).
+pub const LN_EPS: f64 = 1e-5;
 
 /// Encoder configuration (the official defaults for SwinDepth in [`SwinConfig::swindepth`]).
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -76,9 +80,13 @@ impl SwinConfig {
             .collect();
         SwinEncoder {
             patch_embed: Conv2dConfig::new([3, self.embed_dim], [2, 2]).with_stride([2, 2]).init(device),
-            patch_norm: LayerNormConfig::new(self.embed_dim).init(device),
+            patch_norm: LayerNormConfig::new(self.embed_dim).with_epsilon(LN_EPS).init(device),
             stages,
-            out_norms: self.num_features().into_iter().map(|c| LayerNormConfig::new(c).init(device)).collect(),
+            out_norms: self
+                .num_features()
+                .into_iter()
+                .map(|c| LayerNormConfig::new(c).with_epsilon(LN_EPS).init(device))
+                .collect(),
             window_size: self.window_size,
         }
     }
@@ -141,14 +149,14 @@ pub struct PatchMerging {
 impl PatchMerging {
     fn new(dim: usize, device: &Device) -> Self {
         Self {
-            norm: LayerNormConfig::new(4 * dim).init(device),
+            norm: LayerNormConfig::new(4 * dim).with_epsilon(LN_EPS).init(device),
             reduction: LinearConfig::new(4 * dim, 2 * dim).with_bias(false).init(device),
         }
     }
 
     /// `[B, H, W, C]` -> `[B, ceil(H/2), ceil(W/2), 2C]`.
     pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
-        self.reduction.forward(self.norm.forward(merge_patches(x)))
+        self.reduction.forward(layer_norm(&self.norm, merge_patches(x), LN_EPS))
     }
 }
 
@@ -269,7 +277,7 @@ impl Block {
         let hidden = (dim as f64 * mlp_ratio) as usize;
         let table = (2 * window - 1) * (2 * window - 1);
         Self {
-            norm1: LayerNormConfig::new(dim).init(device),
+            norm1: LayerNormConfig::new(dim).with_epsilon(LN_EPS).init(device),
             attn: WindowAttention {
                 qkv: LinearConfig::new(dim, 3 * dim).init(device),
                 proj: LinearConfig::new(dim, dim).init(device),
@@ -278,7 +286,7 @@ impl Block {
                 num_heads: heads,
                 window_size: window,
             },
-            norm2: LayerNormConfig::new(dim).init(device),
+            norm2: LayerNormConfig::new(dim).with_epsilon(LN_EPS).init(device),
             fc1: LinearConfig::new(dim, hidden).init(device),
             fc2: LinearConfig::new(hidden, dim).init(device),
             window_size: window,
@@ -314,7 +322,7 @@ impl Block {
         let [b, h, w, c] = x.dims();
         let win = self.window_size;
         let shortcut = x.clone();
-        let y = self.norm1.forward(x);
+        let y = layer_norm(&self.norm1, x, LN_EPS);
         let (hp, wp) = (h.div_ceil(win) * win, w.div_ceil(win) * win);
         let padded = (hp, wp) != (h, w);
         let y = if padded {
@@ -331,7 +339,7 @@ impl Block {
         );
         let y = if padded { y.slice([0..b, 0..h, 0..w, 0..c]) } else { y };
         let x = shortcut + self.drop_path(self.attn.proj.forward(y));
-        let mlp = self.fc2.forward(gelu(self.fc1.forward(self.norm2.forward(x.clone()))));
+        let mlp = self.fc2.forward(gelu(self.fc1.forward(layer_norm(&self.norm2, x.clone(), LN_EPS))));
         x + self.drop_path(mlp)
     }
 
@@ -369,7 +377,7 @@ impl SwinEncoder {
         let x = img.sub_scalar(0.45).div_scalar(0.225);
         let x = x.pad([(0, h % 2), (0, w % 2)], burn::tensor::ops::PadMode::Constant(0.0));
         let x = self.patch_embed.forward(x).permute([0, 2, 3, 1]); // [B, H/2, W/2, C]
-        let mut x = self.patch_norm.forward(x);
+        let mut x = layer_norm(&self.patch_norm, x, LN_EPS);
         let win = self.window_size;
         let mut outs = Vec::with_capacity(self.stages.len());
         for (stage, norm) in self.stages.iter().zip(&self.out_norms) {
@@ -382,7 +390,7 @@ impl SwinEncoder {
             for block in &stage.blocks {
                 x = block.forward(x, Some(mask.clone()));
             }
-            outs.push(norm.forward(x.clone()).permute([0, 3, 1, 2]));
+            outs.push(layer_norm(norm, x.clone(), LN_EPS).permute([0, 3, 1, 2]));
             if let Some(down) = &stage.downsample {
                 x = down.forward(x);
             }

@@ -144,20 +144,30 @@ fn wide_copy(wide: &mut [f32], plane: usize, stride: usize, out: &mut [f32], ho:
     });
 }
 
-/// Index in the per-tap layout `[k*k, Cout, Cin]` of element `i` of a `[Cout, Cin, k, k]` weight.
-fn tap_index(i: usize, s: &ConvShape) -> usize {
+/// `weight` `[Cout, Cin, k, k]` regrouped per tap: `[k*k, Cout, Cin]` (taps in parallel).
+fn weights_per_tap(weight: &[f32], s: &ConvShape) -> Vec<f32> {
     let kk = s.k * s.k;
-    let (t, ci, co) = (i % kk, (i / kk) % s.cin, i / (kk * s.cin));
-    (t * s.cout + co) * s.cin + ci
+    let mut taps = vec![0f32; weight.len()];
+    taps.par_chunks_mut(s.cout * s.cin).enumerate().for_each(|(t, tap)| {
+        for (d, src) in tap.iter_mut().zip(weight.iter().skip(t).step_by(kk)) {
+            *d = *src;
+        }
+    });
+    taps
 }
 
-/// `weight` `[Cout, Cin, k, k]` regrouped per tap: `[k*k, Cout, Cin]`.
-fn weights_per_tap(weight: &[f32], s: &ConvShape) -> Vec<f32> {
-    let mut taps = vec![0f32; weight.len()];
-    for (i, v) in weight.iter().enumerate() {
-        taps[tap_index(i, s)] = *v;
-    }
-    taps
+/// The inverse of [`weights_per_tap`]: `[k*k, Cout, Cin]` -> `[Cout, Cin, k, k]`.
+fn weights_from_taps(taps: &[f32], s: &ConvShape) -> Vec<f32> {
+    let kk = s.k * s.k;
+    let mut weight = vec![0f32; taps.len()];
+    weight.par_chunks_mut(kk * s.cin).enumerate().for_each(|(co, w)| {
+        for (ci, wc) in w.chunks_mut(kk).enumerate() {
+            for (t, v) in wc.iter_mut().enumerate() {
+                *v = taps[(t * s.cout + co) * s.cin + ci];
+            }
+        }
+    });
+    weight
 }
 
 /// Forward: `x` `[N, Cin, H, W]`, `w` `[Cout, Cin, k, k]`, `bias` `[Cout]` -> `[N, Cout, Ho, Wo]`.
@@ -337,9 +347,7 @@ pub fn backward(
                 });
             }
         }
-        for (i, v) in dw.iter_mut().enumerate() {
-            *v = dtaps[tap_index(i, &s)];
-        }
+        dw = weights_from_taps(&dtaps, &s);
     }
     let db = want_bias.then(|| {
         (0..s.cout)

@@ -21,6 +21,7 @@ macro_rules! avx2_variant {
 pub mod conv;
 pub mod gelu;
 pub mod grid_sample;
+pub mod layer_norm;
 pub mod photometric;
 pub mod projection;
 pub mod resize;

@@ -210,11 +210,21 @@ fn window_backward<const N: usize>(
             // dVᵀ[d] = Σ_i dO_i[d] P_i;  dKᵀ[d] = scale Σ_i q_i[d] dS_i;  dQᵀ[d] = scale Σ_j k_j[d] dSᵀ_j.
             let (mut av, mut ak, mut aq) = ([0f32; N], [0f32; N], [0f32; N]);
             for i in 0..N {
-                let (g, q, k) = (dy[i * c + head * hd + d], rows[i * 3 * c + qo + d], rows[i * 3 * c + ko + d]);
-                let (pi, dsi, dsti) = (&p[i * N..(i + 1) * N], &ds[i], &ds_t[i]);
+                let g = dy[i * c + head * hd + d];
+                let pi = &p[i * N..(i + 1) * N];
                 for j in 0..N {
                     av[j] = g.mul_add(pi[j], av[j]);
+                }
+            }
+            for (i, dsi) in ds.iter().enumerate() {
+                let q = rows[i * 3 * c + qo + d];
+                for j in 0..N {
                     ak[j] = q.mul_add(dsi[j], ak[j]);
+                }
+            }
+            for (i, dsti) in ds_t.iter().enumerate() {
+                let k = rows[i * 3 * c + ko + d];
+                for j in 0..N {
                     aq[j] = k.mul_add(dsti[j], aq[j]);
                 }
             }
