@@ -4,14 +4,14 @@
 mod common;
 
 use common::*;
-use swindepth::ops::gelu;
+use swindepth::ops::{gelu, math};
 
 #[test]
 fn erf_matches_libm() {
     let mut worst = 0f64;
     for i in -60000..=60000 {
         let x = i as f32 * 1e-4;
-        worst = worst.max((gelu::erf(x) as f64 - libm::erf(x as f64)).abs());
+        worst = worst.max((math::erf(x) as f64 - libm::erf(x as f64)).abs());
     }
     assert!(worst < 4e-7, "erf max error {worst}");
 }

@@ -29,7 +29,7 @@ use burn::tensor::Tensor;
 use gemm::Parallelism;
 use rayon::prelude::*;
 
-use super::{dims, flex_from_vec, flex_to_vec, is_flex};
+use super::{dims, flex_from_vec, flex_to_vec, is_flex, transpose};
 
 /// Shapes of one convolution.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -144,29 +144,18 @@ fn wide_copy(wide: &mut [f32], plane: usize, stride: usize, out: &mut [f32], ho:
     });
 }
 
-/// `weight` `[Cout, Cin, k, k]` regrouped per tap: `[k*k, Cout, Cin]` (taps in parallel).
+/// `weight` `[Cout, Cin, k, k]` regrouped per tap: `[k*k, Cout, Cin]`, the transpose of
+/// `[(Cout, Cin), k*k]`.
 fn weights_per_tap(weight: &[f32], s: &ConvShape) -> Vec<f32> {
-    let kk = s.k * s.k;
     let mut taps = vec![0f32; weight.len()];
-    taps.par_chunks_mut(s.cout * s.cin).enumerate().for_each(|(t, tap)| {
-        for (d, src) in tap.iter_mut().zip(weight.iter().skip(t).step_by(kk)) {
-            *d = *src;
-        }
-    });
+    transpose(weight, s.cout * s.cin, s.k * s.k, &mut taps);
     taps
 }
 
 /// The inverse of [`weights_per_tap`]: `[k*k, Cout, Cin]` -> `[Cout, Cin, k, k]`.
 fn weights_from_taps(taps: &[f32], s: &ConvShape) -> Vec<f32> {
-    let kk = s.k * s.k;
     let mut weight = vec![0f32; taps.len()];
-    weight.par_chunks_mut(kk * s.cin).enumerate().for_each(|(co, w)| {
-        for (ci, wc) in w.chunks_mut(kk).enumerate() {
-            for (t, v) in wc.iter_mut().enumerate() {
-                *v = taps[(t * s.cout + co) * s.cin + ci];
-            }
-        }
-    });
+    transpose(taps, s.k * s.k, s.cout * s.cin, &mut weight);
     weight
 }
 

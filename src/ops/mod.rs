@@ -16,12 +16,23 @@ macro_rules! avx2_variant {
             unsafe { $inner($($arg),*) }
         }
     };
+    // The same for a kernel generic over a constant `N`: defines `$name::<N>`.
+    ($name:ident<const N: usize> => $inner:ident($($arg:ident: $ty:ty),* $(,)?)) => {
+        #[cfg(target_arch = "x86_64")]
+        #[target_feature(enable = "avx2,fma")]
+        unsafe fn $name<const N: usize>($($arg: $ty),*) {
+            // SAFETY: the caller upholds `$inner`'s contract.
+            #[allow(unused_unsafe)]
+            unsafe { $inner::<N>($($arg),*) }
+        }
+    };
 }
 
 pub mod conv;
 pub mod gelu;
 pub mod grid_sample;
 pub mod layer_norm;
+pub mod math;
 pub mod photometric;
 pub mod projection;
 pub mod resize;
@@ -78,4 +89,20 @@ pub(crate) fn flex_to_vec(t: &FlexTensor) -> Cow<'_, [f32]> {
 
 pub(crate) fn flex_from_vec(data: Vec<f32>, shape: Vec<usize>) -> FlexTensor {
     FlexTensor::from_data(TensorData::new(data, shape))
+}
+
+/// `dst` `[cols, rows]` = `src` `[rows, cols]` transposed, in 8x8 blocks (weight regrouping
+/// and plane transposes of the kernels).
+#[inline(always)]
+pub(crate) fn transpose(src: &[f32], rows: usize, cols: usize, dst: &mut [f32]) {
+    const B: usize = 8;
+    for r0 in (0..rows).step_by(B) {
+        for c0 in (0..cols).step_by(B) {
+            for r in r0..(r0 + B).min(rows) {
+                for c in c0..(c0 + B).min(cols) {
+                    dst[c * rows + r] = src[r * cols + c];
+                }
+            }
+        }
+    }
 }

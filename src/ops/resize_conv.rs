@@ -32,7 +32,7 @@ use rayon::prelude::*;
 
 use super::conv::matmul;
 use super::resize::{resize_reference, taps};
-use super::{dims, flex_from_vec, flex_to_vec, is_flex};
+use super::{dims, flex_from_vec, flex_to_vec, is_flex, transpose};
 
 /// Shapes of one resized convolution: parts `[n, cin_i, h_i, w_i]`, output `[n, cout, oh, ow]`.
 #[derive(Clone, Debug, PartialEq, Eq)]
@@ -113,15 +113,11 @@ impl ShiftedTaps {
 }
 
 /// The part's slice of `weight` `[Cout, Cin_total, 3, 3]` as the product's left matrix
-/// `[(Cout, 9), Cin]`.
+/// `[(Cout, 9), Cin]`: per output channel its `[Cin, 9]` block transposed.
 fn lhs_of(weight: &[f32], cout: usize, cin_total: usize, l: &Level) -> Vec<f32> {
     let mut lhs = vec![0f32; cout * 9 * l.cin];
-    for co in 0..cout {
-        for ci in 0..l.cin {
-            for t in 0..9 {
-                lhs[(co * 9 + t) * l.cin + ci] = weight[(co * cin_total + l.offset + ci) * 9 + t];
-            }
-        }
+    for (co, dst) in lhs.chunks_mut(9 * l.cin).enumerate() {
+        transpose(&weight[(co * cin_total + l.offset) * 9..][..l.cin * 9], l.cin, 9, dst);
     }
     lhs
 }
@@ -131,21 +127,6 @@ fn lhs_of(weight: &[f32], cout: usize, cin_total: usize, l: &Level) -> Vec<f32> 
 fn axpy(acc: &mut [f32], a: f32, src: &[f32]) {
     for (d, s) in acc.iter_mut().zip(src) {
         *d += a * s;
-    }
-}
-
-/// `dst` `[cols, rows]` = `src` `[rows, cols]` transposed (8x8 blocks).
-#[inline(always)]
-fn transpose(src: &[f32], rows: usize, cols: usize, dst: &mut [f32]) {
-    const B: usize = 8;
-    for r0 in (0..rows).step_by(B) {
-        for c0 in (0..cols).step_by(B) {
-            for r in r0..(r0 + B).min(rows) {
-                for c in c0..(c0 + B).min(cols) {
-                    dst[c * rows + r] = src[r * cols + c];
-                }
-            }
-        }
     }
 }
 
@@ -340,12 +321,9 @@ pub fn backward(
                     .for_each(|(d, t)| transpose(t, l.w, l.h, d));
             }
         }
-        for co in 0..s.cout {
-            for ci in 0..l.cin {
-                for t in 0..9 {
-                    dw[(co * cin + l.offset + ci) * 9 + t] = dlhs[(co * 9 + t) * l.cin + ci];
-                }
-            }
+        // Back to the weight's layout: each output channel's `[9, Cin]` block transposed.
+        for (co, src) in dlhs.chunks(9 * l.cin).enumerate() {
+            transpose(src, 9, l.cin, &mut dw[(co * cin + l.offset) * 9..][..l.cin * 9]);
         }
         dx.push(dxl);
     }

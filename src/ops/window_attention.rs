@@ -127,7 +127,7 @@ fn window_forward<const N: usize>(
             }
             let max = acc.iter().fold(f32::NEG_INFINITY, |a, &b| a.max(b));
             for a in acc.iter_mut() {
-                *a = super::gelu::exp_neg(*a - max);
+                *a = super::math::exp_neg(*a - max);
             }
             let inv = 1.0 / acc.iter().sum::<f32>();
             for a in acc.iter_mut() {
@@ -247,20 +247,10 @@ fn window_backward<const N: usize>(
     }
 }
 
-/// Defines `$name::<N>`, the AVX2/FMA copy of `$inner::<N>` (see `avx2_variant!`).
-macro_rules! avx2_generic {
-    ($name:ident => $inner:ident($($arg:ident: $ty:ty),* $(,)?)) => {
-        #[cfg(target_arch = "x86_64")]
-        #[target_feature(enable = "avx2,fma")]
-        unsafe fn $name<const N: usize>($($arg: $ty),*) {
-            $inner::<N>($($arg),*)
-        }
-    };
-}
-avx2_generic!(window_forward_avx2 => window_forward(
+avx2_variant!(window_forward_avx2<const N: usize> => window_forward(
     qkv: &[f32], bias: &[f32], mask: Option<&[f32]>, s: &AttnShape, win: usize, probs: &mut [f32], out: SendPtr
 ));
-avx2_generic!(window_backward_avx2 => window_backward(
+avx2_variant!(window_backward_avx2<const N: usize> => window_backward(
     qkv: &[f32], probs: &[f32], dout: &[f32], s: &AttnShape, win: usize, dqkv: SendPtr, dbias: &mut [f32]
 ));
 
