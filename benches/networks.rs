@@ -5,9 +5,9 @@
 use burn::tensor::{Device, Distribution, Tensor};
 use criterion::{Criterion, criterion_group, criterion_main};
 use swindepth::model::dcmnet::DcmConfig;
-use swindepth::model::resnet::ResnetDepth;
+use swindepth::model::resnet::ResnetLayers;
 use swindepth::model::swin::SwinConfig;
-use swindepth::model::unet::DepthDecoder;
+use swindepth::model::unet::UnetDecoder;
 
 fn networks(c: &mut Criterion) {
     let n = std::env::var("RAYON_NUM_THREADS").ok().and_then(|v| v.parse().ok()).unwrap_or(2);
@@ -20,7 +20,7 @@ fn networks(c: &mut Criterion) {
     group.bench_function("swindepth_encoder", |b| b.iter(|| enc.forward(x.clone()).pop().unwrap().into_data()));
     group
         .bench_function("swindepth_forward", |b| b.iter(|| dec.forward(&enc.forward(x.clone())).remove(0).into_data()));
-    let (r18, unet) = (ResnetDepth::R18.init(1, &dev), DepthDecoder::new(&ResnetDepth::R18.num_ch_enc(), &dev));
+    let (r18, unet) = (ResnetLayers::R18.init(1, &dev), UnetDecoder::new(&ResnetLayers::R18.num_ch_enc(), &dev));
     group.bench_function("monodepth2_r18_forward", |b| {
         b.iter(|| unet.forward(&r18.forward(x.clone())).remove(0).into_data())
     });

@@ -6,7 +6,7 @@ use criterion::{Criterion, criterion_group, criterion_main};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use swindepth::geometry::{intrinsics, mat4_tensor, transformation_from_parameters};
-use swindepth::objective::{Frames, ObjectiveOptions, objective};
+use swindepth::loss::objective::{Frames, ObjectiveOptions, objective};
 use swindepth::ops::grid_sample::{self, grid_sample_border};
 
 const H: usize = 192;

@@ -5,20 +5,18 @@
 //! `RAYON_NUM_THREADS` sets the threads (default 2).
 
 use burn::optim::{AdamConfig, GradientsParams};
-use burn::tensor::{Distribution, Tensor, TensorData};
+use burn::tensor::{Distribution, Tensor};
 use criterion::{Criterion, criterion_group, criterion_main};
 use rand::SeedableRng;
+use swindepth::loss::objective::{Frames, ObjectiveOptions};
 use swindepth::model::network::NetConfig;
-use swindepth::objective::{Frames, ObjectiveOptions};
 use swindepth::train::{BatchTensors, batch_loss};
 
 fn batch(b: usize, h: usize, w: usize, dev: &burn::tensor::Device) -> BatchTensors {
     let img = || Tensor::<4>::random([b, 3, h, w], Distribution::Uniform(0.0, 1.0), dev);
-    let (fx, fy, cx, cy) = (0.58 * w as f32, 1.92 * h as f32, 0.5 * w as f32, 0.5 * h as f32);
-    let k: Vec<f32> = (0..b).flat_map(|_| [fx, 0., cx, 0., 0., fy, cy, 0., 0., 0., 1., 0., 0., 0., 0., 1.]).collect();
-    let inv: Vec<f32> = (0..b)
-        .flat_map(|_| [1. / fx, 0., -cx / fx, 0., 0., 1. / fy, -cy / fy, 0., 0., 0., 1., 0., 0., 0., 0., 1.])
-        .collect();
+    let n = swindepth::data::kitti::KITTI_DEFAULT_K;
+    let (w64, h64) = (w as f64, h as f64);
+    let (k, inv) = swindepth::geometry::intrinsics(n[0] * w64, n[1] * h64, n[2] * w64, n[3] * h64);
     let target = img();
     let target_scaled =
         (0..4)
@@ -32,8 +30,8 @@ fn batch(b: usize, h: usize, w: usize, dev: &burn::tensor::Device) -> BatchTenso
             target,
             target_scaled,
             sources: vec![img(), img()],
-            k: Tensor::from_data(TensorData::new(k, [b, 4, 4]), dev),
-            inv_k: Tensor::from_data(TensorData::new(inv, [b, 4, 4]), dev),
+            k: swindepth::geometry::mat4_tensor(&vec![k; b], dev),
+            inv_k: swindepth::geometry::mat4_tensor(&vec![inv; b], dev),
         },
     }
 }
@@ -79,7 +77,7 @@ fn depth_step(c: &mut Criterion) {
 fn train_step(c: &mut Criterion) {
     let n = std::env::var("RAYON_NUM_THREADS").ok().and_then(|v| v.parse().ok()).unwrap_or(2);
     let _ = rayon::ThreadPoolBuilder::new().num_threads(n).build_global();
-    step(c, "demo_64x224_b6", swindepth::demo::demo_net(), 6);
+    step(c, "demo_64x224_b6", swindepth::train::demo_net(), 6);
     if std::env::var("SWINDEPTH_BENCH_FULL").is_ok() {
         step(c, "swindepth_640x192_b2", NetConfig::swindepth(), 2);
         depth_step(c);

@@ -3,7 +3,7 @@
 use burn::tensor::Device;
 
 /// Compute backends this build can run on.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, clap::ValueEnum, serde::Serialize, serde::Deserialize)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum DeviceKind {
     /// burn-flex: pure-Rust CPU backend (multi-threaded, SIMD), with swindepth's own kernels.

@@ -7,6 +7,10 @@
 
 use burn::tensor::{Device, Tensor, TensorData};
 
+/// Monodepth2's default depth range `(--min_depth, --max_depth)` in metres: the training
+/// objective's, and the one its evaluation decodes disparities with.
+pub const DEPTH_RANGE: (f32, f32) = (0.1, 100.0);
+
 /// Monodepth2's `disp_to_depth`: the network's sigmoid output mapped to a depth in
 /// `[min_depth, max_depth]` through `scaled_disp = 1/max + (1/min - 1/max) * disp`.
 /// Returns `(scaled_disp, depth)`.
@@ -214,10 +218,17 @@ pub fn intrinsics(fx: f64, fy: f64, cx: f64, cy: f64) -> (Mat4, Mat4) {
     k[1][1] = fy;
     k[0][2] = cx;
     k[1][2] = cy;
+    (k, inverse_intrinsics(&k))
+}
+
+/// The inverse of a pinhole intrinsics matrix (`fx, fy, cx, cy` at `[0][0], [1][1], [0][2],
+/// [1][2]`, identity elsewhere): Monodepth2's `inv_K`.
+pub fn inverse_intrinsics(k: &Mat4) -> Mat4 {
+    let (fx, fy, cx, cy) = (k[0][0], k[1][1], k[0][2], k[1][2]);
     let mut inv = mat4_identity();
     inv[0][0] = 1.0 / fx;
     inv[1][1] = 1.0 / fy;
     inv[0][2] = -cx / fx;
     inv[1][2] = -cy / fy;
-    (k, inv)
+    inv
 }

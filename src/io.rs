@@ -8,6 +8,8 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
 
+use crate::map::Map;
+
 /// Writes `path` through a temporary sibling that is renamed into place once `write`
 /// succeeded; on failure the temporary file is removed.
 pub fn write_atomic(path: &Path, write: impl FnOnce(&mut BufWriter<File>) -> Result<()>) -> Result<()> {
@@ -62,15 +64,24 @@ pub fn save_u16_png(path: &Path, w: usize, h: usize, values: &[u16]) -> Result<(
     encode_png(path, w as u32, h as u32, &bytes, image::ExtendedColorType::L16)
 }
 
-/// An RGB image as `f32` in [0, 1], planar `[3, h, w]`.
-pub struct RgbImage {
-    pub width: usize,
+/// An RGB image as `f32` in [0, 1], planar `[3, height, width]` (the networks' layout; 8-bit
+/// interleaved images are `image::RgbImage`).
+pub struct PlanarRgb {
     pub height: usize,
+    pub width: usize,
     pub data: Vec<f32>,
 }
 
+impl PlanarRgb {
+    /// The image as a batch of one, `[1, 3, H, W]`, on `device`.
+    pub fn tensor(self, device: &burn::tensor::Device) -> burn::tensor::Tensor<4> {
+        let shape = [1, 3, self.height, self.width];
+        burn::tensor::Tensor::from_data(burn::tensor::TensorData::new(self.data, shape), device)
+    }
+}
+
 /// Loads a PNG or JPEG as planar RGB in [0, 1].
-pub fn load_rgb(path: &Path) -> Result<RgbImage> {
+pub fn load_rgb(path: &Path) -> Result<PlanarRgb> {
     Ok(rgb_planar(&open_rgb8(path)?))
 }
 
@@ -89,7 +100,7 @@ pub fn resize_lanczos(img: image::RgbImage, w: usize, h: usize) -> image::RgbIma
 }
 
 /// 8-bit RGB -> planar `[3, h, w]` in [0, 1].
-pub fn rgb_planar(img: &image::RgbImage) -> RgbImage {
+pub fn rgb_planar(img: &image::RgbImage) -> PlanarRgb {
     let (w, h) = (img.width() as usize, img.height() as usize);
     let mut data = vec![0.0f32; 3 * w * h];
     for (i, p) in img.pixels().enumerate() {
@@ -97,17 +108,17 @@ pub fn rgb_planar(img: &image::RgbImage) -> RgbImage {
             data[c * w * h + i] = p.0[c] as f32 / 255.0;
         }
     }
-    RgbImage { width: w, height: h, data }
+    PlanarRgb { height: h, width: w, data }
 }
 
 /// Loads a KITTI depth PNG (uint16, metres * 256, 0 = no depth) as metres.
-pub fn load_depth_png(path: &Path) -> Result<(usize, usize, Vec<f32>)> {
+pub fn load_depth_png(path: &Path) -> Result<Map> {
     let img = image::open(path).with_context(|| format!("cannot read depth PNG {}", path.display()))?;
     let image::DynamicImage::ImageLuma16(img) = img else {
         bail!("{}: expected a 16-bit grayscale PNG (KITTI depth format)", path.display());
     };
     let (w, h) = (img.width() as usize, img.height() as usize);
-    Ok((w, h, img.into_raw().into_iter().map(|v| v as f32 / 256.0).collect()))
+    Ok(Map::new(h, w, img.into_raw().into_iter().map(|v| v as f32 / 256.0).collect()))
 }
 
 /// A float32 array read from NumPy files.

@@ -1,5 +1,5 @@
 //! swindepth: SwinDepth (Shim & Kim, ICRA 2023), self-supervised monocular depth
-//! estimation, on burn.
+//! estimation, on burn. The README's code map lists every module and what may import what.
 
 pub mod data;
 pub mod demo;
@@ -8,9 +8,8 @@ pub mod eval;
 pub mod geometry;
 pub mod io;
 pub mod loss;
-pub mod metrics;
+pub mod map;
 pub mod model;
-pub mod objective;
 pub mod ops;
 pub mod predict;
 pub mod synth;

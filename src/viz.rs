@@ -1,5 +1,10 @@
-//! Visualisation: matplotlib's magma colour map (as Monodepth2's `test_simple.py` uses it)
-//! and image montages.
+//! Visualisation: matplotlib's magma colour map (as Monodepth2's `test_simple.py` uses it),
+//! disparity and depth pictures, image montages and the loss plot.
+
+use crate::map::Map;
+
+/// A `(step, loss)` curve.
+pub type Curve = Vec<(usize, f64)>;
 
 /// Maps `t` in [0, 1] to magma as matplotlib does (`cmap(t)`: index `floor(t * 256)`, 1.0
 /// to the last entry, out-of-range values clipped), then `* 255` truncated to `u8` as
@@ -56,16 +61,15 @@ impl Canvas {
     }
 }
 
-/// The loss curve of a training log (`log.jsonl`) as a PNG: training loss per logged step
-/// (blue line) and validation loss per epoch (orange dots) on a log scale, with a grid line per
-/// decade (grey) and per epoch boundary of validation (light). No text: the numbers are in
-/// the log.
-pub fn plot_losses(log: &std::path::Path, png: &std::path::Path) -> anyhow::Result<()> {
-    let (train, val) = crate::train::read_log(log)?;
+/// Loss curves as a PNG: training loss per logged step (blue line) and validation loss per
+/// epoch (orange dots) on a log scale, with a grid line per decade (grey) and at 2x and 5x
+/// (light). No text: the numbers are in the log.
+pub fn plot_losses(train: &Curve, val: &Curve, png: &std::path::Path) -> anyhow::Result<()> {
     let (w, h, m) = (800usize, 400usize, 30f64);
     let mut c = Canvas::new(w, h);
     c.fill([255, 255, 255]);
-    let all: Vec<(usize, f64)> = train.iter().chain(&val).copied().filter(|(_, l)| *l > 0.0 && l.is_finite()).collect();
+    let all: Vec<(usize, f64)> =
+        train.iter().chain(val.iter()).copied().filter(|(_, l)| *l > 0.0 && l.is_finite()).collect();
     if !all.is_empty() {
         let max_step = all.iter().map(|p| p.0).max().unwrap_or(1).max(1) as f64;
         let (lo, hi) =
@@ -109,6 +113,28 @@ pub fn depth_to_rgb(depth: &[f32], max_depth: f32) -> Vec<u8> {
         .collect()
 }
 
+/// NumPy's default (linear) percentile of `values`, `q` in [0, 100].
+pub fn percentile(values: &[f32], q: f64) -> f32 {
+    let mut v: Vec<f32> = values.to_vec();
+    v.sort_by(f32::total_cmp);
+    if v.is_empty() {
+        return f32::NAN;
+    }
+    let pos = q / 100.0 * (v.len() - 1) as f64;
+    let (lo, hi) = (pos.floor() as usize, pos.ceil() as usize);
+    let t = pos - lo as f64;
+    (v[lo] as f64 * (1.0 - t) + v[hi] as f64 * t) as f32
+}
+
+/// `test_simple.py`'s colouring of a disparity: magma over [min, 95th percentile] (values
+/// above clip), interleaved RGB.
+pub fn colorize(disp: &Map) -> Vec<u8> {
+    let vmin = disp.data.iter().copied().fold(f32::INFINITY, f32::min);
+    let vmax = percentile(&disp.data, 95.0);
+    let span = vmax - vmin;
+    disp.data.iter().flat_map(|&d| magma(if span > 0.0 { (d - vmin) / span } else { 0.0 })).collect()
+}
+
 /// matplotlib 3.11's `magma` colour table, `(colors * 255).astype(uint8)`.
 #[rustfmt::skip]
 const MAGMA: [[u8; 3]; 256] = [
@@ -145,3 +171,26 @@ const MAGMA: [[u8; 3]; 256] = [
     [253, 225, 163], [252, 227, 165], [252, 229, 166], [252, 230, 168], [252, 232, 170], [252, 234, 172], [252, 236, 174], [252, 238, 176],
     [252, 240, 177], [252, 241, 179], [252, 243, 181], [252, 245, 183], [251, 247, 185], [251, 249, 187], [251, 250, 189], [251, 252, 191],
 ];
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn percentile_interpolates_linearly_as_numpy() {
+        // np.percentile([4, 1, 3, 2], 95) = 3.85; 50 -> 2.5; 0 and 100 are the extremes.
+        let v = [4.0, 1.0, 3.0, 2.0];
+        assert!((percentile(&v, 95.0) - 3.85).abs() < 1e-6);
+        assert_eq!(percentile(&v, 50.0), 2.5);
+        assert_eq!((percentile(&v, 0.0), percentile(&v, 100.0)), (1.0, 4.0));
+    }
+
+    #[test]
+    fn colouring_clips_above_the_95th_percentile() {
+        let data: Vec<f32> = (0..100).map(|i| i as f32).collect();
+        let rgb = colorize(&Map::new(1, 100, data));
+        assert_eq!(&rgb[0..3], &magma(0.0));
+        assert_eq!(&rgb[99 * 3..], &magma(1.0));
+        assert_eq!(&rgb[98 * 3..99 * 3], &magma(1.0));
+    }
+}

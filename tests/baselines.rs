@@ -6,22 +6,22 @@ mod common;
 use burn::tensor::Device;
 use common::*;
 use swindepth::model::pose::PoseDecoder;
-use swindepth::model::resnet::ResnetDepth;
+use swindepth::model::resnet::ResnetLayers;
 use swindepth::model::trainable_params;
-use swindepth::model::unet::DepthDecoder;
+use swindepth::model::unet::UnetDecoder;
 
 #[test]
 fn parameter_counts_match_monodepth2_without_the_classifier() {
     let dev = Device::flex();
-    let r18 = ResnetDepth::R18.init(1, &dev);
-    let dec = DepthDecoder::new(&ResnetDepth::R18.num_ch_enc(), &dev);
+    let r18 = ResnetLayers::R18.init(1, &dev);
+    let dec = UnetDecoder::new(&ResnetLayers::R18.num_ch_enc(), &dev);
     assert_eq!(trainable_params(&r18), 11_689_512 - 513_000);
     assert_eq!(trainable_params(&r18) + trainable_params(&dec), 14_329_236);
-    let pose_enc = ResnetDepth::R18.init(2, &dev);
+    let pose_enc = ResnetLayers::R18.init(2, &dev);
     let pose_dec = PoseDecoder::new(512, &dev);
     assert_eq!(trainable_params(&pose_enc) + trainable_params(&pose_dec), 12_500_492);
     // torchvision's resnet50 has 25,557,032 parameters, 2,049,000 of them in its classifier.
-    assert_eq!(trainable_params(&ResnetDepth::R50.init(1, &dev)), 25_557_032 - 2_049_000);
+    assert_eq!(trainable_params(&ResnetLayers::R50.init(1, &dev)), 25_557_032 - 2_049_000);
 }
 
 #[test]
@@ -29,19 +29,19 @@ fn shapes_of_depth_and_pose_networks() {
     let dev = Device::flex();
     let mut r = rng(50);
     let (h, w) = (64, 96);
-    for depth in [ResnetDepth::R18, ResnetDepth::R50] {
+    for depth in [ResnetLayers::R18, ResnetLayers::R50] {
         let enc = depth.init(1, &dev);
         let feats = enc.forward(tensor(uniform(&mut r, 3 * h * w, 0.0, 1.0), [1, 3, h, w], &dev));
         for (i, (f, c)) in feats.iter().zip(depth.num_ch_enc()).enumerate() {
             assert_eq!(f.dims(), [1, c, h >> (i + 1), w >> (i + 1)], "{depth:?} feature {i}");
         }
-        let disps = DepthDecoder::new(&depth.num_ch_enc(), &dev).forward(&feats);
+        let disps = UnetDecoder::new(&depth.num_ch_enc(), &dev).forward(&feats);
         for (s, d) in disps.iter().enumerate() {
             assert_eq!(d.dims(), [1, 1, h >> s, w >> s]);
             assert!(values(d.clone()).iter().all(|v| *v > 0.0 && *v < 1.0));
         }
     }
-    let pose_enc = ResnetDepth::R18.init(2, &dev);
+    let pose_enc = ResnetLayers::R18.init(2, &dev);
     let feats = pose_enc.forward(tensor(uniform(&mut r, 2 * 6 * h * w, 0.0, 1.0), [2, 6, h, w], &dev));
     let (axisangle, translation) = PoseDecoder::new(512, &dev).forward(feats[4].clone());
     assert_eq!(axisangle.dims(), [2, 2, 3]);
@@ -75,7 +75,7 @@ fn swin_with_unet_decoder_gives_four_scales() {
     // ResNet + DCMNet is refused with a reason rather than built wrong.
     let bad = NetConfig {
         decoder: DecoderConfig::Dcmnet(swindepth::model::dcmnet::DcmConfig::swindepth()),
-        ..NetConfig::monodepth2(ResnetDepth::R18)
+        ..NetConfig::monodepth2(ResnetLayers::R18)
     };
     assert!(format!("{:#}", bad.init(&dev).err().unwrap()).contains("not supported"));
 }

@@ -6,8 +6,10 @@ mod common;
 
 use common::TempDir;
 use swindepth::data::kitti::CameraCalib;
-use swindepth::eval::{self, EvalOptions, Map, Protocol};
-use swindepth::metrics::{DepthMetrics, median};
+use swindepth::eval::kitti::{self as eval, EvalOptions, Protocol};
+use swindepth::eval::metrics::{DepthMetrics, median};
+use swindepth::eval::{kitti_gt, make3d, pose};
+use swindepth::map::Map;
 
 /// A synthetic world of 2 drives under `dir/world` (`frames` each, `width x height`).
 fn world(dir: &TempDir, frames: usize, width: usize, height: usize, lidar: bool) -> std::path::PathBuf {
@@ -56,14 +58,14 @@ fn garg_crop_of_kitti_is_monodepth2s() {
 #[test]
 fn bilinear_resize_uses_half_pixel_centres() {
     let src = Map { height: 1, width: 2, data: vec![0.0, 1.0] };
-    assert_eq!(eval::resize_bilinear(&src, 1, 4).data, vec![0.0, 0.25, 0.75, 1.0]);
+    assert_eq!(src.resize_bilinear(1, 4).data, vec![0.0, 0.25, 0.75, 1.0]);
     let src = Map { height: 2, width: 2, data: vec![0.0, 2.0, 4.0, 6.0] };
-    let up = eval::resize_bilinear(&src, 4, 4);
+    let up = src.resize_bilinear(4, 4);
     assert_eq!(&up.data[..4], &[0.0, 0.5, 1.5, 2.0]);
     // Row 1 samples y = 0.25: column 1 (x = 0.25) is 0.75 * 0.5 + 0.25 * 4.5.
     assert_eq!(up.data[5], 1.5);
     // Downsampling by 2 averages pairs.
-    let down = eval::resize_bilinear(&Map { height: 1, width: 4, data: vec![0.0, 2.0, 4.0, 6.0] }, 1, 2);
+    let down = Map { height: 1, width: 4, data: vec![0.0, 2.0, 4.0, 6.0] }.resize_bilinear(1, 2);
     assert_eq!(down.data, vec![1.0, 5.0]);
 }
 
@@ -159,7 +161,7 @@ fn lidar_projection_reproduces_monodepth2s_duplicate_rule() {
         at(2.0, 2.0, 4.0),
         at(2.0, 2.0, 8.0), // three at one pixel: min 4 at it
     ];
-    let m = eval::lidar_depth_map(&points, &toy_calib());
+    let m = kitti_gt::lidar_depth_map(&points, &toy_calib());
     assert_eq!((m.height, m.width), (4, 5));
     let px = |r: usize, c: usize| m.data[r * 5 + c];
     assert_eq!(px(0, 1), 5.0);
@@ -171,10 +173,10 @@ fn lidar_projection_reproduces_monodepth2s_duplicate_rule() {
     assert_eq!(nonzero, 5);
     // In the other file order the pair's first point is the (1, 0) one: (0, 4) keeps its own 7.
     let swapped = vec![at(1.0, 0.0, 3.0), at(0.0, 4.0, 7.0)];
-    let m = eval::lidar_depth_map(&swapped, &toy_calib());
+    let m = kitti_gt::lidar_depth_map(&swapped, &toy_calib());
     assert_eq!((m.data[4], m.data[5]), (7.0, 3.0));
     let swapped = vec![at(1.0, 0.0, 9.0), at(0.0, 4.0, 7.0)];
-    let m = eval::lidar_depth_map(&swapped, &toy_calib());
+    let m = kitti_gt::lidar_depth_map(&swapped, &toy_calib());
     assert_eq!((m.data[4], m.data[5]), (7.0, 7.0));
 }
 
@@ -186,8 +188,8 @@ fn npz_and_npy_round_trips() {
         Map { height: 1, width: 2, data: vec![7.0, 8.0] },
     ];
     let path = dir.0.join("gt.npz");
-    eval::write_gt_npz(&path, &maps).unwrap();
-    assert_eq!(eval::read_gt_npz(&path).unwrap(), maps);
+    kitti_gt::write_gt_npz(&path, &maps).unwrap();
+    assert_eq!(kitti_gt::read_gt_npz(&path).unwrap(), maps);
     // Monodepth2's layout: one (N, H, W) array under "data".
     let mono = dir.0.join("mono.npz");
     {
@@ -197,7 +199,7 @@ fn npz_and_npy_round_trips() {
         std::io::Write::write_all(&mut zip, &bytes).unwrap();
         zip.finish().unwrap();
     }
-    let read = eval::read_gt_npz(&mono).unwrap();
+    let read = kitti_gt::read_gt_npz(&mono).unwrap();
     assert_eq!(read.len(), 2);
     assert_eq!(read[1], Map { height: 1, width: 2, data: vec![3.0, 4.0] });
     let npy = dir.0.join("disps.npy");
@@ -223,10 +225,10 @@ fn export_gt_on_a_synthetic_world_agrees_with_its_exact_depth() {
         .unwrap();
     assert!(status.status.success(), "{}", String::from_utf8_lossy(&status.stderr));
     let lines = swindepth::data::kitti::read_split(&world.join("splits/test_files.txt")).unwrap();
-    let gts = eval::read_gt_npz(&out).unwrap();
+    let gts = kitti_gt::read_gt_npz(&out).unwrap();
     assert_eq!(gts.len(), lines.len());
     for (l, g) in lines.iter().zip(&gts) {
-        let exact = eval::ground_truth(&world, l, Protocol::EigenBenchmark).unwrap();
+        let exact = kitti_gt::ground_truth(&world, l, Protocol::EigenBenchmark).unwrap();
         assert_eq!((g.height, g.width), (exact.height, exact.width));
         // Monodepth2's pixel (r, c) is the true pixel (r + 1, c + 1); the LiDAR's x is the
         // camera's z plus the scanner's 0.27 m offset behind the camera.
@@ -271,13 +273,13 @@ fn eval_cli_on_exported_benchmark_ground_truth() {
         "--out",
         &p(&gt),
     ]);
-    let gts = eval::read_gt_npz(&gt).unwrap();
+    let gts = kitti_gt::read_gt_npz(&gt).unwrap();
     // Disparities at half resolution proportional to the exact inverse depth.
     let (h, w) = (16, 32);
     let mut flat = Vec::new();
     for g in &gts {
         let inv = Map { data: g.data.iter().map(|&d| if d > 0.0 { 0.3 / d } else { 0.01 }).collect(), ..g.clone() };
-        flat.extend(eval::resize_bilinear(&inv, h, w).data);
+        flat.extend(inv.resize_bilinear(h, w).data);
     }
     let disps = dir.0.join("disps.npy");
     swindepth::io::write_npy_f32(&disps, &[gts.len(), h, w], &flat).unwrap();
@@ -343,7 +345,7 @@ fn make3d_ground_truth_reads_position3dgrid_depth_column_major() {
     }
     let path = dir.0.join("depth_sph_corr-test.mat");
     write_mat(&path, "Position3DGrid", &[h, w, 4], &values);
-    let m = eval::read_make3d_depth(&path).unwrap();
+    let m = make3d::read_make3d_depth(&path).unwrap();
     assert_eq!((m.height, m.width), (h, w));
     for (i, j) in [(0, 0), (17, 100), (54, 304), (30, 7)] {
         assert_eq!(m.data[i * w + j], value(i, j, 3) as f32, "({i}, {j})");
@@ -351,7 +353,7 @@ fn make3d_ground_truth_reads_position3dgrid_depth_column_major() {
     // A corrupt file is an error naming it.
     let bad = dir.0.join("depth_sph_corr-bad.mat");
     std::fs::write(&bad, b"MATLAB 5.0 MAT-file, truncated").unwrap();
-    assert!(format!("{:#}", eval::read_make3d_depth(&bad).unwrap_err()).contains("depth_sph_corr-bad.mat"));
+    assert!(format!("{:#}", make3d::read_make3d_depth(&bad).unwrap_err()).contains("depth_sph_corr-bad.mat"));
     // The protocol: rows 17..38, nearest resize of the prediction, median scaling, cap 70.
     let gt = Map { height: h, width: w, data: (0..h * w).map(|p| 5.0 + (p % w) as f32 * 0.1).collect() };
     let pred = Map {
@@ -359,13 +361,13 @@ fn make3d_ground_truth_reads_position3dgrid_depth_column_major() {
         width: 610,
         data: (0..42 * 610).map(|p| 2.0 * (5.0 + ((p % 610) / 2) as f32 * 0.1)).collect(),
     };
-    let r = eval::make3d_image(&gt, &pred).unwrap();
+    let r = make3d::make3d_image(&gt, &pred).unwrap();
     assert!(r.abs_rel < 1e-6 && r.rmse < 1e-4 && r.rmse_log10 < 1e-6, "{r:?}");
     let far = Map { height: 21, width: 305, data: vec![1e4; 21 * 305] };
     let mut gt_far = gt.clone();
     gt_far.data.iter_mut().for_each(|d| *d = 60.0);
     gt_far.data[20 * w] = 80.0; // beyond 70: masked
-    let r = eval::make3d_image(&gt_far, &far).unwrap();
+    let r = make3d::make3d_image(&gt_far, &far).unwrap();
     assert!(r.abs_rel < 1e-6, "a constant prediction scaled to the constant ground truth: {r:?}");
 }
 
@@ -375,11 +377,11 @@ fn ate_of_known_trajectories() {
     // Scale and the first position are aligned away.
     let gt = line(1.0);
     let shifted: Vec<[f64; 3]> = line(0.3).iter().map(|p| [p[0] + 4.0, p[1] - 1.0, p[2]]).collect();
-    assert!(eval::compute_ate(&gt, &shifted) < 1e-12);
+    assert!(pose::compute_ate(&gt, &shifted) < 1e-12);
     // A sideways error of 1 at the last frame only: sqrt(1 - projection onto the scale) / N.
     let mut bent = gt.clone();
     bent[4][1] = 1.0;
-    let ate = eval::compute_ate(&gt, &bent);
+    let ate = pose::compute_ate(&gt, &bent);
     let dot: f64 = gt.iter().zip(&bent).map(|(a, b)| a.iter().zip(b).map(|(x, y)| x * y).sum::<f64>()).sum();
     let norm: f64 = bent.iter().map(|p| p.iter().map(|v| v * v).sum::<f64>()).sum();
     let s = dot / norm;
@@ -404,10 +406,10 @@ fn ate_of_known_trajectories() {
             m
         })
         .collect();
-    let (mean, std) = eval::snippet_ate(&global, &scaled);
+    let (mean, std) = pose::snippet_ate(&global, &scaled);
     assert!(mean < 1e-9 && std < 1e-9, "{mean} {std}");
     let still = vec![swindepth::geometry::mat4_identity(); 7];
-    assert!(eval::snippet_ate(&global, &still).0 > 0.1);
+    assert!(pose::snippet_ate(&global, &still).0 > 0.1);
 }
 
 #[test]
@@ -452,16 +454,16 @@ fn agrees_with_monodepth2s_own_evaluation_code() {
     let world = world(&dir, 6, 320, 96, true);
     let lines = swindepth::data::kitti::read_split(&world.join("splits/test_files.txt")).unwrap();
     // Ground truth: Monodepth2's generate_depth_map, saved as its export_gt_depth.py does.
-    let reference = eval::read_gt_npz(&data.join("gt_eigen.npz")).unwrap();
+    let reference = kitti_gt::read_gt_npz(&data.join("gt_eigen.npz")).unwrap();
     assert_eq!(reference.len(), lines.len());
-    let ours: Vec<Map> = lines.iter().map(|l| eval::ground_truth(&world, l, Protocol::Eigen).unwrap()).collect();
+    let ours: Vec<Map> = lines.iter().map(|l| kitti_gt::ground_truth(&world, l, Protocol::Eigen).unwrap()).collect();
     for (i, (a, b)) in ours.iter().zip(&reference).enumerate() {
         assert_eq!((a.height, a.width), (b.height, b.width));
         let differing = a.data.iter().zip(&b.data).filter(|(x, y)| x != y).count();
         assert_eq!(differing, 0, "line {i}: {differing} pixels differ from generate_depth_map");
     }
     let benchmark: Vec<Map> =
-        lines.iter().map(|l| eval::ground_truth(&world, l, Protocol::EigenBenchmark).unwrap()).collect();
+        lines.iter().map(|l| kitti_gt::ground_truth(&world, l, Protocol::EigenBenchmark).unwrap()).collect();
     let disps = eval::read_disps_npy(&data.join("disps.npy")).unwrap();
     let expected: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(data.join("expected.json")).unwrap()).unwrap();

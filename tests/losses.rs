@@ -6,8 +6,7 @@ mod common;
 use burn::tensor::Device;
 use common::*;
 use swindepth::loss::{
-    self, C1, ReprojectionOptions, min_reprojection, normalised_smooth_loss, photometric_error, reference_photometric,
-    smooth_loss, ssim,
+    self, C1, ReprojectionOptions, min_reprojection, normalised_smooth_loss, photometric_error, smooth_loss, ssim,
 };
 use swindepth::ops::photometric::{self as fused, PlaneShape};
 
@@ -42,7 +41,7 @@ fn fused_forward_matches_composed_reference() {
     let x = uniform(&mut r, n, 0.0, 1.0);
     let y = uniform(&mut r, n, 0.0, 1.0);
     let fast = values(photometric_error(tensor(x.clone(), shape, &dev), tensor(y.clone(), shape, &dev)));
-    let slow = values(reference_photometric(tensor(x, shape, &dev), tensor(y, shape, &dev)));
+    let slow = values(fused::reference(tensor(x, shape, &dev), tensor(y, shape, &dev)));
     assert_close(&fast, &slow, 1e-5, 1e-4, "photometric forward");
 }
 
@@ -58,7 +57,7 @@ fn fused_backward_matches_composed_reference() {
         let dev = ad();
         let p = tensor(x.clone(), shape, &dev).require_grad();
         let t = tensor(y.clone(), shape, &dev);
-        let out = if fast { photometric_error(p.clone(), t) } else { reference_photometric(p.clone(), t) };
+        let out = if fast { photometric_error(p.clone(), t) } else { fused::reference(p.clone(), t) };
         let grads = (out * tensor(w.clone(), [2, 1, 6, 8], &dev)).sum().backward();
         values(p.grad(&grads).unwrap())
     };

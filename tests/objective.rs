@@ -9,7 +9,7 @@ use common::*;
 use swindepth::data::kitti::{CameraCalib, Side, gt_depth_path, image_path};
 use swindepth::geometry::{intrinsics, mat4_mul, mat4_rigid_inverse, mat4_tensor};
 use swindepth::io::{load_depth_png, load_rgb};
-use swindepth::objective::{Frames, ObjectiveOptions, ScaleWeighting, combine_scales, objective};
+use swindepth::loss::objective::{Frames, ObjectiveOptions, ScaleWeighting, combine_scales, objective};
 use swindepth::ops::resize::resize;
 use swindepth::synth::{self, SynthOptions, drive_folder};
 
@@ -40,7 +40,7 @@ fn exact_geometry_scores_far_better_than_constant_depth() {
     };
     // Sigmoid disparity whose depth is the exact depth (sky: the far end of the range).
     let oo = ObjectiveOptions::default();
-    let (_, _, depth) = load_depth_png(&gt_depth_path(&dir.0, &folder, Side::Left, 1)).unwrap();
+    let depth = load_depth_png(&gt_depth_path(&dir.0, &folder, Side::Left, 1)).unwrap().data;
     let to_sigmoid = |d: f32| {
         let d = if d > 0.0 { d.clamp(oo.min_depth, oo.max_depth) } else { oo.max_depth };
         ((1.0 / d - 1.0 / oo.max_depth) / (1.0 / oo.min_depth - 1.0 / oo.max_depth)).clamp(0.0, 1.0)

@@ -4,7 +4,7 @@
 mod common;
 
 use common::*;
-use swindepth::ops::resize::{self, resize, resize_reference};
+use swindepth::ops::resize::{self, resize};
 
 #[test]
 fn matches_burn_interpolation_forward_and_backward() {
@@ -17,7 +17,7 @@ fn matches_burn_interpolation_forward_and_backward() {
         let gv = uniform(&mut r, n * c * oh * ow, -1.0, 1.0);
         let run = |ours: bool| {
             let x = tensor(xv.clone(), [n, c, ih, iw], &dev).require_grad();
-            let y = if ours { resize(x.clone(), oh, ow) } else { resize_reference(x.clone(), oh, ow) };
+            let y = if ours { resize(x.clone(), oh, ow) } else { resize::reference(x.clone(), oh, ow) };
             let grads = (y.clone() * tensor(gv.clone(), [n, c, oh, ow], &dev)).sum().backward();
             (values(y), values(x.grad(&grads).unwrap()))
         };

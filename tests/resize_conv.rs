@@ -5,7 +5,7 @@
 mod common;
 
 use common::*;
-use swindepth::ops::resize_conv::{self, ResizeConvShape, conv3x3_of_resized, conv3x3_of_resized_reference};
+use swindepth::ops::resize_conv::{self, ResizeConvShape, conv3x3_of_resized};
 
 /// `parts` as (channels, height, width); output `cout x oh x ow`, batch `n`.
 fn check(n: usize, parts: &[(usize, usize, usize)], cout: usize, oh: usize, ow: usize, seed: u64) {
@@ -23,7 +23,7 @@ fn check(n: usize, parts: &[(usize, usize, usize)], cout: usize, oh: usize, ow: 
         let y = if ours {
             conv3x3_of_resized(&x, weight.clone(), oh, ow)
         } else {
-            conv3x3_of_resized_reference(&x, weight.clone(), oh, ow)
+            resize_conv::reference(&x, weight.clone(), oh, ow)
         };
         let grads = (y.clone() * tensor(gv.clone(), [n, cout, oh, ow], &dev)).sum().backward();
         let gx: Vec<Vec<f32>> = x.iter().map(|t| values(t.grad(&grads).unwrap())).collect();

@@ -119,7 +119,8 @@ fn lidar_projects_onto_the_exact_depth() {
         .map(|c| std::array::from_fn(|k| f32::from_le_bytes(c[4 * k..4 * k + 4].try_into().unwrap())))
         .collect();
     assert!(pts.len() > 10_000, "only {} LiDAR returns", pts.len());
-    let (w, h, depth) = load_depth_png(&gt_depth_path(&dir.0, &folder, Side::Left, 1)).unwrap();
+    let gt = load_depth_png(&gt_depth_path(&dir.0, &folder, Side::Left, 1)).unwrap();
+    let (w, h, depth) = (gt.width, gt.height, gt.data);
     let t = calib.velo_to_rect_cam();
     let (fx, fy, cx, cy) = calib.intrinsics();
     let (mut n, mut good) = (0, 0);

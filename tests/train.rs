@@ -7,13 +7,14 @@ mod common;
 use std::path::Path;
 
 use common::TempDir;
-use swindepth::data::dataset::{ColorJitter, Dataset, DatasetOptions, hsv_to_rgb, rgb_to_hsv};
-use swindepth::demo::Preset;
+use swindepth::data::augment::{ColorJitter, hsv_to_rgb, rgb_to_hsv};
+use swindepth::data::dataset::{Dataset, DatasetOptions};
 use swindepth::model::dcmnet::DcmConfig;
 use swindepth::model::network::{DecoderConfig, EncoderConfig, NetConfig};
 use swindepth::model::swin::SwinConfig;
 use swindepth::synth::SynthOptions;
-use swindepth::train::{TrainOptions, Trainer, read_log};
+use swindepth::train::validation::evaluate_split;
+use swindepth::train::{Preset, RunDir, TrainOptions, Trainer, read_log};
 
 const W: usize = 96;
 const H: usize = 64;
@@ -77,14 +78,8 @@ fn load_weights(path: &Path) -> (NetConfig, swindepth::model::network::Networks)
 
 fn train(opts: &TrainOptions, run: &Path, resume: bool) -> anyhow::Result<swindepth::train::TrainSummary> {
     let _guard = RNG_LOCK.lock().unwrap_or_else(|e| e.into_inner());
-    let mut t = Trainer {
-        opts: opts.clone(),
-        run: swindepth::train::RunDir(run.to_path_buf()),
-        device: swindepth::device::DeviceKind::Flex.autodiff(),
-        on_step: None,
-        on_message: None,
-    };
-    t.run(resume)
+    let device = swindepth::device::DeviceKind::Flex.autodiff();
+    Trainer::new(opts.clone(), RunDir(run.to_path_buf()), device).run(resume)
 }
 
 #[test]
@@ -98,14 +93,14 @@ fn reader_gives_scaled_intrinsics_targets_and_depth() {
     let sizes: Vec<usize> = s.target_scaled.iter().map(Vec::len).collect();
     assert_eq!(sizes, vec![3 * H * W / 4, 3 * H * W / 16, 3 * H * W / 64]);
     let (fx, fy, cx, cy) = world.intrinsics();
-    for (got, want) in [(s.k[0], fx), (s.k[5], fy), (s.k[2], cx), (s.k[6], cy)] {
-        assert!((got as f64 - want).abs() < 1e-3, "{got} vs {want}");
+    for (got, want) in [(s.k[0], fx), (s.k[1], fy), (s.k[2], cx), (s.k[3], cy)] {
+        assert!((got - want).abs() < 1e-3, "{got} vs {want}");
     }
     // Without augmentation the network sees the plain frames.
     assert_eq!(s.color, s.color_aug);
-    let (gh, gw, gt) = s.depth_gt.expect("the world has exact depth");
-    assert_eq!((gh, gw), (H, W));
-    assert!(gt.iter().filter(|d| **d > 0.0).count() > H * W / 2);
+    let gt = s.depth_gt.expect("the world has exact depth");
+    assert_eq!((gt.height, gt.width), (H, W));
+    assert!(gt.data.iter().filter(|d| **d > 0.0).count() > H * W / 2);
     // The previous frame is a different image.
     assert_ne!(s.color[0], s.color[1]);
 }
@@ -169,7 +164,7 @@ fn colour_jitter_parts_behave_as_torchvision() {
 fn split_validation_names_the_file_and_line() {
     let dir = TempDir::new("split-check");
     tiny_world(&dir.0);
-    let opts = |split: &Path| Dataset::open(dataset_options(&dir.0), split).and_then(|d| d.validate());
+    let opts = |split: &Path| Dataset::open(dataset_options(&dir.0), split).and_then(|d| d.check_files());
     let good = std::fs::read_to_string(dir.0.join("splits/train_files.txt")).unwrap();
     let first = good.lines().next().unwrap().to_string();
     let folder = first.split(' ').next().unwrap();
@@ -287,17 +282,17 @@ fn kitti_tiny_reader_uses_calibration_and_projected_lidar() {
     let split = kitti_tiny_split(&dir.0);
     let opts = kitti_tiny_options(&root, 192, 640);
     let d = Dataset::open(opts.clone(), &split).unwrap();
-    d.validate().unwrap();
+    d.check_files().unwrap();
     let s = d.load(2, None, true).unwrap();
     let calib = swindepth::data::kitti::CameraCalib::read(&root.join("2011_09_26"), 2).unwrap();
     let (fx, _, cx, _) = calib.intrinsics();
-    assert!((s.k[0] as f64 - fx / calib.size.0 as f64 * 640.0).abs() < 1e-2);
-    assert!((s.k[2] as f64 - cx / calib.size.0 as f64 * 640.0).abs() < 1e-2);
+    assert!((s.k[0] - fx / calib.size.0 as f64 * 640.0).abs() < 1e-2);
+    assert!((s.k[2] - cx / calib.size.0 as f64 * 640.0).abs() < 1e-2);
     // KITTI's normalised fx is about Monodepth2's 0.58.
     assert!((s.k[0] / 640.0 - 0.58).abs() < 0.03);
-    let (gh, gw, gt) = s.depth_gt.unwrap();
-    assert_eq!((gh, gw), (375, 1242));
-    assert!(gt.iter().filter(|d| **d > 0.0).count() > 10_000);
+    let gt = s.depth_gt.unwrap();
+    assert_eq!((gt.height, gt.width), (375, 1242));
+    assert!(gt.data.iter().filter(|d| **d > 0.0).count() > 10_000);
     // --kitti-default-k
     let d = Dataset::open(DatasetOptions { kitti_default_k: true, ..opts }, &split).unwrap();
     assert!((d.load(0, None, false).unwrap().k[0] - 0.58 * 640.0).abs() < 1e-3);
@@ -311,16 +306,16 @@ fn demo_evaluation_scores_the_constant_baseline_as_the_median_depth() {
     let config = tiny_net();
     let _guard = RNG_LOCK.lock().unwrap_or_else(|e| e.into_inner());
     let nets = config.init(&burn::tensor::Device::flex()).unwrap();
-    let (model, baseline) = swindepth::demo::evaluate_split(&nets, &config, &d, 80.0).unwrap();
+    let (model, baseline) = evaluate_split(&nets, &d, 80.0, &burn::tensor::Device::flex()).unwrap();
     // The baseline by hand: per image, every valid pixel predicted at the median depth.
     let mut per_image = Vec::new();
     for i in 0..d.len() {
-        let (_, _, gt) = d.load(i, None, true).unwrap().depth_gt.unwrap();
-        let g: Vec<f32> = gt.into_iter().filter(|g| *g > 1e-3 && *g < 80.0).collect();
-        let m = swindepth::metrics::median(&g);
-        per_image.push(swindepth::metrics::DepthMetrics::compute(&g, &vec![m; g.len()]));
+        let gt = d.load(i, None, true).unwrap().depth_gt.unwrap();
+        let g: Vec<f32> = gt.data.into_iter().filter(|g| *g > 1e-3 && *g < 80.0).collect();
+        let m = swindepth::eval::metrics::median(&g);
+        per_image.push(swindepth::eval::metrics::DepthMetrics::compute(&g, &vec![m; g.len()]));
     }
-    let want = swindepth::metrics::DepthMetrics::mean(&per_image);
+    let want = swindepth::eval::metrics::DepthMetrics::mean(&per_image);
     for (a, b) in baseline.values().iter().zip(want.values()) {
         assert!((a - b).abs() < 1e-6, "{baseline:?} vs {want:?}");
     }
@@ -341,10 +336,10 @@ fn short_fit_on_real_kitti_frames_beats_a_constant_depth() {
     opts.epochs = 30;
     let run = dir.0.join("run");
     train(&opts, &run, false).unwrap();
-    let (config, nets) = load_weights(&run.join("weights.safetensors"));
+    let (_, nets) = load_weights(&RunDir(run.clone()).weights());
     let data = Dataset::open(kitti_tiny_options(&root, 96, 320), &split).unwrap();
-    let (model, constant) =
-        swindepth::demo::evaluate_split(&burn::module::Module::valid(&nets), &config, &data, 80.0).unwrap();
+    let valid = burn::module::Module::valid(&nets);
+    let (model, constant) = evaluate_split(&valid, &data, 80.0, &burn::tensor::Device::flex()).unwrap();
     println!("kitti_tiny fit: abs_rel {:.3} vs constant {:.3}", model.abs_rel, constant.abs_rel);
     assert!(model.abs_rel < 0.9 * constant.abs_rel, "abs_rel {} vs constant {}", model.abs_rel, constant.abs_rel);
 }

@@ -48,8 +48,9 @@ fn exact_depth_and_pose_reproduce_the_target_frame() {
     let calib = CameraCalib::read(&dir.0.join(synth::DATE), 2).unwrap();
     assert_eq!(calib.size, (opts.width, opts.height));
     let poses = swindepth::data::kitti::read_poses(&dir.0.join(&folder).join("poses.txt")).unwrap();
-    let (w, h, depth) = load_depth_png(&gt_depth_path(&dir.0, &folder, Side::Left, 1)).unwrap();
-    let depth_src_all = [0u32, 2].map(|f| load_depth_png(&gt_depth_path(&dir.0, &folder, Side::Left, f)).unwrap().2);
+    let gt = load_depth_png(&gt_depth_path(&dir.0, &folder, Side::Left, 1)).unwrap();
+    let (w, h, depth) = (gt.width, gt.height, gt.data);
+    let depth_src_all = [0u32, 2].map(|f| load_depth_png(&gt_depth_path(&dir.0, &folder, Side::Left, f)).unwrap().data);
     let target = image_tensor(&image_path(&dir.0, &folder, Side::Left, 1, "png"), &dev);
     for (si, src) in [0u32, 2].into_iter().enumerate() {
         let source = image_tensor(&image_path(&dir.0, &folder, Side::Left, src, "png"), &dev);

@@ -8,8 +8,24 @@ mod common;
 use burn::module::Param;
 use burn::tensor::{Tensor, TensorData};
 use common::*;
-use swindepth::model::swin::{SwinConfig, shift_mask};
+use swindepth::model::swin::{Block, SwinConfig, shift_mask};
 use swindepth::ops::window_attention::{self, AttnShape};
+use swindepth::ops::{gelu, layer_norm};
+
+/// The official block composed of burn ops: pre-LN, pad, qkv, [`window_attention::reference`]
+/// (roll, partition, attention, reverse, roll back), crop, proj, residual; then the MLP.
+fn composed_block(block: &Block, x: Tensor<4>, mask: Tensor<3>) -> Tensor<4> {
+    let [b, h, w, c] = x.dims();
+    let win = block.window_size;
+    let (hp, wp) = (h.div_ceil(win) * win, w.div_ceil(win) * win);
+    let y = layer_norm::reference(&block.norm1, x.clone());
+    let y = y.pad([(0, hp - h), (0, wp - w), (0, 0)], burn::tensor::ops::PadMode::Constant(0.0));
+    let shifted = block.shifted.then_some((mask, win / 2));
+    let y = window_attention::reference(block.attn.qkv.forward(y), block.attn.bias(), shifted, block.attn.num_heads);
+    let x = x + block.attn.proj.forward(y.slice([0..b, 0..h, 0..w, 0..c]));
+    let mlp = block.fc2.forward(gelu::reference(block.fc1.forward(layer_norm::reference(&block.norm2, x.clone()))));
+    x + mlp
+}
 
 /// Block `j` of stage 0 on a `[1, h, w, C]` map, fused vs composed.
 fn check_block(h: usize, w: usize, j: usize, seed: u64) {
@@ -40,9 +56,9 @@ fn check_block(h: usize, w: usize, j: usize, seed: u64) {
     let run = |fused: bool| {
         let x = tensor(xv.clone(), [1, h, w, c], &dev).require_grad();
         let y = if fused {
-            block.forward_fused(x.clone(), Some(mask.clone()))
+            block.forward(x.clone(), Some(mask.clone()))
         } else {
-            block.forward_composed(x.clone(), Some(mask.clone()))
+            composed_block(&block, x.clone(), mask.clone())
         };
         let grads = (y.clone() * tensor(gv.clone(), [1, h, w, c], &dev)).sum().backward();
         let g = |p: &Param<Tensor<2>>| values(p.val().grad(&grads).unwrap());

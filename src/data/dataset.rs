@@ -11,15 +11,14 @@ use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail, ensure};
-use rand::seq::SliceRandom;
+use burn::tensor::{Device, Tensor};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 
-use super::kitti::{CameraCalib, Side, SplitLine, gt_depth_path, image_path};
-
-/// Monodepth2's normalised KITTI intrinsics (fx/W, fy/H, cx/W, cy/H).
-pub const KITTI_DEFAULT_K: [f64; 4] = [0.58, 1.92, 0.5, 0.5];
+use super::augment::ColorJitter;
+use super::kitti::{CameraCalib, KITTI_DEFAULT_K, Side, SplitLine, gt_depth_path, image_path};
+use crate::map::Map;
 
 /// How a dataset is read.
 #[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
@@ -38,19 +37,29 @@ pub struct DatasetOptions {
     pub kitti_default_k: bool,
 }
 
-/// One loaded sample (planar `[3, H, W]` images in [0, 1]).
+/// One loaded sample (planar `[3, H, W]` images in [0, 1] at the training size).
 pub struct Sample {
+    pub height: usize,
+    pub width: usize,
     /// Frames in `frame_ids` order, not jittered (the loss's images).
     pub color: Vec<Vec<f32>>,
     /// The same frames as the networks see them (jittered when augmenting).
     pub color_aug: Vec<Vec<f32>>,
     /// The target at scales 1.. (`[3, H/2^s, W/2^s]`); scale 0 is `color[0]`.
     pub target_scaled: Vec<Vec<f32>>,
-    /// Intrinsics at the training size, row-major 4x4.
-    pub k: [f32; 16],
-    /// Ground-truth depth in metres at its own size `(h, w, values)` (0 = none), when asked
-    /// for and present; flipped with the sample.
-    pub depth_gt: Option<(usize, usize, Vec<f32>)>,
+    /// Intrinsics `(fx, fy, cx, cy)` in pixels of the training size.
+    pub k: [f64; 4],
+    /// Ground-truth depth in metres at its own size (0 = none), when asked for and present;
+    /// flipped with the sample.
+    pub depth_gt: Option<Map>,
+}
+
+impl Sample {
+    /// The (un-jittered) target frame as a batch of one, `[1, 3, H, W]`.
+    pub fn target_tensor(&self, device: &Device) -> Tensor<4> {
+        let target = crate::io::PlanarRgb { height: self.height, width: self.width, data: self.color[0].clone() };
+        target.tensor(device)
+    }
 }
 
 /// A split file read against a data folder.
@@ -108,7 +117,7 @@ impl Dataset {
 
     /// Checks before training that every frame and neighbour of every line exists and has a
     /// readable image header; the first bad line is named with its line number.
-    pub fn validate(&self) -> Result<()> {
+    pub fn check_files(&self) -> Result<()> {
         let bad = self.lines.par_iter().enumerate().find_map_first(|(i, line)| {
             for &id in &self.opts.frame_ids {
                 let problem = match self.frame_path(line, id) {
@@ -140,21 +149,15 @@ impl Dataset {
         npz.is_file().then_some(npz)
     }
 
-    fn k(&self, line: &SplitLine) -> [f32; 16] {
+    /// `(fx, fy, cx, cy)` of `line`'s camera at the training size.
+    fn k(&self, line: &SplitLine) -> [f64; 4] {
         let n = if self.opts.kitti_default_k {
             KITTI_DEFAULT_K
         } else {
             self.k_norm[&(date_of(&line.folder), line.side.camera())]
         };
         let (w, h) = (self.opts.width as f64, self.opts.height as f64);
-        let mut k = [0f32; 16];
-        k[0] = (n[0] * w) as f32;
-        k[2] = (n[2] * w) as f32;
-        k[5] = (n[1] * h) as f32;
-        k[6] = (n[3] * h) as f32;
-        k[10] = 1.0;
-        k[15] = 1.0;
-        k
+        [n[0] * w, n[1] * h, n[2] * w, n[3] * h]
     }
 
     /// Loads line `index`; `augment` is the sample's own seed (training) or `None`.
@@ -191,7 +194,7 @@ impl Dataset {
         };
         let depth_gt =
             if with_depth { self.depth_gt_path(index).map(|p| load_depth_gt(&p, flip)).transpose()? } else { None };
-        Ok(Sample { color, color_aug, target_scaled, k: self.k(line), depth_gt })
+        Ok(Sample { height: h, width: w, color, color_aug, target_scaled, k: self.k(line), depth_gt })
     }
 }
 
@@ -209,159 +212,16 @@ pub fn velodyne_npz_path(root: &Path, folder: &str, side: Side, frame: u32) -> P
 }
 
 /// Ground-truth depth from a KITTI depth PNG or a `velodyne_depth` npz, optionally flipped.
-pub fn load_depth_gt(path: &Path, flip: bool) -> Result<(usize, usize, Vec<f32>)> {
-    let (h, w, mut d) = if path.extension().is_some_and(|e| e == "npz") {
+pub fn load_depth_gt(path: &Path, flip: bool) -> Result<Map> {
+    let mut map = if path.extension().is_some_and(|e| e == "npz") {
         let a = crate::io::read_npz_f32(path, "velodyne_depth")?;
         ensure!(a.shape.len() == 2, "{}: velodyne_depth has shape {:?}, expected (H, W)", path.display(), a.shape);
-        (a.shape[0], a.shape[1], a.data)
+        Map::new(a.shape[0], a.shape[1], a.data)
     } else {
-        let (w, h, d) = crate::io::load_depth_png(path)?;
-        (h, w, d)
+        crate::io::load_depth_png(path)?
     };
     if flip {
-        for row in d.chunks_mut(w) {
-            row.reverse();
-        }
+        map.flip_horizontal();
     }
-    Ok((h, w, d))
-}
-
-/// torchvision's `ColorJitter` with Monodepth2's ranges: factors drawn once per sample and
-/// the four adjustments applied in a random order, on float images as torchvision does on
-/// tensors (results clamped to [0, 1]).
-#[derive(Clone, Debug)]
-pub struct ColorJitter {
-    pub order: [usize; 4],
-    pub brightness: f32,
-    pub contrast: f32,
-    pub saturation: f32,
-    pub hue: f32,
-}
-
-impl ColorJitter {
-    pub fn sample(rng: &mut impl Rng) -> Self {
-        let mut order = [0, 1, 2, 3];
-        order.shuffle(rng);
-        Self {
-            order,
-            brightness: rng.random_range(0.8..1.2),
-            contrast: rng.random_range(0.8..1.2),
-            saturation: rng.random_range(0.8..1.2),
-            hue: rng.random_range(-0.1..0.1),
-        }
-    }
-
-    /// Applies the jitter to a planar `[3, n]` image.
-    pub fn apply(&self, img: &[f32], n: usize) -> Vec<f32> {
-        let mut x = img.to_vec();
-        let gray = |x: &[f32], i: usize| 0.299 * x[i] + 0.587 * x[n + i] + 0.114 * x[2 * n + i];
-        for &op in &self.order {
-            match op {
-                0 => x.iter_mut().for_each(|v| *v = (*v * self.brightness).clamp(0.0, 1.0)),
-                1 => {
-                    let mean = (0..n).map(|i| gray(&x, i) as f64).sum::<f64>() as f32 / n as f32;
-                    let f = self.contrast;
-                    x.iter_mut().for_each(|v| *v = (f * *v + (1.0 - f) * mean).clamp(0.0, 1.0));
-                }
-                2 => {
-                    let f = self.saturation;
-                    for i in 0..n {
-                        let g = gray(&x, i);
-                        for c in 0..3 {
-                            x[c * n + i] = (f * x[c * n + i] + (1.0 - f) * g).clamp(0.0, 1.0);
-                        }
-                    }
-                }
-                _ => {
-                    for i in 0..n {
-                        let (h, s, v) = rgb_to_hsv(x[i], x[n + i], x[2 * n + i]);
-                        let (r, g, b) = hsv_to_rgb((h + self.hue).rem_euclid(1.0), s, v);
-                        (x[i], x[n + i], x[2 * n + i]) = (r, g, b);
-                    }
-                }
-            }
-        }
-        x
-    }
-}
-
-/// RGB in [0, 1] -> (hue in [0, 1), saturation, value).
-pub fn rgb_to_hsv(r: f32, g: f32, b: f32) -> (f32, f32, f32) {
-    let max = r.max(g).max(b);
-    let min = r.min(g).min(b);
-    let d = max - min;
-    let s = if max > 0.0 { d / max } else { 0.0 };
-    let h = if d <= 0.0 {
-        0.0
-    } else if max == r {
-        ((g - b) / d).rem_euclid(6.0) / 6.0
-    } else if max == g {
-        ((b - r) / d + 2.0) / 6.0
-    } else {
-        ((r - g) / d + 4.0) / 6.0
-    };
-    (h, s, max)
-}
-
-pub fn hsv_to_rgb(h: f32, s: f32, v: f32) -> (f32, f32, f32) {
-    let h6 = h * 6.0;
-    let i = (h6.floor() as i32).rem_euclid(6);
-    let f = h6 - h6.floor();
-    let (p, q, t) = (v * (1.0 - s), v * (1.0 - s * f), v * (1.0 - s * (1.0 - f)));
-    match i {
-        0 => (v, t, p),
-        1 => (q, v, p),
-        2 => (p, v, t),
-        3 => (p, q, v),
-        4 => (t, p, v),
-        _ => (v, p, q),
-    }
-}
-
-/// Batches of samples loaded in background threads: a producer thread walks the batches in
-/// order, decoding each batch's samples in parallel on its own `workers` threads, and hands
-/// them over through a bounded queue of `prefetch` batches, so the order (and so training) is
-/// the same whatever the thread timing.
-pub struct Loader {
-    rx: std::sync::mpsc::Receiver<Result<Vec<Sample>>>,
-    _thread: std::thread::JoinHandle<()>,
-}
-
-impl Loader {
-    /// `batches[i]` lists the (line index, augmentation seed) of batch `i`'s samples.
-    pub fn spawn(
-        dataset: std::sync::Arc<Dataset>,
-        batches: Vec<Vec<(usize, Option<u64>)>>,
-        with_depth: bool,
-        workers: usize,
-        prefetch: usize,
-    ) -> Result<Self> {
-        let pool = rayon::ThreadPoolBuilder::new()
-            .num_threads(workers.max(1))
-            .thread_name(|i| format!("loader-{i}"))
-            .build()
-            .context("cannot start the loader threads")?;
-        let (tx, rx) = std::sync::mpsc::sync_channel(prefetch.max(1));
-        let thread = std::thread::Builder::new()
-            .name("loader".into())
-            .spawn(move || {
-                for batch in batches {
-                    let samples: Result<Vec<Sample>> =
-                        pool.install(|| batch.par_iter().map(|&(i, seed)| dataset.load(i, seed, with_depth)).collect());
-                    let failed = samples.is_err();
-                    if tx.send(samples).is_err() || failed {
-                        return;
-                    }
-                }
-            })
-            .context("cannot start the loader thread")?;
-        Ok(Self { rx, _thread: thread })
-    }
-}
-
-impl Iterator for Loader {
-    type Item = Result<Vec<Sample>>;
-    fn next(&mut self) -> Option<Self::Item> {
-        self.rx.recv().ok()
-    }
+    Ok(map)
 }

@@ -10,9 +10,13 @@ use std::fmt;
 use std::fs;
 use std::path::{Path, PathBuf};
 
-use anyhow::{Context, Result, anyhow, bail};
+use anyhow::{Context, Result, anyhow, bail, ensure};
 
 use crate::geometry::{Mat4, mat4_from_rt, mat4_identity, mat4_mul, mat4_rigid_inverse, rotation_xyz};
+
+/// Monodepth2's normalised KITTI intrinsics (fx/W, fy/H, cx/W, cy/H): `--kitti-default-k`,
+/// and the camera of the synthetic world.
+pub const KITTI_DEFAULT_K: [f64; 4] = [0.58, 1.92, 0.5, 0.5];
 
 /// A KITTI calibration text file: `KEY: v1 v2 ...` lines. Non-numeric values (such as
 /// `calib_time`) are kept as text.
@@ -254,39 +258,33 @@ pub fn oxts_path(root: &Path, folder: &str, frame: u32) -> PathBuf {
     root.join(folder).join("oxts/data").join(format!("{frame:010}.txt"))
 }
 
-/// Reads a pose file in KITTI odometry's format (`poses/NN.txt`, and the synthetic world's
-/// `poses.txt`): one camera-to-world 3x4 row-major matrix per line, 12 numbers.
-pub fn read_poses(path: &Path) -> Result<Vec<Mat4>> {
-    let text = std::fs::read_to_string(path).with_context(|| format!("cannot read poses {}", path.display()))?;
+/// Parses every non-blank line of a text file with `parse`; an error names the file and the
+/// line number. `what` names the file's kind in the error when it cannot be read.
+fn parse_lines<T>(path: &Path, what: &str, parse: impl Fn(&str) -> Result<T>) -> Result<Vec<T>> {
+    let text = fs::read_to_string(path).with_context(|| format!("cannot read {what} {}", path.display()))?;
     text.lines()
         .enumerate()
         .filter(|(_, l)| !l.trim().is_empty())
-        .map(|(n, l)| {
-            let v: Vec<f64> = l
-                .split_whitespace()
-                .map(str::parse)
-                .collect::<Result<_, _>>()
-                .with_context(|| format!("{}:{}: not a list of numbers", path.display(), n + 1))?;
-            if v.len() != 12 {
-                bail!("{}:{}: expected 12 numbers, found {}", path.display(), n + 1, v.len());
-            }
-            let mut m = mat4_identity();
-            for i in 0..3 {
-                m[i].copy_from_slice(&v[4 * i..4 * i + 4]);
-            }
-            Ok(m)
-        })
+        .map(|(n, l)| parse(l).with_context(|| format!("{}:{}", path.display(), n + 1)))
         .collect()
+}
+
+/// Reads a pose file in KITTI odometry's format (`poses/NN.txt`, and the synthetic world's
+/// `poses.txt`): one camera-to-world 3x4 row-major matrix per line, 12 numbers.
+pub fn read_poses(path: &Path) -> Result<Vec<Mat4>> {
+    parse_lines(path, "poses", |l| {
+        let v: Vec<f64> =
+            l.split_whitespace().map(str::parse).collect::<Result<_, _>>().context("not a list of numbers")?;
+        ensure!(v.len() == 12, "expected 12 numbers, found {}", v.len());
+        let mut m = mat4_identity();
+        for i in 0..3 {
+            m[i].copy_from_slice(&v[4 * i..4 * i + 4]);
+        }
+        Ok(m)
+    })
 }
 
 /// Reads a split file (`folder frame side` lines), naming a bad line.
 pub fn read_split(path: &Path) -> Result<Vec<SplitLine>> {
-    let text = std::fs::read_to_string(path).with_context(|| format!("cannot read split file {}", path.display()))?;
-    text.lines()
-        .enumerate()
-        .filter(|(_, l)| !l.trim().is_empty())
-        .map(|(i, l)| {
-            SplitLine::parse(l).with_context(|| format!("{}:{}: malformed split line '{l}'", path.display(), i + 1))
-        })
-        .collect()
+    parse_lines(path, "split file", |l| SplitLine::parse(l).with_context(|| format!("malformed split line '{l}'")))
 }

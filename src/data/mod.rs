@@ -1,4 +1,8 @@
-//! Data sets: the KITTI raw layout (read for real data, written by the synthetic world).
+//! Data sets: the KITTI raw layout (`kitti`: read for real data, written by the synthetic
+//! world), Monodepth2's monocular training data set (`dataset`), the official augmentation
+//! (`augment`) and the background loader (`loader`).
 
+pub mod augment;
 pub mod dataset;
 pub mod kitti;
+pub mod loader;

@@ -7,9 +7,10 @@ use burn::tensor::{Device, Tensor};
 
 use super::dcmnet::{DcmConfig, DcmNet};
 use super::pose::PoseDecoder;
-use super::resnet::{ResnetDepth, ResnetEncoder};
+use super::resnet::{ResnetEncoder, ResnetLayers};
 use super::swin::{SwinConfig, SwinEncoder};
-use super::unet::DepthDecoder;
+use super::unet::UnetDecoder;
+use crate::geometry::transformation_from_parameters;
 
 /// The depth encoder.
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -18,7 +19,7 @@ pub enum EncoderConfig {
     /// SwinDepth's hierarchical Transformer.
     Swin(SwinConfig),
     /// Monodepth2's ResNet encoder (torchvision layout).
-    Resnet(ResnetDepth),
+    Resnet(ResnetLayers),
 }
 
 /// The depth decoder.
@@ -27,7 +28,7 @@ pub enum EncoderConfig {
 pub enum DecoderConfig {
     /// SwinDepth's DCMNet (with the ablation switches).
     Dcmnet(DcmConfig),
-    /// Monodepth2's U-Net `DepthDecoder`.
+    /// Monodepth2's U-Net decoder (its `DepthDecoder`).
     Unet,
 }
 
@@ -66,7 +67,7 @@ impl NetConfig {
     }
 
     /// Monodepth2's network (ResNet-18/50 + U-Net) at 192x640 with its pose network.
-    pub fn monodepth2(depth: ResnetDepth) -> Self {
+    pub fn monodepth2(depth: ResnetLayers) -> Self {
         Self {
             encoder: EncoderConfig::Resnet(depth),
             decoder: DecoderConfig::Unet,
@@ -86,7 +87,7 @@ impl NetConfig {
     }
 
     /// Checks that the parts fit together; every `init` goes through it.
-    pub fn validate(&self) -> Result<()> {
+    pub fn check(&self) -> Result<()> {
         ensure!(
             self.height >= 32 && self.width >= 32 && self.height.is_multiple_of(32) && self.width.is_multiple_of(32),
             "input size {}x{} (height x width) must be multiples of 32",
@@ -128,19 +129,19 @@ impl NetConfig {
     }
 
     pub fn init(&self, device: &Device) -> Result<Networks> {
-        self.validate()?;
+        self.check()?;
         let encoder = match &self.encoder {
             EncoderConfig::Swin(c) => Encoder::Swin(c.init(device)),
             EncoderConfig::Resnet(d) => Encoder::Resnet(d.init(1, device)),
         };
         let decoder = match &self.decoder {
             DecoderConfig::Dcmnet(c) => Decoder::Dcmnet(c.init(device)),
-            DecoderConfig::Unet => Decoder::Unet(DepthDecoder::new(&self.encoder_channels(), device)),
+            DecoderConfig::Unet => Decoder::Unet(UnetDecoder::new(&self.encoder_channels(), device)),
         };
         ensure!(self.pose_input_scale >= 1, "pose_input_scale must be at least 1");
         let pose = self.pose.then(|| PoseNet {
-            encoder: ResnetDepth::R18.init(2, device),
-            decoder: PoseDecoder::new(ResnetDepth::R18.num_ch_enc()[4], device),
+            encoder: ResnetLayers::R18.init(2, device),
+            decoder: PoseDecoder::new(ResnetLayers::R18.num_ch_enc()[4], device),
             input_scale: self.pose_input_scale,
         });
         Ok(Networks { depth: DepthNet { encoder, decoder }, pose })
@@ -159,7 +160,7 @@ pub enum Encoder {
 #[derive(Module, Debug)]
 pub enum Decoder {
     Dcmnet(DcmNet),
-    Unet(DepthDecoder),
+    Unet(UnetDecoder),
 }
 
 /// The depth network (the official code's `encoder` + `depth` models).
@@ -180,6 +181,11 @@ impl DepthNet {
             Decoder::Dcmnet(d) => d.forward(&feats),
             Decoder::Unet(d) => d.forward(&feats),
         }
+    }
+
+    /// The scale-0 sigmoid disparity `[B, 1, H, W]` of `img` `[B, 3, H, W]`.
+    pub fn disparity(&self, img: Tensor<4>) -> Tensor<4> {
+        self.forward(img).swap_remove(0)
     }
 }
 
@@ -205,6 +211,18 @@ impl PoseNet {
         };
         let mut feats = self.encoder.forward(pair);
         self.decoder.forward(feats.pop().expect("five features"))
+    }
+
+    /// The camera transform `[B, 4, 4]` between two frames `[B, 3, H, W]` given in temporal
+    /// order: slot 0 of the decoder, `transformation_from_parameters(axisangle[:, 0],
+    /// translation[:, 0], invert)` (Monodepth2's `predict_poses`; `invert` for a source frame
+    /// that precedes the target).
+    pub fn transform(&self, first: Tensor<4>, second: Tensor<4>, invert: bool) -> Tensor<3> {
+        let b = first.dims()[0];
+        let (axisangle, translation) = self.forward(Tensor::cat(vec![first, second], 1));
+        let aa = axisangle.slice([0..b, 0..1, 0..3]).reshape([b, 3]);
+        let t = translation.slice([0..b, 0..1, 0..3]).reshape([b, 3]);
+        transformation_from_parameters(aa, t, invert)
     }
 }
 

@@ -14,35 +14,33 @@ use burn::tensor::{Device, Tensor};
 
 use super::norm::batch_norm;
 
-/// ResNet depth.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize, clap::ValueEnum)]
-pub enum ResnetDepth {
+/// The number of layers of a ResNet (18 or 50; serialised as `"18"`, `"50"`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub enum ResnetLayers {
     #[serde(rename = "18")]
-    #[value(name = "18")]
     R18,
     #[serde(rename = "50")]
-    #[value(name = "50")]
     R50,
 }
 
-impl ResnetDepth {
+impl ResnetLayers {
     fn blocks(self) -> [usize; 4] {
         match self {
-            ResnetDepth::R18 => [2, 2, 2, 2],
-            ResnetDepth::R50 => [3, 4, 6, 3],
+            ResnetLayers::R18 => [2, 2, 2, 2],
+            ResnetLayers::R50 => [3, 4, 6, 3],
         }
     }
 
     /// Monodepth2's `num_ch_enc`.
     pub fn num_ch_enc(self) -> [usize; 5] {
         match self {
-            ResnetDepth::R18 => [64, 64, 128, 256, 512],
-            ResnetDepth::R50 => [64, 256, 512, 1024, 2048],
+            ResnetLayers::R18 => [64, 64, 128, 256, 512],
+            ResnetLayers::R50 => [64, 256, 512, 1024, 2048],
         }
     }
 
     pub fn init(self, in_images: usize, device: &Device) -> ResnetEncoder {
-        let expansion = if self == ResnetDepth::R18 { 1 } else { 4 };
+        let expansion = if self == ResnetLayers::R18 { 1 } else { 4 };
         let mut inplanes = 64;
         let layers = self
             .blocks()
@@ -92,12 +90,12 @@ pub struct ResBlock {
 }
 
 impl ResBlock {
-    fn new(depth: ResnetDepth, inplanes: usize, planes: usize, stride: usize, device: &Device) -> Self {
+    fn new(depth: ResnetLayers, inplanes: usize, planes: usize, stride: usize, device: &Device) -> Self {
         let (convs, out) = match depth {
-            ResnetDepth::R18 => {
+            ResnetLayers::R18 => {
                 (vec![conv(inplanes, planes, 3, stride, device), conv(planes, planes, 3, 1, device)], planes)
             }
-            ResnetDepth::R50 => (
+            ResnetLayers::R50 => (
                 vec![
                     conv(inplanes, planes, 1, 1, device),
                     conv(planes, planes, 3, stride, device),

@@ -3,18 +3,18 @@
 //! multi-head self-attention blocks with relative position bias, patch merging between
 //! stages, and a LayerNorm on every stage output. Features at 1/2, 1/4, 1/8, 1/16.
 //!
-//! Window attention is computed for all windows and heads at once as batched matmuls
-//! `[B * nW, heads, N, N]` (N = window^2 tokens).
+//! Window attention runs for all windows and heads at once on the token map in image layout
+//! ([`crate::ops::window_attention`]; its `reference` is the official partition/roll
+//! composition).
 
 use burn::module::{Module, Param};
 use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::nn::{LayerNorm, LayerNormConfig, Linear, LinearConfig};
-use burn::tensor::activation::softmax;
 use burn::tensor::{Device, Distribution, Int, Tensor, TensorData};
 
 use crate::ops::gelu::gelu;
 use crate::ops::layer_norm::layer_norm;
-use crate::ops::window_attention;
+use crate::ops::window_attention::window_attention;
 
 /// Epsilon of every LayerNorm of the encoder (the official value).
 pub const LN_EPS: f64 = 1e-5;
@@ -221,18 +221,6 @@ pub fn shift_mask(hp: usize, wp: usize, w: usize, shift: usize) -> Vec<f32> {
     mask
 }
 
-/// `[B, Hp, Wp, C]` -> `[B * nW, w * w, C]` (windows in row-major order).
-pub fn window_partition(x: Tensor<4>, w: usize) -> Tensor<3> {
-    let [b, h, wd, c] = x.dims();
-    x.reshape([b, h / w, w, wd / w, w, c]).permute([0, 1, 3, 2, 4, 5]).reshape([b * (h / w) * (wd / w), w * w, c])
-}
-
-/// Inverse of [`window_partition`].
-pub fn window_reverse(windows: Tensor<3>, w: usize, b: usize, h: usize, wd: usize) -> Tensor<4> {
-    let c = windows.dims()[2];
-    windows.reshape([b, h / w, wd / w, w, w, c]).permute([0, 1, 3, 2, 4, 5]).reshape([b, h, wd, c])
-}
-
 impl WindowAttention {
     /// The relative position bias of every (query, key) pair, `[heads, N, N]`.
     pub fn bias(&self) -> Tensor<3> {
@@ -242,25 +230,6 @@ impl WindowAttention {
             &self.bias_table.device(),
         );
         self.bias_table.val().select(0, index).reshape([n, n, self.num_heads]).permute([2, 0, 1])
-    }
-
-    /// `x` `[B_, N, C]` windows; `mask` `[nW, N, N]` for shifted windows.
-    pub fn forward(&self, x: Tensor<3>, mask: Option<Tensor<3>>) -> Tensor<3> {
-        let [bw, n, c] = x.dims();
-        let h = self.num_heads;
-        let hd = c / h;
-        let qkv = self.qkv.forward(x).reshape([bw, n, 3, h, hd]).permute([2, 0, 3, 1, 4]); // [3, B_, h, N, hd]
-        let part = |i: usize| qkv.clone().slice([i..i + 1, 0..bw, 0..h, 0..n, 0..hd]).reshape([bw, h, n, hd]);
-        let (q, k, v) = (part(0).mul_scalar((hd as f64).powf(-0.5)), part(1), part(2));
-        let mut attn = q.matmul(k.swap_dims(2, 3)); // [B_, h, N, N]
-        attn = attn + self.bias().unsqueeze_dim::<4>(0);
-        if let Some(mask) = mask {
-            let nw = mask.dims()[0];
-            attn = (attn.reshape([bw / nw, nw, h, n, n]) + mask.unsqueeze_dim::<4>(1).unsqueeze_dim::<5>(0))
-                .reshape([bw, h, n, n]);
-        }
-        let out = softmax(attn, 3).matmul(v); // [B_, h, N, hd]
-        self.proj.forward(out.swap_dims(1, 2).reshape([bw, n, c]))
     }
 }
 
@@ -308,17 +277,11 @@ impl Block {
         x * mask.div_scalar(keep)
     }
 
-    /// `x` `[B, H, W, C]`; `mask` is the stage's shift mask (used by shifted blocks).
+    /// `x` `[B, H, W, C]`; `mask` is the stage's shift mask (used by shifted blocks). The
+    /// attention core is [`window_attention`] on the token map in image layout: the map is
+    /// zero-padded to whole windows (padded tokens are not masked, as the official code),
+    /// and the qkv and output projections run per token around it.
     pub fn forward(&self, x: Tensor<4>, mask: Option<Tensor<3>>) -> Tensor<4> {
-        if window_attention::available(&x.device(), self.window_size) {
-            return self.forward_fused(x, mask);
-        }
-        self.forward_composed(x, mask)
-    }
-
-    /// [`Block::forward`] with the attention core as the project kernel, on the token map in
-    /// image layout (no partition, roll or reverse copies).
-    pub fn forward_fused(&self, x: Tensor<4>, mask: Option<Tensor<3>>) -> Tensor<4> {
         let [b, h, w, c] = x.dims();
         let win = self.window_size;
         let shortcut = x.clone();
@@ -331,40 +294,10 @@ impl Block {
             y
         };
         let shifted = self.shifted.then(|| (mask.expect("shifted blocks need the stage's mask"), win / 2));
-        let y = window_attention::window_attention(
-            self.attn.qkv.forward(y),
-            self.attn.bias(),
-            shifted,
-            self.attn.num_heads,
-        );
+        let y = window_attention(self.attn.qkv.forward(y), self.attn.bias(), shifted, self.attn.num_heads);
         let y = if padded { y.slice([0..b, 0..h, 0..w, 0..c]) } else { y };
         let x = shortcut + self.drop_path(self.attn.proj.forward(y));
         let mlp = self.fc2.forward(gelu(self.fc1.forward(layer_norm(&self.norm2, x.clone(), LN_EPS))));
-        x + self.drop_path(mlp)
-    }
-
-    /// [`Block::forward`] composed of burn ops as the official code: pad, roll, partition,
-    /// [`WindowAttention::forward`], reverse, roll back, crop (the reference of the kernel).
-    pub fn forward_composed(&self, x: Tensor<4>, mask: Option<Tensor<3>>) -> Tensor<4> {
-        let [b, h, w, c] = x.dims();
-        let win = self.window_size;
-        let shortcut = x.clone();
-        let y = self.norm1.forward(x);
-        // Zero-pad bottom/right to whole windows (padded tokens are not masked, as the official code).
-        let (hp, wp) = (h.div_ceil(win) * win, w.div_ceil(win) * win);
-        let mut y = y.pad([(0, hp - h), (0, wp - w), (0, 0)], burn::tensor::ops::PadMode::Constant(0.0));
-        let shift = win / 2;
-        if self.shifted {
-            y = y.roll(&[-(shift as i64), -(shift as i64)], &[1, 2]);
-        }
-        let windows = self.attn.forward(window_partition(y, win), if self.shifted { mask } else { None });
-        let mut y = window_reverse(windows, win, b, hp, wp);
-        if self.shifted {
-            y = y.roll(&[shift as i64, shift as i64], &[1, 2]);
-        }
-        let y = y.slice([0..b, 0..h, 0..w, 0..c]);
-        let x = shortcut + self.drop_path(y);
-        let mlp = self.fc2.forward(gelu(self.fc1.forward(self.norm2.forward(x.clone()))));
         x + self.drop_path(mlp)
     }
 }
@@ -428,6 +361,7 @@ mod tests {
 
     #[test]
     fn window_partition_round_trips() {
+        use crate::ops::window_attention::{window_partition, window_reverse};
         let dev = Device::flex();
         let x = Tensor::<4>::from_data(
             TensorData::new((0..2 * 8 * 12 * 3).map(|v| v as f32).collect::<Vec<_>>(), [2, 8, 12, 3]),

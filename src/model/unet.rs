@@ -1,5 +1,5 @@
-//! Monodepth2's U-Net `DepthDecoder`: from the coarsest feature, five stages of (3x3 conv +
-//! ELU, nearest 2x upsampling, skip concatenation, 3x3 conv + ELU), all 3x3 convolutions
+//! Monodepth2's U-Net decoder (its `DepthDecoder`): from the coarsest feature, five stages of
+//! (3x3 conv + ELU, nearest 2x upsampling, skip concatenation, 3x3 conv + ELU), all 3x3 convolutions
 //! reflection-padded, and sigmoid disparity heads at scales 0..3.
 
 use crate::ops::conv::conv2d;
@@ -38,20 +38,20 @@ pub struct UpStage {
 }
 
 #[derive(Module, Debug)]
-pub struct DepthDecoder {
+pub struct UnetDecoder {
     /// Stages for i = 4, 3, 2, 1, 0 (coarse to fine).
     pub stages: Vec<UpStage>,
     /// `dispconv_0` .. `dispconv_3`.
     pub dispconvs: Vec<Conv3x3>,
 }
 
-impl DepthDecoder {
+impl UnetDecoder {
     /// `num_ch_enc`: encoder channels, finest (1/2) first. Monodepth2's ResNets give five levels
     /// (1/2 .. 1/32); the Swin encoder gives four (1/2 .. 1/16), for which the decoder has four
     /// stages (i = 3 .. 0, channels `NUM_CH_DEC[i]`) and the same four heads.
     pub fn new(num_ch_enc: &[usize], device: &Device) -> Self {
         let levels = num_ch_enc.len();
-        assert!((4..=5).contains(&levels), "DepthDecoder expects four or five encoder features");
+        assert!((4..=5).contains(&levels), "UnetDecoder expects four or five encoder features");
         let stages = (0..levels)
             .rev()
             .map(|i| {
@@ -69,7 +69,7 @@ impl DepthDecoder {
     /// Encoder features (finest first) -> sigmoid disparities at scales 0..3, finest first.
     pub fn forward(&self, feats: &[Tensor<4>]) -> Vec<Tensor<4>> {
         let levels = self.stages.len();
-        assert_eq!(feats.len(), levels, "DepthDecoder: expected {levels} feature maps");
+        assert_eq!(feats.len(), levels, "UnetDecoder: expected {levels} feature maps");
         let mut x = feats[levels - 1].clone();
         let mut disps = vec![None, None, None, None];
         for (stage, i) in self.stages.iter().zip((0..levels).rev()) {

@@ -29,7 +29,7 @@ use burn::tensor::Tensor;
 use gemm::Parallelism;
 use rayon::prelude::*;
 
-use super::{dims, flex_from_vec, flex_to_vec, is_flex, transpose};
+use super::{dims, flex_from_vec, flex_to_vec, kernel_runs, transpose};
 
 /// Shapes of one convolution.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -236,119 +236,138 @@ pub fn backward(
     want_x: bool,
     want_bias: bool,
 ) -> (Option<Vec<f32>>, Vec<f32>, Option<Vec<f32>>) {
+    let mut dx = want_x.then(|| vec![0f32; s.n * s.cin * s.h * s.w]);
+    let dw = if s.direct() {
+        backward_direct(x, weight, grad, s, dx.as_mut())
+    } else {
+        backward_taps(x, weight, grad, s, dx.as_mut())
+    };
+    (dx, dw, want_bias.then(|| bias_grad(grad, s)))
+}
+
+/// [`backward`] of a 1x1 convolution: one gemm per image for each gradient. Returns dW and
+/// writes dX where given.
+fn backward_direct(x: &[f32], weight: &[f32], grad: &[f32], s: ConvShape, mut dx: Option<&mut Vec<f32>>) -> Vec<f32> {
     let (ho, wo) = (s.ho(), s.wo());
     let (plane_in, plane_out) = (s.cin * s.h * s.w, s.cout * ho * wo);
     let mut dw = vec![0f32; s.cout * s.kk()];
-    let mut dx = want_x.then(|| vec![0f32; s.n * plane_in]);
-    if s.direct() {
-        let hw = ho * wo;
-        for n in 0..s.n {
-            let (xi, g) = (x[n * plane_in..].as_ptr(), grad[n * plane_out..].as_ptr());
-            // dW (cout x cin) += dY (cout x HW) · Xᵀ (HW x cin).
-            // SAFETY: extents as stated; Xᵀ reads X's rows as columns.
-            unsafe { matmul(s.cout, s.cin, hw, dw.as_mut_ptr(), s.cin, true, g, hw, false, xi, hw, true) };
-            if let Some(dx) = dx.as_mut() {
-                // dX (cin x HW) = Wᵀ (cin x cout) · dY (cout x HW).
-                // SAFETY: the destination is image n's cin x HW block.
-                unsafe {
-                    matmul(
-                        s.cin,
-                        hw,
-                        s.cout,
-                        dx[n * plane_in..].as_mut_ptr(),
-                        hw,
-                        false,
-                        weight.as_ptr(),
-                        s.cin,
-                        true,
-                        g,
-                        hw,
-                        false,
-                    )
-                };
-            }
+    let hw = ho * wo;
+    for n in 0..s.n {
+        let (xi, g) = (x[n * plane_in..].as_ptr(), grad[n * plane_out..].as_ptr());
+        // dW (cout x cin) += dY (cout x HW) · Xᵀ (HW x cin).
+        // SAFETY: extents as stated; Xᵀ reads X's rows as columns.
+        unsafe { matmul(s.cout, s.cin, hw, dw.as_mut_ptr(), s.cin, true, g, hw, false, xi, hw, true) };
+        if let Some(dx) = dx.as_deref_mut() {
+            // dX (cin x HW) = Wᵀ (cin x cout) · dY (cout x HW).
+            // SAFETY: the destination is image n's cin x HW block.
+            unsafe {
+                matmul(
+                    s.cin,
+                    hw,
+                    s.cout,
+                    dx[n * plane_in..].as_mut_ptr(),
+                    hw,
+                    false,
+                    weight.as_ptr(),
+                    s.cin,
+                    true,
+                    g,
+                    hw,
+                    false,
+                )
+            };
         }
-    } else {
-        let (hp, wp) = s.padded();
-        let kk = s.k * s.k;
-        let taps = weights_per_tap(weight, &s);
-        let mut dtaps = vec![0f32; kk * s.cout * s.cin];
-        let mut xpad = vec![0f32; s.cin * hp * wp];
-        let mut dxpad = if want_x { vec![0f32; s.cin * hp * wp] } else { Vec::new() };
-        // Garbage columns stay zero: only the interior is ever written.
-        let mut gwide = vec![0f32; s.cout * ho * wp];
-        let gstride = ho * wp;
-        for n in 0..s.n {
-            pad_into(&x[n * plane_in..(n + 1) * plane_in], s.cin, s.h, s.w, s.pad, &mut xpad);
-            let mut gi = grad[n * plane_out..(n + 1) * plane_out].to_vec();
-            wide_copy(&mut gwide, gstride, wp, &mut gi, ho, wo, false);
+    }
+    dw
+}
+
+/// [`backward`] as shift-GEMM: per tap, dW_tap from the wide output gradient and the shifted
+/// padded input, and dX accumulated into the padded plane. Returns dW and writes dX where given.
+fn backward_taps(x: &[f32], weight: &[f32], grad: &[f32], s: ConvShape, mut dx: Option<&mut Vec<f32>>) -> Vec<f32> {
+    let (ho, wo) = (s.ho(), s.wo());
+    let (plane_in, plane_out) = (s.cin * s.h * s.w, s.cout * ho * wo);
+    let want_x = dx.is_some();
+    let (hp, wp) = s.padded();
+    let kk = s.k * s.k;
+    let taps = weights_per_tap(weight, &s);
+    let mut dtaps = vec![0f32; kk * s.cout * s.cin];
+    let mut xpad = vec![0f32; s.cin * hp * wp];
+    let mut dxpad = if want_x { vec![0f32; s.cin * hp * wp] } else { Vec::new() };
+    // Garbage columns stay zero: only the interior is ever written.
+    let mut gwide = vec![0f32; s.cout * ho * wp];
+    let gstride = ho * wp;
+    for n in 0..s.n {
+        pad_into(&x[n * plane_in..(n + 1) * plane_in], s.cin, s.h, s.w, s.pad, &mut xpad);
+        let mut gi = grad[n * plane_out..(n + 1) * plane_out].to_vec();
+        wide_copy(&mut gwide, gstride, wp, &mut gi, ho, wo, false);
+        if want_x {
+            dxpad.fill(0.0);
+        }
+        for t in 0..kk {
+            let off = s.tap_offset(t);
+            // dW_tap (cout x cin) += dY_wide (cout x L) · Xpad[:, off..]ᵀ (L x cin).
+            // SAFETY: as in the forward; the transposed view reads cin rows of L columns.
+            unsafe {
+                matmul(
+                    s.cout,
+                    s.cin,
+                    s.wide_len(),
+                    dtaps[t * s.cout * s.cin..].as_mut_ptr(),
+                    s.cin,
+                    true,
+                    gwide.as_ptr(),
+                    gstride,
+                    false,
+                    xpad[off..].as_ptr(),
+                    hp * wp,
+                    true,
+                )
+            };
             if want_x {
-                dxpad.fill(0.0);
-            }
-            for t in 0..kk {
-                let off = s.tap_offset(t);
-                // dW_tap (cout x cin) += dY_wide (cout x L) · Xpad[:, off..]ᵀ (L x cin).
-                // SAFETY: as in the forward; the transposed view reads cin rows of L columns.
+                // dXpad[:, off..] (cin x L) += W_tapᵀ (cin x cout) · dY_wide (cout x L).
+                // SAFETY: the destination view lies inside the padded plane as the forward's source.
                 unsafe {
                     matmul(
-                        s.cout,
                         s.cin,
                         s.wide_len(),
-                        dtaps[t * s.cout * s.cin..].as_mut_ptr(),
+                        s.cout,
+                        dxpad[off..].as_mut_ptr(),
+                        hp * wp,
+                        true,
+                        taps[t * s.cout * s.cin..].as_ptr(),
                         s.cin,
                         true,
                         gwide.as_ptr(),
                         gstride,
                         false,
-                        xpad[off..].as_ptr(),
-                        hp * wp,
-                        true,
                     )
                 };
-                if want_x {
-                    // dXpad[:, off..] (cin x L) += W_tapᵀ (cin x cout) · dY_wide (cout x L).
-                    // SAFETY: the destination view lies inside the padded plane as the forward's source.
-                    unsafe {
-                        matmul(
-                            s.cin,
-                            s.wide_len(),
-                            s.cout,
-                            dxpad[off..].as_mut_ptr(),
-                            hp * wp,
-                            true,
-                            taps[t * s.cout * s.cin..].as_ptr(),
-                            s.cin,
-                            true,
-                            gwide.as_ptr(),
-                            gstride,
-                            false,
-                        )
-                    };
-                }
-            }
-            if let Some(dx) = dx.as_mut() {
-                let dxi = &mut dx[n * plane_in..(n + 1) * plane_in];
-                dxi.par_chunks_mut(s.h * s.w).enumerate().for_each(|(ci, plane)| {
-                    for y in 0..s.h {
-                        let src = ci * hp * wp + (y + s.pad) * wp + s.pad;
-                        plane[y * s.w..(y + 1) * s.w].copy_from_slice(&dxpad[src..src + s.w]);
-                    }
-                });
             }
         }
-        dw = weights_from_taps(&dtaps, &s);
+        if let Some(dx) = dx.as_deref_mut() {
+            let dxi = &mut dx[n * plane_in..(n + 1) * plane_in];
+            dxi.par_chunks_mut(s.h * s.w).enumerate().for_each(|(ci, plane)| {
+                for y in 0..s.h {
+                    let src = ci * hp * wp + (y + s.pad) * wp + s.pad;
+                    plane[y * s.w..(y + 1) * s.w].copy_from_slice(&dxpad[src..src + s.w]);
+                }
+            });
+        }
     }
-    let db = want_bias.then(|| {
-        (0..s.cout)
-            .into_par_iter()
-            .map(|c| {
-                (0..s.n)
-                    .map(|n| grad[n * plane_out + c * ho * wo..][..ho * wo].iter().map(|&v| v as f64).sum::<f64>())
-                    .sum::<f64>() as f32
-            })
-            .collect()
-    });
-    (dx, dw, db)
+    weights_from_taps(&dtaps, &s)
+}
+
+/// The bias gradient: dY summed over images and pixels (in f64), per output channel.
+fn bias_grad(grad: &[f32], s: ConvShape) -> Vec<f32> {
+    let plane = s.ho() * s.wo();
+    (0..s.cout)
+        .into_par_iter()
+        .map(|c| {
+            (0..s.n)
+                .map(|n| grad[n * s.cout * plane + c * plane..][..plane].iter().map(|&v| v as f64).sum::<f64>())
+                .sum::<f64>() as f32
+        })
+        .collect()
 }
 
 /// The convolution as a backend operation.
@@ -493,7 +512,7 @@ fn kernel_padding(conv: &Conv2d) -> Option<usize> {
 /// [`kernel_padding`]), burn's otherwise.
 pub fn conv2d(conv: &Conv2d, x: Tensor<4>) -> Tensor<4> {
     match kernel_padding(conv) {
-        Some(pad) if is_flex(&x.device()) => {
+        Some(pad) if kernel_runs(&x.device()) => {
             let w = conv.weight.val().into_dispatch();
             let out = match &conv.bias {
                 Some(b) => <Dispatch as ConvBackend>::conv2d_s1(x.into_dispatch(), w, b.val().into_dispatch(), pad),
@@ -501,6 +520,11 @@ pub fn conv2d(conv: &Conv2d, x: Tensor<4>) -> Tensor<4> {
             };
             Tensor::from_dispatch(out)
         }
-        _ => conv.forward(x),
+        _ => reference(conv, x),
     }
+}
+
+/// burn's own convolution module (the kernel's reference).
+pub fn reference(conv: &Conv2d, x: Tensor<4>) -> Tensor<4> {
+    conv.forward(x)
 }

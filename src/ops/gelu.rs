@@ -15,7 +15,7 @@ use burn::tensor::Tensor;
 use rayon::prelude::*;
 
 use super::math::{erf, exp_neg};
-use super::{dims, flex_from_vec, flex_to_vec, is_flex};
+use super::{dims, flex_from_vec, flex_to_vec, kernel_runs};
 
 #[inline(always)]
 fn forward_chunk(x: &[f32], y: &mut [f32]) {
@@ -39,34 +39,31 @@ avx2_variant!(backward_chunk_avx2 => backward_chunk(x: &[f32], g: &mut [f32]));
 
 const CHUNK: usize = 1 << 14;
 
+/// `kernel` (or its AVX2+FMA copy `simd`, where the CPU has them) over matching chunks of
+/// `x` and `out`, in parallel.
+fn per_chunk(x: &[f32], out: &mut [f32], kernel: fn(&[f32], &mut [f32]), simd: unsafe fn(&[f32], &mut [f32])) {
+    let has_simd = super::has_avx2_fma();
+    out.par_chunks_mut(CHUNK).zip(x.par_chunks(CHUNK)).for_each(|(o, x)| {
+        #[cfg(target_arch = "x86_64")]
+        if has_simd {
+            // SAFETY: the CPU supports AVX2 and FMA (checked at run time).
+            return unsafe { simd(x, o) };
+        }
+        let _ = (has_simd, simd);
+        kernel(x, o)
+    });
+}
+
 /// GELU of every element.
 pub fn forward(x: &[f32]) -> Vec<f32> {
-    let simd = super::has_avx2_fma();
     let mut y = vec![0f32; x.len()];
-    y.par_chunks_mut(CHUNK).zip(x.par_chunks(CHUNK)).for_each(|(y, x)| {
-        #[cfg(target_arch = "x86_64")]
-        if simd {
-            // SAFETY: the CPU supports AVX2 and FMA (checked at run time).
-            return unsafe { forward_chunk_avx2(x, y) };
-        }
-        let _ = simd;
-        forward_chunk(x, y)
-    });
+    per_chunk(x, &mut y, forward_chunk, forward_chunk_avx2);
     y
 }
 
 /// The input gradient given the output gradient `g` (consumed).
 pub fn backward(x: &[f32], mut g: Vec<f32>) -> Vec<f32> {
-    let simd = super::has_avx2_fma();
-    g.par_chunks_mut(CHUNK).zip(x.par_chunks(CHUNK)).for_each(|(g, x)| {
-        #[cfg(target_arch = "x86_64")]
-        if simd {
-            // SAFETY: the CPU supports AVX2 and FMA (checked at run time).
-            return unsafe { backward_chunk_avx2(x, g) };
-        }
-        let _ = simd;
-        backward_chunk(x, g)
-    });
+    per_chunk(x, &mut g, backward_chunk, backward_chunk_avx2);
     g
 }
 
@@ -116,8 +113,13 @@ impl<C: CheckpointStrategy> GeluBackend for Autodiff<Flex, C> {
 
 /// The exact GELU of `x`: the project kernel on Flex, burn's `gelu` elsewhere.
 pub fn gelu<const D: usize>(x: Tensor<D>) -> Tensor<D> {
-    if is_flex(&x.device()) {
+    if kernel_runs(&x.device()) {
         return Tensor::from_dispatch(<Dispatch as GeluBackend>::gelu_erf(x.into_dispatch()));
     }
+    reference(x)
+}
+
+/// burn's exact GELU (the kernel's reference).
+pub fn reference<const D: usize>(x: Tensor<D>) -> Tensor<D> {
     burn::tensor::activation::gelu(x)
 }

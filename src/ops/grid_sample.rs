@@ -18,7 +18,7 @@ use burn::tensor::Tensor;
 use burn::tensor::ops::{GridSampleOptions, GridSamplePaddingMode, InterpolateMode};
 use rayon::prelude::*;
 
-use super::{SendPtr, dims, flex_from_vec, flex_to_vec, is_flex};
+use super::{SendPtr, dims, flex_from_vec, flex_to_vec, kernel_runs};
 
 /// Shapes of one sampling problem: image `[n, c, h_in, w_in]`, grid `[n, h_out, w_out, 2]`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -334,7 +334,7 @@ pub fn border_options() -> GridSampleOptions {
 /// `[N, C, Ho, Wo]`; differentiable with respect to both. Project kernel on Flex, burn's
 /// composed `grid_sample_2d` elsewhere.
 pub fn grid_sample_border(image: Tensor<4>, grid: Tensor<4>) -> Tensor<4> {
-    if is_flex(&image.device()) {
+    if kernel_runs(&image.device()) {
         Tensor::from_dispatch(<Dispatch as GridSampleBackend>::grid_sample_border(
             image.into_dispatch(),
             grid.into_dispatch(),

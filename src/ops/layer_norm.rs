@@ -19,7 +19,7 @@ use burn::nn::LayerNorm;
 use burn::tensor::Tensor;
 use rayon::prelude::*;
 
-use super::{dims, flex_from_vec, flex_to_vec, is_flex};
+use super::{dims, flex_from_vec, flex_to_vec, kernel_runs};
 
 /// Rows per parallel task (and per partial sum of the parameter gradients).
 const RUN: usize = 64;
@@ -158,12 +158,19 @@ impl<C: CheckpointStrategy> LayerNormBackend for Autodiff<Flex, C> {
 /// burn's module elsewhere or without `β`.
 pub fn layer_norm<const D: usize>(ln: &LayerNorm, x: Tensor<D>, eps: f64) -> Tensor<D> {
     match &ln.beta {
-        Some(beta) if is_flex(&x.device()) => Tensor::from_dispatch(<Dispatch as LayerNormBackend>::layer_norm_affine(
-            x.into_dispatch(),
-            ln.gamma.val().into_dispatch(),
-            beta.val().into_dispatch(),
-            eps,
-        )),
-        _ => ln.forward(x),
+        Some(beta) if kernel_runs(&x.device()) => {
+            Tensor::from_dispatch(<Dispatch as LayerNormBackend>::layer_norm_affine(
+                x.into_dispatch(),
+                ln.gamma.val().into_dispatch(),
+                beta.val().into_dispatch(),
+                eps,
+            ))
+        }
+        _ => reference(ln, x),
     }
+}
+
+/// burn's LayerNorm module (the kernel's reference; its epsilon is the module's own).
+pub fn reference<const D: usize>(ln: &LayerNorm, x: Tensor<D>) -> Tensor<D> {
+    ln.forward(x)
 }

@@ -1,7 +1,9 @@
 //! Project-owned kernels for the hot paths, each a backend operation with a hand-written
-//! backward registered with burn's autodiff (burn's `extension` feature). They run on the
-//! Flex backend; on any other backend the public functions fall back to composed burn ops
-//! with the same semantics, which the tests also use as the reference.
+//! backward registered with burn's autodiff (burn's `extension` feature). Every kernel file
+//! has the same shape: the raw-buffer `forward`/`backward`, the backend registration, one
+//! public operation, and `reference`, the same operation composed of burn ops. The public
+//! operation chooses its path one way: the kernel where [`kernel_runs`] (and the shape is
+//! one it handles), `reference` otherwise; the tests compare the two.
 
 /// Defines `$name` as a copy of `$inner` compiled with AVX2 and FMA enabled (`$inner` must be
 /// `#[inline(always)]` so that its body is compiled for those features). Call it only where
@@ -12,6 +14,13 @@ macro_rules! avx2_variant {
         #[target_feature(enable = "avx2,fma")]
         unsafe fn $name($($arg: $ty),*) {
             // SAFETY: the caller upholds `$inner`'s contract.
+            #[allow(unused_unsafe)]
+            unsafe { $inner($($arg),*) }
+        }
+        // Elsewhere the same name runs the portable body (never called: no AVX2 there).
+        #[cfg(not(target_arch = "x86_64"))]
+        #[allow(dead_code)]
+        unsafe fn $name($($arg: $ty),*) {
             #[allow(unused_unsafe)]
             unsafe { $inner($($arg),*) }
         }
@@ -45,8 +54,9 @@ use burn::backend::DispatchDevice;
 use burn::backend::flex::FlexTensor;
 use burn::tensor::{Device, TensorData};
 
-/// Whether tensors on `device` (or the device an autodiff device wraps) live on Flex.
-pub fn is_flex(device: &Device) -> bool {
+/// Whether the project kernels run for tensors on `device`: Flex (or an autodiff device
+/// wrapping it).
+pub fn kernel_runs(device: &Device) -> bool {
     matches!(device.clone().inner().as_dispatch(), DispatchDevice::Flex(_))
 }
 

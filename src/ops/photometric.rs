@@ -5,7 +5,7 @@
 //!
 //! Forward and backward are computed in one pass per image plane over raw buffers; the
 //! gradient flows to `pred` only (`target` is always data: the target frame). On other
-//! backends [`photometric_error`] composes burn ops (`crate::loss::reference_photometric`).
+//! backends [`photometric_error`] runs [`reference`], the same formula composed of burn ops.
 
 use burn::backend::autodiff::checkpoint::base::Checkpointer;
 use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;
@@ -15,9 +15,11 @@ use burn::backend::flex::FlexTensor;
 use burn::backend::tensor::FloatTensor;
 use burn::backend::{Autodiff, Dispatch, Flex, backend_extension};
 use burn::tensor::Tensor;
+use burn::tensor::module::avg_pool2d;
+use burn::tensor::ops::{AvgPoolOptions, PadMode};
 use rayon::prelude::*;
 
-use super::{dims, flex_from_vec, flex_to_vec, is_flex};
+use super::{dims, flex_from_vec, flex_to_vec, kernel_runs};
 
 /// SSIM stabilisers (Monodepth2's `SSIM.C1`, `SSIM.C2`).
 pub const C1: f32 = 0.01 * 0.01;
@@ -352,12 +354,36 @@ impl<C: CheckpointStrategy> PhotometricBackend for Autodiff<Flex, C> {
 /// Per-pixel photometric error `[N, 1, H, W]` of `pred` against `target` (`[N, C, H, W]`,
 /// at least 2x2). Differentiable with respect to `pred`; `target` is treated as a constant.
 pub fn photometric_error(pred: Tensor<4>, target: Tensor<4>) -> Tensor<4> {
-    if is_flex(&pred.device()) {
+    if kernel_runs(&pred.device()) {
         Tensor::from_dispatch(<Dispatch as PhotometricBackend>::photometric_error(
             pred.into_dispatch(),
             target.detach().into_dispatch(),
         ))
     } else {
-        crate::loss::reference_photometric(pred, target.detach())
+        reference(pred, target.detach())
     }
+}
+
+/// Monodepth2's `SSIM` module composed from burn ops (part of [`reference`]):
+/// `[N, C, H, W]` x2 -> `clamp((1 - SSIM) / 2, 0, 1)` `[N, C, H, W]`.
+pub fn ssim(x: Tensor<4>, y: Tensor<4>) -> Tensor<4> {
+    let x = x.pad([(1, 1), (1, 1)], PadMode::Reflect);
+    let y = y.pad([(1, 1), (1, 1)], PadMode::Reflect);
+    let pool = |t: Tensor<4>| avg_pool2d(t, AvgPoolOptions::new([3, 3]).with_stride([1, 1]));
+    let mu_x = pool(x.clone());
+    let mu_y = pool(y.clone());
+    let sigma_x = pool(x.clone() * x.clone()) - mu_x.clone() * mu_x.clone();
+    let sigma_y = pool(y.clone() * y.clone()) - mu_y.clone() * mu_y.clone();
+    let sigma_xy = pool(x * y) - mu_x.clone() * mu_y.clone();
+    let n = (mu_x.clone() * mu_y.clone()).mul_scalar(2.0).add_scalar(C1) * sigma_xy.mul_scalar(2.0).add_scalar(C2);
+    let d = (mu_x.clone() * mu_x + mu_y.clone() * mu_y).add_scalar(C1) * (sigma_x + sigma_y).add_scalar(C2);
+    (n / d).neg().add_scalar(1.0).mul_scalar(0.5).clamp(0.0, 1.0)
+}
+
+/// Monodepth2's `compute_reprojection_loss` composed from burn ops, `[N, 1, H, W]`: the
+/// kernel's reference and its path on other backends.
+pub fn reference(pred: Tensor<4>, target: Tensor<4>) -> Tensor<4> {
+    let l1 = (target.clone() - pred.clone()).abs().mean_dim(1);
+    let s = ssim(pred, target).mean_dim(1);
+    s.mul_scalar(SSIM_WEIGHT) + l1.mul_scalar(1.0 - SSIM_WEIGHT)
 }

@@ -18,7 +18,7 @@ use burn::backend::{Autodiff, Dispatch, Flex, backend_extension};
 use burn::tensor::{Tensor, TensorData};
 use rayon::prelude::*;
 
-use super::{dims, flex_from_vec, flex_to_vec, is_flex};
+use super::{dims, flex_from_vec, flex_to_vec, kernel_runs};
 
 /// Monodepth2's epsilon on the projected depth.
 const EPS: f32 = 1e-7;
@@ -181,7 +181,7 @@ impl<C: CheckpointStrategy> ProjectionBackend for Autodiff<Flex, C> {
 /// (`[B, 3, 4]`); `inv_k` `[B, 4, 4]` is the inverse intrinsics of the depth map's camera,
 /// treated as a constant. Differentiable with respect to `depth` and `p`.
 pub fn project_depth(depth: Tensor<4>, inv_k: Tensor<3>, p: Tensor<3>) -> Tensor<4> {
-    if is_flex(&depth.device()) {
+    if kernel_runs(&depth.device()) {
         Tensor::from_dispatch(<Dispatch as ProjectionBackend>::project_depth(
             depth.into_dispatch(),
             inv_k.detach().into_dispatch(),

@@ -20,7 +20,7 @@ use burn::tensor::module::interpolate;
 use burn::tensor::ops::{InterpolateMode, InterpolateOptions};
 use rayon::prelude::*;
 
-use super::{dims, flex_from_vec, flex_to_vec, is_flex};
+use super::{dims, flex_from_vec, flex_to_vec, kernel_runs};
 
 /// Per output coordinate: the two source indices and the weight of the second.
 pub(super) fn taps(input: usize, output: usize) -> Vec<(usize, usize, f32)> {
@@ -129,14 +129,14 @@ pub fn resize(x: Tensor<4>, h: usize, w: usize) -> Tensor<4> {
     if (ih, iw) == (h, w) {
         return x;
     }
-    if is_flex(&x.device()) {
+    if kernel_runs(&x.device()) {
         return Tensor::from_dispatch(<Dispatch as ResizeBackend>::resize_bilinear(x.into_dispatch(), h, w));
     }
-    resize_reference(x, h, w)
+    reference(x, h, w)
 }
 
 /// burn's composed interpolation (the reference the kernel is tested against).
-pub fn resize_reference(x: Tensor<4>, h: usize, w: usize) -> Tensor<4> {
+pub fn reference(x: Tensor<4>, h: usize, w: usize) -> Tensor<4> {
     interpolate(
         x,
         InterpolateOptions::new(InterpolateMode::Bilinear).with_align_corners(false).with_output_size([h, w]),

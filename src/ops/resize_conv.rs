@@ -31,8 +31,8 @@ use burn::tensor::ops::ConvOptions;
 use rayon::prelude::*;
 
 use super::conv::matmul;
-use super::resize::{resize_reference, taps};
-use super::{dims, flex_from_vec, flex_to_vec, is_flex, transpose};
+use super::resize::taps;
+use super::{dims, flex_from_vec, flex_to_vec, kernel_runs, transpose};
 
 /// Shapes of one resized convolution: parts `[n, cin_i, h_i, w_i]`, output `[n, cout, oh, ow]`.
 #[derive(Clone, Debug, PartialEq, Eq)]
@@ -516,11 +516,11 @@ impl<C: CheckpointStrategy> ResizeConvBackend for Autodiff<Flex, C> {
 /// `conv3x3(cat(resize(parts[i], h, w)), weight)` with zero padding 1 and no bias: `parts`
 /// `[N, C_i, *, *]`, `weight` `[Cout, Σ C_i, 3, 3]` -> `[N, Cout, h, w]`. On Flex (up to
 /// [`MAX_PARTS`] parts) one source-resolution kernel; elsewhere
-/// [`conv3x3_of_resized_reference`].
+/// [`reference`].
 pub fn conv3x3_of_resized(parts: &[Tensor<4>], weight: Tensor<4>, h: usize, w: usize) -> Tensor<4> {
     assert!(!parts.is_empty(), "conv3x3_of_resized: no input");
-    if !is_flex(&weight.device()) || parts.len() > MAX_PARTS {
-        return conv3x3_of_resized_reference(parts, weight, h, w);
+    if !(kernel_runs(&weight.device()) && parts.len() <= MAX_PARTS) {
+        return reference(parts, weight, h, w);
     }
     let mut p = parts.iter().map(|p| p.clone().into_dispatch());
     let mut next = || p.next().expect("counted");
@@ -535,12 +535,12 @@ pub fn conv3x3_of_resized(parts: &[Tensor<4>], weight: Tensor<4>, h: usize, w: u
 }
 
 /// The composed reference: burn's bilinear interpolation, concatenation and convolution.
-pub fn conv3x3_of_resized_reference(parts: &[Tensor<4>], weight: Tensor<4>, h: usize, w: usize) -> Tensor<4> {
+pub fn reference(parts: &[Tensor<4>], weight: Tensor<4>, h: usize, w: usize) -> Tensor<4> {
     let resized = parts
         .iter()
         .map(|p| {
             let [_, _, ph, pw] = p.dims();
-            if (ph, pw) == (h, w) { p.clone() } else { resize_reference(p.clone(), h, w) }
+            if (ph, pw) == (h, w) { p.clone() } else { super::resize::reference(p.clone(), h, w) }
         })
         .collect();
     conv2d(Tensor::cat(resized, 1), weight, None, ConvOptions::new([1, 1], [1, 1], [1, 1], 1))

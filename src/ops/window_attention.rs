@@ -22,9 +22,10 @@ use burn::backend::flex::FlexTensor;
 use burn::backend::tensor::FloatTensor;
 use burn::backend::{Autodiff, Dispatch, Flex, backend_extension};
 use burn::tensor::Tensor;
+use burn::tensor::activation::softmax;
 use rayon::prelude::*;
 
-use super::{SendPtr, dims, flex_from_vec, flex_to_vec, is_flex};
+use super::{SendPtr, dims, flex_from_vec, flex_to_vec, kernel_runs};
 
 /// Shapes of one attention: token map `[b, h, w, 3 * heads * head_dim]`, window `window`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -435,21 +436,19 @@ impl<C: CheckpointStrategy> WindowAttentionBackend for Autodiff<Flex, C> {
     }
 }
 
-/// Whether [`window_attention`] runs on `device` (Flex) for this window size; elsewhere the
-/// caller composes burn ops.
-pub fn available(device: &burn::tensor::Device, window: usize) -> bool {
-    is_flex(device) && WINDOWS.contains(&window)
-}
-
 /// Window attention of `qkv` `[B, H, W, 3C]` (see the module documentation) with `bias`
-/// `[heads, N, N]`, and for shifted windows `(mask [nW, N, N], shift)` -> `[B, H, W, C]`.
-/// Where [`available`] only.
+/// `[heads, N, N]`, and for shifted windows `(mask [nW, N, N], shift)` -> `[B, H, W, C]`: the
+/// kernel on Flex for the compiled window sizes, [`reference`] elsewhere.
 pub fn window_attention(
     qkv: Tensor<4>,
     bias: Tensor<3>,
     shifted: Option<(Tensor<3>, usize)>,
     heads: usize,
 ) -> Tensor<4> {
+    let window = (bias.dims()[1] as f64).sqrt().round() as usize;
+    if !(kernel_runs(&qkv.device()) && WINDOWS.contains(&window)) {
+        return reference(qkv, bias, shifted, heads);
+    }
     let out = match shifted {
         None => {
             <Dispatch as WindowAttentionBackend>::window_attention(qkv.into_dispatch(), bias.into_dispatch(), heads)
@@ -463,4 +462,46 @@ pub fn window_attention(
         ),
     };
     Tensor::from_dispatch(out)
+}
+
+/// The official composition of burn ops (the kernel's reference and its path elsewhere):
+/// `torch.roll` by `-shift`, `window_partition`, `S = (q * head_dim^-0.5) kᵀ + bias (+ mask)`,
+/// softmax, `P v`, `window_reverse`, roll back. The qkv and output projections are per token,
+/// so they commute with the shift and the partition and stay outside.
+pub fn reference(qkv: Tensor<4>, bias: Tensor<3>, shifted: Option<(Tensor<3>, usize)>, heads: usize) -> Tensor<4> {
+    let [b, hp, wp, c3] = qkv.dims();
+    let n = bias.dims()[1];
+    let win = (n as f64).sqrt().round() as usize;
+    let (c, hd) = (c3 / 3, c3 / (3 * heads));
+    let roll = |x: Tensor<4>, by: i64| x.roll(&[by, by], &[1, 2]);
+    let (mask, shift) = match shifted {
+        Some((mask, shift)) => (Some(mask), shift as i64),
+        None => (None, 0),
+    };
+    let windows = window_partition(if shift > 0 { roll(qkv, -shift) } else { qkv }, win); // [B_, N, 3C]
+    let bw = windows.dims()[0];
+    let qkv = windows.reshape([bw, n, 3, heads, hd]).permute([2, 0, 3, 1, 4]); // [3, B_, h, N, hd]
+    let part = |i: usize| qkv.clone().slice([i..i + 1, 0..bw, 0..heads, 0..n, 0..hd]).reshape([bw, heads, n, hd]);
+    let (q, k, v) = (part(0).mul_scalar((hd as f64).powf(-0.5)), part(1), part(2));
+    let mut attn = q.matmul(k.swap_dims(2, 3)) + bias.unsqueeze_dim::<4>(0); // [B_, h, N, N]
+    if let Some(mask) = mask {
+        let nw = mask.dims()[0];
+        attn = (attn.reshape([bw / nw, nw, heads, n, n]) + mask.unsqueeze_dim::<4>(1).unsqueeze_dim::<5>(0))
+            .reshape([bw, heads, n, n]);
+    }
+    let out = softmax(attn, 3).matmul(v).swap_dims(1, 2).reshape([bw, n, c]); // [B_, N, C]
+    let y = window_reverse(out, win, b, hp, wp);
+    if shift > 0 { roll(y, shift) } else { y }
+}
+
+/// `[B, Hp, Wp, C]` -> `[B * nW, w * w, C]` (windows in row-major order).
+pub fn window_partition(x: Tensor<4>, w: usize) -> Tensor<3> {
+    let [b, h, wd, c] = x.dims();
+    x.reshape([b, h / w, w, wd / w, w, c]).permute([0, 1, 3, 2, 4, 5]).reshape([b * (h / w) * (wd / w), w * w, c])
+}
+
+/// Inverse of [`window_partition`].
+pub fn window_reverse(windows: Tensor<3>, w: usize, b: usize, h: usize, wd: usize) -> Tensor<4> {
+    let c = windows.dims()[2];
+    windows.reshape([b, h / w, wd / w, w, w, c]).permute([0, 1, 3, 2, 4, 5]).reshape([b, h, wd, c])
 }

@@ -14,7 +14,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 
-use crate::data::kitti::{Side, SplitLine, calib_line, gt_depth_path, image_path, velodyne_path};
+use crate::data::kitti::{KITTI_DEFAULT_K, Side, SplitLine, calib_line, gt_depth_path, image_path, velodyne_path};
 use crate::geometry::{Mat4, mat3_mul, mat4_from_rt, mat4_mul, rotation_xyz};
 use crate::io::{save_rgb_png, save_u16_png, write_atomic, write_bytes_atomic};
 use world::World;
@@ -43,7 +43,8 @@ impl Default for SynthOptions {
 }
 
 impl SynthOptions {
-    pub fn validate(&self) -> Result<()> {
+    /// Checks the options' ranges.
+    pub fn check(&self) -> Result<()> {
         if self.drives < 2 {
             bail!("--drives must be at least 2 (one to train, one to test), got {}", self.drives);
         }
@@ -59,11 +60,12 @@ impl SynthOptions {
         Ok(())
     }
 
-    /// Intrinsics `(fx, fy, cx, cy)`: Monodepth2's normalised KITTI camera (0.58, 1.92, 0.5,
-    /// 0.5) scaled to the image size.
+    /// Intrinsics `(fx, fy, cx, cy)`: Monodepth2's normalised KITTI camera
+    /// ([`KITTI_DEFAULT_K`]) scaled to the image size.
     pub fn intrinsics(&self) -> (f64, f64, f64, f64) {
         let (w, h) = (self.width as f64, self.height as f64);
-        (0.58 * w, 1.92 * h, 0.5 * w, 0.5 * h)
+        let k = KITTI_DEFAULT_K;
+        (k[0] * w, k[1] * h, k[2] * w, k[3] * h)
     }
 }
 
@@ -274,7 +276,7 @@ fn write_split(path: &Path, lines: &[SplitLine]) -> Result<()> {
 
 /// Writes the whole world under `out`; `progress` is called after each frame.
 pub fn generate(out: &Path, opts: &SynthOptions, progress: &(dyn Fn() + Sync)) -> Result<()> {
-    opts.validate()?;
+    opts.check()?;
     let date_dir = out.join(DATE);
     std::fs::create_dir_all(&date_dir).with_context(|| format!("cannot create {}", date_dir.display()))?;
     write_calib(&date_dir, opts)?;
@@ -330,8 +332,8 @@ pub fn preview(out: &Path, opts: &SynthOptions, path: &Path) -> Result<()> {
             .with_context(|| format!("cannot read back drive {folder}"))?
             .to_rgb8();
         canvas.paste(0, d * h, w, h, img.as_raw());
-        let (_, _, depth) = crate::io::load_depth_png(&gt_depth_path(out, &folder, Side::Left, frame))?;
-        canvas.paste(w, d * h, w, h, &depth_to_rgb(&depth, 80.0));
+        let depth = crate::io::load_depth_png(&gt_depth_path(out, &folder, Side::Left, frame))?;
+        canvas.paste(w, d * h, w, h, &depth_to_rgb(&depth.data, crate::eval::metrics::MAX_DEPTH));
     }
     save_rgb_png(path, canvas.width, canvas.height, &canvas.rgb)
 }

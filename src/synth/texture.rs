@@ -65,18 +65,8 @@ pub fn mix(a: Rgb, b: Rgb, t: f32) -> Rgb {
     [a[0] + (b[0] - a[0]) * t, a[1] + (b[1] - a[1]) * t, a[2] + (b[2] - a[2]) * t]
 }
 
-/// A colour from hue in [0, 1), saturation and value (HSV).
+/// A colour from hue (wrapped into [0, 1)), saturation and value.
 pub fn hsv(h: f32, s: f32, v: f32) -> Rgb {
-    let h6 = (h.rem_euclid(1.0)) * 6.0;
-    let i = h6.floor() as i32;
-    let f = h6 - i as f32;
-    let (p, q, t) = (v * (1.0 - s), v * (1.0 - s * f), v * (1.0 - s * (1.0 - f)));
-    match i {
-        0 => [v, t, p],
-        1 => [q, v, p],
-        2 => [p, v, t],
-        3 => [p, q, v],
-        4 => [t, p, v],
-        _ => [v, p, q],
-    }
+    let (r, g, b) = crate::data::augment::hsv_to_rgb(h.rem_euclid(1.0), s, v);
+    [r, g, b]
 }

@@ -74,6 +74,150 @@ fn normalize(a: [f32; 3]) -> [f32; 3] {
     [a[0] / n, a[1] / n, a[2] / n]
 }
 
+/// A row of building boxes on one side of the road, with varied set-backs, heights and gaps.
+fn buildings(rng: &mut ChaCha8Rng, side: f32, lo: f32, hi: f32, objects: &mut Vec<Object>) {
+    let mut z = lo;
+    while z < hi {
+        let len = rng.random_range(8.0..26.0);
+        if rng.random_bool(0.18) {
+            z += rng.random_range(3.0..7.0);
+            continue;
+        }
+        let front = ROAD_HALF + 3.0 + rng.random_range(0.0..3.5);
+        let height = rng.random_range(5.0..22.0);
+        let (x0, x1) = if side > 0.0 { (front, front + 12.0) } else { (-front - 12.0, -front) };
+        let base = hsv(rng.random_range(0.0..1.0), rng.random_range(0.1..0.55), rng.random_range(0.35..0.85));
+        let trim = hsv(rng.random_range(0.0..1.0), rng.random_range(0.0..0.3), rng.random_range(0.2..0.9));
+        objects.push(Object {
+            shape: Shape::Box { min: [x0, -height, z], max: [x1, 0.0, z + len] },
+            material: Material::Facade {
+                base,
+                trim,
+                window_w: rng.random_range(1.4..3.0),
+                window_h: rng.random_range(2.6..3.4),
+                seed: rng.random(),
+            },
+        });
+        z += len;
+    }
+}
+
+/// Parked cars along one curb: body, glass cabin, four tyres.
+fn parked_cars(rng: &mut ChaCha8Rng, side: f32, lo: f32, hi: f32, objects: &mut Vec<Object>) {
+    let mut z = lo + rng.random_range(0.0..10.0);
+    while z < hi {
+        let (len, wid, hgt) = (rng.random_range(3.8..4.8), rng.random_range(1.7..1.9), rng.random_range(1.35..1.6));
+        let xc = side * (ROAD_HALF - 1.0);
+        let color = hsv(rng.random_range(0.0..1.0), rng.random_range(0.2..0.9), rng.random_range(0.25..0.95));
+        let seed: u32 = rng.random();
+        let (x0, x1) = (xc - wid / 2.0, xc + wid / 2.0);
+        objects.push(Object {
+            shape: Shape::Box { min: [x0, -0.95, z], max: [x1, -0.3, z + len] },
+            material: Material::CarBody { color, seed },
+        });
+        let cab = len * rng.random_range(0.45..0.6);
+        let cz = z + (len - cab) * rng.random_range(0.3..0.6);
+        objects.push(Object {
+            shape: Shape::Box { min: [x0 + 0.1, -hgt, cz], max: [x1 - 0.1, -0.95, cz + cab] },
+            material: Material::Glass { seed },
+        });
+        for (wz0, wz1) in [(z + 0.4, z + 1.1), (z + len - 1.1, z + len - 0.4)] {
+            objects.push(Object {
+                shape: Shape::Box { min: [x0 + 0.05, -0.32, wz0], max: [x1 - 0.05, 0.0, wz1] },
+                material: Material::Tyre,
+            });
+        }
+        z += len + rng.random_range(1.5..14.0);
+    }
+}
+
+/// Poles and trees on one sidewalk.
+fn poles_and_trees(rng: &mut ChaCha8Rng, side: f32, lo: f32, hi: f32, objects: &mut Vec<Object>) {
+    let mut z = lo + rng.random_range(0.0..8.0);
+    while z < hi {
+        if rng.random_bool(0.5) {
+            let x = side * (ROAD_HALF + 0.6);
+            let h = rng.random_range(4.5..7.5);
+            objects.push(Object {
+                shape: Shape::Box { min: [x - 0.08, -h, z - 0.08], max: [x + 0.08, -CURB_HEIGHT, z + 0.08] },
+                material: Material::Pole { seed: rng.random() },
+            });
+        } else {
+            let x = side * (ROAD_HALF + rng.random_range(1.2..2.2));
+            let trunk = rng.random_range(2.0..3.2);
+            let r = rng.random_range(1.1..2.0);
+            objects.push(Object {
+                shape: Shape::Box { min: [x - 0.15, -trunk, z - 0.15], max: [x + 0.15, -CURB_HEIGHT, z + 0.15] },
+                material: Material::Bark { seed: rng.random() },
+            });
+            let base = hsv(rng.random_range(0.2..0.38), rng.random_range(0.4..0.8), rng.random_range(0.25..0.55));
+            objects.push(Object {
+                shape: Shape::Sphere { c: [x, -trunk - r * 0.8, z], r },
+                material: Material::Foliage { base, seed: rng.random() },
+            });
+        }
+        z += rng.random_range(9.0..24.0);
+    }
+}
+
+/// The objects overlapping each `CELL`-long slice of `z` in `[lo, hi]` (the ray walk's index).
+fn cell_index(objects: &[Object], lo: f32, hi: f32) -> Vec<Vec<usize>> {
+    let ncells = ((hi - lo) / CELL).ceil() as usize + 2;
+    let mut cells = vec![Vec::new(); ncells];
+    for (i, o) in objects.iter().enumerate() {
+        let (za, zb) = match &o.shape {
+            Shape::Box { min, max } => (min[2], max[2]),
+            Shape::Sphere { c, r } => (c[2] - r, c[2] + r),
+        };
+        let a = (((za - lo) / CELL).floor().max(0.0) as usize).min(ncells - 1);
+        let b = (((zb - lo) / CELL).floor().max(0.0) as usize).min(ncells - 1);
+        for cell in &mut cells[a..=b] {
+            cell.push(i);
+        }
+    }
+    cells
+}
+
+/// The nearest surface found so far along a ray (`t` starts at the far limit).
+struct Nearest {
+    t: f32,
+    hit: Option<(f32, Surface)>,
+}
+
+impl Nearest {
+    fn consider(&mut self, t: f32, s: Surface) {
+        if t > 1e-4 && t < self.t {
+            self.t = t;
+            self.hit = Some((t, s));
+        }
+    }
+}
+
+/// Road (y = 0, |x| < ROAD_HALF), sidewalk and curb tops (y = -CURB_HEIGHT), curb faces.
+fn ground_hits(o: [f32; 3], d: [f32; 3], near: &mut Nearest) {
+    if d[1].abs() > 1e-9 {
+        let t = (0.0 - o[1]) / d[1];
+        let x = o[0] + t * d[0];
+        if x.abs() < ROAD_HALF {
+            near.consider(t, Surface::Road);
+        }
+        let t = (-CURB_HEIGHT - o[1]) / d[1];
+        let x = o[0] + t * d[0];
+        if x.abs() >= ROAD_HALF {
+            near.consider(t, if x.abs() < ROAD_HALF + CURB_WIDTH { Surface::Curb } else { Surface::Sidewalk });
+        }
+    }
+    if d[0].abs() > 1e-9 {
+        for side in [-1.0f32, 1.0] {
+            let t = (side * ROAD_HALF - o[0]) / d[0];
+            let y = o[1] + t * d[1];
+            if (-CURB_HEIGHT..=0.0).contains(&y) {
+                near.consider(t, Surface::CurbFace);
+            }
+        }
+    }
+}
+
 impl World {
     /// Builds the world of one drive covering `z` in `[z_start, z_end]` (plus margins).
     pub fn generate(seed: u64, z_start: f32, z_end: f32) -> Self {
@@ -81,102 +225,11 @@ impl World {
         let mut objects = Vec::new();
         let (lo, hi) = (z_start - 30.0, z_end + FAR * 0.5);
         for side in [-1.0f32, 1.0] {
-            // Buildings: a row of boxes with varied set-backs, heights, gaps.
-            let mut z = lo;
-            while z < hi {
-                let len = rng.random_range(8.0..26.0);
-                if rng.random_bool(0.18) {
-                    z += rng.random_range(3.0..7.0);
-                    continue;
-                }
-                let front = ROAD_HALF + 3.0 + rng.random_range(0.0..3.5);
-                let height = rng.random_range(5.0..22.0);
-                let (x0, x1) = if side > 0.0 { (front, front + 12.0) } else { (-front - 12.0, -front) };
-                let base = hsv(rng.random_range(0.0..1.0), rng.random_range(0.1..0.55), rng.random_range(0.35..0.85));
-                let trim = hsv(rng.random_range(0.0..1.0), rng.random_range(0.0..0.3), rng.random_range(0.2..0.9));
-                objects.push(Object {
-                    shape: Shape::Box { min: [x0, -height, z], max: [x1, 0.0, z + len] },
-                    material: Material::Facade {
-                        base,
-                        trim,
-                        window_w: rng.random_range(1.4..3.0),
-                        window_h: rng.random_range(2.6..3.4),
-                        seed: rng.random(),
-                    },
-                });
-                z += len;
-            }
-            // Parked cars along the curb.
-            let mut z = lo + rng.random_range(0.0..10.0);
-            while z < hi {
-                let (len, wid, hgt) =
-                    (rng.random_range(3.8..4.8), rng.random_range(1.7..1.9), rng.random_range(1.35..1.6));
-                let xc = side * (ROAD_HALF - 1.0);
-                let color = hsv(rng.random_range(0.0..1.0), rng.random_range(0.2..0.9), rng.random_range(0.25..0.95));
-                let seed: u32 = rng.random();
-                let (x0, x1) = (xc - wid / 2.0, xc + wid / 2.0);
-                objects.push(Object {
-                    shape: Shape::Box { min: [x0, -0.95, z], max: [x1, -0.3, z + len] },
-                    material: Material::CarBody { color, seed },
-                });
-                let cab = len * rng.random_range(0.45..0.6);
-                let cz = z + (len - cab) * rng.random_range(0.3..0.6);
-                objects.push(Object {
-                    shape: Shape::Box { min: [x0 + 0.1, -hgt, cz], max: [x1 - 0.1, -0.95, cz + cab] },
-                    material: Material::Glass { seed },
-                });
-                for (wz0, wz1) in [(z + 0.4, z + 1.1), (z + len - 1.1, z + len - 0.4)] {
-                    objects.push(Object {
-                        shape: Shape::Box { min: [x0 + 0.05, -0.32, wz0], max: [x1 - 0.05, 0.0, wz1] },
-                        material: Material::Tyre,
-                    });
-                }
-                z += len + rng.random_range(1.5..14.0);
-            }
-            // Poles and trees on the sidewalk.
-            let mut z = lo + rng.random_range(0.0..8.0);
-            while z < hi {
-                if rng.random_bool(0.5) {
-                    let x = side * (ROAD_HALF + 0.6);
-                    let h = rng.random_range(4.5..7.5);
-                    objects.push(Object {
-                        shape: Shape::Box { min: [x - 0.08, -h, z - 0.08], max: [x + 0.08, -CURB_HEIGHT, z + 0.08] },
-                        material: Material::Pole { seed: rng.random() },
-                    });
-                } else {
-                    let x = side * (ROAD_HALF + rng.random_range(1.2..2.2));
-                    let trunk = rng.random_range(2.0..3.2);
-                    let r = rng.random_range(1.1..2.0);
-                    objects.push(Object {
-                        shape: Shape::Box {
-                            min: [x - 0.15, -trunk, z - 0.15],
-                            max: [x + 0.15, -CURB_HEIGHT, z + 0.15],
-                        },
-                        material: Material::Bark { seed: rng.random() },
-                    });
-                    let base =
-                        hsv(rng.random_range(0.2..0.38), rng.random_range(0.4..0.8), rng.random_range(0.25..0.55));
-                    objects.push(Object {
-                        shape: Shape::Sphere { c: [x, -trunk - r * 0.8, z], r },
-                        material: Material::Foliage { base, seed: rng.random() },
-                    });
-                }
-                z += rng.random_range(9.0..24.0);
-            }
+            buildings(&mut rng, side, lo, hi, &mut objects);
+            parked_cars(&mut rng, side, lo, hi, &mut objects);
+            poles_and_trees(&mut rng, side, lo, hi, &mut objects);
         }
-        let ncells = ((hi - lo) / CELL).ceil() as usize + 2;
-        let mut cells = vec![Vec::new(); ncells];
-        for (i, o) in objects.iter().enumerate() {
-            let (za, zb) = match &o.shape {
-                Shape::Box { min, max } => (min[2], max[2]),
-                Shape::Sphere { c, r } => (c[2] - r, c[2] + r),
-            };
-            let a = (((za - lo) / CELL).floor().max(0.0) as usize).min(ncells - 1);
-            let b = (((zb - lo) / CELL).floor().max(0.0) as usize).min(ncells - 1);
-            for cell in &mut cells[a..=b] {
-                cell.push(i);
-            }
-        }
+        let cells = cell_index(&objects, lo, hi);
         Self { objects, cells, z0: lo, seed: seed as u32, light: normalize([0.45, -1.0, -0.35]) }
     }
 
@@ -189,61 +242,42 @@ impl World {
     pub fn trace(&self, o: [f32; 3], d: [f32; 3], pixel_angle: f32) -> Option<Hit> {
         // Every object lies in the slab |x| < MAX_X, -MAX_HEIGHT < y <= 0: the cell walk
         // stops where the ray leaves it (this keeps sky and side rays cheap).
-        let mut best_t = FAR / dot(d, d).sqrt();
-        let mut slab = best_t;
+        let mut near = Nearest { t: FAR / dot(d, d).sqrt(), hit: None };
+        let mut slab = near.t;
         if d[1] < 0.0 {
             slab = slab.min((-MAX_HEIGHT - o[1]) / d[1]);
         }
         if d[0].abs() > 1e-9 {
             slab = slab.min((MAX_X * d[0].signum() - o[0]) / d[0]);
         }
-        let mut best: Option<(f32, Surface)> = None;
-        let mut consider = |t: f32, s: Surface, best_t: &mut f32| {
-            if t > 1e-4 && t < *best_t {
-                *best_t = t;
-                best = Some((t, s));
-            }
-        };
-        // Road (y = 0, |x| < ROAD_HALF), sidewalk and curb tops (y = -CURB_HEIGHT), curb faces.
-        if d[1].abs() > 1e-9 {
-            let t = (0.0 - o[1]) / d[1];
-            let x = o[0] + t * d[0];
-            if x.abs() < ROAD_HALF {
-                consider(t, Surface::Road, &mut best_t);
-            }
-            let t = (-CURB_HEIGHT - o[1]) / d[1];
-            let x = o[0] + t * d[0];
-            if x.abs() >= ROAD_HALF {
-                consider(
-                    t,
-                    if x.abs() < ROAD_HALF + CURB_WIDTH { Surface::Curb } else { Surface::Sidewalk },
-                    &mut best_t,
-                );
-            }
-        }
-        if d[0].abs() > 1e-9 {
-            for side in [-1.0f32, 1.0] {
-                let t = (side * ROAD_HALF - o[0]) / d[0];
-                let y = o[1] + t * d[1];
-                if (-CURB_HEIGHT..=0.0).contains(&y) {
-                    consider(t, Surface::CurbFace, &mut best_t);
-                }
-            }
-        }
-        let mut test = |i: usize, best_t: &mut f32| {
-            let obj = &self.objects[i];
-            if let Some((t, n)) = intersect(&obj.shape, o, d) {
-                consider(t, Surface::Object(i, n), best_t);
-            }
-        };
-        // Walk the z cells from the origin in the ray's z direction until the best hit (or
-        // the slab exit) lies inside the cell just tested.
+        ground_hits(o, d, &mut near);
+        self.object_hits(o, d, slab, &mut near);
+        let (t, surface) = near.hit?;
+        let p = [o[0] + t * d[0], o[1] + t * d[1], o[2] + t * d[2]];
+        let normal = self.normal(&surface, p);
+        let dn = dot(d, d).sqrt();
+        let cos = (dot(normal, d) / dn).abs().max(0.15);
+        let footprint = t * dn * pixel_angle / cos;
+        let color = self.shade(&surface, p, footprint);
+        let lambert = dot(normal, self.light).max(0.0);
+        let mut c = scale(color, 0.45 + 0.6 * lambert);
+        let dist = t * dot(d, d).sqrt();
+        c = mix(c, self.horizon(), 1.0 - (-dist / 350.0).exp());
+        let reflectance = crate::data::augment::luma(color[0], color[1], color[2]).clamp(0.0, 1.0);
+        Some(Hit { t, color: c, reflectance })
+    }
+
+    /// The objects along the ray: walk the z cells from the origin in the ray's z direction
+    /// until the nearest hit (or the slab exit at `slab`) lies inside the cell just tested.
+    fn object_hits(&self, o: [f32; 3], d: [f32; 3], slab: f32, near: &mut Nearest) {
         let mut cell = ((o[2] - self.z0) / CELL).floor().clamp(0.0, (self.cells.len() - 1) as f32) as usize;
         loop {
             for &i in &self.cells[cell] {
-                test(i, &mut best_t);
+                if let Some((t, n)) = intersect(&self.objects[i].shape, o, d) {
+                    near.consider(t, Surface::Object(i, n));
+                }
             }
-            let z_end = o[2] + best_t.min(slab) * d[2];
+            let z_end = o[2] + near.t.min(slab) * d[2];
             if d[2] >= 0.0 {
                 if z_end <= self.z0 + (cell + 1) as f32 * CELL || cell + 1 == self.cells.len() {
                     break;
@@ -256,19 +290,6 @@ impl World {
                 cell -= 1;
             }
         }
-        let (t, surface) = best?;
-        let p = [o[0] + t * d[0], o[1] + t * d[1], o[2] + t * d[2]];
-        let normal = self.normal(&surface, p);
-        let dn = dot(d, d).sqrt();
-        let cos = (dot(normal, d) / dn).abs().max(0.15);
-        let footprint = t * dn * pixel_angle / cos;
-        let color = self.shade(&surface, p, footprint);
-        let lambert = dot(normal, self.light).max(0.0);
-        let mut c = scale(color, 0.45 + 0.6 * lambert);
-        let dist = t * dot(d, d).sqrt();
-        c = mix(c, self.horizon(), 1.0 - (-dist / 350.0).exp());
-        let reflectance = (0.299 * color[0] + 0.587 * color[1] + 0.114 * color[2]).clamp(0.0, 1.0);
-        Some(Hit { t, color: c, reflectance })
     }
 
     fn horizon(&self) -> Rgb {

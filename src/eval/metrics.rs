@@ -3,7 +3,36 @@
 //! count being the mean of the two middle values), the prediction clamped to
 //! `[min_depth, max_depth]`, then abs_rel, sq_rel, rmse, rmse_log (natural log) and the
 //! threshold accuracies a1..a3 (`max(gt/pred, pred/gt) < 1.25^k`); the table is the mean
-//! over images.
+//! over images. Every evaluation (KITTI, Make3D, training validation, the demo) takes its
+//! depth mask, median scaling and mean/std from here.
+
+/// `evaluate_depth.py`'s depth range: ground truth counts where `MIN_DEPTH < gt < MAX_DEPTH`,
+/// predictions are clamped to it.
+pub const MIN_DEPTH: f32 = 1e-3;
+pub const MAX_DEPTH: f32 = 80.0;
+
+/// Whether a ground-truth depth counts under a cap of `max_depth` (`MIN_DEPTH < gt < max`).
+pub fn valid_depth(gt: f32, max_depth: f32) -> bool {
+    gt > MIN_DEPTH && gt < max_depth
+}
+
+/// The matched (ground truth, prediction) pairs where `keep(gt)` holds.
+pub fn masked_pairs(gt: &[f32], pred: &[f32], keep: impl Fn(f32) -> bool) -> (Vec<f32>, Vec<f32>) {
+    gt.iter().zip(pred).filter(|(g, _)| keep(**g)).map(|(g, p)| (*g, *p)).unzip()
+}
+
+/// Monodepth2's per-image median scaling factor `median(gt) / median(pred)`.
+pub fn median_ratio(gt: &[f32], pred: &[f32]) -> f32 {
+    median(gt) / median(pred)
+}
+
+/// The mean and the population standard deviation (NumPy's `std`) of `values`.
+pub fn mean_std(values: &[f64]) -> (f64, f64) {
+    let n = values.len().max(1) as f64;
+    let mean = values.iter().sum::<f64>() / n;
+    let std = (values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n).sqrt();
+    (mean, std)
+}
 
 /// The seven standard metrics (JSON keys as the field writes them).
 #[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -70,11 +99,25 @@ impl DepthMetrics {
         }
     }
 
+    /// The metric names and values as fixed-width columns (`%8s`, `%8.3f`).
+    fn columns(&self) -> (Vec<String>, Vec<String>) {
+        let head = Self::NAMES.iter().map(|n| format!("{n:>8}")).collect();
+        (head, self.values().iter().map(|v| format!("{v:8.3}")).collect())
+    }
+
     /// Monodepth2's table row: `abs_rel | sq_rel | rmse | rmse_log | a1 | a2 | a3`.
     pub fn table(&self) -> String {
-        let head: Vec<String> = Self::NAMES.iter().map(|n| format!("{n:>8}")).collect();
-        let vals: Vec<String> = self.values().iter().map(|v| format!("{v:8.3}")).collect();
+        let (head, vals) = self.columns();
         format!("  {}\n& {}  \\\\", head.join(" | "), vals.join(" & "))
+    }
+
+    /// A header line and one labelled row per entry (the demo's comparison table).
+    pub fn labelled_table(rows: &[(&str, &DepthMetrics)]) -> String {
+        let mut out = format!("{:<16}{}", "", DepthMetrics::default().columns().0.join(" "));
+        for (name, m) in rows {
+            out.push_str(&format!("\n{name:<16}{}", m.columns().1.join(" ")));
+        }
+        out
     }
 }
 
@@ -111,7 +154,7 @@ pub fn evaluate_image(
     if gt.is_empty() {
         return None;
     }
-    let ratio = if median_scaling { median(gt) / median(pred) } else { 1.0 };
+    let ratio = if median_scaling { median_ratio(gt, pred) } else { 1.0 };
     let pred: Vec<f32> = pred.iter().map(|&p| (p * ratio).clamp(min_depth, max_depth)).collect();
     Some(ImageEval { metrics: DepthMetrics::compute(gt, &pred), ratio })
 }

@@ -7,14 +7,14 @@
 use burn::tensor::Tensor;
 use rand::Rng;
 
-use crate::geometry::disp_to_depth;
-use crate::loss::{ReprojectionOptions, min_reprojection, normalised_smooth_loss, photometric_error};
+use super::{ReprojectionOptions, min_reprojection, normalised_smooth_loss, photometric_error};
+use crate::geometry::{DEPTH_RANGE, disp_to_depth};
 use crate::ops::grid_sample::grid_sample_border;
 use crate::ops::projection::project_depth;
 use crate::ops::resize::resize;
 
 /// How the per-scale losses are summed.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize, clap::ValueEnum)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum ScaleWeighting {
     /// The official SwinDepth code: scale `s` weighted by `10^-s`, the sum divided by 1.111.
@@ -38,8 +38,8 @@ pub struct ObjectiveOptions {
 impl Default for ObjectiveOptions {
     fn default() -> Self {
         Self {
-            min_depth: 0.1,
-            max_depth: 100.0,
+            min_depth: DEPTH_RANGE.0,
+            max_depth: DEPTH_RANGE.1,
             smoothness: 1e-3,
             reprojection: ReprojectionOptions::default(),
             scale_weighting: ScaleWeighting::Official,

@@ -1,0 +1,59 @@
+//! `swindepth demo`: the embedded default job, and its metrics table.
+
+use std::path::PathBuf;
+
+use anyhow::Result;
+use clap::Args;
+use swindepth::demo::{DemoHooks, DemoOptions};
+use swindepth::eval::metrics::DepthMetrics;
+use swindepth::train::RunDir;
+
+#[derive(Args)]
+pub struct DemoArgs {
+    /// Where the synthetic world is rendered (reused when it is already there).
+    #[arg(long, default_value = "data/synth")]
+    data: PathBuf,
+    /// The run folder (replaced if it holds an earlier demo run).
+    #[arg(long, default_value = "runs/demo")]
+    out: PathBuf,
+    /// Time budget in minutes (rendering the world the first time, training, evaluation).
+    #[arg(long, default_value_t = 14.0)]
+    minutes: f64,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Also write {"model": {...}, "baseline": {...}, "minutes": M} to this file.
+    #[arg(long)]
+    json: Option<PathBuf>,
+    #[arg(long, value_enum, default_value = "flex")]
+    device: super::DeviceArg,
+}
+
+pub fn run(args: DemoArgs) -> Result<()> {
+    let opts = DemoOptions {
+        data: args.data,
+        out: args.out.clone(),
+        minutes: args.minutes,
+        device: args.device.kind(),
+        seed: args.seed,
+    };
+    let world = swindepth::synth::SynthOptions::default();
+    let render = super::bar((world.drives * world.frames) as u64, "rendering the synthetic world");
+    let (on_step, on_message) = super::train::progress_hooks();
+    let hooks = DemoHooks { rendered: &|| render.inc(1), on_step: Some(on_step), on_message: Some(on_message) };
+    let report = swindepth::demo::demo(&opts, hooks)?;
+    render.finish_and_clear();
+    println!("synthetic test drives, median-scaled, depth < 80 m");
+    let rows = [("swindepth-small", &report.model), ("constant depth", &report.baseline)];
+    println!("{}", DepthMetrics::labelled_table(&rows));
+    let run = RunDir(args.out);
+    println!(
+        "{:.1} minutes; depth PNGs in {}, loss plot {}",
+        report.minutes,
+        run.depth_pictures().display(),
+        run.plot().display()
+    );
+    if let Some(path) = &args.json {
+        super::write_json(path, &report)?;
+    }
+    Ok(())
+}

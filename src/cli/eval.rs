@@ -1,0 +1,150 @@
+//! `swindepth eval`: KITTI depth evaluation of precomputed disparities or of a model
+//! (Monodepth2's `evaluate_depth.py`), or of a model on Make3D.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result};
+use clap::Args;
+use swindepth::eval::kitti::{self, EvalOptions, Protocol};
+use swindepth::eval::{kitti_gt, make3d};
+use swindepth::map::Map;
+use swindepth::predict::Predictor;
+
+/// A KITTI ground-truth protocol ([`Protocol`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum ProtocolArg {
+    /// Eigen split: projected raw LiDAR, `1e-3 < gt < 80` and the Garg crop.
+    Eigen,
+    /// Improved ground truth (`proj_depth/groundtruth`): `gt > 0`, no crop.
+    EigenBenchmark,
+}
+
+impl ProtocolArg {
+    pub fn protocol(self) -> Protocol {
+        match self {
+            ProtocolArg::Eigen => Protocol::Eigen,
+            ProtocolArg::EigenBenchmark => Protocol::EigenBenchmark,
+        }
+    }
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+enum EvalSplit {
+    Eigen,
+    EigenBenchmark,
+    Make3d,
+}
+
+#[derive(Args)]
+pub struct EvalArgs {
+    /// eigen / eigen-benchmark (KITTI) or make3d (Test134 with --data-path and --weights).
+    #[arg(long, value_enum)]
+    split: EvalSplit,
+    /// Ground truth from `swindepth export-gt` (or Monodepth2's gt_depths.npz).
+    #[arg(long, required_unless_present = "weights")]
+    gt: Option<PathBuf>,
+    /// Precomputed disparities: float32 (N, h, w) .npy in split order.
+    #[arg(long, conflicts_with = "weights")]
+    disps: Option<PathBuf>,
+    /// Predict with this checkpoint instead (needs --data-path and a split list).
+    #[arg(long)]
+    weights: Option<PathBuf>,
+    /// KITTI raw folder (with --weights).
+    #[arg(long)]
+    data_path: Option<PathBuf>,
+    /// The split's frame list (with --weights; default DIR/<split>/test_files.txt of --splits-dir).
+    #[arg(long)]
+    split_file: Option<PathBuf>,
+    #[arg(long)]
+    splits_dir: Option<PathBuf>,
+    /// Images are .png (default .jpg).
+    #[arg(long)]
+    png: bool,
+    /// Save the predicted disparities (float32 (N, h, w) .npy).
+    #[arg(long)]
+    save_disps: Option<PathBuf>,
+    /// Evaluate without per-image median scaling.
+    #[arg(long)]
+    no_median_scaling: bool,
+    /// Multiply predicted depths by this first.
+    #[arg(long, default_value_t = 1.0)]
+    pred_depth_scale: f32,
+    /// Also write the metrics as JSON.
+    #[arg(long)]
+    json: Option<PathBuf>,
+    /// Make3D: skip (and count) unreadable ground-truth files instead of stopping.
+    #[arg(long)]
+    skip_bad: bool,
+    #[arg(long, value_enum, default_value = "flex")]
+    device: super::DeviceArg,
+}
+
+fn run_make3d(args: &EvalArgs) -> Result<()> {
+    let root = args.data_path.as_ref().context("--split make3d needs --data-path (the Make3D folder)")?;
+    let weights = args.weights.as_ref().context("--split make3d needs --weights")?;
+    let list = args.split_file.as_ref().context("--split make3d needs --split-file (Test134 names)")?;
+    let names = make3d::read_names(list)?;
+    let predictor = Predictor::load(weights, &args.device.kind().device())?;
+    let pb = super::bar(names.len() as u64, "make3d");
+    let on_skip = |e: &anyhow::Error| pb.suspend(|| eprintln!("skipping: {e:#}"));
+    let report = make3d::evaluate_make3d(&predictor, root, &names, args.skip_bad, &on_skip, &|| pb.inc(1))?;
+    pb.finish_and_clear();
+    let m = &report.metrics;
+    println!("Make3D: {} images evaluated, {} skipped", report.images, report.skipped);
+    println!("  abs_rel |   sq_rel |     rmse | rmse_log10");
+    println!("& {:8.3} & {:8.3} & {:8.3} & {:8.3}  \\\\", m.abs_rel, m.sq_rel, m.rmse, m.rmse_log10);
+    if let Some(path) = &args.json {
+        super::write_json(path, &report)?;
+    }
+    Ok(())
+}
+
+/// Disparities predicted by `weights` on the split, and the ground truth (`--gt`, or computed).
+fn predicted(args: &EvalArgs, weights: &Path, protocol: Protocol) -> Result<(Vec<Map>, Vec<Map>)> {
+    let data = args.data_path.as_ref().context("--weights needs --data-path")?;
+    let list = protocol.split_list(args.split_file.as_deref(), args.splits_dir.as_deref())?;
+    let lines = swindepth::data::kitti::read_split(&list)?;
+    let predictor = Predictor::load(weights, &args.device.kind().device())?;
+    let pb = super::bar(lines.len() as u64, "predicting");
+    let disps = kitti::predict_split(&predictor, data, &lines, if args.png { "png" } else { "jpg" }, &|| pb.inc(1))?;
+    pb.finish_and_clear();
+    if let Some(out) = &args.save_disps {
+        kitti::write_disps_npy(out, &disps)?;
+    }
+    let gts = match &args.gt {
+        Some(gt) => kitti_gt::read_gt_npz(gt)?,
+        None => {
+            let pb = super::bar(lines.len() as u64, "ground truth");
+            let g = kitti_gt::ground_truths(data, &lines, protocol, &|| pb.inc(1))?;
+            pb.finish_and_clear();
+            g
+        }
+    };
+    Ok((disps, gts))
+}
+
+pub fn run(args: EvalArgs) -> Result<()> {
+    let protocol = match args.split {
+        EvalSplit::Make3d => return run_make3d(&args),
+        EvalSplit::Eigen => Protocol::Eigen,
+        EvalSplit::EigenBenchmark => Protocol::EigenBenchmark,
+    };
+    let (disps, gts) = match &args.weights {
+        Some(weights) => predicted(&args, weights, protocol)?,
+        None => {
+            let disps = kitti::read_disps_npy(args.disps.as_ref().context("give --disps or --weights")?)?;
+            (disps, kitti_gt::read_gt_npz(args.gt.as_ref().context("give --gt")?)?)
+        }
+    };
+    let opts =
+        EvalOptions { protocol, median_scaling: !args.no_median_scaling, pred_depth_scale: args.pred_depth_scale };
+    let report = kitti::evaluate(&gts, &disps, opts)?;
+    if !args.no_median_scaling {
+        println!(" Scaling ratios | med: {:0.3} | std: {:0.3}", report.ratio_median, report.ratio_std);
+    }
+    println!("{}", report.metrics.table());
+    if let Some(path) = &args.json {
+        super::write_json(path, &report.metrics)?;
+    }
+    Ok(())
+}

@@ -1,0 +1,43 @@
+//! `swindepth eval-pose`: the pose network's ATE on a KITTI odometry sequence.
+
+use std::path::PathBuf;
+
+use anyhow::Result;
+use clap::Args;
+use swindepth::predict::Predictor;
+
+#[derive(Args)]
+pub struct EvalPoseArgs {
+    /// KITTI odometry folder (sequences/NN/image_2, poses/NN.txt).
+    #[arg(long)]
+    data_path: PathBuf,
+    #[arg(long)]
+    sequence: u32,
+    /// A checkpoint with the pose network.
+    #[arg(long)]
+    weights: PathBuf,
+    /// Images are .png (default .jpg).
+    #[arg(long)]
+    png: bool,
+    #[arg(long)]
+    json: Option<PathBuf>,
+    #[arg(long, value_enum, default_value = "flex")]
+    device: super::DeviceArg,
+}
+
+pub fn run(args: EvalPoseArgs) -> Result<()> {
+    let predictor = Predictor::load(&args.weights, &args.device.kind().device())?;
+    anyhow::ensure!(predictor.nets.pose.is_some(), "{}: the checkpoint has no pose network", args.weights.display());
+    let pb = super::bar(0, "poses");
+    let ext = if args.png { "png" } else { "jpg" };
+    let report = swindepth::eval::pose::evaluate_odometry(&predictor, &args.data_path, args.sequence, ext, &|n| {
+        pb.set_length(n as u64);
+        pb.inc(1)
+    })?;
+    pb.finish_and_clear();
+    println!("   Trajectory error: {:0.3}, std: {:0.3}", report.ate_mean, report.ate_std);
+    if let Some(path) = &args.json {
+        super::write_json(path, &report)?;
+    }
+    Ok(())
+}

@@ -1,0 +1,114 @@
+//! The command line: one file per subcommand (its arguments, its handler, its printing), and
+//! the pieces they share: the `--device` argument, the one progress-bar style, JSON output.
+
+mod demo;
+mod eval;
+mod eval_pose;
+mod export_gt;
+mod import;
+mod info;
+mod predict;
+mod synth;
+mod train;
+
+use std::path::Path;
+use std::process::ExitCode;
+
+use anyhow::Result;
+use clap::{Parser, Subcommand};
+use indicatif::ProgressBar;
+
+#[derive(Parser)]
+#[command(
+    name = "swindepth",
+    version,
+    about = "SwinDepth: self-supervised monocular depth estimation (Shim & Kim, ICRA 2023)"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Render the synthetic driving world in KITTI raw layout (images, calibration, exact
+    /// depth, simulated LiDAR, poses, split files).
+    Synth(synth::SynthArgs),
+    /// Print an architecture's parameter counts (trainable parameters, as PyTorch counts
+    /// them) and configuration.
+    Info(info::InfoArgs),
+    /// Convert official SwinDepth (or Monodepth2) PyTorch checkpoints into one safetensors
+    /// file with the configuration, inferred from tensor names and shapes, in its metadata.
+    Import(import::ImportArgs),
+    /// Predict disparity for an image or a folder of images: `<stem>_disp.png` (magma) and
+    /// optionally `<stem>_disp.npy` (float32, the image's size).
+    Predict(predict::PredictArgs),
+    /// Train depth and pose networks self-supervised from monocular video (KITTI raw layout).
+    Train(Box<train::TrainArgs>),
+    /// The embedded default job, no downloads: render the synthetic world (cached), train a
+    /// small SwinDepth on it self-supervised, evaluate on its test drives against the exact
+    /// depth beside a constant-depth baseline, write depth PNGs and the loss plot.
+    Demo(demo::DemoArgs),
+    /// Export ground-truth depth for a KITTI test split as Monodepth2's export_gt_depth.py.
+    ExportGt(export_gt::ExportGtArgs),
+    /// Evaluate disparities (precomputed, or predicted by a model) on a KITTI test split, or a
+    /// model on Make3D.
+    Eval(eval::EvalArgs),
+    /// Evaluate the pose network on a KITTI odometry sequence (ATE over 5-frame snippets).
+    EvalPose(eval_pose::EvalPoseArgs),
+}
+
+/// Parses the command line, runs the command, reports an error (exit code 1; usage errors
+/// exit with clap's 2).
+pub fn run() -> ExitCode {
+    let result = match Cli::parse().command {
+        Command::Synth(args) => synth::run(args),
+        Command::Info(args) => info::run(args),
+        Command::Import(args) => import::run(args),
+        Command::Predict(args) => predict::run(args),
+        Command::Train(args) => train::run(*args),
+        Command::Demo(args) => demo::run(args),
+        Command::ExportGt(args) => export_gt::run(args),
+        Command::Eval(args) => eval::run(args),
+        Command::EvalPose(args) => eval_pose::run(args),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::from(1)
+        }
+    }
+}
+
+/// `--device`: the compute backend ([`swindepth::device::DeviceKind`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum DeviceArg {
+    /// burn-flex on the CPU, with swindepth's own kernels.
+    Flex,
+}
+
+impl DeviceArg {
+    pub fn kind(self) -> swindepth::device::DeviceKind {
+        match self {
+            DeviceArg::Flex => swindepth::device::DeviceKind::Flex,
+        }
+    }
+}
+
+/// The one progress-bar style: `{what} [=====>    ] pos/len (rate, ETA)`.
+pub fn bar(len: u64, what: &str) -> ProgressBar {
+    let pb = ProgressBar::new(len);
+    pb.set_style(
+        indicatif::ProgressStyle::with_template("{msg} [{bar:30}] {pos}/{len} ({per_sec}, ETA {eta})")
+            .expect("valid template")
+            .progress_chars("=> "),
+    );
+    pb.set_message(what.to_string());
+    pb
+}
+
+/// Writes `value` as pretty JSON to `path` (atomically).
+pub fn write_json(path: &Path, value: &impl serde::Serialize) -> Result<()> {
+    swindepth::io::write_bytes_atomic(path, serde_json::to_string_pretty(value)?.as_bytes())
+}

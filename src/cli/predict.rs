@@ -1,0 +1,87 @@
+//! `swindepth predict`: disparity pictures (and arrays) for an image or a folder of images,
+//! named as Monodepth2's `test_simple.py` names them.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result};
+use clap::Args;
+use swindepth::predict::Predictor;
+
+#[derive(Args)]
+pub struct PredictArgs {
+    /// A checkpoint: ours (`swindepth train`) or imported (`swindepth import`).
+    #[arg(long)]
+    weights: PathBuf,
+    /// An image (jpg/png) or a folder of them.
+    #[arg(long)]
+    input: PathBuf,
+    /// Output folder (created if missing); default: the image's folder, as test_simple.py.
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Also write `<stem>_disp.npy`.
+    #[arg(long)]
+    save_npy: bool,
+    /// Compute device.
+    #[arg(long, value_enum, default_value = "flex")]
+    device: super::DeviceArg,
+}
+
+/// A jpg or png that is not one of our own outputs (`*_disp.png`).
+fn is_image(p: &Path) -> bool {
+    let ext = p.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase);
+    let stem = p.file_stem().and_then(|s| s.to_str()).unwrap_or_default();
+    matches!(ext.as_deref(), Some("jpg" | "jpeg" | "png")) && !stem.ends_with("_disp")
+}
+
+/// The images to predict and the default output folder.
+fn inputs(input: &Path) -> Result<(Vec<PathBuf>, PathBuf)> {
+    if input.is_dir() {
+        let mut v: Vec<PathBuf> = std::fs::read_dir(input)
+            .with_context(|| format!("cannot list {}", input.display()))?
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .filter(|p| p.is_file() && is_image(p))
+            .collect();
+        v.sort();
+        anyhow::ensure!(!v.is_empty(), "{}: no jpg or png images", input.display());
+        Ok((v, input.to_path_buf()))
+    } else {
+        anyhow::ensure!(input.is_file(), "{}: no such image or folder", input.display());
+        Ok((vec![input.to_path_buf()], input.parent().map(PathBuf::from).unwrap_or_default()))
+    }
+}
+
+/// `<stem>_disp.png` and, with `npy`, `<stem>_disp.npy` of one image.
+fn predict_one(predictor: &Predictor, path: &Path, out: &Path, npy: bool) -> Result<()> {
+    let disp = predictor.disparity(swindepth::io::open_rgb8(path)?);
+    let stem = path.file_stem().and_then(|s| s.to_str()).unwrap_or("image");
+    let rgb = swindepth::viz::colorize(&disp);
+    swindepth::io::save_rgb_png(&out.join(format!("{stem}_disp.png")), disp.width, disp.height, &rgb)?;
+    if npy {
+        let path = out.join(format!("{stem}_disp.npy"));
+        swindepth::io::write_npy_f32(&path, &[disp.height, disp.width], &disp.data)?;
+    }
+    Ok(())
+}
+
+pub fn run(args: PredictArgs) -> Result<()> {
+    let predictor = Predictor::load(&args.weights, &args.device.kind().device())?;
+    let (images, default_out) = inputs(&args.input)?;
+    let out = args.out.unwrap_or(default_out);
+    std::fs::create_dir_all(&out).with_context(|| format!("cannot create {}", out.display()))?;
+    let pb = super::bar(images.len() as u64, "predicting");
+    if images.len() == 1 {
+        pb.set_draw_target(indicatif::ProgressDrawTarget::hidden());
+    }
+    let mut failed = 0;
+    for path in &images {
+        if let Err(e) = predict_one(&predictor, path, &out, args.save_npy) {
+            pb.suspend(|| eprintln!("error: {e:#}"));
+            failed += 1;
+        }
+        pb.inc(1);
+    }
+    pb.finish_and_clear();
+    println!("wrote {} disparity maps to {}", images.len() - failed, out.display());
+    anyhow::ensure!(failed == 0, "{failed} of {} images failed", images.len());
+    Ok(())
+}

@@ -1,0 +1,69 @@
+//! `swindepth synth`: render the synthetic world.
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use anyhow::Result;
+use clap::Args;
+use swindepth::synth::{self, SynthOptions};
+
+#[derive(Args)]
+pub struct SynthArgs {
+    /// Output folder (created if missing; existing files of the same names are replaced).
+    #[arg(long)]
+    out: PathBuf,
+    /// Random seed: the same seed gives the same bytes.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Number of drives (at least 2: the last drives are the test drives).
+    #[arg(long, default_value_t = 8)]
+    drives: usize,
+    /// Frames per drive (at least 3).
+    #[arg(long, default_value_t = 60)]
+    frames: usize,
+    /// Image width in pixels.
+    #[arg(long, default_value_t = 320)]
+    width: usize,
+    /// Image height in pixels.
+    #[arg(long, default_value_t = 96)]
+    height: usize,
+    /// Colour supersampling per axis (anti-aliasing); depth always uses the pixel centre.
+    #[arg(long, default_value_t = 2)]
+    supersample: usize,
+    /// Do not simulate the LiDAR scans (velodyne_points/).
+    #[arg(long)]
+    no_lidar: bool,
+    /// Also write a PNG montage of a few frames and their depth to this file.
+    #[arg(long)]
+    preview: Option<PathBuf>,
+}
+
+pub fn run(args: SynthArgs) -> Result<()> {
+    let opts = SynthOptions {
+        seed: args.seed,
+        drives: args.drives,
+        frames: args.frames,
+        width: args.width,
+        height: args.height,
+        supersample: args.supersample,
+        lidar: !args.no_lidar,
+    };
+    opts.check()?;
+    let start = Instant::now();
+    let pb = super::bar((opts.drives * opts.frames) as u64, "rendering");
+    synth::generate(&args.out, &opts, &|| pb.inc(1))?;
+    pb.finish_and_clear();
+    if let Some(path) = &args.preview {
+        synth::preview(&args.out, &opts, path)?;
+    }
+    println!(
+        "wrote {} drives x {} frames at {}x{} to {} in {:.1} s",
+        opts.drives,
+        opts.frames,
+        opts.width,
+        opts.height,
+        args.out.display(),
+        start.elapsed().as_secs_f64()
+    );
+    Ok(())
+}

@@ -1,0 +1,246 @@
+//! `swindepth train`: a new run (the preset's options overridden by the flags) or `--resume`.
+
+use std::path::PathBuf;
+
+use anyhow::Result;
+use clap::Args;
+use swindepth::loss::objective::ScaleWeighting;
+use swindepth::train::options::{DecoderChoice, EncoderChoice, Overrides, RunLimits};
+use swindepth::train::trainer::MessageHook;
+use swindepth::train::{Preset, RunDir, StepHook, StepInfo, Trainer};
+use swindepth::weights::InitPart;
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+enum PresetArg {
+    /// The paper: SwinDepth at 192x640, batch 12, Adam 1e-4 for 40 epochs, x0.1 after 15.
+    Paper,
+    /// The demo: a small SwinDepth at 64x224 that learns the synthetic world in minutes.
+    Demo,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+enum EncoderArg {
+    Swindepth,
+    Resnet18,
+    Resnet50,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+enum DecoderArg {
+    Dcmnet,
+    Unet,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+enum ScaleWeightingArg {
+    /// The official SwinDepth code: scale `s` weighted by `10^-s`, the sum divided by 1.111.
+    Official,
+    /// Monodepth2: the mean over scales.
+    Monodepth2,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+enum InitPartArg {
+    /// Depth encoder only.
+    Encoder,
+    /// Every network in the file.
+    All,
+}
+
+#[derive(Args)]
+pub struct TrainArgs {
+    /// The data folder (KITTI raw layout; a `swindepth synth` world is one).
+    #[arg(long, required_unless_present = "resume")]
+    data_path: Option<PathBuf>,
+    /// Training split file (Monodepth2 format: `folder frame side`).
+    #[arg(long, required_unless_present = "resume")]
+    split_file: Option<PathBuf>,
+    /// Validation split file (validated on at the end of every epoch).
+    #[arg(long)]
+    val_split_file: Option<PathBuf>,
+    /// Run folder (options.json, log.jsonl, weights.safetensors, checkpoints/, loss.png).
+    #[arg(long, required_unless_present = "resume", conflicts_with = "resume")]
+    out: Option<PathBuf>,
+    /// Continue the run in this folder from its newest checkpoint, with its options (only
+    /// --epochs, --steps, --max-minutes, --num-workers and --device may change).
+    #[arg(long)]
+    resume: Option<PathBuf>,
+    /// Defaults for everything not given: `paper` (SwinDepth at 192x640, batch 12, 40 epochs)
+    /// or `demo` (a small SwinDepth at 64x224 that trains in minutes on a CPU).
+    #[arg(long, value_enum, default_value = "paper")]
+    preset: PresetArg,
+    #[arg(long, value_enum)]
+    encoder: Option<EncoderArg>,
+    #[arg(long, value_enum)]
+    decoder: Option<DecoderArg>,
+    /// DCMNet ablation: a plain 1x1 lateral instead of the pyramid pooling module.
+    #[arg(long)]
+    no_ppm: bool,
+    /// DCMNet ablation: no top-down cascade addition.
+    #[arg(long)]
+    no_top_down: bool,
+    /// DCMNet ablation: each scale uses only its own level (no dense concatenation).
+    #[arg(long)]
+    no_dense: bool,
+    #[arg(long)]
+    height: Option<usize>,
+    #[arg(long)]
+    width: Option<usize>,
+    /// Frame offsets, the target first (comma separated).
+    #[arg(long, value_delimiter = ',', allow_hyphen_values = true)]
+    frame_ids: Option<Vec<i32>>,
+    /// Images are .png (default .jpg, as Monodepth2's KITTI conversion).
+    #[arg(long)]
+    png: bool,
+    /// Monodepth2's normalised KITTI intrinsics instead of the calibration files.
+    #[arg(long)]
+    kitti_default_k: bool,
+    #[arg(long)]
+    batch_size: Option<usize>,
+    #[arg(long)]
+    epochs: Option<usize>,
+    #[arg(long)]
+    learning_rate: Option<f64>,
+    /// Multiply the learning rate by 0.1 every this many epochs.
+    #[arg(long)]
+    scheduler_step: Option<usize>,
+    /// Per-scale loss weighting.
+    #[arg(long, value_enum)]
+    scale_weighting: Option<ScaleWeightingArg>,
+    #[arg(long)]
+    disparity_smoothness: Option<f32>,
+    #[arg(long)]
+    min_depth: Option<f32>,
+    #[arg(long)]
+    max_depth: Option<f32>,
+    /// Average the reprojection errors over sources instead of the per-pixel minimum.
+    #[arg(long)]
+    avg_reprojection: bool,
+    #[arg(long)]
+    disable_automasking: bool,
+    #[arg(long)]
+    seed: Option<u64>,
+    /// Threads decoding and augmenting images in the background.
+    #[arg(long)]
+    num_workers: Option<usize>,
+    #[arg(long)]
+    log_every: Option<usize>,
+    /// Stop after this many steps in all (a checkpoint is written).
+    #[arg(long)]
+    steps: Option<usize>,
+    /// Stop after this many minutes of training (a checkpoint is written).
+    #[arg(long)]
+    max_minutes: Option<f64>,
+    /// Initial weights: one of our checkpoints (`swindepth import` for official ones).
+    #[arg(long)]
+    weights_init: Option<PathBuf>,
+    /// Which part of --weights-init to take.
+    #[arg(long, value_enum, default_value = "all")]
+    weights_init_part: InitPartArg,
+    /// Validate on at most this many samples.
+    #[arg(long)]
+    val_samples: Option<usize>,
+    #[arg(long, value_enum, default_value = "flex")]
+    device: super::DeviceArg,
+}
+
+impl TrainArgs {
+    fn limits(&self) -> RunLimits {
+        RunLimits {
+            epochs: self.epochs,
+            steps: self.steps,
+            max_minutes: self.max_minutes,
+            num_workers: self.num_workers,
+        }
+    }
+
+    /// The library's view of the flags of a new run.
+    fn overrides(&self) -> Overrides {
+        Overrides {
+            val_split_file: self.val_split_file.clone(),
+            encoder: self.encoder.map(|e| match e {
+                EncoderArg::Swindepth => EncoderChoice::Swindepth,
+                EncoderArg::Resnet18 => EncoderChoice::Resnet18,
+                EncoderArg::Resnet50 => EncoderChoice::Resnet50,
+            }),
+            decoder: self.decoder.map(|d| match d {
+                DecoderArg::Dcmnet => DecoderChoice::Dcmnet,
+                DecoderArg::Unet => DecoderChoice::Unet,
+            }),
+            no_ppm: self.no_ppm,
+            no_top_down: self.no_top_down,
+            no_dense: self.no_dense,
+            height: self.height,
+            width: self.width,
+            frame_ids: self.frame_ids.clone(),
+            png: self.png,
+            kitti_default_k: self.kitti_default_k,
+            batch_size: self.batch_size,
+            learning_rate: self.learning_rate,
+            scheduler_step: self.scheduler_step,
+            scale_weighting: self.scale_weighting.map(|s| match s {
+                ScaleWeightingArg::Official => ScaleWeighting::Official,
+                ScaleWeightingArg::Monodepth2 => ScaleWeighting::Monodepth2,
+            }),
+            disparity_smoothness: self.disparity_smoothness,
+            min_depth: self.min_depth,
+            max_depth: self.max_depth,
+            avg_reprojection: self.avg_reprojection,
+            disable_automasking: self.disable_automasking,
+            seed: self.seed,
+            log_every: self.log_every,
+            weights_init: self.weights_init.clone(),
+            weights_init_part: Some(match self.weights_init_part {
+                InitPartArg::Encoder => InitPart::Encoder,
+                InitPartArg::All => InitPart::All,
+            }),
+            val_samples: self.val_samples,
+            limits: self.limits(),
+        }
+    }
+}
+
+/// Progress hooks for a trainer: a bar that follows the steps, status lines printed above it.
+pub fn progress_hooks() -> (StepHook, MessageHook) {
+    let pb = super::bar(0, "training");
+    let pb2 = pb.clone();
+    let on_step = move |s: &StepInfo| {
+        pb.set_length(s.total_steps as u64);
+        pb.set_position(s.position.step as u64);
+        pb.set_message(format!("training: epoch {} loss {:.4} {:.1} img/s", s.position.epoch, s.loss, s.images_per_s));
+    };
+    (Box::new(on_step), Box::new(move |m: &str| pb2.suspend(|| eprintln!("{m}"))))
+}
+
+pub fn run(args: TrainArgs) -> Result<()> {
+    let (opts, out, resume) = match &args.resume {
+        Some(run) => {
+            let mut o = RunDir(run.clone()).read_options()?;
+            // A resumed run stops where it is told to now, not where it was told before.
+            (o.steps, o.max_minutes) = (None, None);
+            args.limits().apply(&mut o);
+            (o, run.clone(), true)
+        }
+        None => {
+            let preset = match args.preset {
+                PresetArg::Paper => Preset::Paper,
+                PresetArg::Demo => Preset::Demo,
+            };
+            let (data, split) = (args.data_path.clone(), args.split_file.clone());
+            let (data, split) = (data.expect("clap requires it"), split.expect("clap requires it"));
+            (args.overrides().apply(preset, data, split)?, args.out.clone().expect("clap requires it"), false)
+        }
+    };
+    let mut trainer = Trainer::new(opts, RunDir(out), args.device.kind().autodiff());
+    let (on_step, on_message) = progress_hooks();
+    (trainer.on_step, trainer.on_message) = (Some(on_step), Some(on_message));
+    let summary = trainer.run(resume)?;
+    println!(
+        "trained to epoch {} step {}{}; weights {}",
+        summary.position.epoch,
+        summary.position.step,
+        if summary.stopped_early { " (stopped early, resumable)" } else { "" },
+        trainer.run.weights().display()
+    );
+    Ok(())
+}

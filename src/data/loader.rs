@@ -1,0 +1,54 @@
+//! Samples decoded ahead of training on background threads, in a fixed order.
+
+use anyhow::{Context, Result};
+use rayon::prelude::*;
+
+use super::dataset::{Dataset, Sample};
+
+/// Batches of samples loaded in background threads: a producer thread walks the batches in
+/// order, decoding each batch's samples in parallel on its own `workers` threads, and hands
+/// them over through a bounded queue of `prefetch` batches, so the order (and so training) is
+/// the same whatever the thread timing.
+pub struct Loader {
+    rx: std::sync::mpsc::Receiver<Result<Vec<Sample>>>,
+    _thread: std::thread::JoinHandle<()>,
+}
+
+impl Loader {
+    /// `batches[i]` lists the (line index, augmentation seed) of batch `i`'s samples.
+    pub fn spawn(
+        dataset: std::sync::Arc<Dataset>,
+        batches: Vec<Vec<(usize, Option<u64>)>>,
+        with_depth: bool,
+        workers: usize,
+        prefetch: usize,
+    ) -> Result<Self> {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(workers.max(1))
+            .thread_name(|i| format!("loader-{i}"))
+            .build()
+            .context("cannot start the loader threads")?;
+        let (tx, rx) = std::sync::mpsc::sync_channel(prefetch.max(1));
+        let thread = std::thread::Builder::new()
+            .name("loader".into())
+            .spawn(move || {
+                for batch in batches {
+                    let samples: Result<Vec<Sample>> =
+                        pool.install(|| batch.par_iter().map(|&(i, seed)| dataset.load(i, seed, with_depth)).collect());
+                    let failed = samples.is_err();
+                    if tx.send(samples).is_err() || failed {
+                        return;
+                    }
+                }
+            })
+            .context("cannot start the loader thread")?;
+        Ok(Self { rx, _thread: thread })
+    }
+}
+
+impl Iterator for Loader {
+    type Item = Result<Vec<Sample>>;
+    fn next(&mut self) -> Option<Self::Item> {
+        self.rx.recv().ok()
+    }
+}

@@ -1,0 +1,141 @@
+//! KITTI depth evaluation exactly as Monodepth2's `evaluate_depth.py`: disparities resized to
+//! the ground truth with bilinear half-pixel sampling, the Eigen mask and Garg crop (or the
+//! improved ground truth's `gt > 0`), per-image median scaling, clamping, the seven metrics
+//! averaged over images. The ground truth itself comes from [`super::kitti_gt`].
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, bail, ensure};
+
+use super::metrics::{DepthMetrics, MAX_DEPTH, MIN_DEPTH, evaluate_image, mean_std, median, valid_depth};
+use crate::data::kitti::SplitLine;
+use crate::map::Map;
+use crate::predict::Predictor;
+
+/// The ground truth and masking protocol.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Protocol {
+    /// Eigen split: projected raw LiDAR, `1e-3 < gt < 80` and the Garg crop.
+    Eigen,
+    /// Improved ground truth (`proj_depth/groundtruth`): `gt > 0`, no crop.
+    EigenBenchmark,
+}
+
+impl Protocol {
+    /// The split's folder name in Monodepth2's `splits/` (`eigen`, `eigen_benchmark`).
+    pub fn split_name(self) -> &'static str {
+        match self {
+            Protocol::Eigen => "eigen",
+            Protocol::EigenBenchmark => "eigen_benchmark",
+        }
+    }
+
+    /// The frame list of the split: `split_file`, else `DIR/<split>/test_files.txt` of a
+    /// Monodepth2-style `splits/` folder.
+    pub fn split_list(self, split_file: Option<&Path>, splits_dir: Option<&Path>) -> Result<PathBuf> {
+        match (split_file, splits_dir) {
+            (Some(f), _) => Ok(f.to_path_buf()),
+            (None, Some(d)) => Ok(d.join(self.split_name()).join("test_files.txt")),
+            (None, None) => bail!("give --split-file or --splits-dir"),
+        }
+    }
+}
+
+/// The evaluation disparities ([`Predictor::scaled_disparity`]) of the left images of `lines`.
+pub fn predict_split(
+    predictor: &Predictor,
+    root: &Path,
+    lines: &[SplitLine],
+    ext: &str,
+    progress: &dyn Fn(),
+) -> Result<Vec<Map>> {
+    let mut disps = Vec::with_capacity(lines.len());
+    for l in lines {
+        let path = crate::data::kitti::image_path(root, &l.folder, l.side, l.frame, ext);
+        disps.push(predictor.scaled_disparity(crate::io::open_rgb8(&path)?));
+        progress();
+    }
+    Ok(disps)
+}
+
+/// The Garg crop `[rows, cols]` of an `h x w` image (the fractions truncated to integers).
+pub fn garg_crop(h: usize, w: usize) -> (std::ops::Range<usize>, std::ops::Range<usize>) {
+    let t = |f: f64, n: usize| (f * n as f64) as usize;
+    (t(0.40810811, h)..t(0.99189189, h), t(0.03594771, w)..t(0.96405229, w))
+}
+
+/// Options of an evaluation.
+#[derive(Clone, Copy, Debug)]
+pub struct EvalOptions {
+    pub protocol: Protocol,
+    pub median_scaling: bool,
+    /// Multiplies every prediction first (`--pred-depth-scale`, e.g. 5.4 for stereo models).
+    pub pred_depth_scale: f32,
+}
+
+/// The table and the median-scaling statistics.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct EvalReport {
+    pub metrics: DepthMetrics,
+    pub images: usize,
+    /// Median of the scaling ratios and the std of ratios / median (Monodepth2's printout).
+    pub ratio_median: f64,
+    pub ratio_std: f64,
+}
+
+/// Evaluates disparities (any size; resized to each ground truth) against ground truths.
+pub fn evaluate(gts: &[Map], disps: &[Map], opts: EvalOptions) -> Result<EvalReport> {
+    ensure!(gts.len() == disps.len(), "{} ground-truth maps but {} disparities", gts.len(), disps.len());
+    let mut metrics = Vec::with_capacity(gts.len());
+    let mut ratios = Vec::with_capacity(gts.len());
+    for (i, (gt, disp)) in gts.iter().zip(disps).enumerate() {
+        let (h, w) = (gt.height, gt.width);
+        let disp = disp.resize_bilinear(h, w);
+        let (rows, cols) = garg_crop(h, w);
+        let (mut g, mut p) = (Vec::new(), Vec::new());
+        for y in 0..h {
+            for x in 0..w {
+                let v = gt.data[y * w + x];
+                let keep = match opts.protocol {
+                    Protocol::Eigen => valid_depth(v, MAX_DEPTH) && rows.contains(&y) && cols.contains(&x),
+                    Protocol::EigenBenchmark => v > 0.0,
+                };
+                if keep {
+                    g.push(v);
+                    p.push((1.0 / disp.data[y * w + x]) * opts.pred_depth_scale);
+                }
+            }
+        }
+        let Some(e) = evaluate_image(&g, &p, opts.median_scaling, MIN_DEPTH, MAX_DEPTH) else {
+            bail!("image {i}: no valid ground-truth pixel");
+        };
+        metrics.push(e.metrics);
+        ratios.push(e.ratio);
+    }
+    let med = median(&ratios) as f64;
+    let normalised: Vec<f64> = ratios.iter().map(|&r| r as f64 / med).collect();
+    let (_, std) = mean_std(&normalised);
+    Ok(EvalReport { metrics: DepthMetrics::mean(&metrics), images: gts.len(), ratio_median: med, ratio_std: std })
+}
+
+/// Disparities from a float32 `(N, h, w)` `.npy` (Monodepth2's `--ext_disp_to_eval`).
+pub fn read_disps_npy(path: &Path) -> Result<Vec<Map>> {
+    let a = crate::io::read_npy_f32(path)?;
+    let (n, h, w) = match a.shape.as_slice() {
+        &[n, h, w] => (n, h, w),
+        &[n, 1, h, w] => (n, h, w),
+        s => bail!("{}: disparities have shape {s:?}, expected (N, h, w)", path.display()),
+    };
+    Ok(Map::split_stack(&a.data, n, h, w))
+}
+
+/// Writes disparities of one size as a float32 `(N, h, w)` `.npy` (Monodepth2's
+/// `--save_pred_disps`).
+pub fn write_disps_npy(path: &Path, disps: &[Map]) -> Result<()> {
+    let first = disps.first().with_context(|| format!("{}: no disparities to save", path.display()))?;
+    let (h, w) = (first.height, first.width);
+    ensure!(disps.iter().all(|d| (d.height, d.width) == (h, w)), "{}: disparities differ in size", path.display());
+    let flat: Vec<f32> = disps.iter().flat_map(|d| d.data.iter().copied()).collect();
+    crate::io::write_npy_f32(path, &[disps.len(), h, w], &flat)
+}

@@ -1,0 +1,104 @@
+//! From samples to the objective: the seeded batch order of an epoch, the collation of
+//! samples into tensors, and the loss of one batch (depth network on the jittered target,
+//! one pose pass per source frame).
+
+use burn::tensor::{Device, Tensor, TensorData};
+use rand::SeedableRng;
+use rand::seq::SliceRandom;
+use rand_chacha::ChaCha8Rng;
+
+use crate::data::dataset::Sample;
+use crate::geometry::{Mat4, intrinsics, mat4_tensor};
+use crate::loss::objective::{Frames, ObjectiveOptions, objective};
+use crate::model::network::Networks;
+
+/// splitmix64 of the pair: independent random streams per (seed, position).
+pub fn mix(a: u64, b: u64) -> u64 {
+    let mut z = a ^ b.wrapping_mul(0x9E37_79B9_7F4A_7C15).wrapping_add(0x632B_E59B_D9B4_E8E5);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+/// The batches of `epoch`: a seeded permutation, full batches only (`drop_last`), each
+/// sample with its own augmentation seed.
+pub fn epoch_batches(n: usize, batch: usize, seed: u64, epoch: usize, augment: bool) -> Vec<Vec<(usize, Option<u64>)>> {
+    let mut order: Vec<usize> = (0..n).collect();
+    order.shuffle(&mut ChaCha8Rng::seed_from_u64(mix(seed, epoch as u64)));
+    order
+        .chunks_exact(batch)
+        .enumerate()
+        .map(|(b, idx)| {
+            idx.iter()
+                .enumerate()
+                .map(|(k, &i)| (i, augment.then(|| mix(mix(seed ^ 0xA5A5, epoch as u64), (b * batch + k) as u64))))
+                .collect()
+        })
+        .collect()
+}
+
+/// A batch as tensors on a device.
+pub struct BatchTensors {
+    /// Jittered frames in `frame_ids` order, `[B, 3, H, W]`.
+    pub color_aug: Vec<Tensor<4>>,
+    pub frames: Frames,
+}
+
+/// Stacks samples into a batch on `device` (images `[B, 3, h, w]`, intrinsics `[B, 4, 4]`).
+pub fn collate(samples: &[Sample], h: usize, w: usize, device: &Device) -> BatchTensors {
+    let b = samples.len();
+    let stack = |get: &dyn Fn(&Sample) -> &[f32], hh: usize, ww: usize| {
+        let data: Vec<f32> = samples.iter().flat_map(|s| get(s).iter().copied()).collect();
+        Tensor::<4>::from_data(TensorData::new(data, [b, 3, hh, ww]), device)
+    };
+    let nf = samples[0].color.len();
+    let color: Vec<Tensor<4>> = (0..nf).map(|f| stack(&|s| &s.color[f], h, w)).collect();
+    let color_aug = (0..nf).map(|f| stack(&|s| &s.color_aug[f], h, w)).collect();
+    let mut target_scaled = vec![color[0].clone()];
+    for s in 0..samples[0].target_scaled.len() {
+        target_scaled.push(stack(&|x| &x.target_scaled[s], h >> (s + 1), w >> (s + 1)));
+    }
+    // Intrinsics rounded to float32 first: the inverse of the rounded values, computed in f64
+    // and rounded once, is exactly their float32 inverse.
+    let (ks, inv): (Vec<Mat4>, Vec<Mat4>) = samples
+        .iter()
+        .map(|s| {
+            let [fx, fy, cx, cy] = s.k.map(|v| v as f32 as f64);
+            intrinsics(fx, fy, cx, cy)
+        })
+        .unzip();
+    let (k, inv_k) = (mat4_tensor(&ks, device), mat4_tensor(&inv, device));
+    let mut color = color.into_iter();
+    let target = color.next().expect("target frame");
+    BatchTensors { color_aug, frames: Frames { target, target_scaled, sources: color.collect(), k, inv_k } }
+}
+
+/// The objective of one batch: depth on the jittered target, one pose pass per source
+/// (frames in temporal order, the transform inverted for earlier sources). Returns the total,
+/// the per-scale losses and the disparities.
+pub fn batch_loss(
+    nets: &Networks,
+    batch: &BatchTensors,
+    frame_ids: &[i32],
+    opts: &ObjectiveOptions,
+    rng: &mut ChaCha8Rng,
+) -> (Tensor<1>, Vec<Tensor<1>>, Vec<Tensor<4>>) {
+    let disps = nets.depth.forward(batch.color_aug[0].clone());
+    let pose = nets.pose.as_ref().expect("training needs the pose network");
+    let target = &batch.color_aug[0];
+    let poses: Vec<Tensor<3>> = frame_ids[1..]
+        .iter()
+        .zip(&batch.color_aug[1..])
+        .map(|(&f, source)| {
+            let (first, second) = if f < 0 { (source, target) } else { (target, source) };
+            pose.transform(first.clone(), second.clone(), f < 0)
+        })
+        .collect();
+    let out = objective(&disps, &poses, &batch.frames, opts, rng);
+    (out.total, out.per_scale, disps)
+}
+
+/// The value of a one-element loss.
+pub fn scalar(t: Tensor<1>) -> f64 {
+    t.into_data().try_to_vec::<f32>().expect("f32 loss")[0] as f64
+}

@@ -1,0 +1,15 @@
+//! Training: `options` (what a run is configured with, the paper's and the demo's presets),
+//! `trainer` (the step loop: start or resume, epochs, steps, epoch ends), `batch` (batch
+//! order, collation, the per-batch objective), `validation`, and `run_dir` (the run folder
+//! and every file name in it).
+
+pub mod batch;
+pub mod options;
+pub mod run_dir;
+pub mod trainer;
+pub mod validation;
+
+pub use batch::{BatchTensors, batch_loss};
+pub use options::{Preset, TrainOptions, demo_net};
+pub use run_dir::{Position, RunDir, read_log};
+pub use trainer::{StepHook, StepInfo, TrainSummary, Trainer};

@@ -1,0 +1,284 @@
+//! What a run is configured with ([`TrainOptions`], written to the run folder), the presets
+//! that fill it (the paper's, the demo's) and the learning-rate schedule.
+
+use std::path::PathBuf;
+
+use anyhow::{Result, ensure};
+
+use crate::loss::objective::ObjectiveOptions;
+use crate::model::dcmnet::DcmConfig;
+use crate::model::network::{DecoderConfig, EncoderConfig, NetConfig};
+use crate::model::resnet::ResnetLayers;
+use crate::model::swin::SwinConfig;
+use crate::weights::InitPart;
+
+/// Everything a run is configured with (written to `RUN/options.json`).
+#[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
+pub struct TrainOptions {
+    pub data_path: PathBuf,
+    pub split_file: PathBuf,
+    pub val_split_file: Option<PathBuf>,
+    pub net: NetConfig,
+    pub frame_ids: Vec<i32>,
+    pub png: bool,
+    pub kitti_default_k: bool,
+    pub batch_size: usize,
+    pub epochs: usize,
+    pub learning_rate: f64,
+    /// StepLR: the rate is multiplied by `scheduler_gamma` every `scheduler_step` epochs.
+    pub scheduler_step: usize,
+    pub scheduler_gamma: f64,
+    pub objective: ObjectiveOptions,
+    pub seed: u64,
+    pub num_workers: usize,
+    /// Log (and print) every N steps.
+    pub log_every: usize,
+    /// Stop after this many steps in all (with a checkpoint).
+    pub steps: Option<usize>,
+    /// Stop after this many minutes of training (with a checkpoint).
+    pub max_minutes: Option<f64>,
+    /// Initial weights (ours or imported) and which part of them.
+    pub weights_init: Option<PathBuf>,
+    pub weights_init_part: InitPart,
+    /// Validate on at most this many samples of the validation split.
+    pub val_samples: Option<usize>,
+    /// Depth cap for the validation metrics.
+    pub eval_max_depth: f32,
+}
+
+impl TrainOptions {
+    /// Checks what training needs of the options before anything is read.
+    pub fn check(&self) -> Result<()> {
+        ensure!(self.batch_size > 0 && self.epochs > 0, "batch size and epochs must be positive");
+        ensure!(self.learning_rate.is_finite() && self.learning_rate > 0.0, "the learning rate must be positive");
+        ensure!(self.net.pose, "training needs the pose network");
+        ensure!(
+            self.frame_ids.len() >= 2 && self.frame_ids[0] == 0,
+            "frame ids {:?}: the target 0 first and at least one source frame",
+            self.frame_ids
+        );
+        Ok(())
+    }
+
+    /// The image file extension of the data set.
+    pub fn ext(&self) -> &'static str {
+        if self.png { "png" } else { "jpg" }
+    }
+
+    /// Whether the step or time budget is spent at `step` after `seconds` of training.
+    pub fn out_of_budget(&self, step: usize, seconds: f64) -> bool {
+        self.steps.is_some_and(|s| step >= s) || self.max_minutes.is_some_and(|m| seconds >= m * 60.0)
+    }
+}
+
+/// `lr * gamma^(epoch / step)`: the paper's "x0.1 after 15 epochs".
+pub fn learning_rate(opts: &TrainOptions, epoch: usize) -> f64 {
+    opts.learning_rate * opts.scheduler_gamma.powi((epoch / opts.scheduler_step.max(1)) as i32)
+}
+
+/// Option defaults of `swindepth train`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Preset {
+    /// The paper: SwinDepth at 192x640, batch 12, Adam 1e-4 for 40 epochs, x0.1 after 15.
+    Paper,
+    /// The demo: a small SwinDepth at 64x224 that learns the synthetic world in minutes.
+    Demo,
+}
+
+/// The demo's network: C = 32, depths (2, 2, 2, 2), heads (1, 2, 4, 8), window 4; DCMNet with
+/// C' = 32; input 64x224 (the 96x320 world resized: 2.1x fewer pixels, so about twice the
+/// steps in the demo's minutes).
+pub fn demo_net() -> NetConfig {
+    let swin = SwinConfig {
+        embed_dim: 32,
+        depths: vec![2, 2, 2, 2],
+        num_heads: vec![1, 2, 4, 8],
+        drop_path_rate: 0.1,
+        ..SwinConfig::swindepth()
+    };
+    let dcm = DcmConfig { in_channels: swin.num_features(), channels: 32, ..DcmConfig::swindepth() };
+    NetConfig {
+        encoder: EncoderConfig::Swin(swin),
+        decoder: DecoderConfig::Dcmnet(dcm),
+        height: 64,
+        width: 224,
+        pose: true,
+        pose_input_scale: 2,
+    }
+}
+
+impl Preset {
+    /// The preset's options for a training split of a data folder.
+    pub fn options(self, data_path: PathBuf, split_file: PathBuf) -> TrainOptions {
+        let paper = TrainOptions {
+            data_path,
+            split_file,
+            val_split_file: None,
+            net: NetConfig::swindepth(),
+            frame_ids: vec![0, -1, 1],
+            png: false,
+            kitti_default_k: false,
+            batch_size: 12,
+            epochs: 40,
+            learning_rate: 1e-4,
+            scheduler_step: 15,
+            scheduler_gamma: 0.1,
+            objective: ObjectiveOptions::default(),
+            seed: 0,
+            num_workers: std::thread::available_parallelism().map_or(2, |n| n.get()).min(4),
+            log_every: 1,
+            steps: None,
+            max_minutes: None,
+            weights_init: None,
+            weights_init_part: InitPart::All,
+            val_samples: Some(500),
+            eval_max_depth: crate::eval::metrics::MAX_DEPTH,
+        };
+        match self {
+            Preset::Paper => paper,
+            Preset::Demo => TrainOptions {
+                net: demo_net(),
+                png: true,
+                batch_size: 6,
+                epochs: 8,
+                learning_rate: 3e-4,
+                scheduler_step: 6,
+                val_samples: Some(48),
+                ..paper
+            },
+        }
+    }
+}
+
+/// The depth encoder a run may choose (`--encoder`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum EncoderChoice {
+    Swindepth,
+    Resnet18,
+    Resnet50,
+}
+
+/// The depth decoder a run may choose (`--decoder`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum DecoderChoice {
+    Dcmnet,
+    Unet,
+}
+
+/// What may change when a run is resumed: where it stops and how fast it reads.
+#[derive(Clone, Debug, Default)]
+pub struct RunLimits {
+    pub epochs: Option<usize>,
+    pub steps: Option<usize>,
+    pub max_minutes: Option<f64>,
+    pub num_workers: Option<usize>,
+}
+
+impl RunLimits {
+    pub fn apply(&self, o: &mut TrainOptions) {
+        o.epochs = self.epochs.unwrap_or(o.epochs);
+        o.steps = self.steps.or(o.steps);
+        o.max_minutes = self.max_minutes.or(o.max_minutes);
+        o.num_workers = self.num_workers.unwrap_or(o.num_workers);
+    }
+}
+
+/// The options a user gives for a new run; what is not given comes from the preset.
+#[derive(Clone, Debug, Default)]
+pub struct Overrides {
+    pub val_split_file: Option<PathBuf>,
+    pub encoder: Option<EncoderChoice>,
+    pub decoder: Option<DecoderChoice>,
+    /// DCMNet ablations: no pyramid pooling, no top-down addition, no dense concatenation.
+    pub no_ppm: bool,
+    pub no_top_down: bool,
+    pub no_dense: bool,
+    pub height: Option<usize>,
+    pub width: Option<usize>,
+    pub frame_ids: Option<Vec<i32>>,
+    pub png: bool,
+    pub kitti_default_k: bool,
+    pub batch_size: Option<usize>,
+    pub learning_rate: Option<f64>,
+    pub scheduler_step: Option<usize>,
+    pub scale_weighting: Option<crate::loss::objective::ScaleWeighting>,
+    pub disparity_smoothness: Option<f32>,
+    pub min_depth: Option<f32>,
+    pub max_depth: Option<f32>,
+    pub avg_reprojection: bool,
+    pub disable_automasking: bool,
+    pub seed: Option<u64>,
+    pub log_every: Option<usize>,
+    pub weights_init: Option<PathBuf>,
+    pub weights_init_part: Option<InitPart>,
+    pub val_samples: Option<usize>,
+    pub limits: RunLimits,
+}
+
+impl Overrides {
+    /// The options of a new run on `data_path`/`split_file`: `preset`'s, overridden by these.
+    pub fn apply(&self, preset: Preset, data_path: PathBuf, split_file: PathBuf) -> Result<TrainOptions> {
+        let mut o = preset.options(data_path, split_file);
+        o.val_split_file = self.val_split_file.clone();
+        o.net = self.network(o.net)?;
+        o.frame_ids = self.frame_ids.clone().unwrap_or(o.frame_ids);
+        o.png |= self.png;
+        o.kitti_default_k |= self.kitti_default_k;
+        o.batch_size = self.batch_size.unwrap_or(o.batch_size);
+        o.learning_rate = self.learning_rate.unwrap_or(o.learning_rate);
+        o.scheduler_step = self.scheduler_step.unwrap_or(o.scheduler_step);
+        let obj = &mut o.objective;
+        obj.scale_weighting = self.scale_weighting.unwrap_or(obj.scale_weighting);
+        obj.smoothness = self.disparity_smoothness.unwrap_or(obj.smoothness);
+        obj.min_depth = self.min_depth.unwrap_or(obj.min_depth);
+        obj.max_depth = self.max_depth.unwrap_or(obj.max_depth);
+        obj.reprojection.avg_reprojection |= self.avg_reprojection;
+        obj.reprojection.disable_automasking |= self.disable_automasking;
+        o.seed = self.seed.unwrap_or(o.seed);
+        self.limits.apply(&mut o);
+        o.log_every = self.log_every.unwrap_or(o.log_every);
+        o.weights_init = self.weights_init.clone();
+        o.weights_init_part = self.weights_init_part.unwrap_or(o.weights_init_part);
+        o.val_samples = self.val_samples.or(o.val_samples);
+        Ok(o)
+    }
+
+    /// The preset's network with the chosen encoder, decoder (DCMNet wired to the encoder's
+    /// channels, with the ablations) and input size.
+    fn network(&self, mut net: NetConfig) -> Result<NetConfig> {
+        if let Some(e) = self.encoder {
+            net.encoder = match e {
+                EncoderChoice::Swindepth => EncoderConfig::Swin(SwinConfig::swindepth()),
+                EncoderChoice::Resnet18 => EncoderConfig::Resnet(ResnetLayers::R18),
+                EncoderChoice::Resnet50 => EncoderConfig::Resnet(ResnetLayers::R50),
+            };
+        }
+        let decoder = self.decoder.unwrap_or(match net.decoder {
+            DecoderConfig::Unet => DecoderChoice::Unet,
+            DecoderConfig::Dcmnet(_) => DecoderChoice::Dcmnet,
+        });
+        let ablated = self.no_ppm || self.no_top_down || self.no_dense;
+        ensure!(
+            decoder == DecoderChoice::Dcmnet || !ablated,
+            "--no-ppm, --no-top-down and --no-dense are DCMNet ablations"
+        );
+        net.decoder = match decoder {
+            DecoderChoice::Unet => DecoderConfig::Unet,
+            DecoderChoice::Dcmnet => {
+                let mut d = match &net.decoder {
+                    DecoderConfig::Dcmnet(d) => d.clone(),
+                    DecoderConfig::Unet => DcmConfig::swindepth(),
+                };
+                d.in_channels = net.encoder_channels();
+                d.ppm &= !self.no_ppm;
+                d.top_down &= !self.no_top_down;
+                d.dense &= !self.no_dense;
+                DecoderConfig::Dcmnet(d)
+            }
+        };
+        net.height = self.height.unwrap_or(net.height);
+        net.width = self.width.unwrap_or(net.width);
+        net.check()?;
+        Ok(net)
+    }
+}

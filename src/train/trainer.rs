@@ -1,0 +1,279 @@
+//! The self-supervised trainer (Monodepth2's / SwinDepth's `Trainer`): the depth network on
+//! the (jittered) target, the pose network on each (source, target) pair in temporal order,
+//! the multi-scale view-synthesis objective, Adam with a step learning-rate schedule.
+//!
+//! Everything random is derived from the seed and the position (epoch order from (seed,
+//! epoch), augmentation from (seed, epoch, slot), loss noise and stochastic depth from (seed,
+//! step)), so `--resume` continues exactly. A run is: [`Trainer::start`] (a new run or the
+//! newest checkpoint), then per epoch [`Trainer::epoch`] (its steps, each [`Trainer::step`])
+//! and [`Trainer::end_epoch`] (validation, weights, checkpoint), until the epochs or the
+//! step/time budget are spent.
+
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::time::Instant;
+
+use anyhow::{Context, Result, bail};
+use burn::module::Module;
+use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
+use burn::tensor::Device;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+
+use super::batch::{batch_loss, collate, epoch_batches, mix, scalar};
+use super::options::{TrainOptions, learning_rate};
+use super::run_dir::{Position, RunDir, log_line, truncate_log};
+use super::validation::{ValResult, validation_pass};
+use crate::data::dataset::{Dataset, DatasetOptions, Sample};
+use crate::data::loader::Loader;
+use crate::model::network::Networks;
+
+/// How a run ended.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct TrainSummary {
+    pub position: Position,
+    pub last_loss: Option<f64>,
+    pub last_val: Option<ValResult>,
+    pub stopped_early: bool,
+}
+
+/// What the per-step callback is told.
+pub struct StepInfo<'a> {
+    pub position: &'a Position,
+    /// The steps the whole run will take.
+    pub total_steps: usize,
+    pub loss: f64,
+    pub images_per_s: f64,
+}
+
+/// Per-step callback.
+pub type StepHook = Box<dyn FnMut(&StepInfo)>;
+/// Status-line callback (validation results, checkpoints).
+pub type MessageHook = Box<dyn FnMut(&str)>;
+
+/// Trains a new run in `run` or continues the one there.
+pub struct Trainer {
+    pub opts: TrainOptions,
+    pub run: RunDir,
+    /// The training device (with autodiff).
+    pub device: Device,
+    pub on_step: Option<StepHook>,
+    pub on_message: Option<MessageHook>,
+}
+
+/// The state of a run between steps.
+struct RunState {
+    nets: Networks,
+    optim: ModuleOptimizer,
+    pos: Position,
+    log: std::fs::File,
+    total_steps: usize,
+    /// Wall clock of this session and the training seconds before it.
+    start: Instant,
+    base_seconds: f64,
+    last_loss: Option<f64>,
+    last_val: Option<ValResult>,
+    last_good: Option<PathBuf>,
+}
+
+impl Trainer {
+    pub fn new(opts: TrainOptions, run: RunDir, device: Device) -> Self {
+        Self { opts, run, device, on_step: None, on_message: None }
+    }
+
+    fn message(&mut self, m: &str) {
+        if let Some(f) = self.on_message.as_mut() {
+            f(m);
+        }
+    }
+
+    fn dataset(&self, split: &std::path::Path) -> Result<Dataset> {
+        let o = &self.opts;
+        let opts = DatasetOptions {
+            root: o.data_path.clone(),
+            height: o.net.height,
+            width: o.net.width,
+            frame_ids: o.frame_ids.clone(),
+            ext: o.ext().into(),
+            scales: 4,
+            kitti_default_k: o.kitti_default_k,
+        };
+        Dataset::open(opts, split)
+    }
+
+    /// Total steps the run takes with `n` training samples.
+    fn total_steps_of(&self, n: usize) -> usize {
+        let all = n / self.opts.batch_size * self.opts.epochs;
+        self.opts.steps.map_or(all, |s| s.min(all))
+    }
+
+    /// Opens the training and validation splits and checks every file they name.
+    fn open_data(&self) -> Result<(Arc<Dataset>, Option<Arc<Dataset>>)> {
+        let opts = &self.opts;
+        let train = self.dataset(&opts.split_file)?;
+        train.check_files()?;
+        anyhow::ensure!(
+            train.len() >= opts.batch_size,
+            "{}: {} samples, fewer than one batch of {}",
+            opts.split_file.display(),
+            train.len(),
+            opts.batch_size
+        );
+        let val = match &opts.val_split_file {
+            Some(p) => {
+                let d = self.dataset(p)?;
+                d.check_files()?;
+                Some(Arc::new(d))
+            }
+            None => None,
+        };
+        Ok((Arc::new(train), val))
+    }
+
+    /// Runs (or resumes) training until the epochs, `steps` or `max_minutes` are done.
+    pub fn run(&mut self, resume: bool) -> Result<TrainSummary> {
+        self.opts.check()?;
+        let (train, val) = self.open_data()?;
+        let mut state = self.start(resume, train.len())?;
+        let mut stopped_early = false;
+        while state.pos.epoch < self.opts.epochs {
+            if !self.epoch(&mut state, &train)? {
+                stopped_early = true;
+                break;
+            }
+            self.end_epoch(&mut state, val.as_ref())?;
+            if self.opts.out_of_budget(state.pos.step, state.pos.seconds) && state.pos.epoch < self.opts.epochs {
+                stopped_early = true;
+                break;
+            }
+        }
+        if stopped_early && state.pos.batch > 0 {
+            crate::weights::save(&self.run.weights(), &state.nets, &self.opts.net)?;
+            let dir = self.run.save_checkpoint(&state.nets, &state.optim, &state.pos)?;
+            self.message(&format!("stopped at step {}; checkpoint {}", state.pos.step, dir.display()));
+        }
+        self.run.plot_losses()?;
+        let RunState { pos, last_loss, last_val, .. } = state;
+        Ok(TrainSummary { position: pos, last_loss, last_val, stopped_early })
+    }
+
+    /// A new run (seeded initialisation, `--weights-init`, `options.json`, a fresh log) or the
+    /// run folder's newest checkpoint.
+    fn start(&mut self, resume: bool, samples: usize) -> Result<RunState> {
+        let run_dir = &self.run.0;
+        std::fs::create_dir_all(run_dir).with_context(|| format!("cannot create {}", run_dir.display()))?;
+        // Seeded initialisation: the same options give the same run.
+        self.device.seed(mix(self.opts.seed, 0x1417));
+        let mut nets = self.opts.net.init(&self.device)?;
+        let mut optim = AdamConfig::new().with_beta_1(0.9).with_beta_2(0.999).with_epsilon(1e-8).init();
+        let mut pos = Position::default();
+        if resume {
+            let (p, dir) = self
+                .run
+                .latest_checkpoint()?
+                .with_context(|| format!("{}: no checkpoint to resume from", run_dir.display()))?;
+            optim = RunDir::load_checkpoint(&dir, &mut nets, optim)?;
+            pos = p;
+            truncate_log(&self.run.log(), pos.step)?;
+            self.message(&format!("resuming from {} (epoch {}, step {})", dir.display(), pos.epoch, pos.step));
+        } else {
+            if let Some(init) = &self.opts.weights_init {
+                crate::weights::load_into(init, &mut nets, self.opts.weights_init_part)?;
+            }
+            let options = serde_json::to_string_pretty(&self.opts)?;
+            crate::io::write_bytes_atomic(&self.run.options(), options.as_bytes())?;
+            let _ = std::fs::remove_file(self.run.log());
+        }
+        let log = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(self.run.log())
+            .with_context(|| format!("cannot open {}", self.run.log().display()))?;
+        Ok(RunState {
+            nets,
+            optim,
+            base_seconds: pos.seconds,
+            pos,
+            log,
+            total_steps: self.total_steps_of(samples),
+            start: Instant::now(),
+            last_loss: None,
+            last_val: None,
+            last_good: self.run.latest_checkpoint()?.map(|(_, p)| p),
+        })
+    }
+
+    /// The rest of the current epoch; `false` when the budget ran out before its end.
+    fn epoch(&mut self, state: &mut RunState, train: &Arc<Dataset>) -> Result<bool> {
+        let opts = self.opts.clone();
+        let batches = epoch_batches(train.len(), opts.batch_size, opts.seed, state.pos.epoch, true);
+        let n_batches = batches.len();
+        let remaining: Vec<_> = batches.into_iter().skip(state.pos.batch).collect();
+        let loader = Loader::spawn(train.clone(), remaining, false, opts.num_workers, 2)?;
+        for samples in loader {
+            self.step(state, &samples?)?;
+            if opts.out_of_budget(state.pos.step, state.pos.seconds) && state.pos.batch < n_batches {
+                return Ok(false);
+            }
+        }
+        Ok(true)
+    }
+
+    /// One optimisation step on one batch, logged every `log_every` steps.
+    fn step(&mut self, state: &mut RunState, samples: &[Sample]) -> Result<()> {
+        let opts = &self.opts;
+        let t0 = Instant::now();
+        let lr = learning_rate(opts, state.pos.epoch);
+        let batch = collate(samples, opts.net.height, opts.net.width, &self.device);
+        let step = state.pos.step as u64;
+        self.device.seed(mix(opts.seed ^ 0xD0D0, step));
+        let mut rng = ChaCha8Rng::seed_from_u64(mix(opts.seed ^ 0x10CC, step));
+        let (loss, per_scale, _) = batch_loss(&state.nets, &batch, &opts.frame_ids, &opts.objective, &mut rng);
+        let value = scalar(loss.clone());
+        if !value.is_finite() {
+            bail!(
+                "non-finite loss ({value}) at step {} (epoch {}); stopped. Last good checkpoint: {}",
+                state.pos.step,
+                state.pos.epoch,
+                state.last_good.as_ref().map_or("none".into(), |p| p.display().to_string())
+            );
+        }
+        let grads = GradientsParams::from_grads(loss.backward(), &state.nets);
+        state.nets = state.optim.step(lr, state.nets.clone(), grads);
+        let ips = samples.len() as f64 / t0.elapsed().as_secs_f64();
+        let pos = &mut state.pos;
+        (pos.step, pos.batch) = (pos.step + 1, pos.batch + 1);
+        pos.seconds = state.base_seconds + state.start.elapsed().as_secs_f64();
+        state.last_loss = Some(value);
+        if (pos.step - 1).is_multiple_of(opts.log_every.max(1)) {
+            let scales: Vec<f64> = per_scale.into_iter().map(scalar).collect();
+            let record = serde_json::json!({"kind": "train", "step": pos.step - 1, "epoch": pos.epoch,
+                "loss": value, "loss_scales": scales, "lr": lr, "images_per_s": ips, "seconds": pos.seconds});
+            log_line(&mut state.log, &record)?;
+        }
+        if let Some(f) = self.on_step.as_mut() {
+            f(&StepInfo { position: &state.pos, total_steps: state.total_steps, loss: value, images_per_s: ips });
+        }
+        Ok(())
+    }
+
+    /// The end of an epoch: validation, the latest weights, a checkpoint, the loss plot.
+    fn end_epoch(&mut self, state: &mut RunState, val: Option<&Arc<Dataset>>) -> Result<()> {
+        state.pos.epoch += 1;
+        state.pos.batch = 0;
+        let (step, epoch) = (state.pos.step, state.pos.epoch - 1);
+        if let Some(val) = val {
+            let r = validation_pass(&state.nets.valid(), val, &self.opts, &self.device.clone().without_autodiff())?;
+            let record = serde_json::json!({"kind": "val", "step": step, "epoch": epoch, "loss": r.loss,
+                "samples": r.samples, "depth": r.depth});
+            log_line(&mut state.log, &record)?;
+            let depth = r.depth.map_or(String::new(), |d| format!(", abs_rel {:.4}, a1 {:.4}", d.abs_rel, d.a1));
+            self.message(&format!("epoch {epoch} validation: loss {:.5}{depth}", r.loss));
+            state.last_val = Some(r);
+        }
+        crate::weights::save(&self.run.weights(), &state.nets, &self.opts.net)?;
+        state.last_good = Some(self.run.save_checkpoint(&state.nets, &state.optim, &state.pos)?);
+        let _ = self.run.plot_losses();
+        Ok(())
+    }
+}

@@ -1,0 +1,135 @@
+//! Our own checkpoints: safetensors in burn's layout with the [`NetConfig`] in the metadata
+//! under [`META_KEY`], written atomically; loading checks that every tensor fits.
+
+use std::collections::BTreeMap;
+use std::fs::File;
+use std::io::Read;
+use std::path::Path;
+
+use anyhow::{Context, Result, ensure};
+use burn::store::{ApplyResult, ModuleSnapshot, SafetensorsStore};
+use burn::tensor::Device;
+
+use crate::model::network::{NetConfig, Networks};
+
+/// Safetensors metadata key holding the [`NetConfig`] as JSON.
+pub const META_KEY: &str = "swindepth";
+
+/// Writes `nets` and `config` to `path` (temporary file + rename).
+pub fn save(path: &Path, nets: &Networks, config: &NetConfig) -> Result<()> {
+    let mut store = SafetensorsStore::from_bytes(None).metadata(META_KEY, serde_json::to_string(config)?);
+    nets.save_into(&mut store).map_err(|e| anyhow::anyhow!("{}: serialising the weights: {e}", path.display()))?;
+    let bytes = store.get_bytes().map_err(|e| anyhow::anyhow!("{}: serialising the weights: {e}", path.display()))?;
+    crate::io::write_bytes_atomic(path, &bytes)
+}
+
+/// The metadata of a safetensors file (its JSON header's `__metadata__`).
+pub fn read_metadata(path: &Path) -> Result<BTreeMap<String, String>> {
+    let mut f = File::open(path).with_context(|| format!("{}: cannot open", path.display()))?;
+    let mut len = [0u8; 8];
+    f.read_exact(&mut len).with_context(|| format!("{}: not a safetensors file (too short)", path.display()))?;
+    let len = u64::from_le_bytes(len);
+    let size = f.metadata()?.len();
+    ensure!(len > 1 && len + 8 <= size, "{}: not a safetensors file (header length {len})", path.display());
+    let mut header = vec![0u8; len as usize];
+    f.read_exact(&mut header)?;
+    let header: serde_json::Value = serde_json::from_slice(&header)
+        .with_context(|| format!("{}: not a safetensors file (header is not JSON)", path.display()))?;
+    let meta = header.get("__metadata__").cloned().unwrap_or_default();
+    Ok(serde_json::from_value(meta).unwrap_or_default())
+}
+
+/// The configuration stored in one of our checkpoints.
+pub fn read_config(path: &Path) -> Result<NetConfig> {
+    let meta = read_metadata(path)?;
+    let json = meta.get(META_KEY).with_context(|| {
+        format!(
+            "{}: not a swindepth checkpoint (no '{META_KEY}' metadata); official .pth files go through \
+             `swindepth import` first",
+            path.display()
+        )
+    })?;
+    let config: NetConfig = serde_json::from_str(json)
+        .with_context(|| format!("{}: the '{META_KEY}' metadata is not a valid configuration", path.display()))?;
+    config.check().with_context(|| format!("{}: invalid configuration", path.display()))?;
+    Ok(config)
+}
+
+/// Builds the networks a checkpoint describes and loads every tensor into them.
+pub fn load(path: &Path, device: &Device) -> Result<(NetConfig, Networks)> {
+    let config = read_config(path)?;
+    let mut nets = config.init(device)?;
+    let mut store = SafetensorsStore::from_file(path).allow_partial(true).validate(true);
+    let result = nets.load_from(&mut store).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+    check_applied(path, &result, &|p| p.to_string())?;
+    Ok((config, nets))
+}
+
+/// Which part of a checkpoint `--weights-init` takes.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum InitPart {
+    /// Depth encoder only.
+    Encoder,
+    /// Every network in the file.
+    All,
+}
+
+/// Loads part of a checkpoint into existing networks (`--weights-init`); the architecture of
+/// that part must match.
+pub fn load_into(path: &Path, nets: &mut Networks, part: InitPart) -> Result<()> {
+    read_config(path)?;
+    let mut store = SafetensorsStore::from_file(path).allow_partial(true).validate(true);
+    if part == InitPart::Encoder {
+        store = store.with_regex(r"^depth\.encoder\.");
+    }
+    let result = nets.load_from(&mut store).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+    ensure!(result.errors.is_empty(), "{}: {}", path.display(), join(result.errors.iter().map(|e| e.to_string())));
+    let wanted = |p: &str| part == InitPart::All || p.starts_with("depth.encoder.");
+    let missing: Vec<_> = result.missing.iter().map(|(p, _)| p.clone()).filter(|p| wanted(p)).collect();
+    ensure!(missing.is_empty(), "{}: the checkpoint lacks {}", path.display(), join(missing.into_iter()));
+    ensure!(!result.applied.is_empty(), "{}: no tensor applies to these networks", path.display());
+    Ok(())
+}
+
+pub(super) fn join(items: impl Iterator<Item = String>) -> String {
+    let items: Vec<String> = items.collect();
+    let n = items.len();
+    let mut s = items.into_iter().take(8).collect::<Vec<_>>().join(", ");
+    if n > 8 {
+        s.push_str(&format!(" and {} more", n - 8));
+    }
+    s
+}
+
+/// Turns an [`ApplyResult`] into an error naming what is missing, extra or mis-shaped;
+/// `source` names the file tensor behind one of our paths.
+pub(super) fn check_applied(path: &Path, result: &ApplyResult, source: &dyn Fn(&str) -> String) -> Result<()> {
+    ensure!(
+        result.errors.is_empty(),
+        "{}: {}",
+        path.display(),
+        join(result.errors.iter().map(|e| match e {
+            burn::store::ApplyError::ShapeMismatch { path, expected, found } => format!(
+                "tensor '{}' has shape {:?} where the network needs {:?}",
+                source(path),
+                found.as_slice(),
+                expected.as_slice()
+            ),
+            other => other.to_string(),
+        }))
+    );
+    ensure!(
+        result.missing.is_empty(),
+        "{}: missing tensors {}",
+        path.display(),
+        join(result.missing.iter().map(|(p, _)| p.clone()))
+    );
+    ensure!(
+        result.unused.is_empty(),
+        "{}: tensors the network does not have: {}",
+        path.display(),
+        join(result.unused.iter().map(|p| source(p)))
+    );
+    Ok(())
+}

@@ -1,0 +1,13 @@
+//! Weight files: our own checkpoints (`checkpoint`: safetensors with the network
+//! configuration in the metadata) and the import of PyTorch checkpoints (`import`): the
+//! `.pth` reader and tensor renaming (`pth`), the official SwinDepth mapping (`official`) and
+//! Monodepth2's (`monodepth2`).
+
+pub mod checkpoint;
+pub mod import;
+pub mod monodepth2;
+pub mod official;
+pub mod pth;
+
+pub use checkpoint::{InitPart, META_KEY, load, load_into, read_config, read_metadata, save};
+pub use import::{ImportFormat, ImportOptions, ImportPaths, import};

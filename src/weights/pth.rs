@@ -1,0 +1,200 @@
+//! PyTorch checkpoints being converted to our layout: [`Pth`] reads a torch zip archive (burn's
+//! PyTorch reader; float32/float64/float16) and tracks which tensors a mapping used;
+//! [`Converted`] collects the renamed tensors (Linear weights transposed to burn's
+//! `[in, out]`, LayerNorm/BatchNorm `weight`/`bias` to `gamma`/`beta`) and applies them.
+
+use std::collections::{BTreeSet, HashMap};
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, bail, ensure};
+use burn::store::ModuleSnapshot;
+use burn::store::pytorch_reader::{self, PickleValue, PytorchReader};
+use burn::tensor::TensorData;
+
+use super::checkpoint::{check_applied, join};
+use crate::model::network::Networks;
+
+/// One PyTorch checkpoint being converted: its tensors, its plain-int entries, and which
+/// tensors the conversion has used (the rest are reported as extra).
+pub struct Pth {
+    path: PathBuf,
+    tensors: HashMap<String, pytorch_reader::Tensor>,
+    /// Plain-int entries (the official `encoder.pth` stores `height` and `width`).
+    pub ints: HashMap<String, i64>,
+    used: BTreeSet<String>,
+}
+
+impl Pth {
+    pub fn open(path: &Path) -> Result<Self> {
+        let reader = PytorchReader::new(path)
+            .map_err(|e| anyhow::anyhow!("{}: not a readable PyTorch checkpoint: {e}", path.display()))?;
+        let strip = |k: &str| k.strip_prefix("module.").unwrap_or(k).to_string();
+        let tensors = reader.into_tensors().into_iter().map(|(k, v)| (strip(&k), v)).collect();
+        let mut ints = HashMap::new();
+        if let Ok(PickleValue::Dict(d)) = PytorchReader::read_pickle_data(path, None) {
+            for (k, v) in d {
+                if let PickleValue::Int(i) = v {
+                    ints.insert(strip(&k), i);
+                }
+            }
+        }
+        Ok(Self { path: path.to_path_buf(), tensors, ints, used: BTreeSet::new() })
+    }
+
+    pub fn name(&self) -> String {
+        self.path.display().to_string()
+    }
+
+    pub fn has(&self, key: &str) -> bool {
+        self.tensors.contains_key(key)
+    }
+
+    pub fn shape(&self, key: &str) -> Result<Vec<usize>> {
+        Ok(self.tensors.get(key).with_context(|| format!("{}: missing tensor '{key}'", self.name()))?.shape().to_vec())
+    }
+
+    /// Counts `prefix{i}suffix` keys for i = 0, 1, ... until one is absent.
+    pub fn count(&self, prefix: &str, suffix: &str) -> usize {
+        (0..).take_while(|i| self.has(&format!("{prefix}{i}{suffix}"))).count()
+    }
+
+    /// A floating tensor as f32, marked used.
+    pub fn take(&mut self, key: &str) -> Result<(Vec<usize>, Vec<f32>)> {
+        let t = self.tensors.get(key).with_context(|| format!("{}: missing tensor '{key}'", self.name()))?;
+        let bytes = t.read().with_context(|| format!("{}: reading '{key}'", self.name()))?;
+        let values: Vec<f32> = match t.dtype() {
+            pytorch_reader::DType::F32 => {
+                bytes.chunks_exact(4).map(|c| f32::from_ne_bytes(c.try_into().expect("4 bytes"))).collect()
+            }
+            pytorch_reader::DType::F64 => {
+                bytes.chunks_exact(8).map(|c| f64::from_ne_bytes(c.try_into().expect("8 bytes")) as f32).collect()
+            }
+            pytorch_reader::DType::F16 => {
+                bytes.chunks_exact(2).map(|c| half_to_f32(u16::from_ne_bytes(c.try_into().expect("2 bytes")))).collect()
+            }
+            other => bail!("{}: tensor '{key}' has dtype {other:?}, expected a float type", self.name()),
+        };
+        self.used.insert(key.to_string());
+        Ok((t.shape().to_vec(), values))
+    }
+
+    /// An int64 tensor, marked used.
+    pub fn take_i64(&mut self, key: &str) -> Result<(Vec<usize>, Vec<i64>)> {
+        let t = self.tensors.get(key).with_context(|| format!("{}: missing tensor '{key}'", self.name()))?;
+        ensure!(t.dtype() == pytorch_reader::DType::I64, "{}: tensor '{key}' is not int64", self.name());
+        let bytes = t.read().with_context(|| format!("{}: reading '{key}'", self.name()))?;
+        self.used.insert(key.to_string());
+        Ok((t.shape().to_vec(), bytes.chunks_exact(8).map(|c| i64::from_ne_bytes(c.try_into().expect("8"))).collect()))
+    }
+
+    /// Marks the `num_batches_tracked` counters (PyTorch BatchNorm bookkeeping) and keys with
+    /// `prefix` (e.g. the unused classifier `fc.`) as used.
+    pub fn ignore(&mut self, pred: impl Fn(&str) -> bool) {
+        let keys: Vec<String> = self.tensors.keys().filter(|k| pred(k)).cloned().collect();
+        self.used.extend(keys);
+    }
+
+    /// Error naming the tensors no mapping used.
+    pub fn finish(mut self) -> Result<()> {
+        self.ignore(|k| k.ends_with("num_batches_tracked"));
+        let extra: Vec<String> = self.tensors.keys().filter(|k| !self.used.contains(*k)).cloned().collect();
+        let mut extra = extra;
+        extra.sort();
+        ensure!(extra.is_empty(), "{}: unexpected tensors {}", self.name(), join(extra.into_iter()));
+        Ok(())
+    }
+}
+
+fn half_to_f32(h: u16) -> f32 {
+    let sign = ((h >> 15) as u32) << 31;
+    let exp = ((h >> 10) & 0x1f) as i32;
+    let frac = (h & 0x3ff) as u32;
+    let bits = match exp {
+        0 if frac == 0 => sign,
+        0 => {
+            // subnormal: renormalise
+            let mut e = -1;
+            let mut f = frac;
+            while f & 0x400 == 0 {
+                f <<= 1;
+                e -= 1;
+            }
+            sign | (((127 - 15 + 1 + e) as u32) << 23) | ((f & 0x3ff) << 13)
+        }
+        31 => sign | 0x7f80_0000 | (frac << 13),
+        _ => sign | (((exp - 15 + 127) as u32) << 23) | (frac << 13),
+    };
+    f32::from_bits(bits)
+}
+
+/// Converted tensors in our layout, each remembering the file tensor it came from.
+#[derive(Default)]
+pub struct Converted {
+    tensors: Vec<burn::store::burn_pack::Tensor>,
+    origin: HashMap<String, String>,
+}
+
+impl Converted {
+    pub fn push(&mut self, ours: String, file: &Pth, key: &str, shape: Vec<usize>, values: Vec<f32>) {
+        self.origin.insert(ours.clone(), format!("{}: '{key}'", file.name()));
+        self.tensors.push(burn::store::bridge::from_data(TensorData::new(values, shape), ours, None));
+    }
+
+    pub fn plain(&mut self, f: &mut Pth, key: &str, ours: &str) -> Result<()> {
+        let (shape, v) = f.take(key)?;
+        self.push(ours.to_string(), f, key, shape, v);
+        Ok(())
+    }
+
+    /// Conv2d: `weight` and, when the file has it, `bias`.
+    pub fn conv(&mut self, f: &mut Pth, from: &str, to: &str) -> Result<()> {
+        self.plain(f, &format!("{from}.weight"), &format!("{to}.weight"))?;
+        if f.has(&format!("{from}.bias")) {
+            self.plain(f, &format!("{from}.bias"), &format!("{to}.bias"))?;
+        }
+        Ok(())
+    }
+
+    /// Linear: PyTorch's `[out, in]` weight transposed to burn's `[in, out]`.
+    pub fn linear(&mut self, f: &mut Pth, from: &str, to: &str) -> Result<()> {
+        let key = format!("{from}.weight");
+        let (shape, v) = f.take(&key)?;
+        ensure!(shape.len() == 2, "{}: '{key}' is not a matrix (shape {shape:?})", f.name());
+        let (o, i) = (shape[0], shape[1]);
+        let mut t = vec![0f32; v.len()];
+        for r in 0..o {
+            for c in 0..i {
+                t[c * o + r] = v[r * i + c];
+            }
+        }
+        self.push(format!("{to}.weight"), f, &key, vec![i, o], t);
+        if f.has(&format!("{from}.bias")) {
+            self.plain(f, &format!("{from}.bias"), &format!("{to}.bias"))?;
+        }
+        Ok(())
+    }
+
+    pub fn layer_norm(&mut self, f: &mut Pth, from: &str, to: &str) -> Result<()> {
+        self.plain(f, &format!("{from}.weight"), &format!("{to}.gamma"))?;
+        self.plain(f, &format!("{from}.bias"), &format!("{to}.beta"))
+    }
+
+    pub fn batch_norm(&mut self, f: &mut Pth, from: &str, to: &str) -> Result<()> {
+        self.plain(f, &format!("{from}.weight"), &format!("{to}.gamma"))?;
+        self.plain(f, &format!("{from}.bias"), &format!("{to}.beta"))?;
+        self.plain(f, &format!("{from}.running_mean"), &format!("{to}.running_mean"))?;
+        self.plain(f, &format!("{from}.running_var"), &format!("{to}.running_var"))
+    }
+
+    pub fn conv_module(&mut self, f: &mut Pth, from: &str, to: &str) -> Result<()> {
+        self.conv(f, &format!("{from}.conv"), &format!("{to}.conv"))?;
+        self.batch_norm(f, &format!("{from}.bn"), &format!("{to}.bn"))
+    }
+
+    /// Applies everything to `nets`, naming file tensors in errors.
+    pub fn apply(self, nets: &mut Networks, what: &Path) -> Result<()> {
+        let origin = self.origin;
+        let result = nets.apply(self.tensors, None, None, false);
+        check_applied(what, &result, &|p| origin.get(p).cloned().unwrap_or_else(|| p.to_string()))
+    }
+}
