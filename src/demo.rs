@@ -45,6 +45,8 @@ pub struct DemoHooks<'a> {
     pub rendered: &'a (dyn Fn() + Sync),
     pub on_step: Option<StepHook>,
     pub on_message: Option<MessageHook>,
+    /// A stop request for training (see [`Trainer::stop`]).
+    pub stop: Option<std::sync::Arc<std::sync::atomic::AtomicUsize>>,
 }
 
 /// Renders the world unless `data` already holds it (its splits and its last frame); `true`
@@ -62,7 +64,7 @@ pub fn ensure_world(data: &Path, opts: &SynthOptions, rendered: &(dyn Fn() + Syn
 /// The demo: world, training, evaluation, depth pictures, report.
 pub fn demo(opts: &DemoOptions, hooks: DemoHooks) -> Result<DemoReport> {
     let start = Instant::now();
-    let DemoHooks { rendered, on_step, mut on_message } = hooks;
+    let DemoHooks { rendered, on_step, mut on_message, stop } = hooks;
     if !ensure_world(&opts.data, &SynthOptions::default(), rendered)?
         && let Some(f) = on_message.as_mut()
     {
@@ -81,7 +83,7 @@ pub fn demo(opts: &DemoOptions, hooks: DemoHooks) -> Result<DemoReport> {
     }
     let eval_max_depth = t.eval_max_depth;
     let mut trainer = Trainer::new(t, RunDir(opts.out.clone()), opts.device.autodiff());
-    (trainer.on_step, trainer.on_message) = (on_step, on_message);
+    (trainer.on_step, trainer.on_message, trainer.stop) = (on_step, on_message, stop);
     let summary: TrainSummary = trainer.run(false)?;
     if let Some(f) = trainer.on_message.as_mut() {
         f(&format!("trained {} steps ({} epochs)", summary.position.step, summary.position.epoch));

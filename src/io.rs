@@ -10,25 +10,46 @@ use anyhow::{Context, Result, bail};
 
 use crate::map::Map;
 
-/// Writes `path` through a temporary sibling that is renamed into place once `write`
-/// succeeded; on failure the temporary file is removed.
+/// Writes `path` through a temporary sibling that is written, fsynced and renamed into place
+/// once `write` succeeded (then the folder is fsynced too); on failure the temporary file is
+/// removed. Errors name the file.
 pub fn write_atomic(path: &Path, write: impl FnOnce(&mut BufWriter<File>) -> Result<()>) -> Result<()> {
-    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-        fs::create_dir_all(dir).with_context(|| format!("cannot create directory {}", dir.display()))?;
-    }
+    let dir = path.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    fs::create_dir_all(dir).with_context(|| format!("cannot create directory {}", dir.display()))?;
     let tmp = tmp_path(path);
     let result = (|| {
         let file = File::create(&tmp).with_context(|| format!("cannot create {}", tmp.display()))?;
         let mut w = BufWriter::new(file);
         write(&mut w)?;
-        w.flush().with_context(|| format!("cannot write {}", tmp.display()))?;
-        w.into_inner().map_err(|e| e.into_error())?.sync_all().ok();
-        fs::rename(&tmp, path).with_context(|| format!("cannot rename {} to {}", tmp.display(), path.display()))
+        w.flush().with_context(|| format!("cannot write {}", path.display()))?;
+        let file =
+            w.into_inner().map_err(|e| e.into_error()).with_context(|| format!("cannot write {}", path.display()))?;
+        file.sync_all().with_context(|| format!("cannot write {}", path.display()))?;
+        fs::rename(&tmp, path).with_context(|| format!("cannot rename {} to {}", tmp.display(), path.display()))?;
+        sync_dir(dir)
     })();
     if result.is_err() {
         let _ = fs::remove_file(&tmp);
     }
     result
+}
+
+/// Writes `bytes` to a new file and fsyncs it (a part of a folder that is renamed into place
+/// as a whole); errors name the file.
+pub fn write_synced(path: &Path, bytes: &[u8]) -> Result<()> {
+    let mut file = File::create(path).with_context(|| format!("cannot create {}", path.display()))?;
+    file.write_all(bytes).with_context(|| format!("cannot write {}", path.display()))?;
+    file.sync_all().with_context(|| format!("cannot write {}", path.display()))
+}
+
+/// Fsyncs a folder, so that the names created or renamed in it are durable.
+pub fn sync_dir(dir: &Path) -> Result<()> {
+    File::open(dir).and_then(|d| d.sync_all()).with_context(|| format!("cannot sync folder {}", dir.display()))
+}
+
+/// Whether `name` is a temporary file of [`write_atomic`] (left behind by a killed process).
+pub fn is_atomic_tmp(name: &str) -> bool {
+    name.starts_with('.') && name.ends_with(".tmp")
 }
 
 fn tmp_path(path: &Path) -> PathBuf {
@@ -85,9 +106,34 @@ pub fn load_rgb(path: &Path) -> Result<PlanarRgb> {
     Ok(rgb_planar(&open_rgb8(path)?))
 }
 
-/// Loads a PNG or JPEG as 8-bit RGB.
+/// Loads a PNG or JPEG as 8-bit RGB; a truncated file is an error (see [`check_complete`]).
 pub fn open_rgb8(path: &Path) -> Result<image::RgbImage> {
+    check_complete(path)?;
     Ok(image::open(path).with_context(|| format!("cannot read image {}", path.display()))?.to_rgb8())
+}
+
+/// Checks that a PNG or JPEG file is whole: its end marker (PNG's `IEND` chunk, JPEG's
+/// end-of-image `FF D9`) lies in its last KiB. The decoders accept a truncated file and fill
+/// the rest with grey; PIL (and so the reference code) rejects it. Other files pass.
+pub fn check_complete(path: &Path) -> Result<()> {
+    use std::io::{Read, Seek, SeekFrom};
+    let mut f = File::open(path).with_context(|| format!("cannot open {}", path.display()))?;
+    let len = f.metadata().with_context(|| format!("cannot read {}", path.display()))?.len();
+    let mut head = [0u8; 4];
+    let n = f.read(&mut head).with_context(|| format!("cannot read {}", path.display()))?;
+    let marker: &[u8] = match &head[..n] {
+        [0x89, b'P', b'N', b'G'] => b"IEND",
+        [0xFF, 0xD8, 0xFF, _] => &[0xFF, 0xD9],
+        _ => return Ok(()),
+    };
+    let tail_len = len.min(1024);
+    f.seek(SeekFrom::Start(len - tail_len)).with_context(|| format!("cannot read {}", path.display()))?;
+    let mut tail = vec![0u8; tail_len as usize];
+    f.read_exact(&mut tail).with_context(|| format!("cannot read {}", path.display()))?;
+    if !tail.windows(marker.len()).any(|w| w == marker) {
+        bail!("{}: the image is truncated (no end-of-image marker)", path.display());
+    }
+    Ok(())
 }
 
 /// Resizes to `w x h` with a Lanczos-3 filter (PIL's `LANCZOS`/`ANTIALIAS`, which the official
@@ -127,26 +173,106 @@ pub struct NpyArray {
     pub data: Vec<f32>,
 }
 
+/// An array of a `.npy` file or `.npz` entry as float32 in C order: float32 and float64
+/// arrays are read (Fortran-order arrays are reordered); anything else is an error naming
+/// `what`. Object arrays (pickled, as Monodepth2's own `gt_depths.npz`) are not readable.
+pub fn read_array<R: std::io::Read>(npy: npyz::NpyFile<R>, what: &str) -> Result<NpyArray> {
+    let shape: Vec<usize> = npy.shape().iter().map(|&d| d as usize).collect();
+    let fortran = npy.order() == npyz::Order::Fortran;
+    let dtype = npy.dtype();
+    let data: Vec<f32> = match &dtype {
+        npyz::DType::Plain(t) if t.to_string().ends_with("f4") => {
+            npy.into_vec::<f32>().with_context(|| format!("{what}: cannot read the float32 data"))?
+        }
+        npyz::DType::Plain(t) if t.to_string().ends_with("f8") => npy
+            .into_vec::<f64>()
+            .with_context(|| format!("{what}: cannot read the float64 data"))?
+            .into_iter()
+            .map(|v| v as f32)
+            .collect(),
+        other => bail!("{what}: dtype {other:?} is not supported (float32 or float64 arrays)"),
+    };
+    anyhow::ensure!(data.len() == shape.iter().product::<usize>(), "{what}: the data does not fill shape {shape:?}");
+    Ok(NpyArray { data: if fortran { fortran_to_c(&data, &shape) } else { data }, shape })
+}
+
+/// A Fortran-order (first index fastest) buffer of `shape` in C order (last index fastest).
+fn fortran_to_c(data: &[f32], shape: &[usize]) -> Vec<f32> {
+    let mut strides = vec![1usize; shape.len()];
+    for k in 1..shape.len() {
+        strides[k] = strides[k - 1] * shape[k - 1];
+    }
+    (0..data.len())
+        .map(|mut c| {
+            let mut offset = 0;
+            for k in (0..shape.len()).rev() {
+                offset += (c % shape[k]) * strides[k];
+                c /= shape[k];
+            }
+            data[offset]
+        })
+        .collect()
+}
+
+/// What an unreadable `.npy` header means, for the error message.
+fn npy_header_error(path: &Path, e: std::io::Error) -> anyhow::Error {
+    let hint = if e.to_string().contains("type string") {
+        " (an object array? Monodepth2's gt_depths.npz pickles one per image; write the ground truth \
+         with `swindepth export-gt`, or re-save it with np.savez(path, *gt_depths))"
+    } else {
+        ""
+    };
+    anyhow::anyhow!("{}: not a readable NumPy array: {e}{hint}", path.display())
+}
+
 /// Reads array `key` (without `.npy`) from an `.npz` archive as float32.
 pub fn read_npz_f32(path: &Path, key: &str) -> Result<NpyArray> {
     let mut npz = npyz::npz::NpzArchive::open(path).with_context(|| format!("cannot open npz {}", path.display()))?;
     let arr = npz
         .by_name(key)
-        .with_context(|| format!("cannot read {} from {}", key, path.display()))?
+        .map_err(|e| npy_header_error(path, e))?
         .with_context(|| format!("{}: no array named {key}", path.display()))?;
-    let shape: Vec<usize> = arr.shape().iter().map(|&d| d as usize).collect();
-    let data: Vec<f32> = arr.into_vec().with_context(|| format!("{}: {key} is not float32", path.display()))?;
-    Ok(NpyArray { shape, data })
+    read_array(arr, &format!("{}: '{key}'", path.display()))
 }
 
-/// Reads a float32 `.npy` file.
+/// The arrays of an `.npz` archive in key order (numbers inside keys compared as numbers,
+/// so `arr_2` comes before `arr_10`).
+pub fn read_npz_all(path: &Path) -> Result<Vec<(String, NpyArray)>> {
+    let file = File::open(path).with_context(|| format!("cannot open {}", path.display()))?;
+    let mut npz = npyz::npz::NpzArchive::new(std::io::BufReader::new(file))
+        .with_context(|| format!("{}: not an npz archive", path.display()))?;
+    let mut names: Vec<String> = npz.array_names().map(String::from).collect();
+    names.sort_by_key(|n| natural_key(n));
+    let mut out = Vec::with_capacity(names.len());
+    for n in names {
+        let arr = npz
+            .by_name(&n)
+            .map_err(|e| npy_header_error(path, e))?
+            .with_context(|| format!("{}: no '{n}'", path.display()))?;
+        let a = read_array(arr, &format!("{}: '{n}'", path.display()))?;
+        out.push((n, a));
+    }
+    Ok(out)
+}
+
+/// A key that orders names with numbers by their numeric value: runs of digits become
+/// numbers, the rest stays text.
+fn natural_key(name: &str) -> Vec<(String, u128)> {
+    let mut key = Vec::new();
+    let mut chars = name.chars().peekable();
+    while chars.peek().is_some() {
+        let text: String = std::iter::from_fn(|| chars.next_if(|c| !c.is_ascii_digit())).collect();
+        let digits: String = std::iter::from_fn(|| chars.next_if(|c| c.is_ascii_digit())).collect();
+        key.push((text, digits.parse().unwrap_or(0)));
+    }
+    key
+}
+
+/// Reads a float32 (or float64) `.npy` file.
 pub fn read_npy_f32(path: &Path) -> Result<NpyArray> {
     let file = File::open(path).with_context(|| format!("cannot open {}", path.display()))?;
-    let npy = npyz::NpyFile::new(std::io::BufReader::new(file))
-        .with_context(|| format!("{}: not a NumPy .npy file", path.display()))?;
-    let shape: Vec<usize> = npy.shape().iter().map(|&d| d as usize).collect();
-    let data: Vec<f32> = npy.into_vec().with_context(|| format!("{}: not a float32 array", path.display()))?;
-    Ok(NpyArray { shape, data })
+    let npy = npyz::NpyFile::new(std::io::BufReader::new(file)).map_err(|e| npy_header_error(path, e))?;
+    read_array(npy, &path.display().to_string())
 }
 
 /// A float32 array in `.npy` format (C order).

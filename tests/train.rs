@@ -9,78 +9,10 @@ use std::path::Path;
 use common::TempDir;
 use swindepth::data::augment::{ColorJitter, hsv_to_rgb, rgb_to_hsv};
 use swindepth::data::dataset::{Dataset, DatasetOptions};
-use swindepth::model::dcmnet::DcmConfig;
-use swindepth::model::network::{DecoderConfig, EncoderConfig, NetConfig};
-use swindepth::model::swin::SwinConfig;
-use swindepth::synth::SynthOptions;
 use swindepth::train::validation::evaluate_split;
-use swindepth::train::{Preset, RunDir, TrainOptions, Trainer, read_log};
+use swindepth::train::{Preset, RunDir, TrainOptions, read_log};
 
-const W: usize = 96;
-const H: usize = 64;
-
-/// 3 drives x 9 frames at 96x64: 7 training samples, 7 validation, 7 test.
-fn tiny_world(dir: &Path) -> SynthOptions {
-    let o =
-        SynthOptions { drives: 3, frames: 9, width: W, height: H, supersample: 1, lidar: false, ..Default::default() };
-    swindepth::synth::generate(dir, &o, &|| {}).unwrap();
-    o
-}
-
-fn tiny_net() -> NetConfig {
-    let swin =
-        SwinConfig { embed_dim: 8, depths: vec![1, 1, 1, 1], num_heads: vec![1, 1, 2, 2], ..SwinConfig::swindepth() };
-    let dcm = DcmConfig { in_channels: swin.num_features(), channels: 8, ..DcmConfig::swindepth() };
-    NetConfig {
-        encoder: EncoderConfig::Swin(swin),
-        decoder: DecoderConfig::Dcmnet(dcm),
-        height: H,
-        width: W,
-        pose: true,
-        pose_input_scale: 2,
-    }
-}
-
-fn tiny_options(world: &Path) -> TrainOptions {
-    let mut o = Preset::Demo.options(world.to_path_buf(), world.join("splits/train_files.txt"));
-    o.net = tiny_net();
-    o.batch_size = 2;
-    o.epochs = 2;
-    o.num_workers = 2;
-    o
-}
-
-fn dataset_options(world: &Path) -> DatasetOptions {
-    DatasetOptions {
-        root: world.to_path_buf(),
-        height: H,
-        width: W,
-        frame_ids: vec![0, -1, 1],
-        ext: "png".into(),
-        scales: 4,
-        kitti_default_k: false,
-    }
-}
-
-fn dataset(world: &Path, split: &str) -> Dataset {
-    Dataset::open(dataset_options(world), &world.join("splits").join(split)).unwrap()
-}
-
-/// burn-flex's random generator is process-wide: every test here that creates networks
-/// (training, `config.init`, and `weights::load`, which initialises before it loads) holds
-/// this lock, so that a seeded run is not disturbed by another test's draws.
-static RNG_LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
-
-fn load_weights(path: &Path) -> (NetConfig, swindepth::model::network::Networks) {
-    let _guard = RNG_LOCK.lock().unwrap_or_else(|e| e.into_inner());
-    swindepth::weights::load(path, &burn::tensor::Device::flex()).unwrap()
-}
-
-fn train(opts: &TrainOptions, run: &Path, resume: bool) -> anyhow::Result<swindepth::train::TrainSummary> {
-    let _guard = RNG_LOCK.lock().unwrap_or_else(|e| e.into_inner());
-    let device = swindepth::device::DeviceKind::Flex.autodiff();
-    Trainer::new(opts.clone(), RunDir(run.to_path_buf()), device).run(resume)
-}
+use common::training::*;
 
 #[test]
 fn reader_gives_scaled_intrinsics_targets_and_depth() {
@@ -164,7 +96,7 @@ fn colour_jitter_parts_behave_as_torchvision() {
 fn split_validation_names_the_file_and_line() {
     let dir = TempDir::new("split-check");
     tiny_world(&dir.0);
-    let opts = |split: &Path| Dataset::open(dataset_options(&dir.0), split).and_then(|d| d.check_files());
+    let opts = |split: &Path| Dataset::open(dataset_options(&dir.0), split).and_then(|d| d.check_files(false));
     let good = std::fs::read_to_string(dir.0.join("splits/train_files.txt")).unwrap();
     let first = good.lines().next().unwrap().to_string();
     let folder = first.split(' ').next().unwrap();
@@ -282,7 +214,7 @@ fn kitti_tiny_reader_uses_calibration_and_projected_lidar() {
     let split = kitti_tiny_split(&dir.0);
     let opts = kitti_tiny_options(&root, 192, 640);
     let d = Dataset::open(opts.clone(), &split).unwrap();
-    d.check_files().unwrap();
+    d.check_files(true).unwrap();
     let s = d.load(2, None, true).unwrap();
     let calib = swindepth::data::kitti::CameraCalib::read(&root.join("2011_09_26"), 2).unwrap();
     let (fx, _, cx, _) = calib.intrinsics();

@@ -39,7 +39,12 @@ pub fn run(args: DemoArgs) -> Result<()> {
     let world = swindepth::synth::SynthOptions::default();
     let render = super::bar((world.drives * world.frames) as u64, "rendering the synthetic world");
     let (on_step, on_message) = super::train::progress_hooks();
-    let hooks = DemoHooks { rendered: &|| render.inc(1), on_step: Some(on_step), on_message: Some(on_message) };
+    let hooks = DemoHooks {
+        rendered: &|| render.inc(1),
+        on_step: Some(on_step),
+        on_message: Some(on_message),
+        stop: Some(super::stop_on_signals()?),
+    };
     let report = swindepth::demo::demo(&opts, hooks)?;
     render.finish_and_clear();
     println!("synthetic test drives, median-scaled, depth < 80 m");

@@ -108,6 +108,22 @@ pub fn bar(len: u64, what: &str) -> ProgressBar {
     pb
 }
 
+/// A flag that SIGTERM, SIGINT and SIGHUP set to their number instead of killing the process,
+/// so that training stops at the next step with a checkpoint. A second signal of the same
+/// kind ends the process at once.
+pub fn stop_on_signals() -> Result<std::sync::Arc<std::sync::atomic::AtomicUsize>> {
+    use signal_hook::consts::{SIGHUP, SIGINT, SIGTERM};
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicUsize::new(0));
+    for sig in [SIGTERM, SIGINT, SIGHUP] {
+        let again = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+        // The order matters: the shutdown check sees the flag set by the first signal.
+        signal_hook::flag::register_conditional_shutdown(sig, 128 + sig, again.clone())?;
+        signal_hook::flag::register(sig, again)?;
+        signal_hook::flag::register_usize(sig, stop.clone(), sig as usize)?;
+    }
+    Ok(stop)
+}
+
 /// Writes `value` as pretty JSON to `path` (atomically).
 pub fn write_json(path: &Path, value: &impl serde::Serialize) -> Result<()> {
     swindepth::io::write_bytes_atomic(path, serde_json::to_string_pretty(value)?.as_bytes())

@@ -26,22 +26,32 @@ pub struct PredictArgs {
     device: super::DeviceArg,
 }
 
-/// A jpg or png that is not one of our own outputs (`*_disp.png`).
-fn is_image(p: &Path) -> bool {
+/// Whether `p` has an image extension (jpg, jpeg, png, any case).
+fn has_image_ext(p: &Path) -> bool {
     let ext = p.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase);
-    let stem = p.file_stem().and_then(|s| s.to_str()).unwrap_or_default();
-    matches!(ext.as_deref(), Some("jpg" | "jpeg" | "png")) && !stem.ends_with("_disp")
+    matches!(ext.as_deref(), Some("jpg" | "jpeg" | "png"))
 }
 
-/// The images to predict and the default output folder.
+/// Whether `p` is one of predict's outputs (`<stem>_disp.png`).
+fn is_output(p: &Path) -> bool {
+    p.file_stem().and_then(|s| s.to_str()).is_some_and(|s| s.ends_with("_disp"))
+}
+
+/// The images to predict and the default output folder. In a folder, files named
+/// `*_disp.*` (predict's own outputs; `test_simple.py` skips them too) are left out, with a
+/// message.
 fn inputs(input: &Path) -> Result<(Vec<PathBuf>, PathBuf)> {
     if input.is_dir() {
-        let mut v: Vec<PathBuf> = std::fs::read_dir(input)
+        let files: Vec<PathBuf> = std::fs::read_dir(input)
             .with_context(|| format!("cannot list {}", input.display()))?
             .filter_map(|e| e.ok().map(|e| e.path()))
-            .filter(|p| p.is_file() && is_image(p))
+            .filter(|p| p.is_file() && has_image_ext(p))
             .collect();
+        let (outputs, mut v): (Vec<PathBuf>, Vec<PathBuf>) = files.into_iter().partition(|p| is_output(p));
         v.sort();
+        if !outputs.is_empty() {
+            eprintln!("skipping {} files named *_disp.* in {} (predict's outputs)", outputs.len(), input.display());
+        }
         anyhow::ensure!(!v.is_empty(), "{}: no jpg or png images", input.display());
         Ok((v, input.to_path_buf()))
     } else {
@@ -50,10 +60,27 @@ fn inputs(input: &Path) -> Result<(Vec<PathBuf>, PathBuf)> {
     }
 }
 
+/// The output stem of each image: its file stem, or `<stem>_<ext>` where two inputs share a
+/// stem (`a.png` and `a.jpg` give `a_png_disp.png` and `a_jpg_disp.png`).
+fn output_stems(images: &[PathBuf]) -> Vec<String> {
+    let stem = |p: &PathBuf| p.file_stem().and_then(|s| s.to_str()).unwrap_or("image").to_string();
+    let stems: Vec<String> = images.iter().map(stem).collect();
+    images
+        .iter()
+        .zip(&stems)
+        .map(|(p, s)| {
+            if stems.iter().filter(|t| *t == s).count() > 1 {
+                format!("{s}_{}", p.extension().and_then(|e| e.to_str()).unwrap_or_default())
+            } else {
+                s.clone()
+            }
+        })
+        .collect()
+}
+
 /// `<stem>_disp.png` and, with `npy`, `<stem>_disp.npy` of one image.
-fn predict_one(predictor: &Predictor, path: &Path, out: &Path, npy: bool) -> Result<()> {
+fn predict_one(predictor: &Predictor, path: &Path, out: &Path, stem: &str, npy: bool) -> Result<()> {
     let disp = predictor.disparity(swindepth::io::open_rgb8(path)?);
-    let stem = path.file_stem().and_then(|s| s.to_str()).unwrap_or("image");
     let rgb = swindepth::viz::colorize(&disp);
     swindepth::io::save_rgb_png(&out.join(format!("{stem}_disp.png")), disp.width, disp.height, &rgb)?;
     if npy {
@@ -73,8 +100,8 @@ pub fn run(args: PredictArgs) -> Result<()> {
         pb.set_draw_target(indicatif::ProgressDrawTarget::hidden());
     }
     let mut failed = 0;
-    for path in &images {
-        if let Err(e) = predict_one(&predictor, path, &out, args.save_npy) {
+    for (path, stem) in images.iter().zip(output_stems(&images)) {
+        if let Err(e) = predict_one(&predictor, path, &out, &stem, args.save_npy) {
             pb.suspend(|| eprintln!("error: {e:#}"));
             failed += 1;
         }

@@ -48,6 +48,7 @@ enum InitPartArg {
 }
 
 #[derive(Args)]
+#[command(allow_negative_numbers = true)]
 pub struct TrainArgs {
     /// The data folder (KITTI raw layout; a `swindepth synth` world is one).
     #[arg(long, required_unless_present = "resume")]
@@ -56,7 +57,7 @@ pub struct TrainArgs {
     #[arg(long, required_unless_present = "resume")]
     split_file: Option<PathBuf>,
     /// Validation split file (validated on at the end of every epoch).
-    #[arg(long)]
+    #[arg(long, conflicts_with = "resume")]
     val_split_file: Option<PathBuf>,
     /// Run folder (options.json, log.jsonl, weights.safetensors, checkpoints/, loss.png).
     #[arg(long, required_unless_present = "resume", conflicts_with = "resume")]
@@ -67,63 +68,66 @@ pub struct TrainArgs {
     resume: Option<PathBuf>,
     /// Defaults for everything not given: `paper` (SwinDepth at 192x640, batch 12, 40 epochs)
     /// or `demo` (a small SwinDepth at 64x224 that trains in minutes on a CPU).
-    #[arg(long, value_enum, default_value = "paper")]
+    #[arg(long, conflicts_with = "resume", value_enum, default_value = "paper")]
     preset: PresetArg,
-    #[arg(long, value_enum)]
+    #[arg(long, conflicts_with = "resume", value_enum)]
     encoder: Option<EncoderArg>,
-    #[arg(long, value_enum)]
+    #[arg(long, conflicts_with = "resume", value_enum)]
     decoder: Option<DecoderArg>,
     /// DCMNet ablation: a plain 1x1 lateral instead of the pyramid pooling module.
-    #[arg(long)]
+    #[arg(long, conflicts_with = "resume")]
     no_ppm: bool,
     /// DCMNet ablation: no top-down cascade addition.
-    #[arg(long)]
+    #[arg(long, conflicts_with = "resume")]
     no_top_down: bool,
     /// DCMNet ablation: each scale uses only its own level (no dense concatenation).
-    #[arg(long)]
+    #[arg(long, conflicts_with = "resume")]
     no_dense: bool,
-    #[arg(long)]
+    #[arg(long, conflicts_with = "resume")]
     height: Option<usize>,
-    #[arg(long)]
+    #[arg(long, conflicts_with = "resume")]
     width: Option<usize>,
     /// Frame offsets, the target first (comma separated).
-    #[arg(long, value_delimiter = ',', allow_hyphen_values = true)]
+    #[arg(long, conflicts_with = "resume", value_delimiter = ',', allow_hyphen_values = true)]
     frame_ids: Option<Vec<i32>>,
-    /// Images are .png (default .jpg, as Monodepth2's KITTI conversion).
-    #[arg(long)]
+    /// Images are .png (default .jpg, as Monodepth2's KITTI conversion; the demo preset: png).
+    #[arg(long, conflicts_with = "resume")]
     png: bool,
+    /// Images are .jpg even where the preset says png.
+    #[arg(long, conflicts_with_all = ["resume", "png"])]
+    jpg: bool,
     /// Monodepth2's normalised KITTI intrinsics instead of the calibration files.
-    #[arg(long)]
+    #[arg(long, conflicts_with = "resume")]
     kitti_default_k: bool,
-    #[arg(long)]
+    #[arg(long, conflicts_with = "resume")]
     batch_size: Option<usize>,
     #[arg(long)]
     epochs: Option<usize>,
-    #[arg(long)]
+    #[arg(long, conflicts_with = "resume")]
     learning_rate: Option<f64>,
     /// Multiply the learning rate by 0.1 every this many epochs.
-    #[arg(long)]
+    #[arg(long, conflicts_with = "resume")]
     scheduler_step: Option<usize>,
     /// Per-scale loss weighting.
-    #[arg(long, value_enum)]
+    #[arg(long, conflicts_with = "resume", value_enum)]
     scale_weighting: Option<ScaleWeightingArg>,
-    #[arg(long)]
+    #[arg(long, conflicts_with = "resume")]
     disparity_smoothness: Option<f32>,
-    #[arg(long)]
+    #[arg(long, conflicts_with = "resume")]
     min_depth: Option<f32>,
-    #[arg(long)]
+    #[arg(long, conflicts_with = "resume")]
     max_depth: Option<f32>,
     /// Average the reprojection errors over sources instead of the per-pixel minimum.
-    #[arg(long)]
+    #[arg(long, conflicts_with = "resume")]
     avg_reprojection: bool,
-    #[arg(long)]
+    #[arg(long, conflicts_with = "resume")]
     disable_automasking: bool,
-    #[arg(long)]
+    #[arg(long, conflicts_with = "resume")]
     seed: Option<u64>,
     /// Threads decoding and augmenting images in the background.
     #[arg(long)]
     num_workers: Option<usize>,
-    #[arg(long)]
+    #[arg(long, conflicts_with = "resume")]
     log_every: Option<usize>,
     /// Stop after this many steps in all (a checkpoint is written).
     #[arg(long)]
@@ -131,14 +135,23 @@ pub struct TrainArgs {
     /// Stop after this many minutes of training (a checkpoint is written).
     #[arg(long)]
     max_minutes: Option<f64>,
-    /// Initial weights: one of our checkpoints (`swindepth import` for official ones).
+    /// Also write a checkpoint every this many steps (besides every epoch end).
     #[arg(long)]
+    checkpoint_every: Option<usize>,
+    /// Keep this many checkpoints (the newest; default 3).
+    #[arg(long)]
+    keep: Option<usize>,
+    /// Replace what the --out folder holds (a new run into a non-empty folder is refused).
+    #[arg(long, conflicts_with = "resume")]
+    overwrite: bool,
+    /// Initial weights: one of our checkpoints (`swindepth import` for official ones).
+    #[arg(long, conflicts_with = "resume")]
     weights_init: Option<PathBuf>,
     /// Which part of --weights-init to take.
-    #[arg(long, value_enum, default_value = "all")]
+    #[arg(long, conflicts_with = "resume", value_enum, default_value = "all")]
     weights_init_part: InitPartArg,
     /// Validate on at most this many samples.
-    #[arg(long)]
+    #[arg(long, conflicts_with = "resume")]
     val_samples: Option<usize>,
     #[arg(long, value_enum, default_value = "flex")]
     device: super::DeviceArg,
@@ -151,6 +164,8 @@ impl TrainArgs {
             steps: self.steps,
             max_minutes: self.max_minutes,
             num_workers: self.num_workers,
+            checkpoint_every: self.checkpoint_every,
+            keep_checkpoints: self.keep,
         }
     }
 
@@ -174,6 +189,7 @@ impl TrainArgs {
             width: self.width,
             frame_ids: self.frame_ids.clone(),
             png: self.png,
+            jpg: self.jpg,
             kitti_default_k: self.kitti_default_k,
             batch_size: self.batch_size,
             learning_rate: self.learning_rate,
@@ -234,6 +250,8 @@ pub fn run(args: TrainArgs) -> Result<()> {
     let mut trainer = Trainer::new(opts, RunDir(out), args.device.kind().autodiff());
     let (on_step, on_message) = progress_hooks();
     (trainer.on_step, trainer.on_message) = (Some(on_step), Some(on_message));
+    trainer.overwrite = args.overwrite;
+    trainer.stop = Some(super::stop_on_signals()?);
     let summary = trainer.run(resume)?;
     println!(
         "trained to epoch {} step {}{}; weights {}",

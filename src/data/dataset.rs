@@ -69,6 +69,8 @@ pub struct Dataset {
     pub lines: Vec<SplitLine>,
     /// Normalised intrinsics per (date folder, camera).
     k_norm: HashMap<(String, u8), [f64; 4]>,
+    /// Image size `(width, height)` per (date folder, camera) from the calibration.
+    sizes: HashMap<(String, u8), (usize, usize)>,
 }
 
 impl Dataset {
@@ -84,7 +86,7 @@ impl Dataset {
         );
         let lines = crate::data::kitti::read_split(split_file)?;
         ensure!(!lines.is_empty(), "{}: no samples", split_file.display());
-        let mut k_norm = HashMap::new();
+        let (mut k_norm, mut sizes) = (HashMap::new(), HashMap::new());
         if !opts.kitti_default_k {
             for (i, l) in lines.iter().enumerate() {
                 let date = date_of(&l.folder);
@@ -96,10 +98,11 @@ impl Dataset {
                     .with_context(|| format!("{}:{}: calibration for '{}'", split_file.display(), i + 1, l.folder))?;
                 let (fx, fy, cx, cy) = calib.intrinsics();
                 let (w, h) = (calib.size.0 as f64, calib.size.1 as f64);
-                k_norm.insert(key, [fx / w, fy / h, cx / w, cy / h]);
+                k_norm.insert(key.clone(), [fx / w, fy / h, cx / w, cy / h]);
+                sizes.insert(key, calib.size);
             }
         }
-        Ok(Self { opts, split_file: split_file.to_path_buf(), lines, k_norm })
+        Ok(Self { opts, split_file: split_file.to_path_buf(), lines, k_norm, sizes })
     }
 
     pub fn len(&self) -> usize {
@@ -115,24 +118,37 @@ impl Dataset {
         (frame >= 0).then(|| image_path(&self.opts.root, &line.folder, line.side, frame as u32, &self.opts.ext))
     }
 
-    /// Checks before training that every frame and neighbour of every line exists and has a
-    /// readable image header; the first bad line is named with its line number.
-    pub fn check_files(&self) -> Result<()> {
+    /// Checks before training that every frame and neighbour of every line exists, is a
+    /// whole image (header and end marker) of the calibrated size, and, `with_depth`, that
+    /// the line's ground truth (where it has one) is readable; the first bad line is named
+    /// with its line number.
+    pub fn check_files(&self, with_depth: bool) -> Result<()> {
         let bad = self.lines.par_iter().enumerate().find_map_first(|(i, line)| {
-            for &id in &self.opts.frame_ids {
-                let problem = match self.frame_path(line, id) {
-                    None => Some(format!("frame {} {id:+} is before the first frame", line.frame)),
-                    Some(p) if !p.is_file() => Some(format!("missing image {}", p.display())),
-                    Some(p) => image::image_dimensions(&p).err().map(|e| format!("cannot decode {}: {e}", p.display())),
-                };
-                if let Some(problem) = problem {
-                    return Some((i, problem));
-                }
-            }
-            None
+            let frames = self.opts.frame_ids.iter().map(|&id| self.check_frame(line, id));
+            let depth = with_depth.then(|| self.depth_gt_path(i).map_or(Ok(()), |p| check_depth_gt(&p)));
+            frames.chain(depth).find_map(|r| r.err()).map(|e| (i, e))
         });
         if let Some((i, problem)) = bad {
-            bail!("{}:{}: '{}': {problem}", self.split_file.display(), i + 1, self.lines[i]);
+            bail!("{}:{}: '{}': {problem:#}", self.split_file.display(), i + 1, self.lines[i]);
+        }
+        Ok(())
+    }
+
+    /// Frame `line.frame + id`: present, whole, and of the size its calibration states.
+    fn check_frame(&self, line: &SplitLine, id: i32) -> Result<()> {
+        let p = self
+            .frame_path(line, id)
+            .with_context(|| format!("frame {} {id:+} is before the first frame", line.frame))?;
+        ensure!(p.is_file(), "missing image {}", p.display());
+        let (w, h) = image::image_dimensions(&p).with_context(|| format!("cannot decode {}", p.display()))?;
+        crate::io::check_complete(&p)?;
+        if let Some(&(cw, ch)) = self.sizes.get(&(date_of(&line.folder), line.side.camera())) {
+            ensure!(
+                (w as usize, h as usize) == (cw, ch),
+                "{} is {w}x{h}, but the calibration's S_rect_0{} says {cw}x{ch}",
+                p.display(),
+                line.side.camera()
+            );
         }
         Ok(())
     }
@@ -209,6 +225,30 @@ pub fn velodyne_npz_path(root: &Path, folder: &str, side: Side, frame: u32) -> P
         .join("proj_depth/velodyne")
         .join(format!("image_0{}", side.camera()))
         .join(format!("{frame:010}.npz"))
+}
+
+/// Checks a ground-truth file without decoding it all: a KITTI depth PNG must be a whole
+/// 16-bit grayscale PNG, an npz must hold a `velodyne_depth` array.
+pub fn check_depth_gt(path: &Path) -> Result<()> {
+    if path.extension().is_some_and(|e| e == "npz") {
+        let mut npz =
+            npyz::npz::NpzArchive::open(path).with_context(|| format!("cannot open npz {}", path.display()))?;
+        npz.by_name("velodyne_depth")
+            .with_context(|| format!("cannot read {}", path.display()))?
+            .with_context(|| format!("{}: no array named velodyne_depth", path.display()))?;
+        return Ok(());
+    }
+    let decoder = image::ImageReader::open(path)
+        .and_then(|r| r.with_guessed_format())
+        .with_context(|| format!("cannot read depth PNG {}", path.display()))?
+        .into_decoder()
+        .with_context(|| format!("cannot decode depth PNG {}", path.display()))?;
+    ensure!(
+        image::ImageDecoder::color_type(&decoder) == image::ColorType::L16,
+        "{}: expected a 16-bit grayscale PNG (KITTI depth format)",
+        path.display()
+    );
+    crate::io::check_complete(path)
 }
 
 /// Ground-truth depth from a KITTI depth PNG or a `velodyne_depth` npz, optionally flipped.

@@ -105,9 +105,18 @@ impl CameraCalib {
         }
         let r = c2c.mat3("R_rect_00")?;
         let s = c2c.get(&format!("S_rect_0{cam}"), 2)?;
-        if s[0] < 1.0 || s[1] < 1.0 {
+        if !(s[0] >= 1.0 && s[1] >= 1.0 && s[0].is_finite() && s[1].is_finite()) {
             bail!("{}: S_rect_0{cam} is not an image size", c2c.path.display());
         }
+        let (fx, fy, cx, cy) = (p_rect[0][0], p_rect[1][1], p_rect[0][2], p_rect[1][2]);
+        if !(fx > 0.0 && fy > 0.0 && fx.is_finite() && fy.is_finite() && cx.is_finite() && cy.is_finite()) {
+            bail!(
+                "{}: P_rect_0{cam} has focal lengths ({fx}, {fy}) and centre ({cx}, {cy}): the focal lengths must be \
+                 positive and all four finite",
+                c2c.path.display()
+            );
+        }
+        ensure!(p.iter().all(|v| v.is_finite()), "{}: P_rect_0{cam} has a non-finite value", c2c.path.display());
         Ok(Self {
             p_rect,
             r_rect: mat4_from_rt(&r, [0.0; 3]),
@@ -262,6 +271,8 @@ pub fn oxts_path(root: &Path, folder: &str, frame: u32) -> PathBuf {
 /// line number. `what` names the file's kind in the error when it cannot be read.
 fn parse_lines<T>(path: &Path, what: &str, parse: impl Fn(&str) -> Result<T>) -> Result<Vec<T>> {
     let text = fs::read_to_string(path).with_context(|| format!("cannot read {what} {}", path.display()))?;
+    // A UTF-8 byte-order mark (some Windows editors write one) is not part of the first line.
+    let text = text.strip_prefix('\u{feff}').unwrap_or(&text);
     text.lines()
         .enumerate()
         .filter(|(_, l)| !l.trim().is_empty())
@@ -286,5 +297,9 @@ pub fn read_poses(path: &Path) -> Result<Vec<Mat4>> {
 
 /// Reads a split file (`folder frame side` lines), naming a bad line.
 pub fn read_split(path: &Path) -> Result<Vec<SplitLine>> {
-    parse_lines(path, "split file", |l| SplitLine::parse(l).with_context(|| format!("malformed split line '{l}'")))
+    let lines = parse_lines(path, "split file", |l| {
+        SplitLine::parse(l).with_context(|| format!("malformed split line '{l}'"))
+    })?;
+    ensure!(!lines.is_empty(), "{}: the split file lists no frames", path.display());
+    Ok(lines)
 }

@@ -85,8 +85,17 @@ pub struct EvalReport {
 }
 
 /// Evaluates disparities (any size; resized to each ground truth) against ground truths.
+/// Every disparity must be positive and finite, the depth scale too: anything else is an error
+/// naming the image, not a metric.
 pub fn evaluate(gts: &[Map], disps: &[Map], opts: EvalOptions) -> Result<EvalReport> {
     ensure!(gts.len() == disps.len(), "{} ground-truth maps but {} disparities", gts.len(), disps.len());
+    ensure!(!gts.is_empty(), "nothing to evaluate: no ground-truth maps");
+    let scale = opts.pred_depth_scale;
+    ensure!(scale.is_finite() && scale > 0.0, "the depth scale must be a positive number (got {scale})");
+    for (i, d) in disps.iter().enumerate() {
+        let bad = d.data.iter().filter(|v| !(v.is_finite() && **v > 0.0)).count();
+        ensure!(bad == 0, "disparity map {i}: {bad} of {} values are zero, negative or not finite", d.data.len());
+    }
     let mut metrics = Vec::with_capacity(gts.len());
     let mut ratios = Vec::with_capacity(gts.len());
     for (i, (gt, disp)) in gts.iter().zip(disps).enumerate() {

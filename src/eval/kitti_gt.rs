@@ -110,35 +110,22 @@ pub fn ground_truths(
         .collect()
 }
 
-/// Ground truths from an npz: one array per key in sorted key order, or a Monodepth2-style
-/// single `(N, H, W)` array under `data`.
+/// Ground truths from an npz: one `(H, W)` array per key in key order (numbers compared as
+/// numbers: `arr_2` before `arr_10`), or a single `(N, H, W)` array under `data`.
 pub fn read_gt_npz(path: &Path) -> Result<Vec<Map>> {
-    let file = std::fs::File::open(path).with_context(|| format!("cannot open {}", path.display()))?;
-    let mut npz = npyz::npz::NpzArchive::new(std::io::BufReader::new(file))
-        .with_context(|| format!("{}: not an npz archive", path.display()))?;
-    let mut names: Vec<String> = npz.array_names().map(String::from).collect();
-    names.sort();
-    ensure!(!names.is_empty(), "{}: no arrays", path.display());
-    let mut arrays = Vec::with_capacity(names.len());
-    for n in &names {
-        let arr = npz
-            .by_name(n)
-            .with_context(|| format!("{}: cannot read '{n}'", path.display()))?
-            .with_context(|| format!("{}: no array '{n}'", path.display()))?;
-        let shape: Vec<usize> = arr.shape().iter().map(|&d| d as usize).collect();
-        let data: Vec<f32> = arr.into_vec().with_context(|| format!("{}: '{n}' is not float32", path.display()))?;
-        arrays.push(crate::io::NpyArray { shape, data });
-    }
-    if names == ["data"] && arrays[0].shape.len() == 3 {
-        let a = &arrays[0];
+    let arrays = crate::io::read_npz_all(path)?;
+    ensure!(!arrays.is_empty(), "{}: no arrays", path.display());
+    if let [(name, a)] = arrays.as_slice()
+        && name == "data"
+        && a.shape.len() == 3
+    {
         return Ok(Map::split_stack(&a.data, a.shape[0], a.shape[1], a.shape[2]));
     }
     arrays
         .into_iter()
-        .zip(&names)
-        .map(|(a, n)| {
+        .map(|(n, a)| {
             ensure!(a.shape.len() == 2, "{}: array '{n}' has shape {:?}, expected (H, W)", path.display(), a.shape);
-            Ok(Map { height: a.shape[0], width: a.shape[1], data: a.data })
+            Ok(Map::new(a.shape[0], a.shape[1], a.data))
         })
         .collect()
 }

@@ -36,3 +36,19 @@ pub fn trainable_params<M: Module>(module: &M) -> usize {
     module.visit(&mut count);
     count.total
 }
+
+/// Whether every float tensor of `module` (parameters and buffers) is finite.
+pub fn all_finite<M: Module>(module: &M) -> bool {
+    struct Finite(bool);
+    impl ModuleVisitor for Finite {
+        fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+            if self.0 {
+                let data = param.val().into_data();
+                self.0 = data.iter::<f32>().all(f32::is_finite);
+            }
+        }
+    }
+    let mut f = Finite(true);
+    module.visit(&mut f);
+    f.0
+}

@@ -233,3 +233,12 @@ pub struct Networks {
     pub depth: DepthNet,
     pub pose: Option<PoseNet>,
 }
+
+impl Networks {
+    /// Folds the pending BatchNorm running-statistics updates into the values that saving
+    /// reads. burn keeps the last training forward's update pending until the next forward
+    /// (or `valid()`), so a module saved without this lags one update behind.
+    pub fn sync_buffers(&self) {
+        let _ = self.valid();
+    }
+}

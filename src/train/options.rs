@@ -44,13 +44,43 @@ pub struct TrainOptions {
     pub val_samples: Option<usize>,
     /// Depth cap for the validation metrics.
     pub eval_max_depth: f32,
+    /// Also checkpoint every this many steps (besides every epoch end).
+    #[serde(default)]
+    pub checkpoint_every: Option<usize>,
+    /// Checkpoints kept in `checkpoints/` (the newest ones).
+    #[serde(default = "default_keep")]
+    pub keep_checkpoints: usize,
+}
+
+fn default_keep() -> usize {
+    3
 }
 
 impl TrainOptions {
     /// Checks what training needs of the options before anything is read.
     pub fn check(&self) -> Result<()> {
-        ensure!(self.batch_size > 0 && self.epochs > 0, "batch size and epochs must be positive");
+        ensure!(self.batch_size > 0, "--batch-size must be at least 1");
+        ensure!(self.epochs > 0, "--epochs must be at least 1");
         ensure!(self.learning_rate.is_finite() && self.learning_rate > 0.0, "the learning rate must be positive");
+        ensure!(self.scheduler_step > 0, "--scheduler-step must be at least 1 (epochs)");
+        ensure!(self.val_samples != Some(0), "--val-samples must be at least 1");
+        ensure!(self.checkpoint_every != Some(0), "--checkpoint-every must be at least 1 (steps)");
+        ensure!(self.keep_checkpoints > 0, "--keep must be at least 1");
+        ensure!(self.log_every > 0, "--log-every must be at least 1");
+        ensure!(self.num_workers > 0, "--num-workers must be at least 1");
+        ensure!(
+            self.max_minutes.is_none_or(|m| m.is_finite() && m > 0.0),
+            "--max-minutes must be a positive number of minutes"
+        );
+        let (lo, hi) = (self.objective.min_depth, self.objective.max_depth);
+        ensure!(
+            lo.is_finite() && hi.is_finite() && lo > 0.0 && lo < hi,
+            "the depth range must satisfy 0 < --min-depth < --max-depth (got {lo} and {hi})"
+        );
+        ensure!(
+            self.objective.smoothness.is_finite() && self.objective.smoothness >= 0.0,
+            "--disparity-smoothness must be a non-negative number"
+        );
         ensure!(self.net.pose, "training needs the pose network");
         ensure!(
             self.frame_ids.len() >= 2 && self.frame_ids[0] == 0,
@@ -133,6 +163,8 @@ impl Preset {
             weights_init_part: InitPart::All,
             val_samples: Some(500),
             eval_max_depth: crate::eval::metrics::MAX_DEPTH,
+            checkpoint_every: None,
+            keep_checkpoints: default_keep(),
         };
         match self {
             Preset::Paper => paper,
@@ -172,6 +204,8 @@ pub struct RunLimits {
     pub steps: Option<usize>,
     pub max_minutes: Option<f64>,
     pub num_workers: Option<usize>,
+    pub checkpoint_every: Option<usize>,
+    pub keep_checkpoints: Option<usize>,
 }
 
 impl RunLimits {
@@ -180,6 +214,8 @@ impl RunLimits {
         o.steps = self.steps.or(o.steps);
         o.max_minutes = self.max_minutes.or(o.max_minutes);
         o.num_workers = self.num_workers.unwrap_or(o.num_workers);
+        o.checkpoint_every = self.checkpoint_every.or(o.checkpoint_every);
+        o.keep_checkpoints = self.keep_checkpoints.unwrap_or(o.keep_checkpoints);
     }
 }
 
@@ -197,6 +233,8 @@ pub struct Overrides {
     pub width: Option<usize>,
     pub frame_ids: Option<Vec<i32>>,
     pub png: bool,
+    /// Images are JPEG even where the preset says PNG.
+    pub jpg: bool,
     pub kitti_default_k: bool,
     pub batch_size: Option<usize>,
     pub learning_rate: Option<f64>,
@@ -217,12 +255,14 @@ pub struct Overrides {
 
 impl Overrides {
     /// The options of a new run on `data_path`/`split_file`: `preset`'s, overridden by these.
+    /// Paths are made absolute, so that the run resumes from any working directory.
     pub fn apply(&self, preset: Preset, data_path: PathBuf, split_file: PathBuf) -> Result<TrainOptions> {
-        let mut o = preset.options(data_path, split_file);
-        o.val_split_file = self.val_split_file.clone();
+        let mut o = preset.options(absolute(&data_path)?, absolute(&split_file)?);
+        o.val_split_file = self.val_split_file.as_deref().map(absolute).transpose()?;
         o.net = self.network(o.net)?;
         o.frame_ids = self.frame_ids.clone().unwrap_or(o.frame_ids);
-        o.png |= self.png;
+        ensure!(!(self.png && self.jpg), "--png and --jpg exclude each other");
+        o.png = (o.png || self.png) && !self.jpg;
         o.kitti_default_k |= self.kitti_default_k;
         o.batch_size = self.batch_size.unwrap_or(o.batch_size);
         o.learning_rate = self.learning_rate.unwrap_or(o.learning_rate);
@@ -237,7 +277,7 @@ impl Overrides {
         o.seed = self.seed.unwrap_or(o.seed);
         self.limits.apply(&mut o);
         o.log_every = self.log_every.unwrap_or(o.log_every);
-        o.weights_init = self.weights_init.clone();
+        o.weights_init = self.weights_init.as_deref().map(absolute).transpose()?;
         o.weights_init_part = self.weights_init_part.unwrap_or(o.weights_init_part);
         o.val_samples = self.val_samples.or(o.val_samples);
         Ok(o)
@@ -281,4 +321,9 @@ impl Overrides {
         net.check()?;
         Ok(net)
     }
+}
+
+/// `path` made absolute against the working directory (not resolved: it need not exist yet).
+fn absolute(path: &std::path::Path) -> Result<PathBuf> {
+    std::path::absolute(path).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))
 }

@@ -24,6 +24,11 @@ pub struct Position {
     pub seconds: f64,
 }
 
+/// The advisory lock on a run folder; released when dropped (or when the process dies).
+pub struct RunLock {
+    _file: std::fs::File,
+}
+
 /// A run folder and the names of its files.
 pub struct RunDir(pub PathBuf);
 
@@ -60,54 +65,155 @@ impl RunDir {
         self.options().is_file()
     }
 
-    /// The newest complete checkpoint folder.
-    pub fn latest_checkpoint(&self) -> Result<Option<(Position, PathBuf)>> {
+    /// The lock file held for a training's life.
+    fn lock_path(&self) -> PathBuf {
+        self.0.join("lock")
+    }
+
+    /// Takes the run folder for this process (creating it): an advisory lock on `RUN/lock`,
+    /// held until the returned guard is dropped, with this process's id written in it. A
+    /// folder another training holds is an error naming that process.
+    pub fn lock(&self) -> Result<RunLock> {
+        std::fs::create_dir_all(&self.0).with_context(|| format!("cannot create {}", self.0.display()))?;
+        let path = self.lock_path();
+        let mut file = std::fs::OpenOptions::new()
+            .read(true)
+            .write(true)
+            .create(true)
+            .truncate(false)
+            .open(&path)
+            .with_context(|| format!("cannot open {}", path.display()))?;
+        if let Err(e) = file.try_lock() {
+            let holder = std::fs::read_to_string(&path).unwrap_or_default();
+            return Err(match e {
+                std::fs::TryLockError::WouldBlock => anyhow::anyhow!(
+                    "{} is in use by another training (process {}); wait for it to finish or choose another folder",
+                    self.0.display(),
+                    holder.trim()
+                ),
+                std::fs::TryLockError::Error(e) => anyhow::anyhow!("cannot lock {}: {e}", path.display()),
+            });
+        }
+        file.set_len(0).and_then(|_| file.write_all(std::process::id().to_string().as_bytes())).ok();
+        Ok(RunLock { _file: file })
+    }
+
+    /// Prepares the folder for a new run (under the lock): an empty or missing folder is
+    /// used as it is; one that holds anything else is refused unless `overwrite`, which
+    /// removes its contents first.
+    pub fn prepare_fresh(&self, overwrite: bool) -> Result<()> {
+        let lock = self.lock_path();
+        let entries: Vec<PathBuf> = std::fs::read_dir(&self.0)
+            .with_context(|| format!("cannot list {}", self.0.display()))?
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .filter(|p| *p != lock)
+            .collect();
+        if entries.is_empty() {
+            return Ok(());
+        }
+        ensure!(
+            overwrite,
+            "{} is not empty (it holds {}); continue that run with --resume, or replace it with --overwrite",
+            self.0.display(),
+            entries.iter().filter_map(|p| p.file_name()).map(|n| n.to_string_lossy()).collect::<Vec<_>>().join(", ")
+        );
+        for p in entries {
+            let r = if p.is_dir() { std::fs::remove_dir_all(&p) } else { std::fs::remove_file(&p) };
+            r.with_context(|| format!("cannot remove {}", p.display()))?;
+        }
+        Ok(())
+    }
+
+    /// Removes what killed processes leave behind: unfinished `checkpoints/step_N.tmp`
+    /// folders and temporary files of atomic writes. Call under the lock.
+    pub fn clean_stale(&self) -> Result<()> {
+        let mut stale = Vec::new();
+        for dir in [self.0.clone(), self.checkpoints()] {
+            let Ok(list) = std::fs::read_dir(&dir) else { continue };
+            for entry in list.flatten() {
+                let name = entry.file_name().to_string_lossy().into_owned();
+                if crate::io::is_atomic_tmp(&name) || (dir == self.checkpoints() && name.ends_with(".tmp")) {
+                    stale.push(entry.path());
+                }
+            }
+        }
+        for p in stale {
+            let r = if p.is_dir() { std::fs::remove_dir_all(&p) } else { std::fs::remove_file(&p) };
+            r.with_context(|| format!("cannot remove {}", p.display()))?;
+        }
+        Ok(())
+    }
+
+    /// The complete checkpoint folders (a readable `state.json`), newest first.
+    pub fn checkpoints_newest_first(&self) -> Result<Vec<(Position, PathBuf)>> {
         let dir = self.checkpoints();
         if !dir.is_dir() {
-            return Ok(None);
+            return Ok(Vec::new());
         }
-        let mut best: Option<(Position, PathBuf)> = None;
+        let mut all = Vec::new();
         for entry in std::fs::read_dir(&dir).with_context(|| format!("cannot list {}", dir.display()))? {
             let path = entry?.path();
             let name = path.file_name().and_then(|n| n.to_str()).unwrap_or_default();
             if !name.starts_with("step_") || name.ends_with(".tmp") {
                 continue;
             }
-            let state = path.join("state.json");
-            let Ok(text) = std::fs::read_to_string(&state) else { continue };
-            let pos: Position =
-                serde_json::from_str(&text).with_context(|| format!("{}: not a checkpoint state", state.display()))?;
-            if best.as_ref().is_none_or(|(b, _)| pos.step > b.step) {
-                best = Some((pos, path));
-            }
+            let Ok(text) = std::fs::read_to_string(path.join("state.json")) else { continue };
+            let Ok(pos) = serde_json::from_str::<Position>(&text) else { continue };
+            all.push((pos, path));
         }
-        Ok(best)
+        all.sort_by_key(|(pos, _)| std::cmp::Reverse(pos.step));
+        Ok(all)
+    }
+
+    /// The newest complete checkpoint folder.
+    pub fn latest_checkpoint(&self) -> Result<Option<(Position, PathBuf)>> {
+        Ok(self.checkpoints_newest_first()?.into_iter().next())
     }
 
     /// Writes a resumable checkpoint (model with parameter ids, Adam state, position) as a
-    /// folder, atomically (a temporary folder renamed into place).
+    /// folder: every file fsynced in a temporary folder that is renamed into place, so a
+    /// checkpoint folder is complete or absent. On an error nothing of it is left behind.
     pub fn save_checkpoint(&self, nets: &Networks, optim: &ModuleOptimizer, pos: &Position) -> Result<PathBuf> {
-        let final_dir = self.checkpoints().join(format!("step_{:08}", pos.step));
-        let tmp = self.checkpoints().join(format!("step_{:08}.tmp", pos.step));
+        let checkpoints = self.checkpoints();
+        let final_dir = checkpoints.join(format!("step_{:08}", pos.step));
+        let tmp = checkpoints.join(format!("step_{:08}.tmp", pos.step));
         let _ = std::fs::remove_dir_all(&tmp);
-        std::fs::create_dir_all(&tmp).with_context(|| format!("cannot create {}", tmp.display()))?;
-        let mut store = BurnpackStore::from_bytes(None);
-        nets.save_into(&mut store).map_err(|e| anyhow::anyhow!("saving the checkpoint: {e}"))?;
-        let bytes = store.get_bytes().map_err(|e| anyhow::anyhow!("saving the checkpoint: {e}"))?;
-        std::fs::write(tmp.join("model.bpk"), &bytes[..]).with_context(|| format!("cannot write {}", tmp.display()))?;
-        let optim_bytes = optim.into_bytes().map_err(|e| anyhow::anyhow!("saving the optimizer state: {e}"))?;
-        std::fs::write(tmp.join("optim.bin"), &optim_bytes[..])?;
-        std::fs::write(tmp.join("state.json"), serde_json::to_string_pretty(pos)?)?;
-        let _ = std::fs::remove_dir_all(&final_dir);
-        std::fs::rename(&tmp, &final_dir).with_context(|| format!("cannot write {}", final_dir.display()))?;
+        let result = (|| {
+            std::fs::create_dir_all(&tmp).with_context(|| format!("cannot create {}", tmp.display()))?;
+            let mut store = BurnpackStore::from_bytes(None);
+            nets.save_into(&mut store).map_err(|e| anyhow::anyhow!("saving the checkpoint: {e}"))?;
+            let bytes = store.get_bytes().map_err(|e| anyhow::anyhow!("saving the checkpoint: {e}"))?;
+            crate::io::write_synced(&tmp.join("model.bpk"), &bytes[..])?;
+            let optim_bytes = optim.into_bytes().map_err(|e| anyhow::anyhow!("saving the optimizer state: {e}"))?;
+            crate::io::write_synced(&tmp.join("optim.bin"), &optim_bytes[..])?;
+            crate::io::write_synced(&tmp.join("state.json"), serde_json::to_string_pretty(pos)?.as_bytes())?;
+            crate::io::sync_dir(&tmp)?;
+            let _ = std::fs::remove_dir_all(&final_dir);
+            std::fs::rename(&tmp, &final_dir).with_context(|| format!("cannot write {}", final_dir.display()))?;
+            crate::io::sync_dir(&checkpoints)
+        })();
+        if let Err(e) = result {
+            let _ = std::fs::remove_dir_all(&tmp);
+            return Err(e.context(format!("checkpoint {} not written", final_dir.display())));
+        }
         Ok(final_dir)
+    }
+
+    /// Removes all but the newest `keep` checkpoints.
+    pub fn prune(&self, keep: usize) -> Result<()> {
+        for (_, dir) in self.checkpoints_newest_first()?.into_iter().skip(keep.max(1)) {
+            std::fs::remove_dir_all(&dir).with_context(|| format!("cannot remove {}", dir.display()))?;
+        }
+        Ok(())
     }
 
     /// Loads checkpoint folder `dir` into `nets` and `optim` (which must be built from the
     /// run's options).
     pub fn load_checkpoint(dir: &Path, nets: &mut Networks, optim: ModuleOptimizer) -> Result<ModuleOptimizer> {
-        let mut store = BurnpackStore::from_file(dir.join("model.bpk"));
-        let r = nets.load_from(&mut store).map_err(|e| anyhow::anyhow!("{}: {e}", dir.display()))?;
+        let model = dir.join("model.bpk");
+        ensure!(model.is_file(), "{}: no model.bpk", dir.display());
+        let mut store = BurnpackStore::from_file(&model);
+        let r = nets.load_from(&mut store).map_err(|e| anyhow::anyhow!("{}: {e}", model.display()))?;
         ensure!(
             r.errors.is_empty() && r.missing.is_empty(),
             "{}: checkpoint does not fit the networks of options.json",
@@ -134,8 +240,10 @@ pub fn log_line(file: &mut std::fs::File, value: &serde_json::Value) -> Result<(
     Ok(())
 }
 
-/// Keeps the log entries before `step` (a resumed run rewrites what followed its checkpoint).
-pub fn truncate_log(path: &Path, step: usize) -> Result<()> {
+/// Keeps the log entries of a run up to its checkpoint at `pos`: training records before
+/// `pos.step`, validations of the epochs before `pos.epoch` (a resumed run rewrites what
+/// followed).
+pub fn truncate_log(path: &Path, pos: &Position) -> Result<()> {
     if !path.is_file() {
         return Ok(());
     }
@@ -143,10 +251,12 @@ pub fn truncate_log(path: &Path, step: usize) -> Result<()> {
     let kept: String = text
         .lines()
         .filter(|l| {
-            serde_json::from_str::<serde_json::Value>(l)
-                .ok()
-                .and_then(|v| v["step"].as_u64())
-                .is_some_and(|s| (s as usize) < step)
+            let Ok(v) = serde_json::from_str::<serde_json::Value>(l) else { return false };
+            let (step, epoch) = (v["step"].as_u64().map(|s| s as usize), v["epoch"].as_u64().map(|e| e as usize));
+            match v["kind"].as_str() {
+                Some("val") => epoch.is_some_and(|e| e < pos.epoch) && step.is_some_and(|s| s <= pos.step),
+                _ => step.is_some_and(|s| s < pos.step),
+            }
         })
         .map(|l| format!("{l}\n"))
         .collect();

@@ -11,6 +11,7 @@
 
 use std::path::PathBuf;
 use std::sync::Arc;
+use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
@@ -59,6 +60,21 @@ pub struct Trainer {
     pub device: Device,
     pub on_step: Option<StepHook>,
     pub on_message: Option<MessageHook>,
+    /// A new run may replace what its folder holds (otherwise a non-empty folder is refused).
+    pub overwrite: bool,
+    /// Set to a signal number (by the caller's signal handler) to stop at the next step
+    /// with a checkpoint.
+    pub stop: Option<Arc<AtomicUsize>>,
+}
+
+/// How the steps of an epoch ended.
+enum EpochEnd {
+    /// Every batch was trained.
+    Completed,
+    /// The step or time budget ran out.
+    Budget,
+    /// A sample could not be read, or a stop was requested: the reason.
+    Interrupted(String),
 }
 
 /// The state of a run between steps.
@@ -74,11 +90,13 @@ struct RunState {
     last_loss: Option<f64>,
     last_val: Option<ValResult>,
     last_good: Option<PathBuf>,
+    /// The step of the newest checkpoint (none: no checkpoint yet).
+    checkpointed: Option<usize>,
 }
 
 impl Trainer {
     pub fn new(opts: TrainOptions, run: RunDir, device: Device) -> Self {
-        Self { opts, run, device, on_step: None, on_message: None }
+        Self { opts, run, device, on_step: None, on_message: None, overwrite: false, stop: None }
     }
 
     fn message(&mut self, m: &str) {
@@ -111,7 +129,7 @@ impl Trainer {
     fn open_data(&self) -> Result<(Arc<Dataset>, Option<Arc<Dataset>>)> {
         let opts = &self.opts;
         let train = self.dataset(&opts.split_file)?;
-        train.check_files()?;
+        train.check_files(false)?;
         anyhow::ensure!(
             train.len() >= opts.batch_size,
             "{}: {} samples, fewer than one batch of {}",
@@ -122,7 +140,7 @@ impl Trainer {
         let val = match &opts.val_split_file {
             Some(p) => {
                 let d = self.dataset(p)?;
-                d.check_files()?;
+                d.check_files(true)?;
                 Some(Arc::new(d))
             }
             None => None,
@@ -130,16 +148,35 @@ impl Trainer {
         Ok((Arc::new(train), val))
     }
 
-    /// Runs (or resumes) training until the epochs, `steps` or `max_minutes` are done.
+    /// Runs (or resumes) training until the epochs, `steps` or `max_minutes` are done. The
+    /// run folder is locked for the whole run. A sample that cannot be read mid-run, or a
+    /// stop request, ends the run with a checkpoint at the current step and an error naming
+    /// the cause; a non-finite loss or weights end it without one.
     pub fn run(&mut self, resume: bool) -> Result<TrainSummary> {
         self.opts.check()?;
+        let _lock = self.run.lock()?;
+        if resume {
+            anyhow::ensure!(self.run.is_run(), "{}: no run to resume (no options.json)", self.run.0.display());
+        } else {
+            self.run.prepare_fresh(self.overwrite)?;
+        }
+        self.run.clean_stale()?;
         let (train, val) = self.open_data()?;
         let mut state = self.start(resume, train.len())?;
+        if state.pos.epoch >= self.opts.epochs || self.opts.steps.is_some_and(|s| state.pos.step >= s) {
+            let p = state.pos;
+            self.message(&format!("nothing to train: the run is at epoch {}, step {} already", p.epoch, p.step));
+            return Ok(TrainSummary { position: p, last_loss: None, last_val: None, stopped_early: false });
+        }
         let mut stopped_early = false;
         while state.pos.epoch < self.opts.epochs {
-            if !self.epoch(&mut state, &train)? {
-                stopped_early = true;
-                break;
+            match self.epoch(&mut state, &train)? {
+                EpochEnd::Completed => {}
+                EpochEnd::Budget => {
+                    stopped_early = true;
+                    break;
+                }
+                EpochEnd::Interrupted(why) => return Err(self.interrupted(&mut state, &why)),
             }
             self.end_epoch(&mut state, val.as_ref())?;
             if self.opts.out_of_budget(state.pos.step, state.pos.seconds) && state.pos.epoch < self.opts.epochs {
@@ -147,14 +184,49 @@ impl Trainer {
                 break;
             }
         }
-        if stopped_early && state.pos.batch > 0 {
-            crate::weights::save(&self.run.weights(), &state.nets, &self.opts.net)?;
-            let dir = self.run.save_checkpoint(&state.nets, &state.optim, &state.pos)?;
+        if stopped_early && state.checkpointed != Some(state.pos.step) {
+            let dir = self.checkpoint(&mut state)?;
             self.message(&format!("stopped at step {}; checkpoint {}", state.pos.step, dir.display()));
         }
         self.run.plot_losses()?;
         let RunState { pos, last_loss, last_val, .. } = state;
         Ok(TrainSummary { position: pos, last_loss, last_val, stopped_early })
+    }
+
+    /// The error of an interrupted run, after a checkpoint at the current step (when it is
+    /// past the newest one).
+    fn interrupted(&mut self, state: &mut RunState, why: &str) -> anyhow::Error {
+        let step = state.pos.step;
+        let saved = if state.checkpointed == Some(step) || step == 0 {
+            Ok(state.last_good.clone())
+        } else {
+            self.checkpoint(state).map(Some)
+        };
+        let run = self.run.0.display();
+        match saved {
+            Ok(Some(dir)) => anyhow::anyhow!(
+                "{why}: stopped at step {step}; checkpoint {} (continue with --resume {run})",
+                dir.display()
+            ),
+            Ok(None) => anyhow::anyhow!("{why}: stopped at step {step}, before any checkpoint"),
+            Err(e) => anyhow::anyhow!("{why}: stopped at step {step}; the checkpoint failed too: {e:#}"),
+        }
+    }
+
+    /// Saves the latest weights and a checkpoint at the current position (running statistics
+    /// synchronised first, every tensor checked finite), then prunes old checkpoints.
+    fn checkpoint(&mut self, state: &mut RunState) -> Result<PathBuf> {
+        state.nets.sync_buffers();
+        anyhow::ensure!(
+            crate::model::all_finite(&state.nets),
+            "non-finite weights at step {}: no checkpoint written",
+            state.pos.step
+        );
+        crate::weights::save(&self.run.weights(), &state.nets, &self.opts.net)?;
+        let dir = self.run.save_checkpoint(&state.nets, &state.optim, &state.pos)?;
+        self.run.prune(self.opts.keep_checkpoints)?;
+        (state.last_good, state.checkpointed) = (Some(dir.clone()), Some(state.pos.step));
+        Ok(dir)
     }
 
     /// A new run (seeded initialisation, `--weights-init`, `options.json`, a fresh log) or the
@@ -165,16 +237,12 @@ impl Trainer {
         // Seeded initialisation: the same options give the same run.
         self.device.seed(mix(self.opts.seed, 0x1417));
         let mut nets = self.opts.net.init(&self.device)?;
-        let mut optim = AdamConfig::new().with_beta_1(0.9).with_beta_2(0.999).with_epsilon(1e-8).init();
+        let mut optim = adam();
         let mut pos = Position::default();
         if resume {
-            let (p, dir) = self
-                .run
-                .latest_checkpoint()?
-                .with_context(|| format!("{}: no checkpoint to resume from", run_dir.display()))?;
-            optim = RunDir::load_checkpoint(&dir, &mut nets, optim)?;
-            pos = p;
-            truncate_log(&self.run.log(), pos.step)?;
+            let (p, dir, o) = self.newest_intact_checkpoint(&mut nets)?;
+            (pos, optim) = (p, o);
+            truncate_log(&self.run.log(), &pos)?;
             self.message(&format!("resuming from {} (epoch {}, step {})", dir.display(), pos.epoch, pos.step));
         } else {
             if let Some(init) = &self.opts.weights_init {
@@ -199,24 +267,48 @@ impl Trainer {
             start: Instant::now(),
             last_loss: None,
             last_val: None,
+            checkpointed: resume.then_some(pos.step),
             last_good: self.run.latest_checkpoint()?.map(|(_, p)| p),
         })
     }
 
-    /// The rest of the current epoch; `false` when the budget ran out before its end.
-    fn epoch(&mut self, state: &mut RunState, train: &Arc<Dataset>) -> Result<bool> {
+    /// Loads the newest checkpoint that loads; damaged newer ones are reported and skipped.
+    fn newest_intact_checkpoint(&mut self, nets: &mut Networks) -> Result<(Position, PathBuf, ModuleOptimizer)> {
+        let candidates = self.run.checkpoints_newest_first()?;
+        anyhow::ensure!(!candidates.is_empty(), "{}: no checkpoint to resume from", self.run.0.display());
+        for (pos, dir) in candidates {
+            match RunDir::load_checkpoint(&dir, nets, adam()) {
+                Ok(o) => return Ok((pos, dir, o)),
+                Err(e) => self.message(&format!("skipping damaged checkpoint {}: {e:#}", dir.display())),
+            }
+        }
+        anyhow::bail!("{}: every checkpoint is damaged", self.run.0.display())
+    }
+
+    /// The rest of the current epoch: each step after checking the budget and the stop flag.
+    fn epoch(&mut self, state: &mut RunState, train: &Arc<Dataset>) -> Result<EpochEnd> {
         let opts = self.opts.clone();
         let batches = epoch_batches(train.len(), opts.batch_size, opts.seed, state.pos.epoch, true);
-        let n_batches = batches.len();
         let remaining: Vec<_> = batches.into_iter().skip(state.pos.batch).collect();
         let loader = Loader::spawn(train.clone(), remaining, false, opts.num_workers, 2)?;
         for samples in loader {
-            self.step(state, &samples?)?;
-            if opts.out_of_budget(state.pos.step, state.pos.seconds) && state.pos.batch < n_batches {
-                return Ok(false);
+            if let Some(signal) = self.stop.as_ref().map(|s| s.load(Ordering::SeqCst)).filter(|&s| s != 0) {
+                return Ok(EpochEnd::Interrupted(format!("stop requested by {}", signal_name(signal))));
+            }
+            if opts.out_of_budget(state.pos.step, state.pos.seconds) {
+                return Ok(EpochEnd::Budget);
+            }
+            let samples = match samples {
+                Ok(s) => s,
+                Err(e) => return Ok(EpochEnd::Interrupted(format!("{e:#}"))),
+            };
+            self.step(state, &samples)?;
+            if opts.checkpoint_every.is_some_and(|n| state.pos.step.is_multiple_of(n.max(1))) {
+                let dir = self.checkpoint(state)?;
+                self.message(&format!("step {}: checkpoint {}", state.pos.step, dir.display()));
             }
         }
-        Ok(true)
+        Ok(EpochEnd::Completed)
     }
 
     /// One optimisation step on one batch, logged every `log_every` steps.
@@ -240,6 +332,15 @@ impl Trainer {
         }
         let grads = GradientsParams::from_grads(loss.backward(), &state.nets);
         state.nets = state.optim.step(lr, state.nets.clone(), grads);
+        if !crate::model::all_finite(&state.nets) {
+            bail!(
+                "non-finite weights after step {} (epoch {}): a gradient was not finite; stopped. Last good \
+                 checkpoint: {}",
+                state.pos.step,
+                state.pos.epoch,
+                state.last_good.as_ref().map_or("none".into(), |p| p.display().to_string())
+            );
+        }
         let ips = samples.len() as f64 / t0.elapsed().as_secs_f64();
         let pos = &mut state.pos;
         (pos.step, pos.batch) = (pos.step + 1, pos.batch + 1);
@@ -271,9 +372,23 @@ impl Trainer {
             self.message(&format!("epoch {epoch} validation: loss {:.5}{depth}", r.loss));
             state.last_val = Some(r);
         }
-        crate::weights::save(&self.run.weights(), &state.nets, &self.opts.net)?;
-        state.last_good = Some(self.run.save_checkpoint(&state.nets, &state.optim, &state.pos)?);
+        self.checkpoint(state)?;
         let _ = self.run.plot_losses();
         Ok(())
     }
+}
+
+/// The name of a stop signal for messages.
+fn signal_name(signal: usize) -> String {
+    match signal {
+        1 => "SIGHUP".into(),
+        2 => "SIGINT".into(),
+        15 => "SIGTERM".into(),
+        n => format!("signal {n}"),
+    }
+}
+
+/// Adam as PyTorch's defaults (0.9, 0.999, eps 1e-8); the rate is given per step.
+fn adam() -> ModuleOptimizer {
+    AdamConfig::new().with_beta_1(0.9).with_beta_2(0.999).with_epsilon(1e-8).init()
 }

@@ -1,6 +1,8 @@
 //! Helpers shared by the integration tests.
 #![allow(dead_code)]
 
+pub mod training;
+
 use std::path::PathBuf;
 
 use burn::tensor::{Device, Tensor, TensorData};

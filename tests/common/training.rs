@@ -1,0 +1,88 @@
+//! A tiny synthetic world, a tiny network and a serialised trainer for the training tests.
+
+use std::path::Path;
+
+use swindepth::data::dataset::{Dataset, DatasetOptions};
+use swindepth::model::dcmnet::DcmConfig;
+use swindepth::model::network::{DecoderConfig, EncoderConfig, NetConfig};
+use swindepth::model::swin::SwinConfig;
+use swindepth::synth::SynthOptions;
+use swindepth::train::{Preset, RunDir, TrainOptions, Trainer};
+
+pub const W: usize = 96;
+pub const H: usize = 64;
+
+/// 3 drives x 9 frames at 96x64: 7 training samples, 7 validation, 7 test.
+pub fn tiny_world(dir: &Path) -> SynthOptions {
+    let o =
+        SynthOptions { drives: 3, frames: 9, width: W, height: H, supersample: 1, lidar: false, ..Default::default() };
+    swindepth::synth::generate(dir, &o, &|| {}).unwrap();
+    o
+}
+
+pub fn tiny_net() -> NetConfig {
+    let swin =
+        SwinConfig { embed_dim: 8, depths: vec![1, 1, 1, 1], num_heads: vec![1, 1, 2, 2], ..SwinConfig::swindepth() };
+    let dcm = DcmConfig { in_channels: swin.num_features(), channels: 8, ..DcmConfig::swindepth() };
+    NetConfig {
+        encoder: EncoderConfig::Swin(swin),
+        decoder: DecoderConfig::Dcmnet(dcm),
+        height: H,
+        width: W,
+        pose: true,
+        pose_input_scale: 2,
+    }
+}
+
+pub fn tiny_options(world: &Path) -> TrainOptions {
+    let mut o = Preset::Demo.options(world.to_path_buf(), world.join("splits/train_files.txt"));
+    o.net = tiny_net();
+    o.batch_size = 2;
+    o.epochs = 2;
+    o.num_workers = 2;
+    o
+}
+
+pub fn dataset_options(world: &Path) -> DatasetOptions {
+    DatasetOptions {
+        root: world.to_path_buf(),
+        height: H,
+        width: W,
+        frame_ids: vec![0, -1, 1],
+        ext: "png".into(),
+        scales: 4,
+        kitti_default_k: false,
+    }
+}
+
+pub fn dataset(world: &Path, split: &str) -> Dataset {
+    Dataset::open(dataset_options(world), &world.join("splits").join(split)).unwrap()
+}
+
+/// burn-flex's random generator is process-wide: every test here that creates networks
+/// (training, `config.init`, and `weights::load`, which initialises before it loads) holds
+/// this lock, so that a seeded run is not disturbed by another test's draws.
+pub static RNG_LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+pub fn load_weights(path: &Path) -> (NetConfig, swindepth::model::network::Networks) {
+    let _guard = RNG_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+    swindepth::weights::load(path, &burn::tensor::Device::flex()).unwrap()
+}
+
+pub fn train(opts: &TrainOptions, run: &Path, resume: bool) -> anyhow::Result<swindepth::train::TrainSummary> {
+    train_with(opts, run, resume, |_| {})
+}
+
+/// [`train`] with the trainer adjusted by `setup` first (overwrite, stop flag, hooks).
+pub fn train_with(
+    opts: &TrainOptions,
+    run: &Path,
+    resume: bool,
+    setup: impl FnOnce(&mut Trainer),
+) -> anyhow::Result<swindepth::train::TrainSummary> {
+    let _guard = RNG_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+    let device = swindepth::device::DeviceKind::Flex.autodiff();
+    let mut trainer = Trainer::new(opts.clone(), RunDir(run.to_path_buf()), device);
+    setup(&mut trainer);
+    trainer.run(resume)
+}
