@@ -33,6 +33,7 @@ fn batch(b: usize, h: usize, w: usize, dev: &burn::tensor::Device) -> BatchTenso
             k: swindepth::geometry::mat4_tensor(&vec![k; b], dev),
             inv_k: swindepth::geometry::mat4_tensor(&vec![inv; b], dev),
         },
+        motions: None,
     }
 }
 
@@ -47,7 +48,7 @@ fn step(c: &mut Criterion, name: &str, config: NetConfig, b: usize) {
     group.sample_size(10);
     group.bench_function(name, |bench| {
         bench.iter(|| {
-            let (loss, _, _) = batch_loss(&nets, &data, &[0, -1, 1], &opts, &mut rng);
+            let loss = batch_loss(&nets, &data, &[0, -1, 1], &opts, &mut rng).total;
             let grads = GradientsParams::from_grads(loss.backward(), &nets);
             nets = optim.step(1e-4, nets.clone(), grads);
         })

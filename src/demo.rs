@@ -14,6 +14,7 @@ use crate::data::kitti::{Side, image_path};
 use crate::device::DeviceKind;
 use crate::eval::metrics::{DepthMetrics, MIN_DEPTH, masked_pairs, median_ratio};
 use crate::geometry::{DEPTH_RANGE, disp_to_depth};
+use crate::loss::velocity::Motion;
 use crate::model::network::Networks;
 use crate::synth::SynthOptions;
 use crate::train::trainer::MessageHook;
@@ -25,6 +26,10 @@ pub struct DemoReport {
     pub model: DepthMetrics,
     pub baseline: DepthMetrics,
     pub minutes: f64,
+    /// The known motion the run used (`none`: the paper's monocular self-supervision).
+    pub motion: Motion,
+    /// Whether the model's depth was median-scaled (not with known motion: metric depth).
+    pub median_scaling: bool,
 }
 
 /// Options of `swindepth demo`.
@@ -38,6 +43,8 @@ pub struct DemoOptions {
     pub minutes: f64,
     pub device: DeviceKind,
     pub seed: u64,
+    /// Known motion from the world's poses (beyond the paper).
+    pub motion: Motion,
 }
 
 /// What the demo reports while it runs: a rendered frame, a training step, a status line.
@@ -74,6 +81,7 @@ pub fn demo(opts: &DemoOptions, hooks: DemoHooks) -> Result<DemoReport> {
     let mut t = Preset::Demo.options(opts.data.clone(), splits.join("train_files.txt"));
     t.val_split_file = Some(splits.join("val_files.txt"));
     t.seed = opts.seed;
+    t.objective.motion = opts.motion;
     let left = opts.minutes - start.elapsed().as_secs_f64() / 60.0 - 1.0;
     anyhow::ensure!(left > 0.5, "the demo's {} minutes leave no time to train", opts.minutes);
     t.max_minutes = Some(left);
@@ -81,7 +89,7 @@ pub fn demo(opts: &DemoOptions, hooks: DemoHooks) -> Result<DemoReport> {
     if run.is_run() {
         let _ = std::fs::remove_dir_all(&opts.out);
     }
-    let eval_max_depth = t.eval_max_depth;
+    let (eval_max_depth, objective) = (t.eval_max_depth, t.objective);
     let mut trainer = Trainer::new(t, RunDir(opts.out.clone()), opts.device.autodiff());
     (trainer.on_step, trainer.on_message, trainer.stop) = (on_step, on_message, stop);
     let summary: TrainSummary = trainer.run(false)?;
@@ -102,9 +110,11 @@ pub fn demo(opts: &DemoOptions, hooks: DemoHooks) -> Result<DemoReport> {
         kitti_default_k: false,
     };
     let test = Dataset::open(test_opts, &splits.join("test_files.txt"))?;
-    let (model, baseline) = crate::train::validation::evaluate_split(&nets, &test, eval_max_depth, &device)?;
+    let (model, baseline) =
+        crate::train::validation::evaluate_split(&nets, &test, &objective, eval_max_depth, &device)?;
     write_depth_pictures(&nets, &test, &run.depth_pictures(), &device)?;
-    Ok(DemoReport { model, baseline, minutes: start.elapsed().as_secs_f64() / 60.0 })
+    let minutes = start.elapsed().as_secs_f64() / 60.0;
+    Ok(DemoReport { model, baseline, minutes, motion: opts.motion, median_scaling: opts.motion == Motion::None })
 }
 
 /// Image | predicted depth | exact depth for four test frames, one PNG each (at the network's

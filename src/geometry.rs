@@ -205,6 +205,13 @@ pub fn mat4_from_rt(r: &[[f64; 3]; 3], t: [f64; 3]) -> Mat4 {
     m
 }
 
+/// The same rigid motion seen in images mirrored left to right: `F T F` with
+/// `F = diag(-1, 1, 1, 1)` (the flip augmentation applied to a known camera motion).
+pub fn mirror_x(m: &Mat4) -> Mat4 {
+    let s = [-1.0, 1.0, 1.0, 1.0];
+    std::array::from_fn(|i| std::array::from_fn(|j| s[i] * s[j] * m[i][j]))
+}
+
 /// `[B, 4, 4]` tensor from `f64` matrices.
 pub fn mat4_tensor(ms: &[Mat4], device: &Device) -> Tensor<3> {
     let data: Vec<f32> = ms.iter().flat_map(|m| m.iter().flatten().map(|&v| v as f32)).collect();

@@ -64,6 +64,7 @@ fn swin_with_unet_decoder_gives_four_scales() {
         width: 96,
         pose: false,
         pose_input_scale: 1,
+        init: Default::default(),
     };
     let nets = config.init(&dev).unwrap();
     let mut r = rng(51);

@@ -510,6 +510,7 @@ fn tiny_checkpoint(path: &std::path::Path, height: usize, width: usize, pose: bo
         width,
         pose,
         pose_input_scale: 1,
+        init: Default::default(),
     };
     let nets = config.init(&burn::tensor::Device::flex()).unwrap();
     swindepth::weights::save(path, &nets, &config).unwrap();

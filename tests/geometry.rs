@@ -149,3 +149,18 @@ fn f64_helpers() {
         }
     }
 }
+
+#[test]
+fn mirroring_a_motion_negates_its_lateral_translation_and_its_yaw() {
+    let r = rotation_xyz(0.0, 0.3, 0.0);
+    let m = mat4_from_rt(&r, [1.0, 2.0, 3.0]);
+    let f = mirror_x(&m);
+    assert_eq!([f[0][3], f[1][3], f[2][3]], [-1.0, 2.0, 3.0]);
+    let back = rotation_xyz(0.0, -0.3, 0.0);
+    for i in 0..3 {
+        for j in 0..3 {
+            assert!((f[i][j] - back[i][j]).abs() < 1e-12, "{f:?}");
+        }
+    }
+    assert_eq!(mirror_x(&f), m);
+}

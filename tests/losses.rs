@@ -158,3 +158,24 @@ fn min_reprojection_and_automasking() {
     assert_close(&values(map), &[2.0, 1.25], 1e-4, 0.0, "avg");
     let _ = loss::IDENTITY_NOISE;
 }
+
+#[test]
+fn velocity_loss_compares_translation_lengths_with_a_finite_gradient_at_zero() {
+    use swindepth::loss::velocity::velocity_loss;
+    let dev = ad();
+    let pose = |t: [f32; 3]| {
+        let mut m = vec![0f32; 16];
+        (m[0], m[5], m[10], m[15]) = (1.0, 1.0, 1.0, 1.0);
+        (m[3], m[7], m[11]) = (t[0], t[1], t[2]);
+        m
+    };
+    // Batch of two: |1| vs |2| and |5| vs |5|: mean 0.5; a second source with |0| vs |1|: 1.
+    let pred = tensor([pose([1.0, 0.0, 0.0]), pose([3.0, 4.0, 0.0])].concat(), [2, 4, 4], &dev);
+    let truth = tensor([pose([0.0, 2.0, 0.0]), pose([0.0, 0.0, 5.0])].concat(), [2, 4, 4], &dev);
+    let zero = tensor([pose([0.0; 3]), pose([0.0; 3])].concat(), [2, 4, 4], &dev).require_grad();
+    let one = tensor([pose([0.0, 0.0, 1.0]), pose([1.0, 0.0, 0.0])].concat(), [2, 4, 4], &dev);
+    let loss = velocity_loss(&[pred, zero.clone()], &[truth, one]);
+    assert!((values(loss.clone())[0] - 0.75).abs() < 1e-6);
+    let g = values(zero.grad(&loss.backward()).unwrap());
+    assert!(g.iter().all(|v| v.is_finite()), "{g:?}");
+}

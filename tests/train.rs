@@ -238,7 +238,8 @@ fn demo_evaluation_scores_the_constant_baseline_as_the_median_depth() {
     let config = tiny_net();
     let _guard = RNG_LOCK.lock().unwrap_or_else(|e| e.into_inner());
     let nets = config.init(&burn::tensor::Device::flex()).unwrap();
-    let (model, baseline) = evaluate_split(&nets, &d, 80.0, &burn::tensor::Device::flex()).unwrap();
+    let (model, baseline) =
+        evaluate_split(&nets, &d, &Default::default(), 80.0, &burn::tensor::Device::flex()).unwrap();
     // The baseline by hand: per image, every valid pixel predicted at the median depth.
     let mut per_image = Vec::new();
     for i in 0..d.len() {
@@ -271,7 +272,101 @@ fn short_fit_on_real_kitti_frames_beats_a_constant_depth() {
     let (_, nets) = load_weights(&RunDir(run.clone()).weights());
     let data = Dataset::open(kitti_tiny_options(&root, 96, 320), &split).unwrap();
     let valid = burn::module::Module::valid(&nets);
-    let (model, constant) = evaluate_split(&valid, &data, 80.0, &burn::tensor::Device::flex()).unwrap();
+    let (model, constant) =
+        evaluate_split(&valid, &data, &opts.objective, 80.0, &burn::tensor::Device::flex()).unwrap();
     println!("kitti_tiny fit: abs_rel {:.3} vs constant {:.3}", model.abs_rel, constant.abs_rel);
     assert!(model.abs_rel < 0.9 * constant.abs_rel, "abs_rel {} vs constant {}", model.abs_rel, constant.abs_rel);
+}
+
+#[test]
+fn relative_motion_of_the_synthetic_world_is_its_forward_drive() {
+    let dir = TempDir::new("motion");
+    tiny_world(&dir.0);
+    let d = dataset(&dir.0, "val_files.txt");
+    for i in 0..d.len() {
+        for (id, sign) in [(-1, 1.0), (1, -1.0)] {
+            let t = d.relative_motion(i, id).unwrap().expect("the world has poses");
+            let (x, y, z) = (t[0][3], t[1][3], t[2][3]);
+            let norm = (x * x + y * y + z * z).sqrt();
+            // 0.5-1.5 m a frame, forward: target points lie farther from the previous camera.
+            assert!((0.4..1.6).contains(&norm) && z * sign > 0.9 * norm, "line {i} id {id}: {t:?}");
+        }
+    }
+}
+
+#[test]
+fn relative_motion_of_kitti_comes_from_oxts() {
+    let Some(root) = common::shared_data("kitti_tiny") else { return };
+    let dir = TempDir::new("kitti-motion");
+    let split = kitti_tiny_split(&dir.0);
+    let d = Dataset::open(kitti_tiny_options(&root, 192, 640), &split).unwrap();
+    for i in 0..d.len() {
+        let t = d.relative_motion(i, -1).unwrap().expect("kitti_tiny has OXTS records");
+        let (x, y, z) = (t[0][3], t[1][3], t[2][3]);
+        let norm = (x * x + y * y + z * z).sqrt();
+        assert!((0.2..3.0).contains(&norm) && z.abs() > 0.9 * norm, "line {i}: {t:?}");
+    }
+}
+
+#[test]
+fn validation_logs_diagnostics_of_disparity_scale_and_motion() {
+    let dir = TempDir::new("diagnostics");
+    tiny_world(&dir.0.join("world"));
+    let mut opts = tiny_options(&dir.0.join("world"));
+    opts.epochs = 1;
+    opts.val_split_file = Some(dir.0.join("world/splits/val_files.txt"));
+    let s = train(&opts, &dir.0.join("run"), false).unwrap();
+    let d = s.last_val.expect("validation ran").diagnostics;
+    assert!(d.disp_floor >= 0.0 && d.disp_ceiling >= 0.0 && d.disp_floor + d.disp_ceiling <= 1.0, "{d:?}");
+    assert!(d.gt_over_pred.is_some_and(|r| r > 0.0 && r.is_finite()), "{d:?}");
+    assert!(d.translation_cos.is_some_and(|c| (-1.0..=1.0).contains(&c)), "{d:?}");
+    assert!(d.translation_ratio.is_some_and(|r| r > 0.0), "{d:?}");
+    let log = std::fs::read_to_string(dir.0.join("run/log.jsonl")).unwrap();
+    let val: serde_json::Value = serde_json::from_str(log.lines().find(|l| l.contains("\"val\"")).unwrap()).unwrap();
+    for key in ["disp_floor", "disp_ceiling", "gt_over_pred", "translation_cos", "translation_ratio"] {
+        assert!(val["diagnostics"][key].is_number(), "{key}: {val}");
+    }
+}
+
+#[test]
+fn known_motion_trains_with_the_velocity_loss_or_the_poses_and_needs_poses() {
+    use swindepth::loss::velocity::Motion;
+    let dir = TempDir::new("known-motion");
+    let world = dir.0.join("world");
+    tiny_world(&world);
+    for motion in [Motion::Velocity, Motion::Poses] {
+        let mut opts = tiny_options(&world);
+        opts.epochs = 1;
+        opts.objective.motion = motion;
+        opts.val_split_file = Some(world.join("splits/val_files.txt"));
+        let run = dir.0.join(format!("{motion:?}"));
+        let s = train(&opts, &run, false).unwrap();
+        let v = s.last_val.expect("validation ran");
+        assert!(s.last_loss.is_some_and(f64::is_finite) && v.depth.is_some(), "{motion:?}");
+        let stored = RunDir(run).read_options().unwrap();
+        assert_eq!(stored.objective.motion, motion);
+    }
+    // Without poses known motion is refused before training, naming the line.
+    std::fs::remove_file(world.join(swindepth::synth::drive_folder(0)).join("poses.txt")).unwrap();
+    let mut opts = tiny_options(&world);
+    opts.objective.motion = Motion::Velocity;
+    let err = format!("{:#}", train(&opts, &dir.0.join("none"), false).unwrap_err());
+    assert!(err.contains("train_files.txt:1") && err.contains("no poses"), "{err}");
+}
+
+#[test]
+fn with_known_motion_depth_is_scored_without_median_scaling() {
+    use swindepth::loss::objective::ObjectiveOptions;
+    use swindepth::loss::velocity::Motion;
+    use swindepth::train::validation::depth_metrics_for;
+    let dev = burn::tensor::Device::flex();
+    // A constant disparity of 0.5: depth 1 / (0.01 + 9.99 * 0.5) = 0.1998 m; ground truth twice that.
+    let disp = burn::tensor::Tensor::<4>::full([1, 1, 4, 6], 0.5, &dev);
+    let depth = 1.0 / (0.01 + (10.0 - 0.01) * 0.5);
+    let gt = swindepth::map::Map::new(4, 6, vec![2.0 * depth as f32; 24]);
+    let (scaled, ratio) = depth_metrics_for(disp.clone(), &gt, &ObjectiveOptions::default(), 80.0).unwrap();
+    assert!(scaled.abs_rel < 1e-6 && (ratio - 2.0).abs() < 1e-5, "{scaled:?} {ratio}");
+    let metric = ObjectiveOptions { motion: Motion::Velocity, ..Default::default() };
+    let (unscaled, ratio) = depth_metrics_for(disp, &gt, &metric, 80.0).unwrap();
+    assert!((unscaled.abs_rel - 0.5).abs() < 1e-5 && (ratio - 2.0).abs() < 1e-5, "{unscaled:?} {ratio}");
 }

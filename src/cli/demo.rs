@@ -24,6 +24,10 @@ pub struct DemoArgs {
     /// Also write {"model": {...}, "baseline": {...}, "minutes": M} to this file.
     #[arg(long)]
     json: Option<PathBuf>,
+    /// Known motion from the world's poses (beyond the paper): the velocity loss, or the
+    /// poses in place of the pose network. The depth is then metric (no median scaling).
+    #[arg(long, value_enum, default_value = "none")]
+    motion: super::MotionArg,
     #[arg(long, value_enum, default_value = "flex")]
     device: super::DeviceArg,
 }
@@ -35,6 +39,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
         minutes: args.minutes,
         device: args.device.kind(),
         seed: args.seed,
+        motion: args.motion.motion(),
     };
     let world = swindepth::synth::SynthOptions::default();
     let render = super::bar((world.drives * world.frames) as u64, "rendering the synthetic world");
@@ -47,7 +52,9 @@ pub fn run(args: DemoArgs) -> Result<()> {
     };
     let report = swindepth::demo::demo(&opts, hooks)?;
     render.finish_and_clear();
-    println!("synthetic test drives, median-scaled, depth < 80 m");
+    let scaling =
+        if report.median_scaling { "median-scaled" } else { "metric (no median scaling; baseline median-scaled)" };
+    println!("synthetic test drives, {scaling}, depth < 80 m");
     let rows = [("swindepth-small", &report.model), ("constant depth", &report.baseline)];
     println!("{}", DepthMetrics::labelled_table(&rows));
     let run = RunDir(args.out);

@@ -96,6 +96,28 @@ impl DeviceArg {
     }
 }
 
+/// `--motion`: known camera motion ([`swindepth::loss::velocity::Motion`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum MotionArg {
+    /// Self-supervised only (the paper).
+    None,
+    /// PackNet-SfM's velocity loss on the predicted translations.
+    Velocity,
+    /// The data set's relative poses replace the pose network.
+    Poses,
+}
+
+impl MotionArg {
+    pub fn motion(self) -> swindepth::loss::velocity::Motion {
+        use swindepth::loss::velocity::Motion;
+        match self {
+            MotionArg::None => Motion::None,
+            MotionArg::Velocity => Motion::Velocity,
+            MotionArg::Poses => Motion::Poses,
+        }
+    }
+}
+
 /// The one progress-bar style: `{what} [=====>    ] pos/len (rate, ETA)`.
 pub fn bar(len: u64, what: &str) -> ProgressBar {
     let pb = ProgressBar::new(len);

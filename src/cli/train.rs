@@ -40,6 +40,12 @@ enum ScaleWeightingArg {
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+enum InitArg {
+    Official,
+    Uniform,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 enum InitPartArg {
     /// Depth encoder only.
     Encoder,
@@ -83,6 +89,10 @@ pub struct TrainArgs {
     /// DCMNet ablation: each scale uses only its own level (no dense concatenation).
     #[arg(long, conflicts_with = "resume")]
     no_dense: bool,
+    /// How the ConvModule and ResNet convolutions start: as the official code (kaiming normal,
+    /// fan-out) or PyTorch's default uniform (default: the preset's).
+    #[arg(long, conflicts_with = "resume", value_enum)]
+    init: Option<InitArg>,
     #[arg(long, conflicts_with = "resume")]
     height: Option<usize>,
     #[arg(long, conflicts_with = "resume")]
@@ -117,6 +127,13 @@ pub struct TrainArgs {
     min_depth: Option<f32>,
     #[arg(long, conflicts_with = "resume")]
     max_depth: Option<f32>,
+    /// Known camera motion from the data set's poses (the synthetic world's poses.txt, KITTI's
+    /// OXTS): PackNet-SfM's velocity loss, or the poses in place of the pose network.
+    #[arg(long, conflicts_with = "resume", value_enum)]
+    motion: Option<super::MotionArg>,
+    /// Weight of the velocity loss (PackNet-SfM: 0.1).
+    #[arg(long, conflicts_with = "resume")]
+    velocity_weight: Option<f32>,
     /// Average the reprojection errors over sources instead of the per-pixel minimum.
     #[arg(long, conflicts_with = "resume")]
     avg_reprojection: bool,
@@ -185,6 +202,10 @@ impl TrainArgs {
             no_ppm: self.no_ppm,
             no_top_down: self.no_top_down,
             no_dense: self.no_dense,
+            init: self.init.map(|i| match i {
+                InitArg::Official => swindepth::model::init::Init::Official,
+                InitArg::Uniform => swindepth::model::init::Init::Uniform,
+            }),
             height: self.height,
             width: self.width,
             frame_ids: self.frame_ids.clone(),
@@ -199,6 +220,8 @@ impl TrainArgs {
                 ScaleWeightingArg::Monodepth2 => ScaleWeighting::Monodepth2,
             }),
             disparity_smoothness: self.disparity_smoothness,
+            motion: self.motion.map(super::MotionArg::motion),
+            velocity_weight: self.velocity_weight,
             min_depth: self.min_depth,
             max_depth: self.max_depth,
             avg_reprojection: self.avg_reprojection,

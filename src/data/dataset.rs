@@ -18,6 +18,7 @@ use rayon::prelude::*;
 
 use super::augment::ColorJitter;
 use super::kitti::{CameraCalib, KITTI_DEFAULT_K, Side, SplitLine, gt_depth_path, image_path};
+use crate::geometry::{Mat4, mat4_mul, mat4_rigid_inverse, mirror_x};
 use crate::map::Map;
 
 /// How a dataset is read.
@@ -52,6 +53,10 @@ pub struct Sample {
     /// Ground-truth depth in metres at its own size (0 = none), when asked for and present;
     /// flipped with the sample.
     pub depth_gt: Option<Map>,
+    /// Per source frame (in `frame_ids` order after the target), the true camera motion from
+    /// the target ([`Dataset::relative_motion`], mirrored with the sample), where the data set
+    /// has poses.
+    pub motion: Vec<Option<Mat4>>,
 }
 
 impl Sample {
@@ -71,7 +76,12 @@ pub struct Dataset {
     k_norm: HashMap<(String, u8), [f64; 4]>,
     /// Image size `(width, height)` per (date folder, camera) from the calibration.
     sizes: HashMap<(String, u8), (usize, usize)>,
+    /// Camera poses per (drive folder, side), read when first asked for.
+    poses: std::sync::Mutex<HashMap<(String, Side), DrivePoses>>,
 }
+
+/// The camera-to-world poses of a drive's frames, where it has them.
+type DrivePoses = Option<std::sync::Arc<Vec<Mat4>>>;
 
 impl Dataset {
     /// Reads `split_file`; a malformed line is an error naming the file and line number.
@@ -102,7 +112,8 @@ impl Dataset {
                 sizes.insert(key, calib.size);
             }
         }
-        Ok(Self { opts, split_file: split_file.to_path_buf(), lines, k_norm, sizes })
+        let poses = Default::default();
+        Ok(Self { opts, split_file: split_file.to_path_buf(), lines, k_norm, sizes, poses })
     }
 
     pub fn len(&self) -> usize {
@@ -149,6 +160,49 @@ impl Dataset {
                 p.display(),
                 line.side.camera()
             );
+        }
+        Ok(())
+    }
+
+    /// The true camera motion from line `index`'s target frame to its frame `frame + id`
+    /// (`inv(P_source) P_target`: target-camera points into the source camera, as the pose
+    /// network predicts it), where the data set has poses.
+    pub fn relative_motion(&self, index: usize, id: i32) -> Result<Option<Mat4>> {
+        let line = &self.lines[index];
+        let key = (line.folder.clone(), line.side);
+        let poses = {
+            let mut cache = self.poses.lock().unwrap_or_else(|e| e.into_inner());
+            match cache.get(&key) {
+                Some(p) => p.clone(),
+                None => {
+                    let p = super::kitti::drive_camera_poses(&self.opts.root, &line.folder, line.side)?
+                        .map(std::sync::Arc::new);
+                    cache.insert(key, p.clone());
+                    p
+                }
+            }
+        };
+        let Some(poses) = poses else { return Ok(None) };
+        let (target, source) = (line.frame as i64, line.frame as i64 + id as i64);
+        let get = |f: i64| usize::try_from(f).ok().and_then(|f| poses.get(f));
+        Ok(get(target).zip(get(source)).map(|(t, s)| mat4_mul(&mat4_rigid_inverse(s), t)))
+    }
+
+    /// Checks that every line has the true motion to each of its source frames (what known
+    /// motion supervision needs); the first line without is named.
+    pub fn check_motion(&self) -> Result<()> {
+        for i in 0..self.lines.len() {
+            for &id in &self.opts.frame_ids[1..] {
+                if self.relative_motion(i, id)?.is_none() {
+                    bail!(
+                        "{}:{}: '{}': the data set has no poses for this drive (poses.txt, or KITTI's oxts/data \
+                         with calib_imu_to_velo.txt), which known motion (--motion) needs",
+                        self.split_file.display(),
+                        i + 1,
+                        self.lines[i]
+                    );
+                }
+            }
         }
         Ok(())
     }
@@ -210,7 +264,11 @@ impl Dataset {
         };
         let depth_gt =
             if with_depth { self.depth_gt_path(index).map(|p| load_depth_gt(&p, flip)).transpose()? } else { None };
-        Ok(Sample { height: h, width: w, color, color_aug, target_scaled, k: self.k(line), depth_gt })
+        let motion = self.opts.frame_ids[1..]
+            .iter()
+            .map(|&id| Ok(self.relative_motion(index, id)?.map(|m| if flip { mirror_x(&m) } else { m })))
+            .collect::<Result<Vec<_>>>()?;
+        Ok(Sample { height: h, width: w, color, color_aug, target_scaled, k: self.k(line), depth_gt, motion })
     }
 }
 

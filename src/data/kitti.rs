@@ -267,6 +267,33 @@ pub fn oxts_path(root: &Path, folder: &str, frame: u32) -> PathBuf {
     root.join(folder).join("oxts/data").join(format!("{frame:010}.txt"))
 }
 
+/// The camera-to-world pose of every frame of a drive for camera `side`, where the data set
+/// has them: the drive's `poses.txt` (the synthetic world), else its OXTS records (KITTI raw,
+/// through the calibration as the devkit does). `None` when the drive has neither.
+pub fn drive_camera_poses(root: &Path, folder: &str, side: Side) -> Result<Option<Vec<Mat4>>> {
+    let drive = root.join(folder);
+    let poses = drive.join("poses.txt");
+    if poses.is_file() {
+        return read_poses(&poses).map(Some);
+    }
+    let oxts_dir = drive.join("oxts/data");
+    if !oxts_dir.is_dir() {
+        return Ok(None);
+    }
+    let mut records = Vec::new();
+    for frame in 0.. {
+        let path = oxts_path(root, folder, frame);
+        if !path.is_file() {
+            break;
+        }
+        records.push(Oxts::read(&path)?);
+    }
+    let date = root.join(folder.split('/').next().unwrap_or(folder));
+    let cam = CameraCalib::read(&date, side.camera())?;
+    let imu_to_velo = CalibFile::read(&date.join("calib_imu_to_velo.txt"))?.rigid()?;
+    Ok(Some(camera_poses(&poses_from_oxts(&records), &cam, &imu_to_velo)))
+}
+
 /// Parses every non-blank line of a text file with `parse`; an error names the file and the
 /// line number. `what` names the file's kind in the error when it cannot be read.
 fn parse_lines<T>(path: &Path, what: &str, parse: impl Fn(&str) -> Result<T>) -> Result<Vec<T>> {

@@ -1,12 +1,13 @@
 //! The self-supervised losses of Monodepth2, used unchanged by SwinDepth: the photometric
 //! error `0.85 SSIM + 0.15 L1` (the fused kernel and its composed reference live in
 //! [`crate::ops::photometric`]), per-pixel minimum reprojection with auto-masking
-//! (`reprojection`), edge-aware smoothness (`smoothness`), and the multi-scale
-//! view-synthesis objective that combines them (`objective`).
+//! (`reprojection`), edge-aware smoothness (`smoothness`), the multi-scale view-synthesis
+//! objective that combines them (`objective`), and known motion as supervision (`velocity`).
 
 pub mod objective;
 pub mod reprojection;
 pub mod smoothness;
+pub mod velocity;
 
 pub use crate::ops::photometric::{C1, C2, SSIM_WEIGHT, photometric_error, ssim};
 pub use reprojection::{IDENTITY_NOISE, ReprojectionOptions, min_reprojection};

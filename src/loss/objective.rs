@@ -33,6 +33,16 @@ pub struct ObjectiveOptions {
     pub smoothness: f32,
     pub reprojection: ReprojectionOptions,
     pub scale_weighting: ScaleWeighting,
+    /// Known camera motion (beyond the paper; off by default).
+    #[serde(default)]
+    pub motion: super::velocity::Motion,
+    /// Weight of the velocity loss with `Motion::Velocity`.
+    #[serde(default = "velocity_weight")]
+    pub velocity_weight: f32,
+}
+
+fn velocity_weight() -> f32 {
+    super::velocity::VELOCITY_WEIGHT
 }
 
 impl Default for ObjectiveOptions {
@@ -43,6 +53,8 @@ impl Default for ObjectiveOptions {
             smoothness: 1e-3,
             reprojection: ReprojectionOptions::default(),
             scale_weighting: ScaleWeighting::Official,
+            motion: super::velocity::Motion::None,
+            velocity_weight: super::velocity::VELOCITY_WEIGHT,
         }
     }
 }

@@ -9,6 +9,8 @@ use crate::ops::resize::resize;
 use crate::ops::resize_conv::conv3x3_of_resized;
 use burn::module::Module;
 use burn::nn::conv::{Conv2d, Conv2dConfig};
+
+use super::init::Init;
 use burn::nn::{BatchNorm, BatchNormConfig, PaddingConfig2d};
 use burn::tensor::activation::{relu, sigmoid};
 use burn::tensor::module::adaptive_avg_pool2d;
@@ -44,25 +46,31 @@ impl DcmConfig {
         }
     }
 
+    /// The decoder initialised as the official code ([`Init::Official`]).
     pub fn init(&self, device: &Device) -> DcmNet {
+        self.init_with(Init::Official, device)
+    }
+
+    /// The decoder with its ConvModules initialised by `scheme`.
+    pub fn init_with(&self, scheme: Init, device: &Device) -> DcmNet {
         let c = self.channels;
         let levels = self.in_channels.len();
         let last = self.in_channels[levels - 1];
         let top = if self.ppm {
             Top::Ppm(Ppm {
-                pools: self.pool_scales.iter().map(|_| ConvModule::new(last, c, 1, device)).collect(),
-                bottleneck: ConvModule::new(last + self.pool_scales.len() * c, c, 3, device),
+                pools: self.pool_scales.iter().map(|_| ConvModule::new(last, c, 1, scheme, device)).collect(),
+                bottleneck: ConvModule::new(last + self.pool_scales.len() * c, c, 3, scheme, device),
                 scales: self.pool_scales.clone(),
             })
         } else {
-            Top::Lateral(ConvModule::new(last, c, 1, device))
+            Top::Lateral(ConvModule::new(last, c, 1, scheme, device))
         };
         DcmNet {
-            laterals: self.in_channels[..levels - 1].iter().map(|&i| ConvModule::new(i, c, 1, device)).collect(),
-            fpn_convs: (0..levels - 1).map(|_| ConvModule::new(c, c, 3, device)).collect(),
+            laterals: self.in_channels[..levels - 1].iter().map(|&i| ConvModule::new(i, c, 1, scheme, device)).collect(),
+            fpn_convs: (0..levels - 1).map(|_| ConvModule::new(c, c, 3, scheme, device)).collect(),
             top,
             fpn_bottleneck: (0..levels)
-                .map(|s| ConvModule::new(if self.dense { (levels - s) * c } else { c }, c, 3, device))
+                .map(|s| ConvModule::new(if self.dense { (levels - s) * c } else { c }, c, 3, scheme, device))
                 .collect(),
             last_layer: (0..levels).map(|_| Conv2dConfig::new([c, 1], [1, 1]).init(device)).collect(),
             top_down: self.top_down,
@@ -72,7 +80,8 @@ impl DcmConfig {
 }
 
 /// mmcv's `ConvModule`: conv without bias + BatchNorm (eps 1e-5, momentum 0.1) + ReLU;
-/// 3x3 convolutions are zero-padded by 1.
+/// 3x3 convolutions are zero-padded by 1; initialised as mmcv's `ConvModule` (kaiming
+/// normal, fan-out, no bias; BN 1/0).
 #[derive(Module, Debug)]
 pub struct ConvModule {
     pub conv: Conv2d,
@@ -80,11 +89,12 @@ pub struct ConvModule {
 }
 
 impl ConvModule {
-    fn new(cin: usize, cout: usize, k: usize, device: &Device) -> Self {
+    fn new(cin: usize, cout: usize, k: usize, scheme: Init, device: &Device) -> Self {
         Self {
             conv: Conv2dConfig::new([cin, cout], [k, k])
                 .with_padding(PaddingConfig2d::Explicit(k / 2, k / 2, k / 2, k / 2))
                 .with_bias(false)
+                .with_initializer(scheme.conv())
                 .init(device),
             bn: BatchNormConfig::new(cout).init(device),
         }

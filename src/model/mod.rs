@@ -1,7 +1,9 @@
 //! The networks: `swin` (SwinDepth's hierarchical Transformer encoder), `dcmnet` (its
-//! decoder), and Monodepth2's `resnet` encoders, U-Net `unet` decoder and `pose` decoder.
+//! decoder), and Monodepth2's `resnet` encoders, U-Net `unet` decoder and `pose` decoder;
+//! `init` says how each layer is initialised (as the official code from scratch).
 
 pub mod dcmnet;
+pub mod init;
 pub mod network;
 pub mod norm;
 pub mod pose;

@@ -6,6 +6,7 @@ use burn::module::Module;
 use burn::tensor::{Device, Tensor};
 
 use super::dcmnet::{DcmConfig, DcmNet};
+use super::init::Init;
 use super::pose::PoseDecoder;
 use super::resnet::{ResnetEncoder, ResnetLayers};
 use super::swin::{SwinConfig, SwinEncoder};
@@ -47,6 +48,9 @@ pub struct NetConfig {
     /// the paper; the demo uses 2 to spend its few CPU minutes on the depth network).
     #[serde(default = "one")]
     pub pose_input_scale: usize,
+    /// How the ConvModule and ResNet convolutions start (the official code's by default).
+    #[serde(default)]
+    pub init: Init,
 }
 
 fn one() -> usize {
@@ -63,6 +67,7 @@ impl NetConfig {
             width: 640,
             pose: true,
             pose_input_scale: 1,
+            init: Init::Official,
         }
     }
 
@@ -75,6 +80,7 @@ impl NetConfig {
             width: 640,
             pose: true,
             pose_input_scale: 1,
+            init: Init::Official,
         }
     }
 
@@ -132,15 +138,15 @@ impl NetConfig {
         self.check()?;
         let encoder = match &self.encoder {
             EncoderConfig::Swin(c) => Encoder::Swin(c.init(device)),
-            EncoderConfig::Resnet(d) => Encoder::Resnet(d.init(1, device)),
+            EncoderConfig::Resnet(d) => Encoder::Resnet(d.init_with(1, self.init, device)),
         };
         let decoder = match &self.decoder {
-            DecoderConfig::Dcmnet(c) => Decoder::Dcmnet(c.init(device)),
+            DecoderConfig::Dcmnet(c) => Decoder::Dcmnet(c.init_with(self.init, device)),
             DecoderConfig::Unet => Decoder::Unet(UnetDecoder::new(&self.encoder_channels(), device)),
         };
         ensure!(self.pose_input_scale >= 1, "pose_input_scale must be at least 1");
         let pose = self.pose.then(|| PoseNet {
-            encoder: ResnetLayers::R18.init(2, device),
+            encoder: ResnetLayers::R18.init_with(2, self.init, device),
             decoder: PoseDecoder::new(ResnetLayers::R18.num_ch_enc()[4], device),
             input_scale: self.pose_input_scale,
         });

@@ -12,6 +12,7 @@ use burn::nn::{BatchNorm, BatchNormConfig, PaddingConfig2d};
 use burn::tensor::activation::relu;
 use burn::tensor::{Device, Tensor};
 
+use super::init::Init;
 use super::norm::batch_norm;
 
 /// The number of layers of a ResNet (18 or 50; serialised as `"18"`, `"50"`).
@@ -39,7 +40,13 @@ impl ResnetLayers {
         }
     }
 
+    /// The encoder on `in_images` stacked frames, initialised as torchvision ([`Init::Official`]).
     pub fn init(self, in_images: usize, device: &Device) -> ResnetEncoder {
+        self.init_with(in_images, Init::Official, device)
+    }
+
+    /// The encoder with its convolutions initialised by `scheme`.
+    pub fn init_with(self, in_images: usize, scheme: Init, device: &Device) -> ResnetEncoder {
         let expansion = if self == ResnetLayers::R18 { 1 } else { 4 };
         let mut inplanes = 64;
         let layers = self
@@ -51,7 +58,7 @@ impl ResnetLayers {
                 (0..n)
                     .map(|i| {
                         let stride = if i == 0 && l > 0 { 2 } else { 1 };
-                        let block = ResBlock::new(self, inplanes, planes, stride, device);
+                        let block = ResBlock::new(self, inplanes, planes, stride, scheme, device);
                         inplanes = planes * expansion;
                         block
                     })
@@ -59,7 +66,7 @@ impl ResnetLayers {
             })
             .collect();
         ResnetEncoder {
-            conv1: conv(3 * in_images, 64, 7, 2, device),
+            conv1: conv(3 * in_images, 64, 7, 2, scheme, device),
             bn1: BatchNormConfig::new(64).init(device),
             maxpool: MaxPool2dConfig::new([3, 3])
                 .with_strides([2, 2])
@@ -70,13 +77,15 @@ impl ResnetLayers {
     }
 }
 
-/// A convolution without bias, padded by `k / 2` (torchvision's conv1, conv3x3, conv1x1).
-fn conv(cin: usize, cout: usize, k: usize, stride: usize, device: &Device) -> Conv2d {
+/// A convolution without bias, padded by `k / 2` (torchvision's conv1, conv3x3, conv1x1),
+/// initialised as torchvision's ResNet does.
+fn conv(cin: usize, cout: usize, k: usize, stride: usize, scheme: Init, device: &Device) -> Conv2d {
     let p = k / 2;
     Conv2dConfig::new([cin, cout], [k, k])
         .with_stride([stride, stride])
         .with_padding(PaddingConfig2d::Explicit(p, p, p, p))
         .with_bias(false)
+        .with_initializer(scheme.conv())
         .init(device)
 }
 
@@ -90,23 +99,23 @@ pub struct ResBlock {
 }
 
 impl ResBlock {
-    fn new(depth: ResnetLayers, inplanes: usize, planes: usize, stride: usize, device: &Device) -> Self {
+    fn new(depth: ResnetLayers, inplanes: usize, planes: usize, stride: usize, scheme: Init, device: &Device) -> Self {
         let (convs, out) = match depth {
             ResnetLayers::R18 => {
-                (vec![conv(inplanes, planes, 3, stride, device), conv(planes, planes, 3, 1, device)], planes)
+                (vec![conv(inplanes, planes, 3, stride, scheme, device), conv(planes, planes, 3, 1, scheme, device)], planes)
             }
             ResnetLayers::R50 => (
                 vec![
-                    conv(inplanes, planes, 1, 1, device),
-                    conv(planes, planes, 3, stride, device),
-                    conv(planes, planes * 4, 1, 1, device),
+                    conv(inplanes, planes, 1, 1, scheme, device),
+                    conv(planes, planes, 3, stride, scheme, device),
+                    conv(planes, planes * 4, 1, 1, scheme, device),
                 ],
                 planes * 4,
             ),
         };
         let bns = convs.iter().map(|c| BatchNormConfig::new(c.weight.dims()[0]).init(device)).collect();
         let downsample = (stride != 1 || inplanes != out)
-            .then(|| (conv(inplanes, out, 1, stride, device), BatchNormConfig::new(out).init(device)));
+            .then(|| (conv(inplanes, out, 1, stride, scheme, device), BatchNormConfig::new(out).init(device)));
         Self { convs, bns, downsample }
     }
 

@@ -10,6 +10,7 @@ use rand_chacha::ChaCha8Rng;
 use crate::data::dataset::Sample;
 use crate::geometry::{Mat4, intrinsics, mat4_tensor};
 use crate::loss::objective::{Frames, ObjectiveOptions, objective};
+use crate::loss::velocity::{Motion, velocity_loss};
 use crate::model::network::Networks;
 
 /// splitmix64 of the pair: independent random streams per (seed, position).
@@ -42,6 +43,8 @@ pub struct BatchTensors {
     /// Jittered frames in `frame_ids` order, `[B, 3, H, W]`.
     pub color_aug: Vec<Tensor<4>>,
     pub frames: Frames,
+    /// Per source frame the true motion from the target `[B, 4, 4]`, when every sample has it.
+    pub motions: Option<Vec<Tensor<3>>>,
 }
 
 /// Stacks samples into a batch on `device` (images `[B, 3, h, w]`, intrinsics `[B, 4, 4]`).
@@ -68,34 +71,59 @@ pub fn collate(samples: &[Sample], h: usize, w: usize, device: &Device) -> Batch
         })
         .unzip();
     let (k, inv_k) = (mat4_tensor(&ks, device), mat4_tensor(&inv, device));
+    let sources = samples[0].motion.len();
+    let motions = (0..sources)
+        .map(|j| samples.iter().map(|s| s.motion[j]).collect::<Option<Vec<Mat4>>>().map(|m| mat4_tensor(&m, device)))
+        .collect::<Option<Vec<_>>>();
     let mut color = color.into_iter();
     let target = color.next().expect("target frame");
-    BatchTensors { color_aug, frames: Frames { target, target_scaled, sources: color.collect(), k, inv_k } }
+    let frames = Frames { target, target_scaled, sources: color.collect(), k, inv_k };
+    BatchTensors { color_aug, frames, motions }
 }
 
-/// The objective of one batch: depth on the jittered target, one pose pass per source
-/// (frames in temporal order, the transform inverted for earlier sources). Returns the total,
-/// the per-scale losses and the disparities.
+/// The objective of one batch and what it was computed from.
+pub struct BatchLoss {
+    pub total: Tensor<1>,
+    pub per_scale: Vec<Tensor<1>>,
+    /// Sigmoid disparities per scale, `[B, 1, H/2^s, W/2^s]`.
+    pub disps: Vec<Tensor<4>>,
+    /// Per source frame, the predicted transform from the target camera into it, `[B, 4, 4]`.
+    pub poses: Vec<Tensor<3>>,
+}
+
+/// The objective of one batch: depth on the jittered target, the poses from the pose network
+/// (or, with `Motion::Poses`, the known ones), plus the velocity loss with `Motion::Velocity`.
 pub fn batch_loss(
     nets: &Networks,
     batch: &BatchTensors,
     frame_ids: &[i32],
     opts: &ObjectiveOptions,
     rng: &mut ChaCha8Rng,
-) -> (Tensor<1>, Vec<Tensor<1>>, Vec<Tensor<4>>) {
+) -> BatchLoss {
     let disps = nets.depth.forward(batch.color_aug[0].clone());
+    let known = || batch.motions.clone().expect("known motion: checked when the data set is opened");
+    let poses = if opts.motion == Motion::Poses { known() } else { predicted_poses(nets, batch, frame_ids) };
+    let out = objective(&disps, &poses, &batch.frames, opts, rng);
+    let total = match opts.motion {
+        Motion::Velocity => out.total + velocity_loss(&poses, &known()).mul_scalar(opts.velocity_weight),
+        _ => out.total,
+    };
+    BatchLoss { total, per_scale: out.per_scale, disps, poses }
+}
+
+/// The pose network's transform from the target into each source frame (frames in temporal
+/// order, the transform inverted for earlier sources), `[B, 4, 4]` each.
+fn predicted_poses(nets: &Networks, batch: &BatchTensors, frame_ids: &[i32]) -> Vec<Tensor<3>> {
     let pose = nets.pose.as_ref().expect("training needs the pose network");
     let target = &batch.color_aug[0];
-    let poses: Vec<Tensor<3>> = frame_ids[1..]
+    frame_ids[1..]
         .iter()
         .zip(&batch.color_aug[1..])
         .map(|(&f, source)| {
             let (first, second) = if f < 0 { (source, target) } else { (target, source) };
             pose.transform(first.clone(), second.clone(), f < 0)
         })
-        .collect();
-    let out = objective(&disps, &poses, &batch.frames, opts, rng);
-    (out.total, out.per_scale, disps)
+        .collect()
 }
 
 /// The value of a one-element loss.

@@ -7,6 +7,7 @@ use anyhow::{Result, ensure};
 
 use crate::loss::objective::ObjectiveOptions;
 use crate::model::dcmnet::DcmConfig;
+use crate::model::init::Init;
 use crate::model::network::{DecoderConfig, EncoderConfig, NetConfig};
 use crate::model::resnet::ResnetLayers;
 use crate::model::swin::SwinConfig;
@@ -81,6 +82,10 @@ impl TrainOptions {
             self.objective.smoothness.is_finite() && self.objective.smoothness >= 0.0,
             "--disparity-smoothness must be a non-negative number"
         );
+        ensure!(
+            self.objective.velocity_weight.is_finite() && self.objective.velocity_weight >= 0.0,
+            "--velocity-weight must be a non-negative number"
+        );
         ensure!(self.net.pose, "training needs the pose network");
         ensure!(
             self.frame_ids.len() >= 2 && self.frame_ids[0] == 0,
@@ -134,6 +139,9 @@ pub fn demo_net() -> NetConfig {
         width: 224,
         pose: true,
         pose_input_scale: 2,
+        // Measured: on kitti_tiny's 30-step fit the official kaiming fan-out start gives
+        // abs_rel 0.434 against 0.367 for the uniform one (constant depth: 0.454).
+        init: Init::Uniform,
     }
 }
 
@@ -229,6 +237,7 @@ pub struct Overrides {
     pub no_ppm: bool,
     pub no_top_down: bool,
     pub no_dense: bool,
+    pub init: Option<Init>,
     pub height: Option<usize>,
     pub width: Option<usize>,
     pub frame_ids: Option<Vec<i32>>,
@@ -241,6 +250,8 @@ pub struct Overrides {
     pub scheduler_step: Option<usize>,
     pub scale_weighting: Option<crate::loss::objective::ScaleWeighting>,
     pub disparity_smoothness: Option<f32>,
+    pub motion: Option<crate::loss::velocity::Motion>,
+    pub velocity_weight: Option<f32>,
     pub min_depth: Option<f32>,
     pub max_depth: Option<f32>,
     pub avg_reprojection: bool,
@@ -270,6 +281,8 @@ impl Overrides {
         let obj = &mut o.objective;
         obj.scale_weighting = self.scale_weighting.unwrap_or(obj.scale_weighting);
         obj.smoothness = self.disparity_smoothness.unwrap_or(obj.smoothness);
+        obj.motion = self.motion.unwrap_or(obj.motion);
+        obj.velocity_weight = self.velocity_weight.unwrap_or(obj.velocity_weight);
         obj.min_depth = self.min_depth.unwrap_or(obj.min_depth);
         obj.max_depth = self.max_depth.unwrap_or(obj.max_depth);
         obj.reprojection.avg_reprojection |= self.avg_reprojection;
@@ -316,6 +329,7 @@ impl Overrides {
                 DecoderConfig::Dcmnet(d)
             }
         };
+        net.init = self.init.unwrap_or(net.init);
         net.height = self.height.unwrap_or(net.height);
         net.width = self.width.unwrap_or(net.width);
         net.check()?;

@@ -128,8 +128,12 @@ impl Trainer {
     /// Opens the training and validation splits and checks every file they name.
     fn open_data(&self) -> Result<(Arc<Dataset>, Option<Arc<Dataset>>)> {
         let opts = &self.opts;
+        let known_motion = opts.objective.motion != crate::loss::velocity::Motion::None;
         let train = self.dataset(&opts.split_file)?;
         train.check_files(false)?;
+        if known_motion {
+            train.check_motion()?;
+        }
         anyhow::ensure!(
             train.len() >= opts.batch_size,
             "{}: {} samples, fewer than one batch of {}",
@@ -141,6 +145,9 @@ impl Trainer {
             Some(p) => {
                 let d = self.dataset(p)?;
                 d.check_files(true)?;
+                if known_motion {
+                    d.check_motion()?;
+                }
                 Some(Arc::new(d))
             }
             None => None,
@@ -320,7 +327,8 @@ impl Trainer {
         let step = state.pos.step as u64;
         self.device.seed(mix(opts.seed ^ 0xD0D0, step));
         let mut rng = ChaCha8Rng::seed_from_u64(mix(opts.seed ^ 0x10CC, step));
-        let (loss, per_scale, _) = batch_loss(&state.nets, &batch, &opts.frame_ids, &opts.objective, &mut rng);
+        let out = batch_loss(&state.nets, &batch, &opts.frame_ids, &opts.objective, &mut rng);
+        let (loss, per_scale) = (out.total, out.per_scale);
         let value = scalar(loss.clone());
         if !value.is_finite() {
             bail!(
@@ -366,10 +374,11 @@ impl Trainer {
         if let Some(val) = val {
             let r = validation_pass(&state.nets.valid(), val, &self.opts, &self.device.clone().without_autodiff())?;
             let record = serde_json::json!({"kind": "val", "step": step, "epoch": epoch, "loss": r.loss,
-                "samples": r.samples, "depth": r.depth});
+                "samples": r.samples, "depth": r.depth, "diagnostics": r.diagnostics});
             log_line(&mut state.log, &record)?;
             let depth = r.depth.map_or(String::new(), |d| format!(", abs_rel {:.4}, a1 {:.4}", d.abs_rel, d.a1));
-            self.message(&format!("epoch {epoch} validation: loss {:.5}{depth}", r.loss));
+            let diagnostics = r.diagnostics.summary();
+            self.message(&format!("epoch {epoch} validation: loss {:.5}{depth}; {diagnostics}", r.loss));
             state.last_val = Some(r);
         }
         self.checkpoint(state)?;

@@ -1,6 +1,7 @@
-//! Validation: the photometric loss (no augmentation, fixed noise) and, where the split has
-//! ground truth, the median-scaled depth metrics; and the same metrics of a whole split beside
-//! a constant depth (the demo's evaluation).
+//! Validation: the photometric loss (no augmentation, fixed noise), where the split has
+//! ground truth the median-scaled depth metrics, and diagnostics of where the predictions
+//! sit (saturated disparities, the scale factor, the predicted motion against the true one);
+//! and the metrics of a whole split beside a constant depth (the demo's evaluation).
 
 use std::sync::Arc;
 
@@ -13,7 +14,7 @@ use super::batch::{batch_loss, collate, scalar};
 use super::options::TrainOptions;
 use crate::data::dataset::Dataset;
 use crate::data::loader::Loader;
-use crate::eval::metrics::{DepthMetrics, evaluate_image, masked_pairs, valid_depth};
+use crate::eval::metrics::{DepthMetrics, evaluate_image, masked_pairs, median, median_ratio, valid_depth};
 use crate::geometry::disp_to_depth;
 use crate::loss::objective::ObjectiveOptions;
 use crate::map::Map;
@@ -26,10 +27,94 @@ pub struct ValResult {
     pub loss: f64,
     pub samples: usize,
     pub depth: Option<DepthMetrics>,
+    #[serde(default)]
+    pub diagnostics: Diagnostics,
+}
+
+/// Where a validation's predictions sit (what a failing self-supervision looks like).
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Diagnostics {
+    /// Fraction of scale-0 pixels whose sigmoid disparity is within [`SATURATION`] of its
+    /// floor (0: the maximum depth) and of its ceiling (1: the minimum depth).
+    pub disp_floor: f64,
+    pub disp_ceiling: f64,
+    /// The median over images of `median(gt) / median(pred)` (the median-scaling factor),
+    /// where the split has ground truth.
+    pub gt_over_pred: Option<f64>,
+    /// Where the data set has poses: the mean cosine between the predicted and the true
+    /// translation of every (target, source) pair, and the median of |t_pred| / |t_true|.
+    pub translation_cos: Option<f64>,
+    pub translation_ratio: Option<f64>,
+}
+
+/// A sigmoid disparity this close to 0 or 1 counts as saturated.
+pub const SATURATION: f32 = 0.01;
+
+impl Diagnostics {
+    /// The progress line's summary.
+    pub fn summary(&self) -> String {
+        let mut s = format!("disp floor {:.3} ceiling {:.3}", self.disp_floor, self.disp_ceiling);
+        if let Some(r) = self.gt_over_pred {
+            s.push_str(&format!(", gt/pred {r:.3}"));
+        }
+        if let (Some(c), Some(r)) = (self.translation_cos, self.translation_ratio) {
+            s.push_str(&format!(", translation cos {c:.3} ratio {r:.4}"));
+        }
+        s
+    }
+}
+
+/// Running sums of a validation pass.
+#[derive(Default)]
+struct Tally {
+    loss: f64,
+    samples: usize,
+    metrics: Vec<DepthMetrics>,
+    ratios: Vec<f32>,
+    pixels: usize,
+    floor: usize,
+    ceiling: usize,
+    cosines: Vec<f64>,
+    magnitudes: Vec<f32>,
+}
+
+impl Tally {
+    fn saturation(&mut self, disp: &[f32]) {
+        self.pixels += disp.len();
+        self.floor += disp.iter().filter(|&&d| d <= SATURATION).count();
+        self.ceiling += disp.iter().filter(|&&d| d >= 1.0 - SATURATION).count();
+    }
+
+    /// One predicted transform against the true one (both target camera -> source camera).
+    fn translation(&mut self, pred: [f64; 3], truth: [f64; 3]) {
+        let norm = |v: [f64; 3]| v.iter().map(|x| x * x).sum::<f64>().sqrt();
+        let (np, nt) = (norm(pred), norm(truth));
+        if nt > 1e-6 && np > 0.0 {
+            self.cosines.push((0..3).map(|k| pred[k] * truth[k]).sum::<f64>() / (np * nt));
+            self.magnitudes.push((np / nt) as f32);
+        }
+    }
+
+    fn result(self) -> ValResult {
+        let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
+        let diagnostics = Diagnostics {
+            disp_floor: self.floor as f64 / self.pixels.max(1) as f64,
+            disp_ceiling: self.ceiling as f64 / self.pixels.max(1) as f64,
+            gt_over_pred: (!self.ratios.is_empty()).then(|| median(&self.ratios) as f64),
+            translation_cos: (!self.cosines.is_empty()).then(|| mean(&self.cosines)),
+            translation_ratio: (!self.magnitudes.is_empty()).then(|| median(&self.magnitudes) as f64),
+        };
+        ValResult {
+            loss: self.loss / self.samples.max(1) as f64,
+            samples: self.samples,
+            depth: (!self.metrics.is_empty()).then(|| DepthMetrics::mean(&self.metrics)),
+            diagnostics,
+        }
+    }
 }
 
 /// The photometric loss (no augmentation, fixed noise) and, where ground truth exists, the
-/// median-scaled depth metrics on (up to `val_samples` of) a split.
+/// median-scaled depth metrics on (up to `val_samples` of) a split, with [`Diagnostics`].
 pub fn validation_pass(
     nets: &Networks,
     data: &Arc<Dataset>,
@@ -40,64 +125,74 @@ pub fn validation_pass(
     let bs = opts.batch_size.min(n).max(1);
     let batches: Vec<Vec<(usize, Option<u64>)>> =
         (0..n).collect::<Vec<_>>().chunks(bs).map(|c| c.iter().map(|&i| (i, None)).collect()).collect();
-    let loader = Loader::spawn(data.clone(), batches, true, opts.num_workers, 2)?;
+    let loader = Loader::spawn(data.clone(), batches.clone(), true, opts.num_workers, 2)?;
     let (h, w) = (opts.net.height, opts.net.width);
     let mut rng = ChaCha8Rng::seed_from_u64(opts.seed);
-    let (mut loss_sum, mut count) = (0.0, 0);
-    let mut metrics = Vec::new();
-    for samples in loader {
+    let mut tally = Tally::default();
+    for (ids, samples) in batches.iter().zip(loader) {
         let samples = samples?;
         let batch = collate(&samples, h, w, device);
-        let (loss, _, disps) = batch_loss(nets, &batch, &opts.frame_ids, &opts.objective, &mut rng);
-        loss_sum += scalar(loss) * samples.len() as f64;
-        count += samples.len();
-        let disp0 = disps.into_iter().next().expect("scale 0");
+        let out = batch_loss(nets, &batch, &opts.frame_ids, &opts.objective, &mut rng);
+        tally.loss += scalar(out.total) * samples.len() as f64;
+        tally.samples += samples.len();
+        let disp0 = out.disps.into_iter().next().expect("scale 0");
+        tally.saturation(&disp0.clone().into_data().try_to_vec::<f32>().expect("float32 disparity"));
         for (i, s) in samples.iter().enumerate() {
             let Some(gt) = &s.depth_gt else { continue };
             let d = disp0.clone().slice([i..i + 1, 0..1, 0..h, 0..w]);
-            if let Some(m) = depth_metrics_for(d, gt, &opts.objective, opts.eval_max_depth) {
-                metrics.push(m);
+            if let Some((m, ratio)) = depth_metrics_for(d, gt, &opts.objective, opts.eval_max_depth) {
+                tally.metrics.push(m);
+                tally.ratios.push(ratio);
+            }
+        }
+        for (pose, &id) in out.poses.into_iter().zip(&opts.frame_ids[1..]) {
+            let m = pose.into_data().try_to_vec::<f32>().expect("float32 pose");
+            for (i, &(index, _)) in ids.iter().enumerate() {
+                if let Some(truth) = data.relative_motion(index, id)? {
+                    let t = |r: usize| m[i * 16 + r * 4 + 3] as f64;
+                    tally.translation([t(0), t(1), t(2)], [truth[0][3], truth[1][3], truth[2][3]]);
+                }
             }
         }
     }
-    Ok(ValResult {
-        loss: loss_sum / count.max(1) as f64,
-        samples: count,
-        depth: (!metrics.is_empty()).then(|| DepthMetrics::mean(&metrics)),
-    })
+    Ok(tally.result())
 }
 
-/// Median-scaled metrics of one disparity `[1, 1, h, w]` against ground truth (valid where
-/// `MIN_DEPTH < gt < max_depth`): the disparity is resized to the ground truth's size,
-/// turned into depth with the training range, scaled and clamped.
+/// The metrics of one disparity `[1, 1, h, w]` against ground truth (valid where
+/// `MIN_DEPTH < gt < max_depth`): the disparity is resized to the ground truth's size, turned
+/// into depth with the training range, median-scaled unless the run knows its motion (then
+/// the depth is metric), and clamped. With the metrics, `median(gt) / median(pred)`.
 pub fn depth_metrics_for(
     disp: Tensor<4>,
     gt: &Map,
     objective: &ObjectiveOptions,
     max_depth: f32,
-) -> Option<DepthMetrics> {
+) -> Option<(DepthMetrics, f32)> {
     let disp = resize(disp, gt.height, gt.width);
     let (_, depth) = disp_to_depth(disp, objective.min_depth, objective.max_depth);
     let pred = depth.into_data().try_to_vec::<f32>().ok()?;
     let (g, p) = masked_pairs(&gt.data, &pred, |g| valid_depth(g, max_depth));
-    evaluate_image(&g, &p, true, crate::eval::metrics::MIN_DEPTH, max_depth).map(|e| e.metrics)
+    let scaling = objective.motion == crate::loss::velocity::Motion::None;
+    let e = evaluate_image(&g, &p, scaling, crate::eval::metrics::MIN_DEPTH, max_depth)?;
+    Some((e.metrics, median_ratio(&g, &p)))
 }
 
-/// Median-scaled metrics of the networks and of a constant depth (which median scaling turns
-/// into the median depth) on a split with ground truth, on `device`.
+/// The metrics of the networks (median-scaled unless `objective` knows the motion) and of a
+/// constant depth (median-scaled, which turns it into the median depth) on a split with
+/// ground truth, on `device`.
 pub fn evaluate_split(
     nets: &Networks,
     data: &Dataset,
+    objective: &ObjectiveOptions,
     max_depth: f32,
     device: &Device,
 ) -> Result<(DepthMetrics, DepthMetrics)> {
-    let opts = ObjectiveOptions::default();
     let (mut model, mut baseline) = (Vec::new(), Vec::new());
     for i in 0..data.len() {
         let s = data.load(i, None, true)?;
         let Some(gt) = &s.depth_gt else { continue };
         let disp = nets.depth.disparity(s.target_tensor(device));
-        if let Some(m) = depth_metrics_for(disp, gt, &opts, max_depth) {
+        if let Some((m, _)) = depth_metrics_for(disp, gt, objective, max_depth) {
             model.push(m);
         }
         let g: Vec<f32> = gt.data.iter().copied().filter(|g| valid_depth(*g, max_depth)).collect();

@@ -65,7 +65,9 @@ pub fn import(
         }
         ImportFormat::Monodepth2 => (EncoderConfig::Resnet(infer_resnet(&enc, "encoder.", 3)?), DecoderConfig::Unet),
     };
-    let config = NetConfig { encoder, decoder, height, width, pose: paths.pose.is_some(), pose_input_scale: 1 };
+    let pose = paths.pose.is_some();
+    let init = Default::default(); // replaced by the imported tensors
+    let config = NetConfig { encoder, decoder, height, width, pose, pose_input_scale: 1, init };
     config.check().with_context(|| format!("{}: inferred configuration", paths.encoder.display()))?;
     let mut nets = config.init(device)?;
     let mut out = Converted::default();

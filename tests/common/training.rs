@@ -31,6 +31,7 @@ pub fn tiny_net() -> NetConfig {
         width: W,
         pose: true,
         pose_input_scale: 2,
+        init: Default::default(),
     }
 }
 

@@ -1,0 +1,35 @@
+//! Known motion as supervision: PackNet-SfM's velocity loss (Guizilini et al., CVPR 2020),
+//! the predicted translation's length against the travelled distance, which fixes the
+//! scale of the monocular depth to metres.
+
+use burn::tensor::Tensor;
+
+/// How known camera motion enters training (`--motion`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Motion {
+    /// Self-supervised only (the paper): depth up to scale.
+    #[default]
+    None,
+    /// PackNet-SfM's velocity loss on the pose network's translations.
+    Velocity,
+    /// The data set's relative poses replace the pose network.
+    Poses,
+}
+
+/// PackNet-SfM's default weight of the velocity loss (`velocity_loss_weight`).
+pub const VELOCITY_WEIGHT: f32 = 0.1;
+
+/// PackNet-SfM's `VelocityLoss`: per source frame the mean over the batch of
+/// `| |t_pred| - |t_true| |` (translations of `[B, 4, 4]` transforms), averaged over sources.
+pub fn velocity_loss(pred: &[Tensor<3>], truth: &[Tensor<3>]) -> Tensor<1> {
+    assert!(!pred.is_empty() && pred.len() == truth.len(), "velocity_loss: one true motion per source");
+    let length = |t: &Tensor<3>| {
+        let [b, _, _] = t.dims();
+        // Guarded like the rotation angle: a zero translation has a finite gradient.
+        t.clone().slice([0..b, 0..3, 3..4]).powi_scalar(2).sum_dim(1).clamp_min(1e-20).sqrt().reshape([b])
+    };
+    let terms: Vec<Tensor<1>> = pred.iter().zip(truth).map(|(p, t)| (length(p) - length(t)).abs().mean()).collect();
+    let n = terms.len() as f32;
+    terms.into_iter().reduce(|a, b| a + b).expect("non-empty").div_scalar(n)
+}
