@@ -66,7 +66,10 @@ impl DcmConfig {
             Top::Lateral(ConvModule::new(last, c, 1, scheme, device))
         };
         DcmNet {
-            laterals: self.in_channels[..levels - 1].iter().map(|&i| ConvModule::new(i, c, 1, scheme, device)).collect(),
+            laterals: self.in_channels[..levels - 1]
+                .iter()
+                .map(|&i| ConvModule::new(i, c, 1, scheme, device))
+                .collect(),
             fpn_convs: (0..levels - 1).map(|_| ConvModule::new(c, c, 3, scheme, device)).collect(),
             top,
             fpn_bottleneck: (0..levels)

@@ -101,9 +101,10 @@ pub struct ResBlock {
 impl ResBlock {
     fn new(depth: ResnetLayers, inplanes: usize, planes: usize, stride: usize, scheme: Init, device: &Device) -> Self {
         let (convs, out) = match depth {
-            ResnetLayers::R18 => {
-                (vec![conv(inplanes, planes, 3, stride, scheme, device), conv(planes, planes, 3, 1, scheme, device)], planes)
-            }
+            ResnetLayers::R18 => (
+                vec![conv(inplanes, planes, 3, stride, scheme, device), conv(planes, planes, 3, 1, scheme, device)],
+                planes,
+            ),
             ResnetLayers::R50 => (
                 vec![
                     conv(inplanes, planes, 1, 1, scheme, device),
