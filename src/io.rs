@@ -108,28 +108,38 @@ pub fn load_rgb(path: &Path) -> Result<PlanarRgb> {
 
 /// Loads a PNG or JPEG as 8-bit RGB; a truncated file is an error (see [`check_complete`]).
 pub fn open_rgb8(path: &Path) -> Result<image::RgbImage> {
-    check_complete(path)?;
-    Ok(image::open(path).with_context(|| format!("cannot read image {}", path.display()))?.to_rgb8())
+    let bytes = fs::read(path).with_context(|| format!("cannot read image {}", path.display()))?;
+    check_end_marker(path, &bytes[..bytes.len().min(4)], &bytes[bytes.len().saturating_sub(TAIL)..])?;
+    Ok(image::load_from_memory(&bytes).with_context(|| format!("cannot read image {}", path.display()))?.to_rgb8())
 }
 
-/// Checks that a PNG or JPEG file is whole: its end marker (PNG's `IEND` chunk, JPEG's
-/// end-of-image `FF D9`) lies in its last KiB. The decoders accept a truncated file and fill
-/// the rest with grey; PIL (and so the reference code) rejects it. Other files pass.
+/// How far from its end an image's end marker may lie (trailing bytes are tolerated).
+const TAIL: usize = 1024;
+
+/// Checks that a PNG or JPEG file is whole, reading only its head and its last KiB (see
+/// [`check_end_marker`]).
 pub fn check_complete(path: &Path) -> Result<()> {
     use std::io::{Read, Seek, SeekFrom};
     let mut f = File::open(path).with_context(|| format!("cannot open {}", path.display()))?;
     let len = f.metadata().with_context(|| format!("cannot read {}", path.display()))?.len();
     let mut head = [0u8; 4];
     let n = f.read(&mut head).with_context(|| format!("cannot read {}", path.display()))?;
-    let marker: &[u8] = match &head[..n] {
-        [0x89, b'P', b'N', b'G'] => b"IEND",
-        [0xFF, 0xD8, 0xFF, _] => &[0xFF, 0xD9],
-        _ => return Ok(()),
-    };
-    let tail_len = len.min(1024);
+    let tail_len = len.min(TAIL as u64);
     f.seek(SeekFrom::Start(len - tail_len)).with_context(|| format!("cannot read {}", path.display()))?;
     let mut tail = vec![0u8; tail_len as usize];
     f.read_exact(&mut tail).with_context(|| format!("cannot read {}", path.display()))?;
+    check_end_marker(path, &head[..n], &tail)
+}
+
+/// A PNG (`IEND` chunk) or JPEG (end-of-image `FF D9`) whose end marker is not in `tail` is
+/// truncated: the decoders accept it and fill the rest with grey, PIL (and so the reference
+/// code) rejects it. Other formats pass.
+fn check_end_marker(path: &Path, head: &[u8], tail: &[u8]) -> Result<()> {
+    let marker: &[u8] = match head {
+        [0x89, b'P', b'N', b'G', ..] => b"IEND",
+        [0xFF, 0xD8, 0xFF, ..] => &[0xFF, 0xD9],
+        _ => return Ok(()),
+    };
     if !tail.windows(marker.len()).any(|w| w == marker) {
         bail!("{}: the image is truncated (no end-of-image marker)", path.display());
     }

@@ -170,7 +170,7 @@ impl Trainer {
         self.run.clean_stale()?;
         let (train, val) = self.open_data()?;
         let mut state = self.start(resume, train.len())?;
-        if state.pos.epoch >= self.opts.epochs || self.opts.steps.is_some_and(|s| state.pos.step >= s) {
+        if state.pos.epoch >= self.opts.epochs || self.opts.out_of_budget(state.pos.step, state.pos.seconds) {
             let p = state.pos;
             self.message(&format!("nothing to train: the run is at epoch {}, step {} already", p.epoch, p.step));
             return Ok(TrainSummary { position: p, last_loss: None, last_val: None, stopped_early: false });
@@ -223,12 +223,17 @@ impl Trainer {
     /// Saves the latest weights and a checkpoint at the current position (running statistics
     /// synchronised first, every tensor checked finite), then prunes old checkpoints.
     fn checkpoint(&mut self, state: &mut RunState) -> Result<PathBuf> {
+        // Checked once per save, not per step: weights that went non-finite give a
+        // non-finite loss at the next step, which stops the run too.
         state.nets.sync_buffers();
-        anyhow::ensure!(
-            crate::model::all_finite(&state.nets),
-            "non-finite weights at step {}: no checkpoint written",
-            state.pos.step
-        );
+        if !crate::model::all_finite(&state.nets) {
+            bail!(
+                "non-finite weights after step {} (a gradient was not finite): no checkpoint written. Last good \
+                 checkpoint: {}",
+                state.pos.step.saturating_sub(1),
+                state.last_good.as_ref().map_or("none".into(), |p| p.display().to_string())
+            );
+        }
         crate::weights::save(&self.run.weights(), &state.nets, &self.opts.net)?;
         let dir = self.run.save_checkpoint(&state.nets, &state.optim, &state.pos)?;
         self.run.prune(self.opts.keep_checkpoints)?;
@@ -239,8 +244,6 @@ impl Trainer {
     /// A new run (seeded initialisation, `--weights-init`, `options.json`, a fresh log) or the
     /// run folder's newest checkpoint.
     fn start(&mut self, resume: bool, samples: usize) -> Result<RunState> {
-        let run_dir = &self.run.0;
-        std::fs::create_dir_all(run_dir).with_context(|| format!("cannot create {}", run_dir.display()))?;
         // Seeded initialisation: the same options give the same run.
         self.device.seed(mix(self.opts.seed, 0x1417));
         let mut nets = self.opts.net.init(&self.device)?;
@@ -340,15 +343,6 @@ impl Trainer {
         }
         let grads = GradientsParams::from_grads(loss.backward(), &state.nets);
         state.nets = state.optim.step(lr, state.nets.clone(), grads);
-        if !crate::model::all_finite(&state.nets) {
-            bail!(
-                "non-finite weights after step {} (epoch {}): a gradient was not finite; stopped. Last good \
-                 checkpoint: {}",
-                state.pos.step,
-                state.pos.epoch,
-                state.last_good.as_ref().map_or("none".into(), |p| p.display().to_string())
-            );
-        }
         let ips = samples.len() as f64 / t0.elapsed().as_secs_f64();
         let pos = &mut state.pos;
         (pos.step, pos.batch) = (pos.step + 1, pos.batch + 1);
