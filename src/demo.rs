@@ -24,6 +24,8 @@ use crate::train::{Preset, RunDir, StepHook, TrainSummary, Trainer};
 #[derive(Clone, Debug, serde::Serialize)]
 pub struct DemoReport {
     pub model: DepthMetrics,
+    /// The model median-scaled in any case (with known motion: its shape, whatever its scale).
+    pub model_median_scaled: DepthMetrics,
     pub baseline: DepthMetrics,
     pub minutes: f64,
     /// The known motion the run used (`none`: the paper's monocular self-supervision).
@@ -68,8 +70,25 @@ pub fn ensure_world(data: &Path, opts: &SynthOptions, rendered: &(dyn Fn() + Syn
     Ok(true)
 }
 
+/// The demo's training options: the demo preset on the world's training drives, validated
+/// on its validation drive, with the demo's seed and motion.
+pub fn demo_train_options(opts: &DemoOptions) -> crate::train::TrainOptions {
+    let splits = opts.data.join("splits");
+    let mut t = Preset::Demo.options(opts.data.clone(), splits.join("train_files.txt"));
+    t.val_split_file = Some(splits.join("val_files.txt"));
+    t.seed = opts.seed;
+    t.objective.motion = opts.motion;
+    t
+}
+
 /// The demo: world, training, evaluation, depth pictures, report.
 pub fn demo(opts: &DemoOptions, hooks: DemoHooks) -> Result<DemoReport> {
+    demo_with(opts, demo_train_options(opts), hooks)
+}
+
+/// The demo with other training options `t` (a variant of [`demo_train_options`]'s: how the
+/// README's table of variants was measured); its time limit is set from `opts.minutes`.
+pub fn demo_with(opts: &DemoOptions, mut t: crate::train::TrainOptions, hooks: DemoHooks) -> Result<DemoReport> {
     let start = Instant::now();
     let DemoHooks { rendered, on_step, mut on_message, stop } = hooks;
     if !ensure_world(&opts.data, &SynthOptions::default(), rendered)?
@@ -78,10 +97,6 @@ pub fn demo(opts: &DemoOptions, hooks: DemoHooks) -> Result<DemoReport> {
         f(&format!("using the synthetic world in {}", opts.data.display()));
     }
     let splits = opts.data.join("splits");
-    let mut t = Preset::Demo.options(opts.data.clone(), splits.join("train_files.txt"));
-    t.val_split_file = Some(splits.join("val_files.txt"));
-    t.seed = opts.seed;
-    t.objective.motion = opts.motion;
     let left = opts.minutes - start.elapsed().as_secs_f64() / 60.0 - 1.0;
     anyhow::ensure!(left > 0.5, "the demo's {} minutes leave no time to train", opts.minutes);
     t.max_minutes = Some(left);
@@ -110,11 +125,17 @@ pub fn demo(opts: &DemoOptions, hooks: DemoHooks) -> Result<DemoReport> {
         kitti_default_k: false,
     };
     let test = Dataset::open(test_opts, &splits.join("test_files.txt"))?;
-    let (model, baseline) =
-        crate::train::validation::evaluate_split(&nets, &test, &objective, eval_max_depth, &device)?;
+    let split = crate::train::validation::evaluate_split(&nets, &test, &objective, eval_max_depth, &device)?;
     write_depth_pictures(&nets, &test, &run.depth_pictures(), &device)?;
     let minutes = start.elapsed().as_secs_f64() / 60.0;
-    Ok(DemoReport { model, baseline, minutes, motion: opts.motion, median_scaling: opts.motion == Motion::None })
+    Ok(DemoReport {
+        model: split.model,
+        model_median_scaled: split.model_median_scaled,
+        baseline: split.baseline,
+        minutes,
+        motion: objective.motion,
+        median_scaling: objective.motion == Motion::None,
+    })
 }
 
 /// Image | predicted depth | exact depth for four test frames, one PNG each (at the network's

@@ -22,6 +22,12 @@ pub fn disp_to_depth<const D: usize>(disp: Tensor<D>, min_depth: f32, max_depth:
     (scaled, depth)
 }
 
+/// The inverse of [`disp_to_depth`] for one value: the sigmoid disparity that decodes to
+/// `depth` (which must lie in `(min_depth, max_depth)`).
+pub fn depth_to_disp(depth: f32, min_depth: f32, max_depth: f32) -> f32 {
+    (1.0 / depth - 1.0 / max_depth) / (1.0 / min_depth - 1.0 / max_depth)
+}
+
 /// Smallest squared rotation angle that enters the square root: below it the angle's
 /// gradient is zero instead of `0/0` (PyTorch's `torch.norm` at 0 is a NaN trap in ports).
 const MIN_ANGLE_SQ: f32 = 1e-20;

@@ -65,6 +65,7 @@ fn swin_with_unet_decoder_gives_four_scales() {
         pose: false,
         pose_input_scale: 1,
         init: Default::default(),
+        translation_gain: 1.0,
     };
     let nets = config.init(&dev).unwrap();
     let mut r = rng(51);

@@ -511,6 +511,7 @@ fn tiny_checkpoint(path: &std::path::Path, height: usize, width: usize, pose: bo
         pose,
         pose_input_scale: 1,
         init: Default::default(),
+        translation_gain: 1.0,
     };
     let nets = config.init(&burn::tensor::Device::flex()).unwrap();
     swindepth::weights::save(path, &nets, &config).unwrap();

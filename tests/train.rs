@@ -238,8 +238,8 @@ fn demo_evaluation_scores_the_constant_baseline_as_the_median_depth() {
     let config = tiny_net();
     let _guard = RNG_LOCK.lock().unwrap_or_else(|e| e.into_inner());
     let nets = config.init(&burn::tensor::Device::flex()).unwrap();
-    let (model, baseline) =
-        evaluate_split(&nets, &d, &Default::default(), 80.0, &burn::tensor::Device::flex()).unwrap();
+    let split = evaluate_split(&nets, &d, &Default::default(), 80.0, &burn::tensor::Device::flex()).unwrap();
+    let (model, baseline) = (split.model, split.baseline);
     // The baseline by hand: per image, every valid pixel predicted at the median depth.
     let mut per_image = Vec::new();
     for i in 0..d.len() {
@@ -272,10 +272,11 @@ fn short_fit_on_real_kitti_frames_beats_a_constant_depth() {
     let (_, nets) = load_weights(&RunDir(run.clone()).weights());
     let data = Dataset::open(kitti_tiny_options(&root, 96, 320), &split).unwrap();
     let valid = burn::module::Module::valid(&nets);
-    let (model, constant) =
-        evaluate_split(&valid, &data, &opts.objective, 80.0, &burn::tensor::Device::flex()).unwrap();
+    let split = evaluate_split(&valid, &data, &opts.objective, 80.0, &burn::tensor::Device::flex()).unwrap();
+    let (model, constant) = (split.model, split.baseline);
     println!("kitti_tiny fit: abs_rel {:.3} vs constant {:.3}", model.abs_rel, constant.abs_rel);
-    assert!(model.abs_rel < 0.9 * constant.abs_rel, "abs_rel {} vs constant {}", model.abs_rel, constant.abs_rel);
+    // 0.266 vs 0.454 with the demo's start priors (0.367 from the official start).
+    assert!(model.abs_rel < 0.75 * constant.abs_rel, "abs_rel {} vs constant {}", model.abs_rel, constant.abs_rel);
 }
 
 #[test]

@@ -21,7 +21,8 @@ pub struct DemoArgs {
     minutes: f64,
     #[arg(long, default_value_t = 0)]
     seed: u64,
-    /// Also write {"model": {...}, "baseline": {...}, "minutes": M} to this file.
+    /// Also write the report as JSON to this file: `model`, `model_median_scaled` and
+    /// `baseline` (the seven metrics each), `minutes`, `motion`, `median_scaling`.
     #[arg(long)]
     json: Option<PathBuf>,
     /// Known motion from the world's poses (beyond the paper): the velocity loss, or the

@@ -93,6 +93,25 @@ pub struct TrainArgs {
     /// fan-out) or PyTorch's default uniform (default: the preset's).
     #[arg(long, conflicts_with = "resume", value_enum)]
     init: Option<InitArg>,
+    /// The pose network sees its frames average-pooled by this factor (1: full size, as the
+    /// paper; default: the preset's).
+    #[arg(long, conflicts_with = "resume")]
+    pose_input_scale: Option<usize>,
+    /// Start the disparity heads at this depth in metres (beyond the paper; default: sigmoid
+    /// 0.5, as the official code).
+    #[arg(long, conflicts_with = "resume")]
+    initial_depth: Option<f32>,
+    /// Start the pose network predicting this forward motion in metres per frame (beyond the
+    /// paper; default: about no motion, as the official code).
+    #[arg(long, conflicts_with = "resume", allow_negative_numbers = true)]
+    initial_motion: Option<f32>,
+    /// The pose network's own Adam rate (default: --learning-rate).
+    #[arg(long, conflicts_with = "resume")]
+    pose_learning_rate: Option<f64>,
+    /// The pose translation is Monodepth2's (x0.01) times this (default 1, the paper; 100 with
+    /// known motion in metres lets a fresh pose network reach metres per frame).
+    #[arg(long, conflicts_with = "resume")]
+    translation_gain: Option<f32>,
     #[arg(long, conflicts_with = "resume")]
     height: Option<usize>,
     #[arg(long, conflicts_with = "resume")]
@@ -206,6 +225,11 @@ impl TrainArgs {
                 InitArg::Official => swindepth::model::init::Init::Official,
                 InitArg::Uniform => swindepth::model::init::Init::Uniform,
             }),
+            pose_input_scale: self.pose_input_scale,
+            initial_depth: self.initial_depth,
+            initial_motion: self.initial_motion,
+            pose_learning_rate: self.pose_learning_rate,
+            translation_gain: self.translation_gain,
             height: self.height,
             width: self.width,
             frame_ids: self.frame_ids.clone(),

@@ -51,6 +51,15 @@ pub struct NetConfig {
     /// How the ConvModule and ResNet convolutions start (the official code's by default).
     #[serde(default)]
     pub init: Init,
+    /// The pose decoder's translation is Monodepth2's (its outputs x0.01) times this (1, as
+    /// the paper). Beyond the paper: with known motion in metres, 100 lets a fresh network
+    /// reach a metre per frame without growing its last layer a hundredfold.
+    #[serde(default = "unit_gain")]
+    pub translation_gain: f32,
+}
+
+fn unit_gain() -> f32 {
+    1.0
 }
 
 fn one() -> usize {
@@ -68,6 +77,7 @@ impl NetConfig {
             pose: true,
             pose_input_scale: 1,
             init: Init::Official,
+            translation_gain: 1.0,
         }
     }
 
@@ -81,6 +91,7 @@ impl NetConfig {
             pose: true,
             pose_input_scale: 1,
             init: Init::Official,
+            translation_gain: 1.0,
         }
     }
 
@@ -145,10 +156,15 @@ impl NetConfig {
             DecoderConfig::Unet => Decoder::Unet(UnetDecoder::new(&self.encoder_channels(), device)),
         };
         ensure!(self.pose_input_scale >= 1, "pose_input_scale must be at least 1");
+        ensure!(
+            self.translation_gain.is_finite() && self.translation_gain > 0.0,
+            "the translation gain must be positive"
+        );
         let pose = self.pose.then(|| PoseNet {
             encoder: ResnetLayers::R18.init_with(2, self.init, device),
             decoder: PoseDecoder::new(ResnetLayers::R18.num_ch_enc()[4], device),
             input_scale: self.pose_input_scale,
+            translation_gain: self.translation_gain,
         });
         Ok(Networks { depth: DepthNet { encoder, decoder }, pose })
     }
@@ -193,6 +209,30 @@ impl DepthNet {
     pub fn disparity(&self, img: Tensor<4>) -> Tensor<4> {
         self.forward(img).swap_remove(0)
     }
+
+    /// Sets the bias of every disparity head (DCMNet's `last_layer`, the U-Net's
+    /// `dispconv_s`) to `logit(sigmoid)`, so that a fresh network predicts about that sigmoid
+    /// disparity everywhere instead of 0.5 (beyond the official code, which starts every
+    /// head at PyTorch's default bias; see `TrainOptions::initial_depth`).
+    pub fn set_initial_disparity(self, sigmoid: f32) -> Self {
+        let logit = (sigmoid / (1.0 - sigmoid)).ln();
+        let set = |conv: burn::nn::conv::Conv2d| burn::nn::conv::Conv2d {
+            // A new tensor: it must track gradients as the one it replaces did.
+            bias: conv.bias.map(|b| b.map(|t| t.zeros_like().add_scalar(logit).set_require_grad(t.is_require_grad()))),
+            ..conv
+        };
+        let decoder = match self.decoder {
+            Decoder::Dcmnet(mut d) => {
+                d.last_layer = d.last_layer.into_iter().map(set).collect();
+                Decoder::Dcmnet(d)
+            }
+            Decoder::Unet(mut d) => {
+                d.dispconvs = d.dispconvs.into_iter().map(|c| super::unet::Conv3x3 { conv: set(c.conv) }).collect();
+                Decoder::Unet(d)
+            }
+        };
+        Self { decoder, ..self }
+    }
 }
 
 /// The pose network (`pose_encoder` + `pose`): ResNet-18 on two frames stacked.
@@ -203,6 +243,9 @@ pub struct PoseNet {
     /// Average-pooling factor of the input ([`NetConfig::pose_input_scale`]).
     #[module(skip)]
     pub input_scale: usize,
+    /// Multiplies the decoder's translation ([`NetConfig::translation_gain`]).
+    #[module(skip)]
+    pub translation_gain: f32,
 }
 
 impl PoseNet {
@@ -216,7 +259,34 @@ impl PoseNet {
             pair
         };
         let mut feats = self.encoder.forward(pair);
-        self.decoder.forward(feats.pop().expect("five features"))
+        let (axisangle, translation) = self.decoder.forward(feats.pop().expect("five features"));
+        let translation =
+            if self.translation_gain == 1.0 { translation } else { translation.mul_scalar(self.translation_gain) };
+        (axisangle, translation)
+    }
+
+    /// Sets the pose decoder's last bias so that a fresh network predicts, for every pair in
+    /// temporal order, the translation `translation` (metres, target -> source camera) with
+    /// no rotation, before its input's contribution: a prior on the motion (beyond the
+    /// official code, whose biases start at PyTorch's default). A camera driving forward by
+    /// `d` per frame is `[0, 0, -d]`.
+    pub fn set_initial_translation(mut self, translation: [f32; 3]) -> Self {
+        let last = self.decoder.convs.pop().expect("the pose decoder's last layer");
+        // The decoder's outputs are scaled by 0.01 and then by the gain.
+        let per_unit = 0.01 * self.translation_gain;
+        let bias = last.bias.map(|b| {
+            b.map(|t| {
+                let mut values = vec![0.0f32; t.dims()[0]];
+                for slot in 0..super::pose::POSE_FRAMES {
+                    for k in 0..3 {
+                        values[slot * 6 + 3 + k] = translation[k] / per_unit;
+                    }
+                }
+                Tensor::from_floats(values.as_slice(), &t.device()).set_require_grad(t.is_require_grad())
+            })
+        });
+        self.decoder.convs.push(burn::nn::conv::Conv2d { bias, ..last });
+        self
     }
 
     /// The camera transform `[B, 4, 4]` between two frames `[B, 3, H, W]` given in temporal

@@ -51,6 +51,19 @@ pub struct TrainOptions {
     /// Checkpoints kept in `checkpoints/` (the newest ones).
     #[serde(default = "default_keep")]
     pub keep_checkpoints: usize,
+    /// A fresh depth network's disparity heads start at this depth in metres (their bias
+    /// set so; without it they start at sigmoid 0.5, as the official code: 0.2 m in
+    /// 0.1-100 m). Beyond the paper: with known motion the depth must reach metric scale.
+    #[serde(default)]
+    pub initial_depth: Option<f32>,
+    /// A fresh pose network starts predicting this forward motion in metres per frame (the
+    /// last layer's bias; without it the official start, about no motion). Beyond the paper.
+    #[serde(default)]
+    pub initial_motion: Option<f32>,
+    /// The pose network's own Adam rate (the schedule scales it as the depth network's);
+    /// without it both use `learning_rate`, as the official code.
+    #[serde(default)]
+    pub pose_learning_rate: Option<f64>,
 }
 
 fn default_keep() -> usize {
@@ -86,6 +99,18 @@ impl TrainOptions {
             self.objective.velocity_weight.is_finite() && self.objective.velocity_weight >= 0.0,
             "--velocity-weight must be a non-negative number"
         );
+        ensure!(
+            self.pose_learning_rate.is_none_or(|r| r.is_finite() && r > 0.0),
+            "--pose-learning-rate must be positive"
+        );
+        ensure!(
+            self.initial_depth.is_none_or(|d| d > lo && d < hi),
+            "--initial-depth must lie inside the depth range ({lo}, {hi}) m"
+        );
+        ensure!(
+            self.initial_motion.is_none_or(f32::is_finite),
+            "--initial-motion must be a number of metres per frame"
+        );
         ensure!(self.net.pose, "training needs the pose network");
         ensure!(
             self.frame_ids.len() >= 2 && self.frame_ids[0] == 0,
@@ -108,7 +133,16 @@ impl TrainOptions {
 
 /// `lr * gamma^(epoch / step)`: the paper's "x0.1 after 15 epochs".
 pub fn learning_rate(opts: &TrainOptions, epoch: usize) -> f64 {
-    opts.learning_rate * opts.scheduler_gamma.powi((epoch / opts.scheduler_step.max(1)) as i32)
+    opts.learning_rate * schedule(opts, epoch)
+}
+
+/// The pose network's rate at `epoch` (its own, or the depth network's).
+pub fn pose_learning_rate(opts: &TrainOptions, epoch: usize) -> f64 {
+    opts.pose_learning_rate.unwrap_or(opts.learning_rate) * schedule(opts, epoch)
+}
+
+fn schedule(opts: &TrainOptions, epoch: usize) -> f64 {
+    opts.scheduler_gamma.powi((epoch / opts.scheduler_step.max(1)) as i32)
 }
 
 /// Option defaults of `swindepth train`.
@@ -142,6 +176,8 @@ pub fn demo_net() -> NetConfig {
         // Measured: on kitti_tiny's 30-step fit the official kaiming fan-out start gives
         // abs_rel 0.434 against 0.367 for the uniform one (constant depth: 0.454).
         init: Init::Uniform,
+        // Translation in metres from the start (with `initial_motion`, see Preset::Demo).
+        translation_gain: 100.0,
     }
 }
 
@@ -173,11 +209,21 @@ impl Preset {
             eval_max_depth: crate::eval::metrics::MAX_DEPTH,
             checkpoint_every: None,
             keep_checkpoints: default_keep(),
+            initial_depth: None,
+            initial_motion: None,
+            pose_learning_rate: None,
         };
         match self {
             Preset::Paper => paper,
+            // The demo starts from a driving camera's priors, measured on the demo world
+            // (README, "The demo"): disparity heads at 10 m and the pose network at 1 m
+            // forward per frame (KITTI: about 1 m at 10 Hz). From the official start (0.2 m,
+            // no motion) the pose network settled on a lateral motion and abs_rel stayed
+            // near 0.46; from these it finds the forward motion in the first epoch (0.24).
             Preset::Demo => TrainOptions {
                 net: demo_net(),
+                initial_depth: Some(10.0),
+                initial_motion: Some(1.0),
                 png: true,
                 batch_size: 6,
                 epochs: 8,
@@ -238,6 +284,11 @@ pub struct Overrides {
     pub no_top_down: bool,
     pub no_dense: bool,
     pub init: Option<Init>,
+    pub pose_input_scale: Option<usize>,
+    pub translation_gain: Option<f32>,
+    pub initial_depth: Option<f32>,
+    pub initial_motion: Option<f32>,
+    pub pose_learning_rate: Option<f64>,
     pub height: Option<usize>,
     pub width: Option<usize>,
     pub frame_ids: Option<Vec<i32>>,
@@ -277,6 +328,9 @@ impl Overrides {
         o.kitti_default_k |= self.kitti_default_k;
         o.batch_size = self.batch_size.unwrap_or(o.batch_size);
         o.learning_rate = self.learning_rate.unwrap_or(o.learning_rate);
+        o.pose_learning_rate = self.pose_learning_rate.or(o.pose_learning_rate);
+        o.initial_depth = self.initial_depth.or(o.initial_depth);
+        o.initial_motion = self.initial_motion.or(o.initial_motion);
         o.scheduler_step = self.scheduler_step.unwrap_or(o.scheduler_step);
         let obj = &mut o.objective;
         obj.scale_weighting = self.scale_weighting.unwrap_or(obj.scale_weighting);
@@ -330,6 +384,8 @@ impl Overrides {
             }
         };
         net.init = self.init.unwrap_or(net.init);
+        net.pose_input_scale = self.pose_input_scale.unwrap_or(net.pose_input_scale);
+        net.translation_gain = self.translation_gain.unwrap_or(net.translation_gain);
         net.height = self.height.unwrap_or(net.height);
         net.width = self.width.unwrap_or(net.width);
         net.check()?;

@@ -22,7 +22,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
 use super::batch::{batch_loss, collate, epoch_batches, mix, scalar};
-use super::options::{TrainOptions, learning_rate};
+use super::options::{TrainOptions, learning_rate, pose_learning_rate};
 use super::run_dir::{Position, RunDir, log_line, truncate_log};
 use super::validation::{ValResult, validation_pass};
 use crate::data::dataset::{Dataset, DatasetOptions, Sample};
@@ -255,6 +255,14 @@ impl Trainer {
             truncate_log(&self.run.log(), &pos)?;
             self.message(&format!("resuming from {} (epoch {}, step {})", dir.display(), pos.epoch, pos.step));
         } else {
+            if let Some(depth) = self.opts.initial_depth {
+                let o = &self.opts.objective;
+                let sigmoid = crate::geometry::depth_to_disp(depth, o.min_depth, o.max_depth);
+                nets.depth = nets.depth.set_initial_disparity(sigmoid);
+            }
+            if let (Some(d), Some(pose)) = (self.opts.initial_motion, nets.pose.take()) {
+                nets.pose = Some(pose.set_initial_translation([0.0, 0.0, -d]));
+            }
             if let Some(init) = &self.opts.weights_init {
                 crate::weights::load_into(init, &mut nets, self.opts.weights_init_part)?;
             }
@@ -341,8 +349,22 @@ impl Trainer {
                 state.last_good.as_ref().map_or("none".into(), |p| p.display().to_string())
             );
         }
-        let grads = GradientsParams::from_grads(loss.backward(), &state.nets);
-        state.nets = state.optim.step(lr, state.nets.clone(), grads);
+        let mut grads = loss.backward();
+        let pose_lr = pose_learning_rate(opts, state.pos.epoch);
+        match state.nets.pose.as_ref().filter(|_| pose_lr != lr) {
+            // Two steps of the one optimiser over disjoint parameters: its state per
+            // parameter is the same as one step's.
+            Some(pose) => {
+                let pose_grads = GradientsParams::from_module(&mut grads, pose);
+                let depth_grads = GradientsParams::from_module(&mut grads, &state.nets.depth);
+                state.nets = state.optim.step(pose_lr, state.nets.clone(), pose_grads);
+                state.nets = state.optim.step(lr, state.nets.clone(), depth_grads);
+            }
+            None => {
+                let grads = GradientsParams::from_grads(grads, &state.nets);
+                state.nets = state.optim.step(lr, state.nets.clone(), grads);
+            }
+        }
         let ips = samples.len() as f64 / t0.elapsed().as_secs_f64();
         let pos = &mut state.pos;
         (pos.step, pos.batch) = (pos.step + 1, pos.batch + 1);

@@ -34,8 +34,9 @@ pub struct ValResult {
 /// Where a validation's predictions sit (what a failing self-supervision looks like).
 #[derive(Clone, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Diagnostics {
-    /// Fraction of scale-0 pixels whose sigmoid disparity is within [`SATURATION`] of its
-    /// floor (0: the maximum depth) and of its ceiling (1: the minimum depth).
+    /// Fraction of scale-0 pixels whose depth is within a factor [`SATURATION`] of the
+    /// range's far end (the disparity floor) and of its near end (the ceiling). (A margin in
+    /// depth, not in sigmoid units: with 0.1-100 m, sigmoid 0.01 is already 9 m.)
     pub disp_floor: f64,
     pub disp_ceiling: f64,
     /// The median over images of `median(gt) / median(pred)` (the median-scaling factor),
@@ -47,8 +48,8 @@ pub struct Diagnostics {
     pub translation_ratio: Option<f64>,
 }
 
-/// A sigmoid disparity this close to 0 or 1 counts as saturated.
-pub const SATURATION: f32 = 0.01;
+/// A depth within this factor of the range's end counts as saturated.
+pub const SATURATION: f32 = 1.25;
 
 impl Diagnostics {
     /// The progress line's summary.
@@ -79,10 +80,13 @@ struct Tally {
 }
 
 impl Tally {
-    fn saturation(&mut self, disp: &[f32]) {
+    /// Sigmoid disparities `disp` decoded with the depth range `(lo, hi)`.
+    fn saturation(&mut self, disp: &[f32], (lo, hi): (f32, f32)) {
+        let floor = crate::geometry::depth_to_disp(hi / SATURATION, lo, hi);
+        let ceiling = crate::geometry::depth_to_disp(lo * SATURATION, lo, hi);
         self.pixels += disp.len();
-        self.floor += disp.iter().filter(|&&d| d <= SATURATION).count();
-        self.ceiling += disp.iter().filter(|&&d| d >= 1.0 - SATURATION).count();
+        self.floor += disp.iter().filter(|&&d| d <= floor).count();
+        self.ceiling += disp.iter().filter(|&&d| d >= ceiling).count();
     }
 
     /// One predicted transform against the true one (both target camera -> source camera).
@@ -136,7 +140,8 @@ pub fn validation_pass(
         tally.loss += scalar(out.total) * samples.len() as f64;
         tally.samples += samples.len();
         let disp0 = out.disps.into_iter().next().expect("scale 0");
-        tally.saturation(&disp0.clone().into_data().try_to_vec::<f32>().expect("float32 disparity"));
+        let range = (opts.objective.min_depth, opts.objective.max_depth);
+        tally.saturation(&disp0.clone().into_data().try_to_vec::<f32>().expect("float32 disparity"), range);
         for (i, s) in samples.iter().enumerate() {
             let Some(gt) = &s.depth_gt else { continue };
             let d = disp0.clone().slice([i..i + 1, 0..1, 0..h, 0..w]);
@@ -168,32 +173,58 @@ pub fn depth_metrics_for(
     objective: &ObjectiveOptions,
     max_depth: f32,
 ) -> Option<(DepthMetrics, f32)> {
-    let disp = resize(disp, gt.height, gt.width);
-    let (_, depth) = disp_to_depth(disp, objective.min_depth, objective.max_depth);
-    let pred = depth.into_data().try_to_vec::<f32>().ok()?;
-    let (g, p) = masked_pairs(&gt.data, &pred, |g| valid_depth(g, max_depth));
     let scaling = objective.motion == crate::loss::velocity::Motion::None;
-    let e = evaluate_image(&g, &p, scaling, crate::eval::metrics::MIN_DEPTH, max_depth)?;
-    Some((e.metrics, median_ratio(&g, &p)))
+    metrics_with(disp, gt, objective, max_depth)(scaling)
 }
 
-/// The metrics of the networks (median-scaled unless `objective` knows the motion) and of a
-/// constant depth (median-scaled, which turns it into the median depth) on a split with
-/// ground truth, on `device`.
+/// [`depth_metrics_for`] with the choice of median scaling left open: the depth is decoded
+/// once, and each call of the returned closure scores it one way.
+fn metrics_with(
+    disp: Tensor<4>,
+    gt: &Map,
+    objective: &ObjectiveOptions,
+    max_depth: f32,
+) -> impl Fn(bool) -> Option<(DepthMetrics, f32)> {
+    let disp = resize(disp, gt.height, gt.width);
+    let (_, depth) = disp_to_depth(disp, objective.min_depth, objective.max_depth);
+    let pred = depth.into_data().try_to_vec::<f32>().unwrap_or_default();
+    let (g, p) = masked_pairs(&gt.data, &pred, |g| valid_depth(g, max_depth));
+    move |scaling| {
+        let e = evaluate_image(&g, &p, scaling, crate::eval::metrics::MIN_DEPTH, max_depth)?;
+        Some((e.metrics, median_ratio(&g, &p)))
+    }
+}
+
+/// The demo's evaluation of a split with ground truth.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct SplitMetrics {
+    /// The networks' depth, median-scaled unless the objective knows the motion (metric).
+    pub model: DepthMetrics,
+    /// The networks' depth median-scaled in any case (with known motion: how good its shape
+    /// is, whatever its scale).
+    pub model_median_scaled: DepthMetrics,
+    /// A constant depth, median-scaled (which turns it into the median depth).
+    pub baseline: DepthMetrics,
+}
+
+/// The [`SplitMetrics`] of the networks on a split with ground truth, on `device`.
 pub fn evaluate_split(
     nets: &Networks,
     data: &Dataset,
     objective: &ObjectiveOptions,
     max_depth: f32,
     device: &Device,
-) -> Result<(DepthMetrics, DepthMetrics)> {
-    let (mut model, mut baseline) = (Vec::new(), Vec::new());
+) -> Result<SplitMetrics> {
+    let scaling = objective.motion == crate::loss::velocity::Motion::None;
+    let (mut model, mut scaled, mut baseline) = (Vec::new(), Vec::new(), Vec::new());
     for i in 0..data.len() {
         let s = data.load(i, None, true)?;
         let Some(gt) = &s.depth_gt else { continue };
         let disp = nets.depth.disparity(s.target_tensor(device));
-        if let Some((m, _)) = depth_metrics_for(disp, gt, objective, max_depth) {
+        let score = metrics_with(disp, gt, objective, max_depth);
+        if let (Some((m, _)), Some((ms, _))) = (score(scaling), score(true)) {
             model.push(m);
+            scaled.push(ms);
         }
         let g: Vec<f32> = gt.data.iter().copied().filter(|g| valid_depth(*g, max_depth)).collect();
         if let Some(e) = evaluate_image(&g, &vec![1.0; g.len()], true, crate::eval::metrics::MIN_DEPTH, max_depth) {
@@ -201,5 +232,9 @@ pub fn evaluate_split(
         }
     }
     anyhow::ensure!(!model.is_empty(), "{}: no ground-truth depth to evaluate against", data.split_file.display());
-    Ok((DepthMetrics::mean(&model), DepthMetrics::mean(&baseline)))
+    Ok(SplitMetrics {
+        model: DepthMetrics::mean(&model),
+        model_median_scaled: DepthMetrics::mean(&scaled),
+        baseline: DepthMetrics::mean(&baseline),
+    })
 }

@@ -67,7 +67,7 @@ pub fn import(
     };
     let pose = paths.pose.is_some();
     let init = Default::default(); // replaced by the imported tensors
-    let config = NetConfig { encoder, decoder, height, width, pose, pose_input_scale: 1, init };
+    let config = NetConfig { encoder, decoder, height, width, pose, pose_input_scale: 1, init, translation_gain: 1.0 };
     config.check().with_context(|| format!("{}: inferred configuration", paths.encoder.display()))?;
     let mut nets = config.init(device)?;
     let mut out = Converted::default();

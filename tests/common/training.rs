@@ -32,6 +32,7 @@ pub fn tiny_net() -> NetConfig {
         pose: true,
         pose_input_scale: 2,
         init: Default::default(),
+        translation_gain: 1.0,
     }
 }
 
