@@ -7,7 +7,8 @@
 //! ```
 //!
 //! The patch is merged into the demo's `TrainOptions` as JSON (objects merge key by key,
-//! anything else replaces). Prints the demo's report as one JSON line (and writes it to
+//! anything else replaces). The world is `data/synth` (rendered there when absent), or the
+//! folder in `DEMO_DATA`. Prints the demo's report as one JSON line (and writes it to
 //! `OUT/report.json`).
 
 use anyhow::{Context, Result, bail};
@@ -39,7 +40,7 @@ fn main() -> Result<()> {
         m => bail!("unknown motion {m}"),
     };
     let opts = DemoOptions {
-        data: "data/synth".into(),
+        data: std::env::var("DEMO_DATA").unwrap_or("data/synth".into()).into(),
         out: args[0].clone().into(),
         minutes: args.get(4).map_or(Ok(14.0), |m| m.parse()).context("MINUTES")?,
         device: DeviceKind::Flex,
