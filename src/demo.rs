@@ -134,7 +134,7 @@ pub fn demo_with(opts: &DemoOptions, mut t: crate::train::TrainOptions, hooks: D
         baseline: split.baseline,
         minutes,
         motion: objective.motion,
-        median_scaling: objective.motion == Motion::None,
+        median_scaling: !objective.motion.is_metric(),
     })
 }
 

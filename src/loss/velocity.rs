@@ -17,6 +17,14 @@ pub enum Motion {
     Poses,
 }
 
+impl Motion {
+    /// Whether the depth is metric (known motion) rather than up to scale: metric depth is
+    /// scored without median scaling.
+    pub fn is_metric(self) -> bool {
+        self != Motion::None
+    }
+}
+
 /// PackNet-SfM's default weight of the velocity loss (`velocity_loss_weight`).
 pub const VELOCITY_WEIGHT: f32 = 0.1;
 

@@ -128,7 +128,7 @@ impl Trainer {
     /// Opens the training and validation splits and checks every file they name.
     fn open_data(&self) -> Result<(Arc<Dataset>, Option<Arc<Dataset>>)> {
         let opts = &self.opts;
-        let known_motion = opts.objective.motion != crate::loss::velocity::Motion::None;
+        let known_motion = opts.objective.motion.is_metric();
         let train = self.dataset(&opts.split_file)?;
         train.check_files(false)?;
         if known_motion {

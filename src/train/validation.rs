@@ -173,7 +173,7 @@ pub fn depth_metrics_for(
     objective: &ObjectiveOptions,
     max_depth: f32,
 ) -> Option<(DepthMetrics, f32)> {
-    let scaling = objective.motion == crate::loss::velocity::Motion::None;
+    let scaling = !objective.motion.is_metric();
     metrics_with(disp, gt, objective, max_depth)(scaling)
 }
 
@@ -215,7 +215,7 @@ pub fn evaluate_split(
     max_depth: f32,
     device: &Device,
 ) -> Result<SplitMetrics> {
-    let scaling = objective.motion == crate::loss::velocity::Motion::None;
+    let scaling = !objective.motion.is_metric();
     let (mut model, mut scaled, mut baseline) = (Vec::new(), Vec::new(), Vec::new());
     for i in 0..data.len() {
         let s = data.load(i, None, true)?;
