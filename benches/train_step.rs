@@ -8,40 +8,15 @@ use burn::optim::{AdamConfig, GradientsParams};
 use burn::tensor::{Distribution, Tensor};
 use criterion::{Criterion, criterion_group, criterion_main};
 use rand::SeedableRng;
-use swindepth::loss::objective::{Frames, ObjectiveOptions};
+use swindepth::loss::objective::ObjectiveOptions;
 use swindepth::model::network::NetConfig;
-use swindepth::train::{BatchTensors, batch_loss};
-
-fn batch(b: usize, h: usize, w: usize, dev: &burn::tensor::Device) -> BatchTensors {
-    let img = || Tensor::<4>::random([b, 3, h, w], Distribution::Uniform(0.0, 1.0), dev);
-    let n = swindepth::data::kitti::KITTI_DEFAULT_K;
-    let (w64, h64) = (w as f64, h as f64);
-    let (k, inv) = swindepth::geometry::intrinsics(n[0] * w64, n[1] * h64, n[2] * w64, n[3] * h64);
-    let target = img();
-    let target_scaled =
-        (0..4)
-            .map(|s| {
-                if s == 0 { target.clone() } else { Tensor::random([b, 3, h >> s, w >> s], Distribution::Default, dev) }
-            })
-            .collect();
-    BatchTensors {
-        color_aug: vec![target.clone(), img(), img()],
-        frames: Frames {
-            target,
-            target_scaled,
-            sources: vec![img(), img()],
-            k: swindepth::geometry::mat4_tensor(&vec![k; b], dev),
-            inv_k: swindepth::geometry::mat4_tensor(&vec![inv; b], dev),
-        },
-        motions: None,
-    }
-}
+use swindepth::train::batch_loss;
 
 fn step(c: &mut Criterion, name: &str, config: NetConfig, b: usize) {
     let dev = burn::tensor::Device::flex().autodiff();
     let mut nets = config.init(&dev).unwrap();
     let mut optim = AdamConfig::new().with_epsilon(1e-8).init();
-    let data = batch(b, config.height, config.width, &dev);
+    let data = swindepth::bench::random_batch(b, config.height, config.width, &dev);
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
     let opts = ObjectiveOptions::default();
     let mut group = c.benchmark_group("train_step");

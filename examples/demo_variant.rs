@@ -14,7 +14,6 @@
 use anyhow::{Context, Result, bail};
 use serde_json::Value;
 use swindepth::demo::{DemoHooks, DemoOptions, demo_train_options, demo_with};
-use swindepth::device::DeviceKind;
 use swindepth::loss::velocity::Motion;
 
 fn merge(base: &mut Value, patch: Value) {
@@ -43,7 +42,7 @@ fn main() -> Result<()> {
         data: std::env::var("DEMO_DATA").unwrap_or("data/synth".into()).into(),
         out: args[0].clone().into(),
         minutes: args.get(4).map_or(Ok(14.0), |m| m.parse()).context("MINUTES")?,
-        device: DeviceKind::Flex,
+        device: burn::tensor::Device::flex(),
         seed: args[1].parse().context("SEED")?,
         motion,
     };

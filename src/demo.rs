@@ -11,7 +11,6 @@ use burn::tensor::Device;
 
 use crate::data::dataset::{Dataset, DatasetOptions};
 use crate::data::kitti::{Side, image_path};
-use crate::device::DeviceKind;
 use crate::eval::metrics::{DepthMetrics, MIN_DEPTH, masked_pairs, median_ratio};
 use crate::geometry::{DEPTH_RANGE, disp_to_depth};
 use crate::loss::velocity::Motion;
@@ -43,7 +42,8 @@ pub struct DemoOptions {
     /// Time budget of the whole demo in minutes: training gets what rendering the world
     /// (first run only) leaves, less a minute for evaluation.
     pub minutes: f64,
-    pub device: DeviceKind,
+    /// The compute device (inference; training adds autodiff).
+    pub device: Device,
     pub seed: u64,
     /// Known motion from the world's poses (beyond the paper).
     pub motion: Motion,
@@ -105,13 +105,13 @@ pub fn demo_with(opts: &DemoOptions, mut t: crate::train::TrainOptions, hooks: D
         let _ = std::fs::remove_dir_all(&opts.out);
     }
     let (eval_max_depth, objective) = (t.eval_max_depth, t.objective);
-    let mut trainer = Trainer::new(t, RunDir(opts.out.clone()), opts.device.autodiff());
+    let mut trainer = Trainer::new(t, RunDir(opts.out.clone()), opts.device.clone().autodiff());
     (trainer.on_step, trainer.on_message, trainer.stop) = (on_step, on_message, stop);
     let summary: TrainSummary = trainer.run(false)?;
     if let Some(f) = trainer.on_message.as_mut() {
         f(&format!("trained {} steps ({} epochs)", summary.position.step, summary.position.epoch));
     }
-    let device = opts.device.device();
+    let device = opts.device.clone();
     let (config, nets) = crate::weights::load(&run.weights(), &device)?;
     let nets = nets.valid();
     let test_opts = DatasetOptions {

@@ -1,6 +1,7 @@
 //! swindepth: SwinDepth (Shim & Kim, ICRA 2023), self-supervised monocular depth
 //! estimation, on burn. The README's code map lists every module and what may import what.
 
+pub mod bench;
 pub mod data;
 pub mod demo;
 pub mod device;

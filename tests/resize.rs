@@ -1,5 +1,6 @@
-//! The bilinear resize kernel against burn's interpolation (forward and input gradient) for
-//! up- and downsampling at odd sizes, and against finite differences.
+//! The bilinear resize kernel and its composed GPU path (`separable`) against burn's
+//! interpolation (forward and input gradient) for up- and downsampling at odd sizes, and
+//! against finite differences.
 
 mod common;
 
@@ -15,17 +16,23 @@ fn matches_burn_interpolation_forward_and_backward() {
     {
         let xv = uniform(&mut r, n * c * ih * iw, -1.0, 1.0);
         let gv = uniform(&mut r, n * c * oh * ow, -1.0, 1.0);
-        let run = |ours: bool| {
+        let run = |path: usize| {
             let x = tensor(xv.clone(), [n, c, ih, iw], &dev).require_grad();
-            let y = if ours { resize(x.clone(), oh, ow) } else { resize::reference(x.clone(), oh, ow) };
+            let y = match path {
+                0 => resize::reference(x.clone(), oh, ow),
+                1 => resize(x.clone(), oh, ow),
+                _ => resize::separable(x.clone(), oh, ow),
+            };
             let grads = (y.clone() * tensor(gv.clone(), [n, c, oh, ow], &dev)).sum().backward();
             (values(y), values(x.grad(&grads).unwrap()))
         };
-        let (y0, g0) = run(false);
-        let (y1, g1) = run(true);
-        let what = format!("{n}x{c} {ih}x{iw} -> {oh}x{ow}");
-        assert_close(&y1, &y0, 1e-5, 1e-5, &format!("{what}: output"));
-        assert_close(&g1, &g0, 1e-4, 1e-4, &format!("{what}: input gradient"));
+        let (y0, g0) = run(0);
+        for (path, name) in [(1, "kernel"), (2, "separable")] {
+            let (y1, g1) = run(path);
+            let what = format!("{name} {n}x{c} {ih}x{iw} -> {oh}x{ow}");
+            assert_close(&y1, &y0, 1e-5, 1e-5, &format!("{what}: output"));
+            assert_close(&g1, &g0, 1e-4, 1e-4, &format!("{what}: input gradient"));
+        }
     }
 }
 

@@ -29,8 +29,8 @@ pub struct DemoArgs {
     /// poses in place of the pose network. The depth is then metric (no median scaling).
     #[arg(long, value_enum, default_value = "none")]
     motion: super::MotionArg,
-    #[arg(long, value_enum, default_value = "flex")]
-    device: super::DeviceArg,
+    #[command(flatten)]
+    device: super::DeviceArgs,
 }
 
 pub fn run(args: DemoArgs) -> Result<()> {
@@ -38,7 +38,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
         data: args.data,
         out: args.out.clone(),
         minutes: args.minutes,
-        device: args.device.kind(),
+        device: args.device.open()?,
         seed: args.seed,
         motion: args.motion.motion(),
     };

@@ -75,8 +75,8 @@ pub struct EvalArgs {
     /// Make3D: skip (and count) unreadable ground-truth files instead of stopping.
     #[arg(long)]
     skip_bad: bool,
-    #[arg(long, value_enum, default_value = "flex")]
-    device: super::DeviceArg,
+    #[command(flatten)]
+    device: super::DeviceArgs,
 }
 
 fn run_make3d(args: &EvalArgs) -> Result<()> {
@@ -84,7 +84,7 @@ fn run_make3d(args: &EvalArgs) -> Result<()> {
     let weights = args.weights.as_ref().context("--split make3d needs --weights")?;
     let list = args.split_file.as_ref().context("--split make3d needs --split-file (Test134 names)")?;
     let names = make3d::read_names(list)?;
-    let predictor = Predictor::load(weights, &args.device.kind().device())?;
+    let predictor = Predictor::load(weights, &args.device.open()?)?;
     let pb = super::bar(names.len() as u64, "make3d");
     let on_skip = |e: &anyhow::Error| pb.suspend(|| eprintln!("skipping: {e:#}"));
     let report = make3d::evaluate_make3d(&predictor, root, &names, args.skip_bad, &on_skip, &|| pb.inc(1))?;
@@ -104,7 +104,7 @@ fn predicted(args: &EvalArgs, weights: &Path, protocol: Protocol) -> Result<(Vec
     let data = args.data_path.as_ref().context("--weights needs --data-path")?;
     let list = protocol.split_list(args.split_file.as_deref(), args.splits_dir.as_deref())?;
     let lines = swindepth::data::kitti::read_split(&list)?;
-    let predictor = Predictor::load(weights, &args.device.kind().device())?;
+    let predictor = Predictor::load(weights, &args.device.open()?)?;
     let pb = super::bar(lines.len() as u64, "predicting");
     let disps = kitti::predict_split(&predictor, data, &lines, if args.png { "png" } else { "jpg" }, &|| pb.inc(1))?;
     pb.finish_and_clear();

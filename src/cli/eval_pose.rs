@@ -21,12 +21,12 @@ pub struct EvalPoseArgs {
     png: bool,
     #[arg(long)]
     json: Option<PathBuf>,
-    #[arg(long, value_enum, default_value = "flex")]
-    device: super::DeviceArg,
+    #[command(flatten)]
+    device: super::DeviceArgs,
 }
 
 pub fn run(args: EvalPoseArgs) -> Result<()> {
-    let predictor = Predictor::load(&args.weights, &args.device.kind().device())?;
+    let predictor = Predictor::load(&args.weights, &args.device.open()?)?;
     anyhow::ensure!(predictor.nets.pose.is_some(), "{}: the checkpoint has no pose network", args.weights.display());
     let pb = super::bar(0, "poses");
     let ext = if args.png { "png" } else { "jpg" };

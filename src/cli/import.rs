@@ -41,7 +41,7 @@ pub struct ImportArgs {
 }
 
 pub fn run(args: ImportArgs) -> Result<()> {
-    let device = swindepth::device::DeviceKind::Flex.device();
+    let device = burn::tensor::Device::flex();
     let paths = ImportPaths {
         encoder: &args.encoder,
         depth: &args.depth,

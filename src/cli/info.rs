@@ -30,9 +30,8 @@ pub struct InfoArgs {
     /// Print one JSON object (keys encoder, depth_decoder, depth_total, pose, config).
     #[arg(long)]
     json: bool,
-    /// Compute device.
-    #[arg(long, value_enum, default_value = "flex")]
-    device: super::DeviceArg,
+    #[command(flatten)]
+    device: super::DeviceArgs,
 }
 
 /// Trainable parameter counts (as PyTorch's `parameters()`) and the configuration of an
@@ -70,7 +69,7 @@ fn model_info(model: Architecture, device: &burn::tensor::Device) -> ModelInfo {
 }
 
 pub fn run(args: InfoArgs) -> Result<()> {
-    let info = model_info(args.model, &args.device.kind().device());
+    let info = model_info(args.model, &args.device.open()?);
     if args.json {
         println!("{}", serde_json::to_string_pretty(&info)?);
     } else {

@@ -1,6 +1,7 @@
 //! The command line: one file per subcommand (its arguments, its handler, its printing), and
 //! the pieces they share: the `--device` argument, the one progress-bar style, JSON output.
 
+mod bench;
 mod demo;
 mod eval;
 mod eval_pose;
@@ -56,6 +57,9 @@ enum Command {
     Eval(eval::EvalArgs),
     /// Evaluate the pose network on a KITTI odometry sequence (ATE over 5-frame snippets).
     EvalPose(eval_pose::EvalPoseArgs),
+    /// Time the depth network's forward and the full training step on a device (random
+    /// inputs; with the GPU's memory held after the step).
+    Bench(bench::BenchArgs),
 }
 
 /// Parses the command line, runs the command, reports an error (exit code 1; usage errors
@@ -71,6 +75,7 @@ pub fn run() -> ExitCode {
         Command::ExportGt(args) => export_gt::run(args),
         Command::Eval(args) => eval::run(args),
         Command::EvalPose(args) => eval_pose::run(args),
+        Command::Bench(args) => bench::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
@@ -86,13 +91,51 @@ pub fn run() -> ExitCode {
 pub enum DeviceArg {
     /// burn-flex on the CPU, with swindepth's own kernels.
     Flex,
+    /// A GPU through burn's wgpu backend (a build with `--features gpu`).
+    Wgpu,
+    /// A GPU through Vulkan and SPIR-V (a build with `--features vulkan`).
+    Vulkan,
 }
 
-impl DeviceArg {
-    pub fn kind(self) -> swindepth::device::DeviceKind {
-        match self {
-            DeviceArg::Flex => swindepth::device::DeviceKind::Flex,
+/// `--device` and `--adapter`, on every command that computes.
+#[derive(clap::Args, Clone, Debug)]
+pub struct DeviceArgs {
+    /// Compute backend.
+    #[arg(long, value_enum, default_value = "flex")]
+    pub device: DeviceArg,
+    /// The GPU adapter for `wgpu`/`vulkan`: default (a discrete GPU first), discrete[:N],
+    /// integrated[:N], virtual[:N] or cpu (a software Vulkan device). Default: $SWINDEPTH_ADAPTER.
+    #[arg(long)]
+    pub adapter: Option<swindepth::device::Adapter>,
+}
+
+impl DeviceArgs {
+    pub fn kind(&self) -> swindepth::device::DeviceKind {
+        use swindepth::device::DeviceKind;
+        match self.device {
+            DeviceArg::Flex => DeviceKind::Flex,
+            DeviceArg::Wgpu => DeviceKind::Wgpu,
+            DeviceArg::Vulkan => DeviceKind::Vulkan,
         }
+    }
+
+    /// The inference device, opened (an error when the build or the machine lacks it).
+    pub fn open(&self) -> Result<burn::tensor::Device> {
+        use swindepth::device::{Adapter, DeviceKind};
+        let kind = self.kind();
+        let adapter = match (kind, self.adapter) {
+            (DeviceKind::Flex, Some(a)) => {
+                anyhow::bail!("--adapter {a} applies to --device wgpu or vulkan, not flex")
+            }
+            (_, Some(a)) => a,
+            (DeviceKind::Flex, None) => Adapter::Default,
+            (_, None) => Adapter::from_env()?,
+        };
+        let device = kind.open(adapter)?;
+        if kind != DeviceKind::Flex {
+            eprintln!("device: {}", swindepth::device::describe(&device));
+        }
+        Ok(device)
     }
 }
 

@@ -21,9 +21,8 @@ pub struct PredictArgs {
     /// Also write `<stem>_disp.npy`.
     #[arg(long)]
     save_npy: bool,
-    /// Compute device.
-    #[arg(long, value_enum, default_value = "flex")]
-    device: super::DeviceArg,
+    #[command(flatten)]
+    device: super::DeviceArgs,
 }
 
 /// Whether `p` has an image extension (jpg, jpeg, png, any case).
@@ -91,7 +90,7 @@ fn predict_one(predictor: &Predictor, path: &Path, out: &Path, stem: &str, npy: 
 }
 
 pub fn run(args: PredictArgs) -> Result<()> {
-    let predictor = Predictor::load(&args.weights, &args.device.kind().device())?;
+    let predictor = Predictor::load(&args.weights, &args.device.open()?)?;
     let (images, default_out) = inputs(&args.input)?;
     let out = args.out.unwrap_or(default_out);
     std::fs::create_dir_all(&out).with_context(|| format!("cannot create {}", out.display()))?;

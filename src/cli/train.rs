@@ -189,8 +189,8 @@ pub struct TrainArgs {
     /// Validate on at most this many samples.
     #[arg(long, conflicts_with = "resume")]
     val_samples: Option<usize>,
-    #[arg(long, value_enum, default_value = "flex")]
-    device: super::DeviceArg,
+    #[command(flatten)]
+    device: super::DeviceArgs,
 }
 
 impl TrainArgs {
@@ -294,7 +294,7 @@ pub fn run(args: TrainArgs) -> Result<()> {
             (args.overrides().apply(preset, data, split)?, args.out.clone().expect("clap requires it"), false)
         }
     };
-    let mut trainer = Trainer::new(opts, RunDir(out), args.device.kind().autodiff());
+    let mut trainer = Trainer::new(opts, RunDir(out), args.device.open()?.autodiff());
     let (on_step, on_message) = progress_hooks();
     (trainer.on_step, trainer.on_message) = (Some(on_step), Some(on_message));
     trainer.overwrite = args.overwrite;

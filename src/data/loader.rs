@@ -6,15 +6,17 @@ use rayon::prelude::*;
 use super::dataset::{Dataset, Sample};
 
 /// Batches of samples loaded in background threads: a producer thread walks the batches in
-/// order, decoding each batch's samples in parallel on its own `workers` threads, and hands
-/// them over through a bounded queue of `prefetch` batches, so the order (and so training) is
-/// the same whatever the thread timing.
-pub struct Loader {
-    rx: std::sync::mpsc::Receiver<Result<Vec<Sample>>>,
+/// order, decoding each batch's samples in parallel on its own `workers` threads, then runs
+/// `prepare` on them (the trainer collates them into tensors there, so that a GPU's upload of
+/// the next batch overlaps the current step), and hands the results over through a bounded
+/// queue of `prefetch` batches, so the order (and so training) is the same whatever the
+/// thread timing.
+pub struct Loader<T> {
+    rx: std::sync::mpsc::Receiver<Result<T>>,
     _thread: std::thread::JoinHandle<()>,
 }
 
-impl Loader {
+impl<T: Send + 'static> Loader<T> {
     /// `batches[i]` lists the (line index, augmentation seed) of batch `i`'s samples.
     pub fn spawn(
         dataset: std::sync::Arc<Dataset>,
@@ -22,6 +24,7 @@ impl Loader {
         with_depth: bool,
         workers: usize,
         prefetch: usize,
+        prepare: impl Fn(Vec<Sample>) -> T + Send + 'static,
     ) -> Result<Self> {
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(workers.max(1))
@@ -36,7 +39,7 @@ impl Loader {
                     let samples: Result<Vec<Sample>> =
                         pool.install(|| batch.par_iter().map(|&(i, seed)| dataset.load(i, seed, with_depth)).collect());
                     let failed = samples.is_err();
-                    if tx.send(samples).is_err() || failed {
+                    if tx.send(samples.map(&prepare)).is_err() || failed {
                         return;
                     }
                 }
@@ -46,8 +49,8 @@ impl Loader {
     }
 }
 
-impl Iterator for Loader {
-    type Item = Result<Vec<Sample>>;
+impl<T> Iterator for Loader<T> {
+    type Item = Result<T>;
     fn next(&mut self) -> Option<Self::Item> {
         self.rx.recv().ok()
     }

@@ -15,9 +15,9 @@ use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
 use burn::backend::flex::FlexTensor;
 use burn::backend::tensor::FloatTensor;
 use burn::backend::{Autodiff, Dispatch, Flex, backend_extension};
-use burn::tensor::Tensor;
 use burn::tensor::module::interpolate;
 use burn::tensor::ops::{InterpolateMode, InterpolateOptions};
+use burn::tensor::{Int, Tensor, TensorData};
 use rayon::prelude::*;
 
 use super::{dims, flex_from_vec, flex_to_vec, kernel_runs};
@@ -123,7 +123,7 @@ impl<C: CheckpointStrategy> ResizeBackend for Autodiff<Flex, C> {
 
 /// Bilinear resize of `x` `[N, C, H, W]` to `[N, C, h, w]` with half-pixel centres
 /// (`align_corners = False`); the identity at the same size. The project kernel on Flex,
-/// burn's `interpolate` elsewhere.
+/// [`separable`] elsewhere.
 pub fn resize(x: Tensor<4>, h: usize, w: usize) -> Tensor<4> {
     let [_, _, ih, iw] = x.dims();
     if (ih, iw) == (h, w) {
@@ -132,7 +132,34 @@ pub fn resize(x: Tensor<4>, h: usize, w: usize) -> Tensor<4> {
     if kernel_runs(&x.device()) {
         return Tensor::from_dispatch(<Dispatch as ResizeBackend>::resize_bilinear(x.into_dispatch(), h, w));
     }
-    reference(x, h, w)
+    separable(x, h, w)
+}
+
+/// The same resize composed of gathers: along the width, then the height, each output is
+/// `a + (b - a) * t` of its two source taps (`select`, whose backward is a scatter-add). This is
+/// the GPU path: burn-cubecl's bilinear interpolation has no backward.
+pub fn separable(x: Tensor<4>, h: usize, w: usize) -> Tensor<4> {
+    let x = along(x, 3, w);
+    along(x, 2, h)
+}
+
+/// Bilinear resampling of axis `dim` (2 or 3) of `x` to `out` entries.
+fn along(x: Tensor<4>, dim: usize, out: usize) -> Tensor<4> {
+    if x.dims()[dim] == out {
+        return x;
+    }
+    let device = x.device();
+    let taps = taps(x.dims()[dim], out);
+    let index = |pick: fn(&(usize, usize, f32)) -> usize| {
+        let ids: Vec<i64> = taps.iter().map(|t| pick(t) as i64).collect();
+        Tensor::<1, Int>::from_data(TensorData::new(ids, [out]), &device)
+    };
+    let t: Vec<f32> = taps.iter().map(|t| t.2).collect();
+    let shape = if dim == 3 { [1, 1, 1, out] } else { [1, 1, out, 1] };
+    let t = Tensor::<1>::from_data(TensorData::new(t, [out]), &device).reshape(shape);
+    let a = x.clone().select(dim, index(|t| t.0));
+    let b = x.select(dim, index(|t| t.1));
+    a.clone() + (b - a) * t
 }
 
 /// burn's composed interpolation (the reference the kernel is tested against).

@@ -515,12 +515,13 @@ impl<C: CheckpointStrategy> ResizeConvBackend for Autodiff<Flex, C> {
 
 /// `conv3x3(cat(resize(parts[i], h, w)), weight)` with zero padding 1 and no bias: `parts`
 /// `[N, C_i, *, *]`, `weight` `[Cout, Σ C_i, 3, 3]` -> `[N, Cout, h, w]`. On Flex (up to
-/// [`MAX_PARTS`] parts) one source-resolution kernel; elsewhere
-/// [`reference`].
+/// [`MAX_PARTS`] parts) one source-resolution kernel; elsewhere the same composition as
+/// [`reference`] with the device's resize ([`super::resize::resize`]: burn-cubecl's bilinear
+/// interpolation has no backward).
 pub fn conv3x3_of_resized(parts: &[Tensor<4>], weight: Tensor<4>, h: usize, w: usize) -> Tensor<4> {
     assert!(!parts.is_empty(), "conv3x3_of_resized: no input");
     if !(kernel_runs(&weight.device()) && parts.len() <= MAX_PARTS) {
-        return reference(parts, weight, h, w);
+        return composed(parts, weight, h, w, super::resize::resize);
     }
     let mut p = parts.iter().map(|p| p.clone().into_dispatch());
     let mut next = || p.next().expect("counted");
@@ -536,11 +537,22 @@ pub fn conv3x3_of_resized(parts: &[Tensor<4>], weight: Tensor<4>, h: usize, w: u
 
 /// The composed reference: burn's bilinear interpolation, concatenation and convolution.
 pub fn reference(parts: &[Tensor<4>], weight: Tensor<4>, h: usize, w: usize) -> Tensor<4> {
+    composed(parts, weight, h, w, super::resize::reference)
+}
+
+/// `resize` of each part, concatenation, convolution.
+fn composed(
+    parts: &[Tensor<4>],
+    weight: Tensor<4>,
+    h: usize,
+    w: usize,
+    resize: fn(Tensor<4>, usize, usize) -> Tensor<4>,
+) -> Tensor<4> {
     let resized = parts
         .iter()
         .map(|p| {
             let [_, _, ph, pw] = p.dims();
-            if (ph, pw) == (h, w) { p.clone() } else { super::resize::reference(p.clone(), h, w) }
+            if (ph, pw) == (h, w) { p.clone() } else { resize(p.clone(), h, w) }
         })
         .collect();
     conv2d(Tensor::cat(resized, 1), weight, None, ConvOptions::new([1, 1], [1, 1], [1, 1], 1))

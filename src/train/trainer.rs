@@ -21,7 +21,7 @@ use burn::tensor::Device;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
-use super::batch::{batch_loss, collate, epoch_batches, mix, scalar};
+use super::batch::{BatchTensors, batch_loss, collate, epoch_batches, mix, scalar};
 use super::options::{TrainOptions, learning_rate, pose_learning_rate};
 use super::run_dir::{Position, RunDir, log_line, truncate_log};
 use super::validation::{ValResult, validation_pass};
@@ -244,9 +244,14 @@ impl Trainer {
     /// A new run (seeded initialisation, `--weights-init`, `options.json`, a fresh log) or the
     /// run folder's newest checkpoint.
     fn start(&mut self, resume: bool, samples: usize) -> Result<RunState> {
-        // Seeded initialisation: the same options give the same run.
-        self.device.seed(mix(self.opts.seed, 0x1417));
-        let mut nets = self.opts.net.init(&self.device)?;
+        // Seeded initialisation on the CPU, then moved: the same options give the same start
+        // on every device.
+        let cpu = Device::flex().autodiff();
+        cpu.seed(mix(self.opts.seed, 0x1417));
+        let mut nets = self.opts.net.init(&cpu)?;
+        if !crate::ops::kernel_runs(&self.device) {
+            nets = nets.fork(&self.device);
+        }
         let mut optim = adam();
         let mut pos = Position::default();
         if resume {
@@ -308,7 +313,11 @@ impl Trainer {
         let opts = self.opts.clone();
         let batches = epoch_batches(train.len(), opts.batch_size, opts.seed, state.pos.epoch, true);
         let remaining: Vec<_> = batches.into_iter().skip(state.pos.batch).collect();
-        let loader = Loader::spawn(train.clone(), remaining, false, opts.num_workers, 2)?;
+        // Collated (and so uploaded to the device) on the loader's thread, while the previous
+        // step runs.
+        let (h, w, device) = (opts.net.height, opts.net.width, self.device.clone());
+        let collated = move |s: Vec<Sample>| (s.len(), collate(&s, h, w, &device));
+        let loader = Loader::spawn(train.clone(), remaining, false, opts.num_workers, 2, collated)?;
         for samples in loader {
             if let Some(signal) = self.stop.as_ref().map(|s| s.load(Ordering::SeqCst)).filter(|&s| s != 0) {
                 return Ok(EpochEnd::Interrupted(format!("stop requested by {}", signal_name(signal))));
@@ -316,11 +325,11 @@ impl Trainer {
             if opts.out_of_budget(state.pos.step, state.pos.seconds) {
                 return Ok(EpochEnd::Budget);
             }
-            let samples = match samples {
+            let (n, batch) = match samples {
                 Ok(s) => s,
                 Err(e) => return Ok(EpochEnd::Interrupted(format!("{e:#}"))),
             };
-            self.step(state, &samples)?;
+            self.step(state, n, &batch)?;
             if opts.checkpoint_every.is_some_and(|n| state.pos.step.is_multiple_of(n.max(1))) {
                 let dir = self.checkpoint(state)?;
                 self.message(&format!("step {}: checkpoint {}", state.pos.step, dir.display()));
@@ -329,16 +338,18 @@ impl Trainer {
         Ok(EpochEnd::Completed)
     }
 
-    /// One optimisation step on one batch, logged every `log_every` steps.
-    fn step(&mut self, state: &mut RunState, samples: &[Sample]) -> Result<()> {
+    /// One optimisation step on one batch of `n` samples, logged every `log_every` steps.
+    /// The loss is read before the backward pass (a host wait on a GPU): read after the update
+    /// was queued, the wgpu backend returned a different first-step loss than Flex (measured
+    /// on lavapipe), so the value is taken while the forward's buffers are intact.
+    fn step(&mut self, state: &mut RunState, n: usize, batch: &BatchTensors) -> Result<()> {
         let opts = &self.opts;
         let t0 = Instant::now();
         let lr = learning_rate(opts, state.pos.epoch);
-        let batch = collate(samples, opts.net.height, opts.net.width, &self.device);
         let step = state.pos.step as u64;
         self.device.seed(mix(opts.seed ^ 0xD0D0, step));
         let mut rng = ChaCha8Rng::seed_from_u64(mix(opts.seed ^ 0x10CC, step));
-        let out = batch_loss(&state.nets, &batch, &opts.frame_ids, &opts.objective, &mut rng);
+        let out = batch_loss(&state.nets, batch, &opts.frame_ids, &opts.objective, &mut rng);
         let (loss, per_scale) = (out.total, out.per_scale);
         let value = scalar(loss.clone());
         if !value.is_finite() {
@@ -365,7 +376,7 @@ impl Trainer {
                 state.nets = state.optim.step(lr, state.nets.clone(), grads);
             }
         }
-        let ips = samples.len() as f64 / t0.elapsed().as_secs_f64();
+        let ips = n as f64 / t0.elapsed().as_secs_f64();
         let pos = &mut state.pos;
         (pos.step, pos.batch) = (pos.step + 1, pos.batch + 1);
         pos.seconds = state.base_seconds + state.start.elapsed().as_secs_f64();

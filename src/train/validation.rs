@@ -12,7 +12,7 @@ use rand_chacha::ChaCha8Rng;
 
 use super::batch::{batch_loss, collate, scalar};
 use super::options::TrainOptions;
-use crate::data::dataset::Dataset;
+use crate::data::dataset::{Dataset, Sample};
 use crate::data::loader::Loader;
 use crate::eval::metrics::{DepthMetrics, evaluate_image, masked_pairs, median, median_ratio, valid_depth};
 use crate::geometry::disp_to_depth;
@@ -129,13 +129,17 @@ pub fn validation_pass(
     let bs = opts.batch_size.min(n).max(1);
     let batches: Vec<Vec<(usize, Option<u64>)>> =
         (0..n).collect::<Vec<_>>().chunks(bs).map(|c| c.iter().map(|&i| (i, None)).collect()).collect();
-    let loader = Loader::spawn(data.clone(), batches.clone(), true, opts.num_workers, 2)?;
     let (h, w) = (opts.net.height, opts.net.width);
+    let dev = device.clone();
+    let collated = move |s: Vec<Sample>| {
+        let b = collate(&s, h, w, &dev);
+        (s, b)
+    };
+    let loader = Loader::spawn(data.clone(), batches.clone(), true, opts.num_workers, 2, collated)?;
     let mut rng = ChaCha8Rng::seed_from_u64(opts.seed);
     let mut tally = Tally::default();
     for (ids, samples) in batches.iter().zip(loader) {
-        let samples = samples?;
-        let batch = collate(&samples, h, w, device);
+        let (samples, batch) = samples?;
         let out = batch_loss(nets, &batch, &opts.frame_ids, &opts.objective, &mut rng);
         tally.loss += scalar(out.total) * samples.len() as f64;
         tally.samples += samples.len();
