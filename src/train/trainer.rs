@@ -339,9 +339,9 @@ impl Trainer {
     }
 
     /// One optimisation step on one batch of `n` samples, logged every `log_every` steps.
-    /// The loss is read before the backward pass (a host wait on a GPU): read after the update
-    /// was queued, the wgpu backend returned a different first-step loss than Flex (measured
-    /// on lavapipe), so the value is taken while the forward's buffers are intact.
+    /// The loss is read after the update is queued: a GPU runs forward, backward and update
+    /// without waiting for the host in between (a non-finite loss still stops the run before
+    /// anything is saved).
     fn step(&mut self, state: &mut RunState, n: usize, batch: &BatchTensors) -> Result<()> {
         let opts = &self.opts;
         let t0 = Instant::now();
@@ -351,15 +351,6 @@ impl Trainer {
         let mut rng = ChaCha8Rng::seed_from_u64(mix(opts.seed ^ 0x10CC, step));
         let out = batch_loss(&state.nets, batch, &opts.frame_ids, &opts.objective, &mut rng);
         let (loss, per_scale) = (out.total, out.per_scale);
-        let value = scalar(loss.clone());
-        if !value.is_finite() {
-            bail!(
-                "non-finite loss ({value}) at step {} (epoch {}); stopped. Last good checkpoint: {}",
-                state.pos.step,
-                state.pos.epoch,
-                state.last_good.as_ref().map_or("none".into(), |p| p.display().to_string())
-            );
-        }
         let mut grads = loss.backward();
         let pose_lr = pose_learning_rate(opts, state.pos.epoch);
         match state.nets.pose.as_ref().filter(|_| pose_lr != lr) {
@@ -375,6 +366,15 @@ impl Trainer {
                 let grads = GradientsParams::from_grads(grads, &state.nets);
                 state.nets = state.optim.step(lr, state.nets.clone(), grads);
             }
+        }
+        let value = scalar(loss);
+        if !value.is_finite() {
+            bail!(
+                "non-finite loss ({value}) at step {} (epoch {}); stopped. Last good checkpoint: {}",
+                state.pos.step,
+                state.pos.epoch,
+                state.last_good.as_ref().map_or("none".into(), |p| p.display().to_string())
+            );
         }
         let ips = n as f64 / t0.elapsed().as_secs_f64();
         let pos = &mut state.pos;

@@ -82,8 +82,27 @@ pub fn train_with(
     resume: bool,
     setup: impl FnOnce(&mut Trainer),
 ) -> anyhow::Result<swindepth::train::TrainSummary> {
+    train_setup_on(opts, run, resume, burn::tensor::Device::flex().autodiff(), setup)
+}
+
+/// [`train`] on `device` (an autodiff device).
+pub fn train_on(
+    opts: &TrainOptions,
+    run: &Path,
+    resume: bool,
+    device: burn::tensor::Device,
+) -> anyhow::Result<swindepth::train::TrainSummary> {
+    train_setup_on(opts, run, resume, device, |_| {})
+}
+
+fn train_setup_on(
+    opts: &TrainOptions,
+    run: &Path,
+    resume: bool,
+    device: burn::tensor::Device,
+    setup: impl FnOnce(&mut Trainer),
+) -> anyhow::Result<swindepth::train::TrainSummary> {
     let _guard = RNG_LOCK.lock().unwrap_or_else(|e| e.into_inner());
-    let device = swindepth::device::DeviceKind::Flex.autodiff();
     let mut trainer = Trainer::new(opts.clone(), RunDir(run.to_path_buf()), device);
     setup(&mut trainer);
     trainer.run(resume)
