@@ -179,3 +179,28 @@ fn predict_on_the_shared_test_images() {
     let npy = swindepth::io::read_npy_f32(&dir.0.join("kitti_eigen_028_disp.npy")).unwrap();
     assert_eq!(npy.shape, vec![ih as usize, iw as usize]);
 }
+
+#[test]
+fn device_errors_name_what_is_missing() {
+    let out = swindepth(&["info", "--device", "flex", "--adapter", "cpu"]);
+    assert_eq!(out.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("--adapter cpu applies to --device wgpu or vulkan"), "{err}");
+    let out = swindepth(&["info", "--device", "wgpu", "--adapter", "gpu0"]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("unknown adapter `gpu0`"));
+    // The backend this build lacks: an error naming the feature to build with.
+    let missing = if cfg!(feature = "vulkan") {
+        None
+    } else if cfg!(feature = "gpu") {
+        Some(("vulkan", "vulkan"))
+    } else {
+        Some(("wgpu", "gpu"))
+    };
+    if let Some((device, feature)) = missing {
+        let out = swindepth(&["info", "--device", device]);
+        assert_eq!(out.status.code(), Some(1), "--device {device}");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains(&format!("without the `{feature}` feature")) && err.contains("--features"), "{err}");
+    }
+}
