@@ -58,6 +58,11 @@ fn the_adapter_opens_and_says_what_it_is() {
     assert!(name.starts_with("wgpu: ") && name.len() > 6, "{name}");
     // The same selector opened twice is the same device (burn initialises it once).
     assert_eq!(gpu(), device);
+    // A `gpu` build without `vulkan`: that backend is an error naming the feature.
+    if !DeviceKind::Vulkan.compiled() {
+        let e = DeviceKind::Vulkan.open(Adapter::Default).unwrap_err().to_string();
+        assert!(e.contains("without the `vulkan` feature"), "{e}");
+    }
 }
 
 #[test]
