@@ -15,12 +15,48 @@ use crate::model::network::{NetConfig, Networks};
 /// Safetensors metadata key holding the [`NetConfig`] as JSON.
 pub const META_KEY: &str = "swindepth";
 
+/// Metadata key of a checkpoint that holds only some networks (pretrained encoders from
+/// `import` or `pretrain`): a JSON list of the path prefixes it holds, e.g.
+/// `["depth.encoder.", "pose.encoder."]`. Such a file initialises training
+/// (`--weights-init`); it is not a model to predict with.
+pub const PARTS_KEY: &str = "swindepth_parts";
+
 /// Writes `nets` and `config` to `path` (temporary file + rename).
 pub fn save(path: &Path, nets: &Networks, config: &NetConfig) -> Result<()> {
     let mut store = SafetensorsStore::from_bytes(None).metadata(META_KEY, serde_json::to_string(config)?);
     nets.save_into(&mut store).map_err(|e| anyhow::anyhow!("{}: serialising the weights: {e}", path.display()))?;
     let bytes = store.get_bytes().map_err(|e| anyhow::anyhow!("{}: serialising the weights: {e}", path.display()))?;
     crate::io::write_bytes_atomic(path, &bytes)
+}
+
+/// Writes only the tensors of `nets` under `prefixes` (e.g. `"depth.encoder."`), with
+/// `config` and the prefixes in the metadata ([`PARTS_KEY`]); temporary file + rename.
+pub fn save_parts(path: &Path, nets: &Networks, config: &NetConfig, prefixes: &[&str]) -> Result<()> {
+    ensure!(!prefixes.is_empty(), "{}: no part to save", path.display());
+    let patterns: Vec<String> = prefixes.iter().map(|p| format!("^{}", regex_escape(p))).collect();
+    let mut store = SafetensorsStore::from_bytes(None)
+        .metadata(META_KEY, serde_json::to_string(config)?)
+        .metadata(PARTS_KEY, serde_json::to_string(prefixes)?)
+        .with_regexes(patterns);
+    nets.save_into(&mut store).map_err(|e| anyhow::anyhow!("{}: serialising the weights: {e}", path.display()))?;
+    let bytes = store.get_bytes().map_err(|e| anyhow::anyhow!("{}: serialising the weights: {e}", path.display()))?;
+    crate::io::write_bytes_atomic(path, &bytes)
+}
+
+fn regex_escape(s: &str) -> String {
+    s.chars().flat_map(|c| if c.is_ascii_alphanumeric() || c == '_' { vec![c] } else { vec!['\\', c] }).collect()
+}
+
+/// The parts a checkpoint holds: `None` for a whole model, else the path prefixes
+/// ([`PARTS_KEY`]).
+pub fn read_parts(path: &Path) -> Result<Option<Vec<String>>> {
+    let meta = read_metadata(path)?;
+    meta.get(PARTS_KEY)
+        .map(|json| {
+            serde_json::from_str(json)
+                .with_context(|| format!("{}: the '{PARTS_KEY}' metadata is not a list of prefixes", path.display()))
+        })
+        .transpose()
 }
 
 /// The metadata of a safetensors file (its JSON header's `__metadata__`).
@@ -58,6 +94,14 @@ pub fn read_config(path: &Path) -> Result<NetConfig> {
 /// Builds the networks a checkpoint describes and loads every tensor into them.
 pub fn load(path: &Path, device: &Device) -> Result<(NetConfig, Networks)> {
     let config = read_config(path)?;
+    if let Some(parts) = read_parts(path)? {
+        anyhow::bail!(
+            "{}: holds only pretrained weights ({}), not a whole model: start a training from it with \
+             `train --weights-init`",
+            path.display(),
+            parts.join(", ")
+        );
+    }
     let mut nets = config.init(device)?;
     let mut store = SafetensorsStore::from_file(path).allow_partial(true).validate(true);
     let result = nets.load_from(&mut store).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
@@ -77,15 +121,22 @@ pub enum InitPart {
 
 /// Loads part of a checkpoint into existing networks (`--weights-init`); the architecture of
 /// that part must match.
+/// A file of pretrained parts ([`save_parts`]) gives those parts (all of them for
+/// [`InitPart::All`]), each of which must be complete.
 pub fn load_into(path: &Path, nets: &mut Networks, part: InitPart) -> Result<()> {
     read_config(path)?;
+    let held = read_parts(path)?;
     let mut store = SafetensorsStore::from_file(path).allow_partial(true).validate(true);
     if part == InitPart::Encoder {
         store = store.with_regex(r"^depth\.encoder\.");
     }
     let result = nets.load_from(&mut store).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
     ensure!(result.errors.is_empty(), "{}: {}", path.display(), join(result.errors.iter().map(|e| e.to_string())));
-    let wanted = |p: &str| part == InitPart::All || p.starts_with("depth.encoder.");
+    let wanted = |p: &str| match (part, &held) {
+        (InitPart::Encoder, _) => p.starts_with("depth.encoder."),
+        (InitPart::All, None) => true,
+        (InitPart::All, Some(parts)) => parts.iter().any(|q| p.starts_with(q.as_str())),
+    };
     let missing: Vec<_> = result.missing.iter().map(|(p, _)| p.clone()).filter(|p| wanted(p)).collect();
     ensure!(missing.is_empty(), "{}: the checkpoint lacks {}", path.display(), join(missing.into_iter()));
     ensure!(!result.applied.is_empty(), "{}: no tensor applies to these networks", path.display());

@@ -9,5 +9,7 @@ pub mod monodepth2;
 pub mod official;
 pub mod pth;
 
-pub use checkpoint::{InitPart, META_KEY, load, load_into, read_config, read_metadata, save};
+pub use checkpoint::{
+    InitPart, META_KEY, PARTS_KEY, load, load_into, read_config, read_metadata, read_parts, save, save_parts,
+};
 pub use import::{ImportFormat, ImportOptions, ImportPaths, import};
