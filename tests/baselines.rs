@@ -35,7 +35,7 @@ fn shapes_of_depth_and_pose_networks() {
         for (i, (f, c)) in feats.iter().zip(depth.num_ch_enc()).enumerate() {
             assert_eq!(f.dims(), [1, c, h >> (i + 1), w >> (i + 1)], "{depth:?} feature {i}");
         }
-        let disps = UnetDecoder::new(&depth.num_ch_enc(), &dev).forward(&feats);
+        let disps = UnetDecoder::new(&depth.num_ch_enc(), &dev).forward(&feats, [h, w]);
         for (s, d) in disps.iter().enumerate() {
             assert_eq!(d.dims(), [1, 1, h >> s, w >> s]);
             assert!(values(d.clone()).iter().all(|v| *v > 0.0 && *v < 1.0));

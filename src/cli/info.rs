@@ -1,85 +1,85 @@
-//! `swindepth info`: parameter counts and configuration of an architecture.
+//! `swindepth info`: parameter counts and configuration of an architecture, and every row of
+//! the paper's ablation tables with our count beside the paper's.
 
 use anyhow::Result;
 use clap::Args;
 use serde_json::json;
-use swindepth::model::dcmnet::DcmConfig;
-use swindepth::model::pose::{POSE_FRAMES, PoseDecoder};
-use swindepth::model::resnet::ResnetLayers;
-use swindepth::model::swin::SwinConfig;
+use swindepth::model::architecture::Architecture;
+use swindepth::model::network::NetConfig;
 use swindepth::model::trainable_params;
-use swindepth::model::unet::{NUM_CH_DEC, UnetDecoder};
-
-/// The depth architectures `info` reports on.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum, serde::Serialize)]
-#[serde(rename_all = "kebab-case")]
-enum Architecture {
-    /// Swin-style Transformer encoder + DCMNet (the paper's network).
-    Swindepth,
-    /// Monodepth2: ResNet-18 encoder + U-Net decoder.
-    Monodepth2R18,
-    /// Monodepth2 with a ResNet-50 encoder.
-    Monodepth2R50,
-}
 
 #[derive(Args)]
 pub struct InfoArgs {
     /// The depth architecture (each comes with Monodepth2's ResNet-18 pose network).
-    #[arg(long, value_enum, default_value = "swindepth")]
+    #[arg(long, default_value = "swindepth", value_parser = super::architecture_parser())]
     model: Architecture,
-    /// Print one JSON object (keys encoder, depth_decoder, depth_total, pose, config).
+    /// Print one JSON object (keys model, encoder, depth_decoder, depth_total, pose, config,
+    /// ablation).
     #[arg(long)]
     json: bool,
     #[command(flatten)]
     device: super::DeviceArgs,
 }
 
-/// Trainable parameter counts (as PyTorch's `parameters()`) and the configuration of an
-/// architecture with its ResNet-18 pose network.
+/// Trainable parameter counts (as PyTorch's `parameters()`) of a network at 192x640.
 #[derive(serde::Serialize)]
-struct ModelInfo {
-    model: Architecture,
+struct Counts {
     encoder: usize,
     depth_decoder: usize,
     depth_total: usize,
     pose: usize,
-    config: serde_json::Value,
 }
 
-fn model_info(model: Architecture, device: &burn::tensor::Device) -> ModelInfo {
-    let (encoder, depth_decoder, mut config) = match model {
-        Architecture::Swindepth => {
-            let (e, d) = (SwinConfig::swindepth(), DcmConfig::swindepth());
-            (trainable_params(&e.init(device)), trainable_params(&d.init(device)), json!({"encoder": e, "decoder": d}))
-        }
-        Architecture::Monodepth2R18 | Architecture::Monodepth2R50 => {
-            let layers = if model == Architecture::Monodepth2R18 { ResnetLayers::R18 } else { ResnetLayers::R50 };
-            let dec = UnetDecoder::new(&layers.num_ch_enc(), device);
-            (
-                trainable_params(&layers.init(1, device)),
-                trainable_params(&dec),
-                json!({"encoder": {"resnet": layers, "num_ch_enc": layers.num_ch_enc()},
-                    "decoder": {"unet": {"num_ch_dec": NUM_CH_DEC}}}),
-            )
-        }
-    };
-    let pose = trainable_params(&ResnetLayers::R18.init(2, device)) + trainable_params(&PoseDecoder::new(512, device));
-    config["pose"] = json!({"encoder": {"resnet": ResnetLayers::R18, "input_images": 2}, "frames": POSE_FRAMES});
-    ModelInfo { model, encoder, depth_decoder, depth_total: encoder + depth_decoder, pose, config }
+fn counts(config: &NetConfig, device: &burn::tensor::Device) -> Result<Counts> {
+    let nets = config.init(device)?;
+    let encoder = trainable_params(&nets.depth.encoder);
+    let depth_decoder = trainable_params(&nets.depth.decoder);
+    let pose = nets.pose.as_ref().map_or(0, trainable_params);
+    Ok(Counts { encoder, depth_decoder, depth_total: encoder + depth_decoder, pose })
 }
 
 pub fn run(args: InfoArgs) -> Result<()> {
-    let info = model_info(args.model, &args.device.open()?);
+    let device = args.device.open()?;
+    let config = args.model.config();
+    let own = counts(&config, &device)?;
+    let mut rows = Vec::new();
+    for arch in Architecture::ALL {
+        let c = if arch == args.model { own.depth_total } else { counts(&arch.config(), &device)?.depth_total };
+        rows.push((arch, c));
+    }
     if args.json {
+        let ablation: Vec<_> = rows
+            .iter()
+            .map(|&(a, n)| {
+                let paper = a.paper_row();
+                json!({"model": a.name(), "depth_total": n, "table": paper.map(|p| p.0),
+                    "paper_label": paper.map(|p| p.1), "paper_millions": paper.map(|p| p.2),
+                    "difference": a.difference()})
+            })
+            .collect();
+        let info = json!({"model": args.model.name(), "encoder": own.encoder, "depth_decoder": own.depth_decoder,
+            "depth_total": own.depth_total, "pose": own.pose, "config": config, "ablation": ablation});
         println!("{}", serde_json::to_string_pretty(&info)?);
-    } else {
-        let name = serde_json::to_value(info.model)?;
-        println!("model          {}", name.as_str().unwrap_or_default());
-        println!("encoder        {:>12}", info.encoder);
-        println!("depth decoder  {:>12}", info.depth_decoder);
-        println!("depth total    {:>12}", info.depth_total);
-        println!("pose network   {:>12}", info.pose);
-        println!("config         {}", serde_json::to_string(&info.config)?);
+        return Ok(());
+    }
+    println!("model          {}", args.model.name());
+    println!("encoder        {:>12}", own.encoder);
+    println!("depth decoder  {:>12}", own.depth_decoder);
+    println!("depth total    {:>12}", own.depth_total);
+    println!("pose network   {:>12}", own.pose);
+    println!("config         {}", serde_json::to_string(&config)?);
+    println!();
+    println!("the paper's ablation tables (depth network at 192x640, millions of parameters):");
+    println!("{:<24} {:<5} {:<28} {:>8} {:>7}", "model", "table", "paper's row", "ours", "paper");
+    for (arch, n) in rows {
+        let (table, label, paper) = match arch.paper_row() {
+            Some((t, l, p)) => (t, l, format!("{p:.1}")),
+            None => ("-", "(not in the paper)", "-".to_string()),
+        };
+        println!("{:<24} {:<5} {:<28} {:>8.2} {:>7}", arch.name(), table, label, n as f64 / 1e6, paper);
+        if let Some(why) = arch.difference() {
+            println!("    {why}");
+        }
     }
     Ok(())
 }

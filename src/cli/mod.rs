@@ -193,3 +193,12 @@ pub fn stop_on_signals() -> Result<std::sync::Arc<std::sync::atomic::AtomicUsize
 pub fn write_json(path: &Path, value: &impl serde::Serialize) -> Result<()> {
     swindepth::io::write_bytes_atomic(path, serde_json::to_string_pretty(value)?.as_bytes())
 }
+
+/// `--model NAME`: one of the named architectures ([`Architecture::name`]), listed in `--help`.
+pub fn architecture_parser()
+-> impl clap::builder::TypedValueParser<Value = swindepth::model::architecture::Architecture> {
+    use clap::builder::TypedValueParser;
+    use swindepth::model::architecture::Architecture;
+    clap::builder::PossibleValuesParser::new(Architecture::ALL.map(Architecture::name))
+        .map(|name: String| Architecture::from_name(&name).expect("a listed name"))
+}

@@ -23,6 +23,12 @@ enum EncoderArg {
     Swindepth,
     Resnet18,
     Resnet50,
+    /// ResNet-101, layers 3 and 4 dilated (output stride 8).
+    Resnet101Dilated,
+    /// timm's ViT-B/16 (one 1/16 map: U-Net without skips).
+    VitB16,
+    /// timm's DeiT-B.
+    DeitB,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
@@ -76,6 +82,11 @@ pub struct TrainArgs {
     /// or `demo` (a small SwinDepth at 64x224 that trains in minutes on a CPU).
     #[arg(long, conflicts_with = "resume", value_enum, default_value = "paper")]
     preset: PresetArg,
+    /// A named architecture of the paper's ablation tables (`swindepth info` lists them):
+    /// its encoder and decoder; the rest (input size, batch, ...) from the preset.
+    #[arg(long, conflicts_with_all = ["resume", "encoder", "decoder", "no_ppm", "no_top_down", "no_dense"],
+        value_parser = super::architecture_parser())]
+    model: Option<swindepth::model::architecture::Architecture>,
     #[arg(long, conflicts_with = "resume", value_enum)]
     encoder: Option<EncoderArg>,
     #[arg(long, conflicts_with = "resume", value_enum)]
@@ -213,7 +224,11 @@ impl TrainArgs {
                 EncoderArg::Swindepth => EncoderChoice::Swindepth,
                 EncoderArg::Resnet18 => EncoderChoice::Resnet18,
                 EncoderArg::Resnet50 => EncoderChoice::Resnet50,
+                EncoderArg::Resnet101Dilated => EncoderChoice::Resnet101Dilated,
+                EncoderArg::VitB16 => EncoderChoice::VitB16,
+                EncoderArg::DeitB => EncoderChoice::DeitB,
             }),
+            model: self.model,
             decoder: self.decoder.map(|d| match d {
                 DecoderArg::Dcmnet => DecoderChoice::Dcmnet,
                 DecoderArg::Unet => DecoderChoice::Unet,

@@ -1,7 +1,9 @@
 //! The networks: `swin` (SwinDepth's hierarchical Transformer encoder), `dcmnet` (its
-//! decoder), and Monodepth2's `resnet` encoders, U-Net `unet` decoder and `pose` decoder;
+//! decoder), Monodepth2's `resnet` encoders, U-Net `unet` decoder and `pose` decoder, and the
+//! ablation's plain `vit` encoders;
 //! `init` says how each layer is initialised (as the official code from scratch).
 
+pub mod architecture;
 pub mod dcmnet;
 pub mod init;
 pub mod network;
@@ -10,6 +12,7 @@ pub mod pose;
 pub mod resnet;
 pub mod swin;
 pub mod unet;
+pub mod vit;
 
 use burn::module::{Module, ModuleVisitor, Param};
 use burn::tensor::Tensor;

@@ -11,6 +11,7 @@ use super::pose::PoseDecoder;
 use super::resnet::{ResnetEncoder, ResnetLayers};
 use super::swin::{SwinConfig, SwinEncoder};
 use super::unet::UnetDecoder;
+use super::vit::{VitConfig, VitEncoder};
 use crate::geometry::transformation_from_parameters;
 
 /// The depth encoder.
@@ -21,6 +22,11 @@ pub enum EncoderConfig {
     Swin(SwinConfig),
     /// Monodepth2's ResNet encoder (torchvision layout).
     Resnet(ResnetLayers),
+    /// A ResNet (50 or 101) with layers 3 and 4 dilated instead of strided (DeepLabv3's
+    /// output stride 8; ablation (a)'s "ResNet-101 dilated").
+    DilatedResnet(ResnetLayers),
+    /// A plain ViT (ViT-B/16, DeiT-B): one 1/16 feature map.
+    Vit(VitConfig),
 }
 
 /// The depth decoder.
@@ -99,7 +105,8 @@ impl NetConfig {
     pub fn encoder_channels(&self) -> Vec<usize> {
         match &self.encoder {
             EncoderConfig::Swin(c) => c.num_features(),
-            EncoderConfig::Resnet(d) => d.num_ch_enc().to_vec(),
+            EncoderConfig::Resnet(d) | EncoderConfig::DilatedResnet(d) => d.num_ch_enc().to_vec(),
+            EncoderConfig::Vit(v) => vec![v.embed_dim],
         }
     }
 
@@ -123,9 +130,39 @@ impl NetConfig {
                 ensure!(h > 0 && dim % h == 0, "Swin encoder stage {s}: {dim} channels do not split into {h} heads");
             }
         }
+        if let EncoderConfig::DilatedResnet(d) = &self.encoder {
+            ensure!(
+                d.bottleneck(),
+                "a dilated ResNet must be a ResNet-50 or -101 (torchvision's BasicBlock does not dilate)"
+            );
+        }
+        if let EncoderConfig::Vit(v) = &self.encoder {
+            ensure!(
+                v.patch_size > 0 && self.height.is_multiple_of(v.patch_size) && self.width.is_multiple_of(v.patch_size),
+                "ViT: input size {}x{} is not a multiple of the patch size {}",
+                self.height,
+                self.width,
+                v.patch_size
+            );
+            ensure!(
+                v.num_heads > 0 && v.embed_dim.is_multiple_of(v.num_heads),
+                "ViT: {} channels do not split into {} heads",
+                v.embed_dim,
+                v.num_heads
+            );
+            ensure!((1..=2).contains(&v.prefix_tokens), "ViT: 1 or 2 prefix tokens (class, distillation)");
+        }
         match (&self.encoder, &self.decoder) {
-            (EncoderConfig::Resnet(_), DecoderConfig::Dcmnet(_)) => {
-                bail!("DCMNet on a ResNet encoder is not supported (its five levels do not give the four scales)")
+            (EncoderConfig::Resnet(_) | EncoderConfig::DilatedResnet(_), DecoderConfig::Dcmnet(_)) => {
+                bail!(
+                    "DCMNet on a ResNet encoder is not supported (its five levels do not give the four scales): \
+                     use the U-Net decoder (--decoder unet)"
+                )
+            }
+            (EncoderConfig::Vit(_), DecoderConfig::Dcmnet(_)) => {
+                bail!(
+                    "DCMNet on a ViT encoder is not supported (one feature map, no pyramid): use the U-Net decoder (--decoder unet)"
+                )
             }
             (EncoderConfig::Swin(_), DecoderConfig::Dcmnet(d)) => {
                 ensure!(
@@ -140,7 +177,10 @@ impl NetConfig {
             (EncoderConfig::Swin(c), DecoderConfig::Unet) => {
                 ensure!(c.depths.len() == 4, "the U-Net decoder on the Swin encoder needs four stages")
             }
-            (EncoderConfig::Resnet(_), DecoderConfig::Unet) => {}
+            (
+                EncoderConfig::Resnet(_) | EncoderConfig::DilatedResnet(_) | EncoderConfig::Vit(_),
+                DecoderConfig::Unet,
+            ) => {}
         }
         Ok(())
     }
@@ -150,10 +190,13 @@ impl NetConfig {
         let encoder = match &self.encoder {
             EncoderConfig::Swin(c) => Encoder::Swin(c.init(device)),
             EncoderConfig::Resnet(d) => Encoder::Resnet(d.init_with(1, self.init, device)),
+            EncoderConfig::DilatedResnet(d) => Encoder::Resnet(d.init_dilated(1, true, self.init, device)),
+            EncoderConfig::Vit(v) => Encoder::Vit(v.init(self.height, self.width, device)),
         };
-        let decoder = match &self.decoder {
-            DecoderConfig::Dcmnet(c) => Decoder::Dcmnet(c.init_with(self.init, device)),
-            DecoderConfig::Unet => Decoder::Unet(UnetDecoder::new(&self.encoder_channels(), device)),
+        let decoder = match (&self.decoder, &self.encoder) {
+            (DecoderConfig::Dcmnet(c), _) => Decoder::Dcmnet(c.init_with(self.init, device)),
+            (DecoderConfig::Unet, EncoderConfig::Vit(v)) => Decoder::Unet(UnetDecoder::single(v.embed_dim, device)),
+            (DecoderConfig::Unet, _) => Decoder::Unet(UnetDecoder::new(&self.encoder_channels(), device)),
         };
         ensure!(self.pose_input_scale >= 1, "pose_input_scale must be at least 1");
         ensure!(
@@ -174,7 +217,9 @@ impl NetConfig {
 #[derive(Module, Debug)]
 pub enum Encoder {
     Swin(SwinEncoder),
+    /// Plain and dilated ResNets.
     Resnet(ResnetEncoder),
+    Vit(VitEncoder),
 }
 
 // One instance per network: the size difference between variants does not matter.
@@ -195,13 +240,15 @@ pub struct DepthNet {
 impl DepthNet {
     /// `img` `[B, 3, H, W]` in [0, 1] -> sigmoid disparities at scales 0..3, `[B, 1, H/2^s, W/2^s]`.
     pub fn forward(&self, img: Tensor<4>) -> Vec<Tensor<4>> {
+        let [_, _, h, w] = img.dims();
         let feats = match &self.encoder {
             Encoder::Swin(e) => e.forward(img),
             Encoder::Resnet(e) => e.forward(img),
+            Encoder::Vit(e) => e.forward(img),
         };
         match &self.decoder {
             Decoder::Dcmnet(d) => d.forward(&feats),
-            Decoder::Unet(d) => d.forward(&feats),
+            Decoder::Unet(d) => d.forward(&feats, [h, w]),
         }
     }
 

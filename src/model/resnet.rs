@@ -1,8 +1,10 @@
-//! ResNet-18/50 encoders in torchvision's layout, as Monodepth2's `ResnetEncoder` uses them
+//! ResNet-18/50/101 encoders in torchvision's layout, as Monodepth2's `ResnetEncoder` uses them
 //! (the paper's baselines and the pose encoder): input normalised (x - 0.45) / 0.225 inside,
 //! features after conv1 (1/2) and after each of the four layers (1/4 .. 1/32). The unused
 //! 1000-way classifier is left out. `in_images = 2` stacks two frames (6 input channels),
-//! as the pose encoder does.
+//! as the pose encoder does. The dilated variant (ablation (a)'s "ResNet-101 dilated") is
+//! torchvision's `replace_stride_with_dilation=[False, True, True]`, DeepLabv3's output
+//! stride 8: layers 3 and 4 keep 1/8 and dilate their 3x3 convolutions by 2 and 4.
 
 use crate::ops::conv::conv2d;
 use burn::module::Module;
@@ -15,28 +17,37 @@ use burn::tensor::{Device, Tensor};
 use super::init::Init;
 use super::norm::batch_norm;
 
-/// The number of layers of a ResNet (18 or 50; serialised as `"18"`, `"50"`).
+/// The number of layers of a ResNet (18, 50 or 101; serialised as `"18"`, `"50"`, `"101"`).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub enum ResnetLayers {
     #[serde(rename = "18")]
     R18,
     #[serde(rename = "50")]
     R50,
+    #[serde(rename = "101")]
+    R101,
 }
 
 impl ResnetLayers {
-    fn blocks(self) -> [usize; 4] {
+    /// Blocks per layer (torchvision's `layers`).
+    pub fn blocks(self) -> [usize; 4] {
         match self {
             ResnetLayers::R18 => [2, 2, 2, 2],
             ResnetLayers::R50 => [3, 4, 6, 3],
+            ResnetLayers::R101 => [3, 4, 23, 3],
         }
+    }
+
+    /// Whether the blocks are `Bottleneck`s (1x1, 3x3, 1x1 expanding 4x) rather than `BasicBlock`s.
+    pub fn bottleneck(self) -> bool {
+        self != ResnetLayers::R18
     }
 
     /// Monodepth2's `num_ch_enc`.
     pub fn num_ch_enc(self) -> [usize; 5] {
         match self {
             ResnetLayers::R18 => [64, 64, 128, 256, 512],
-            ResnetLayers::R50 => [64, 256, 512, 1024, 2048],
+            ResnetLayers::R50 | ResnetLayers::R101 => [64, 256, 512, 1024, 2048],
         }
     }
 
@@ -47,18 +58,33 @@ impl ResnetLayers {
 
     /// The encoder with its convolutions initialised by `scheme`.
     pub fn init_with(self, in_images: usize, scheme: Init, device: &Device) -> ResnetEncoder {
-        let expansion = if self == ResnetLayers::R18 { 1 } else { 4 };
+        self.init_dilated(in_images, false, scheme, device)
+    }
+
+    /// The encoder, with layers 3 and 4 dilated instead of strided when `dilated`
+    /// (torchvision's `replace_stride_with_dilation=[False, True, True]`).
+    pub fn init_dilated(self, in_images: usize, dilated: bool, scheme: Init, device: &Device) -> ResnetEncoder {
+        let expansion = if self.bottleneck() { 4 } else { 1 };
         let mut inplanes = 64;
+        let mut dilation = 1;
         let layers = self
             .blocks()
             .iter()
             .enumerate()
             .map(|(l, &n)| {
                 let planes = 64 << l;
+                // torchvision's `_make_layer`: a dilated layer's first block keeps the
+                // previous dilation, the others take the new one.
+                let previous = dilation;
+                let mut stride = if l > 0 { 2 } else { 1 };
+                if dilated && l >= 2 {
+                    dilation *= stride;
+                    stride = 1;
+                }
                 (0..n)
                     .map(|i| {
-                        let stride = if i == 0 && l > 0 { 2 } else { 1 };
-                        let block = ResBlock::new(self, inplanes, planes, stride, scheme, device);
+                        let (s, d) = if i == 0 { (stride, previous) } else { (1, dilation) };
+                        let block = ResBlock::new(self, inplanes, planes, s, d, scheme, device);
                         inplanes = planes * expansion;
                         block
                     })
@@ -80,17 +106,32 @@ impl ResnetLayers {
 /// A convolution without bias, padded by `k / 2` (torchvision's conv1, conv3x3, conv1x1),
 /// initialised as torchvision's ResNet does.
 fn conv(cin: usize, cout: usize, k: usize, stride: usize, scheme: Init, device: &Device) -> Conv2d {
-    let p = k / 2;
+    dilated_conv(cin, cout, k, stride, 1, scheme, device)
+}
+
+/// [`conv`] with `dilation` (padding `dilation * (k / 2)`, as torchvision's `conv3x3`).
+fn dilated_conv(
+    cin: usize,
+    cout: usize,
+    k: usize,
+    stride: usize,
+    dilation: usize,
+    scheme: Init,
+    device: &Device,
+) -> Conv2d {
+    let p = dilation * (k / 2);
     Conv2dConfig::new([cin, cout], [k, k])
         .with_stride([stride, stride])
+        .with_dilation([dilation, dilation])
         .with_padding(PaddingConfig2d::Explicit(p, p, p, p))
         .with_bias(false)
         .with_initializer(scheme.conv())
         .init(device)
 }
 
-/// torchvision's `BasicBlock` (ResNet-18: two 3x3) or `Bottleneck` (ResNet-50: 1x1, 3x3 with
-/// the stride, 1x1 expanding 4x), with the projection shortcut when the shape changes.
+/// torchvision's `BasicBlock` (ResNet-18: two 3x3) or `Bottleneck` (ResNet-50/101: 1x1, 3x3
+/// with the stride and dilation, 1x1 expanding 4x), with the projection shortcut when the
+/// shape changes.
 #[derive(Module, Debug)]
 pub struct ResBlock {
     pub convs: Vec<Conv2d>,
@@ -99,20 +140,30 @@ pub struct ResBlock {
 }
 
 impl ResBlock {
-    fn new(depth: ResnetLayers, inplanes: usize, planes: usize, stride: usize, scheme: Init, device: &Device) -> Self {
-        let (convs, out) = match depth {
-            ResnetLayers::R18 => (
-                vec![conv(inplanes, planes, 3, stride, scheme, device), conv(planes, planes, 3, 1, scheme, device)],
-                planes,
-            ),
-            ResnetLayers::R50 => (
+    fn new(
+        depth: ResnetLayers,
+        inplanes: usize,
+        planes: usize,
+        stride: usize,
+        dilation: usize,
+        scheme: Init,
+        device: &Device,
+    ) -> Self {
+        let (convs, out) = if depth.bottleneck() {
+            (
                 vec![
                     conv(inplanes, planes, 1, 1, scheme, device),
-                    conv(planes, planes, 3, stride, scheme, device),
+                    dilated_conv(planes, planes, 3, stride, dilation, scheme, device),
                     conv(planes, planes * 4, 1, 1, scheme, device),
                 ],
                 planes * 4,
-            ),
+            )
+        } else {
+            assert_eq!(dilation, 1, "torchvision's BasicBlock does not dilate");
+            (
+                vec![conv(inplanes, planes, 3, stride, scheme, device), conv(planes, planes, 3, 1, scheme, device)],
+                planes,
+            )
         };
         let bns = convs.iter().map(|c| BatchNormConfig::new(c.weight.dims()[0]).init(device)).collect();
         let downsample = (stride != 1 || inplanes != out)

@@ -1,6 +1,11 @@
 //! Monodepth2's U-Net decoder (its `DepthDecoder`): from the coarsest feature, five stages of
 //! (3x3 conv + ELU, nearest 2x upsampling, skip concatenation, 3x3 conv + ELU), all 3x3 convolutions
 //! reflection-padded, and sigmoid disparity heads at scales 0..3.
+//!
+//! Stage `i` produces the map at 1/2^i of the image: it upsamples (nearest) only where its
+//! input is coarser than that, so the same decoder serves a dilated ResNet (layers 2-4 all at
+//! 1/8: the skips of stages 4 and 3 are not upsampled) and a plain ViT (one 1/16 map and no
+//! skips, the paper's "N/A" for skip connections: stage 4 keeps 1/16).
 
 use crate::ops::conv::conv2d;
 use burn::module::Module;
@@ -52,11 +57,21 @@ impl UnetDecoder {
     pub fn new(num_ch_enc: &[usize], device: &Device) -> Self {
         let levels = num_ch_enc.len();
         assert!((4..=5).contains(&levels), "UnetDecoder expects four or five encoder features");
+        Self::build(levels, num_ch_enc[levels - 1], |i| if i > 0 { num_ch_enc[i - 1] } else { 0 }, device)
+    }
+
+    /// The decoder on one coarse feature map of `channels` (ViT's 1/16 tokens): Monodepth2's
+    /// five stages without skip connections.
+    pub fn single(channels: usize, device: &Device) -> Self {
+        Self::build(5, channels, |_| 0, device)
+    }
+
+    fn build(levels: usize, top: usize, skip: impl Fn(usize) -> usize, device: &Device) -> Self {
         let stages = (0..levels)
             .rev()
             .map(|i| {
-                let cin = if i == levels - 1 { num_ch_enc[i] } else { NUM_CH_DEC[i + 1] };
-                let skip = if i > 0 { num_ch_enc[i - 1] } else { 0 };
+                let cin = if i == levels - 1 { top } else { NUM_CH_DEC[i + 1] };
+                let skip = skip(i);
                 UpStage {
                     upconv0: Conv3x3::new(cin, NUM_CH_DEC[i], device),
                     upconv1: Conv3x3::new(NUM_CH_DEC[i] + skip, NUM_CH_DEC[i], device),
@@ -66,17 +81,22 @@ impl UnetDecoder {
         Self { stages, dispconvs: (0..4).map(|s| Conv3x3::new(NUM_CH_DEC[s], 1, device)).collect() }
     }
 
-    /// Encoder features (finest first) -> sigmoid disparities at scales 0..3, finest first.
-    pub fn forward(&self, feats: &[Tensor<4>]) -> Vec<Tensor<4>> {
+    /// Encoder features (finest first; one map for [`Self::single`]) of an image of `size`
+    /// (height, width) -> sigmoid disparities at scales 0..3, finest first, `[B, 1, H/2^s, W/2^s]`.
+    pub fn forward(&self, feats: &[Tensor<4>], size: [usize; 2]) -> Vec<Tensor<4>> {
         let levels = self.stages.len();
-        assert_eq!(feats.len(), levels, "UnetDecoder: expected {levels} feature maps");
-        let mut x = feats[levels - 1].clone();
+        let skips = feats.len() > 1;
+        assert!(feats.len() == levels || !skips, "UnetDecoder: expected {levels} feature maps or one");
+        let mut x = feats[feats.len() - 1].clone();
         let mut disps = vec![None, None, None, None];
         for (stage, i) in self.stages.iter().zip((0..levels).rev()) {
             x = elu(stage.upconv0.forward(x), 1.0);
             let [_, _, h, w] = x.dims();
-            x = interpolate(x, InterpolateOptions::new(InterpolateMode::Nearest).with_output_size([2 * h, 2 * w]));
-            if i > 0 {
+            let target = [size[0] >> i, size[1] >> i];
+            if h < target[0] || w < target[1] {
+                x = interpolate(x, InterpolateOptions::new(InterpolateMode::Nearest).with_output_size(target));
+            }
+            if skips && i > 0 {
                 x = Tensor::cat(vec![x, feats[i - 1].clone()], 1);
             }
             x = elu(stage.upconv1.forward(x), 1.0);

@@ -242,6 +242,10 @@ pub enum EncoderChoice {
     Swindepth,
     Resnet18,
     Resnet50,
+    /// ResNet-101 with dilated layers 3 and 4 (the ablation's).
+    Resnet101Dilated,
+    VitB16,
+    DeitB,
 }
 
 /// The depth decoder a run may choose (`--decoder`).
@@ -277,6 +281,9 @@ impl RunLimits {
 #[derive(Clone, Debug, Default)]
 pub struct Overrides {
     pub val_split_file: Option<PathBuf>,
+    /// A named architecture: its encoder and decoder (with `--encoder`/`--decoder` and the
+    /// DCMNet ablations, an error).
+    pub model: Option<crate::model::architecture::Architecture>,
     pub encoder: Option<EncoderChoice>,
     pub decoder: Option<DecoderChoice>,
     /// DCMNet ablations: no pyramid pooling, no top-down addition, no dense concatenation.
@@ -353,11 +360,23 @@ impl Overrides {
     /// The preset's network with the chosen encoder, decoder (DCMNet wired to the encoder's
     /// channels, with the ablations) and input size.
     fn network(&self, mut net: NetConfig) -> Result<NetConfig> {
+        if let Some(arch) = self.model {
+            ensure!(
+                self.encoder.is_none() && self.decoder.is_none() && !(self.no_ppm || self.no_top_down || self.no_dense),
+                "--model {} names the encoder and decoder: it excludes --encoder, --decoder and the DCMNet ablations",
+                arch.name()
+            );
+            let named = arch.config();
+            (net.encoder, net.decoder) = (named.encoder, named.decoder);
+        }
         if let Some(e) = self.encoder {
             net.encoder = match e {
                 EncoderChoice::Swindepth => EncoderConfig::Swin(SwinConfig::swindepth()),
                 EncoderChoice::Resnet18 => EncoderConfig::Resnet(ResnetLayers::R18),
                 EncoderChoice::Resnet50 => EncoderConfig::Resnet(ResnetLayers::R50),
+                EncoderChoice::Resnet101Dilated => EncoderConfig::DilatedResnet(ResnetLayers::R101),
+                EncoderChoice::VitB16 => EncoderConfig::Vit(crate::model::vit::VitConfig::vit_b16()),
+                EncoderChoice::DeitB => EncoderConfig::Vit(crate::model::vit::VitConfig::deit_b()),
             };
         }
         let decoder = self.decoder.unwrap_or(match net.decoder {
