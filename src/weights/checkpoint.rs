@@ -120,8 +120,7 @@ pub enum InitPart {
 }
 
 /// Loads part of a checkpoint into existing networks (`--weights-init`); the architecture of
-/// that part must match.
-/// A file of pretrained parts ([`save_parts`]) gives those parts (all of them for
+/// that part must match. A file of pretrained parts ([`save_parts`]) gives those parts (all of them for
 /// [`InitPart::All`]), each of which must be complete.
 pub fn load_into(path: &Path, nets: &mut Networks, part: InitPart) -> Result<()> {
     read_config(path)?;
@@ -139,6 +138,17 @@ pub fn load_into(path: &Path, nets: &mut Networks, part: InitPart) -> Result<()>
     };
     let missing: Vec<_> = result.missing.iter().map(|(p, _)| p.clone()).filter(|p| wanted(p)).collect();
     ensure!(missing.is_empty(), "{}: the checkpoint lacks {}", path.display(), join(missing.into_iter()));
+    if held.is_some() {
+        // Pretrained parts are imported for one architecture: a tensor the network lacks
+        // (a distillation token, a pose encoder for a run without one) means another.
+        let unused: Vec<_> = result.unused.iter().filter(|p| wanted(p)).cloned().collect();
+        ensure!(
+            unused.is_empty(),
+            "{}: tensors these networks do not have (imported for another architecture?): {}",
+            path.display(),
+            join(unused.into_iter())
+        );
+    }
     ensure!(!result.applied.is_empty(), "{}: no tensor applies to these networks", path.display());
     Ok(())
 }

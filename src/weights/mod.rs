@@ -1,15 +1,17 @@
 //! Weight files: our own checkpoints (`checkpoint`: safetensors with the network
 //! configuration in the metadata) and the import of PyTorch checkpoints (`import`): the
-//! `.pth` reader and tensor renaming (`pth`), the official SwinDepth mapping (`official`) and
-//! Monodepth2's (`monodepth2`).
+//! `.pth` reader and tensor renaming (`pth`), the official SwinDepth mapping (`official`),
+//! Monodepth2's (`monodepth2`) and ImageNet-pretrained encoders (`pretrained`).
 
 pub mod checkpoint;
 pub mod import;
 pub mod monodepth2;
 pub mod official;
+pub mod pretrained;
 pub mod pth;
 
 pub use checkpoint::{
     InitPart, META_KEY, PARTS_KEY, load, load_into, read_config, read_metadata, read_parts, save, save_parts,
 };
 pub use import::{ImportFormat, ImportOptions, ImportPaths, import};
+pub use pretrained::{Pretrained, PretrainedFormat, PretrainedPaths, import_pretrained};

@@ -6,7 +6,7 @@ use anyhow::{Result, bail, ensure};
 use super::pth::{Converted, Pth};
 use crate::model::resnet::ResnetLayers;
 
-/// torchvision ResNet-18 or -50 under `prefix` (Monodepth2's `ResnetEncoder.encoder`), with
+/// torchvision ResNet-18, -50 or -101 under `prefix` (Monodepth2's `ResnetEncoder.encoder`), with
 /// `channels` input channels (3, or 6 for the pose encoder).
 pub fn infer_resnet(f: &Pth, prefix: &str, channels: usize) -> Result<ResnetLayers> {
     let c1 = f.shape(&format!("{prefix}conv1.weight"))?;
@@ -20,8 +20,9 @@ pub fn infer_resnet(f: &Pth, prefix: &str, channels: usize) -> Result<ResnetLaye
     match (bottleneck, blocks.as_slice()) {
         (false, [2, 2, 2, 2]) => Ok(ResnetLayers::R18),
         (true, [3, 4, 6, 3]) => Ok(ResnetLayers::R50),
+        (true, [3, 4, 23, 3]) => Ok(ResnetLayers::R101),
         _ => bail!(
-            "{}: a ResNet with blocks {blocks:?}{}: only ResNet-18 and ResNet-50 are supported",
+            "{}: a ResNet with blocks {blocks:?}{}: only ResNet-18, -50 and -101 are supported",
             f.name(),
             if bottleneck { " (bottleneck)" } else { "" }
         ),
@@ -31,6 +32,12 @@ pub fn infer_resnet(f: &Pth, prefix: &str, channels: usize) -> Result<ResnetLaye
 /// Renames a torchvision ResNet under `from` to our encoder under `to`.
 pub fn convert_resnet(f: &mut Pth, depth: ResnetLayers, from: &str, to: &str, out: &mut Converted) -> Result<()> {
     out.conv(f, &format!("{from}conv1"), &format!("{to}.conv1"))?;
+    convert_resnet_body(f, depth, from, to, out)
+}
+
+/// Everything of [`convert_resnet`] after `conv1` (whose weight a caller may have converted
+/// its own way: the pose encoder's two-frame filter).
+pub fn convert_resnet_body(f: &mut Pth, depth: ResnetLayers, from: &str, to: &str, out: &mut Converted) -> Result<()> {
     out.batch_norm(f, &format!("{from}bn1"), &format!("{to}.bn1"))?;
     let convs = if depth == ResnetLayers::R18 { 2 } else { 3 };
     for l in 0..4 {

@@ -1,5 +1,6 @@
 //! PyTorch checkpoints being converted to our layout: [`Pth`] reads a torch zip archive (burn's
-//! PyTorch reader; float32/float64/float16) and tracks which tensors a mapping used;
+//! PyTorch reader) or a safetensors file (timm's hub format; float32/float64/float16/bfloat16)
+//! and tracks which tensors a mapping used;
 //! [`Converted`] collects the renamed tensors (Linear weights transposed to burn's
 //! `[in, out]`, LayerNorm/BatchNorm `weight`/`bias` to `gamma`/`beta`) and applies them.
 
@@ -18,18 +19,61 @@ use crate::model::network::Networks;
 /// tensors the conversion has used (the rest are reported as extra).
 pub struct Pth {
     path: PathBuf,
-    tensors: HashMap<String, pytorch_reader::Tensor>,
+    tensors: HashMap<String, Stored>,
     /// Plain-int entries (the official `encoder.pth` stores `height` and `width`).
     pub ints: HashMap<String, i64>,
     used: BTreeSet<String>,
 }
 
+/// A tensor of the file: lazily read from a torch archive, or already read (safetensors).
+enum Stored {
+    Torch(pytorch_reader::Tensor),
+    Raw { shape: Vec<usize>, dtype: pytorch_reader::DType, bytes: Vec<u8> },
+}
+
+impl Stored {
+    fn shape(&self) -> &[usize] {
+        match self {
+            Stored::Torch(t) => t.shape(),
+            Stored::Raw { shape, .. } => shape,
+        }
+    }
+
+    fn dtype(&self) -> pytorch_reader::DType {
+        match self {
+            Stored::Torch(t) => t.dtype(),
+            Stored::Raw { dtype, .. } => *dtype,
+        }
+    }
+
+    fn read(&self) -> Result<Vec<u8>> {
+        match self {
+            Stored::Torch(t) => Ok(t.read()?.to_vec()),
+            Stored::Raw { bytes, .. } => Ok(bytes.clone()),
+        }
+    }
+}
+
 impl Pth {
     pub fn open(path: &Path) -> Result<Self> {
-        let reader = PytorchReader::new(path)
-            .map_err(|e| anyhow::anyhow!("{}: not a readable PyTorch checkpoint: {e}", path.display()))?;
+        Self::open_at(path, None)
+    }
+
+    /// The state dict under the top-level `key` of a torch archive (e.g. `encoder` of the
+    /// official ImageNet checkpoint, `model` of DeiT's), or at its root; a `.safetensors` file
+    /// is read whole (it has no nesting).
+    pub fn open_at(path: &Path, key: Option<&str>) -> Result<Self> {
         let strip = |k: &str| k.strip_prefix("module.").unwrap_or(k).to_string();
-        let tensors = reader.into_tensors().into_iter().map(|(k, v)| (strip(&k), v)).collect();
+        if path.extension().is_some_and(|e| e.eq_ignore_ascii_case("safetensors")) {
+            let tensors = read_safetensors(path)?.into_iter().map(|(k, v)| (strip(&k), v)).collect();
+            return Ok(Self { path: path.to_path_buf(), tensors, ints: HashMap::new(), used: BTreeSet::new() });
+        }
+        let reader = match key {
+            None => PytorchReader::new(path),
+            Some(k) => PytorchReader::with_top_level_key(path, k),
+        }
+        .map_err(|e| anyhow::anyhow!("{}: not a readable PyTorch checkpoint: {e}", path.display()))?;
+        let tensors = reader.into_tensors().into_iter().map(|(k, v)| (strip(&k), Stored::Torch(v))).collect();
         let mut ints = HashMap::new();
         if let Ok(PickleValue::Dict(d)) = PytorchReader::read_pickle_data(path, None) {
             for (k, v) in d {
@@ -39,6 +83,13 @@ impl Pth {
             }
         }
         Ok(Self { path: path.to_path_buf(), tensors, ints, used: BTreeSet::new() })
+    }
+
+    /// Every tensor name of the file.
+    pub fn keys(&self) -> Vec<String> {
+        let mut k: Vec<String> = self.tensors.keys().cloned().collect();
+        k.sort();
+        k
     }
 
     pub fn name(&self) -> String {
@@ -62,6 +113,13 @@ impl Pth {
     pub fn take(&mut self, key: &str) -> Result<(Vec<usize>, Vec<f32>)> {
         let t = self.tensors.get(key).with_context(|| format!("{}: missing tensor '{key}'", self.name()))?;
         let bytes = t.read().with_context(|| format!("{}: reading '{key}'", self.name()))?;
+        let expected: usize = t.shape().iter().product::<usize>() * t.dtype().size();
+        ensure!(
+            bytes.len() == expected,
+            "{}: tensor '{key}' holds {} bytes, its shape needs {expected}",
+            self.name(),
+            bytes.len()
+        );
         let values: Vec<f32> = match t.dtype() {
             pytorch_reader::DType::F32 => {
                 bytes.chunks_exact(4).map(|c| f32::from_ne_bytes(c.try_into().expect("4 bytes"))).collect()
@@ -72,6 +130,10 @@ impl Pth {
             pytorch_reader::DType::F16 => {
                 bytes.chunks_exact(2).map(|c| half_to_f32(u16::from_ne_bytes(c.try_into().expect("2 bytes")))).collect()
             }
+            pytorch_reader::DType::BF16 => bytes
+                .chunks_exact(2)
+                .map(|c| f32::from_bits((u16::from_ne_bytes(c.try_into().expect("2 bytes")) as u32) << 16))
+                .collect(),
             other => bail!("{}: tensor '{key}' has dtype {other:?}, expected a float type", self.name()),
         };
         self.used.insert(key.to_string());
@@ -103,6 +165,38 @@ impl Pth {
         ensure!(extra.is_empty(), "{}: unexpected tensors {}", self.name(), join(extra.into_iter()));
         Ok(())
     }
+}
+
+/// The tensors of a safetensors file (its JSON header: name -> dtype, shape, byte offsets).
+fn read_safetensors(path: &Path) -> Result<HashMap<String, Stored>> {
+    use pytorch_reader::DType;
+    let bytes = std::fs::read(path).with_context(|| format!("{}: cannot read", path.display()))?;
+    let bad = |what: &str| anyhow::anyhow!("{}: not a safetensors file ({what})", path.display());
+    let len = u64::from_le_bytes(bytes.get(..8).ok_or_else(|| bad("too short"))?.try_into().expect("8")) as usize;
+    let header = bytes.get(8..8usize.saturating_add(len)).ok_or_else(|| bad("header past the end"))?;
+    let header: serde_json::Map<String, serde_json::Value> =
+        serde_json::from_slice(header).map_err(|_| bad("header is not a JSON object"))?;
+    let data = &bytes[8 + len..];
+    let mut out = HashMap::new();
+    for (name, v) in header {
+        if name == "__metadata__" {
+            continue;
+        }
+        let dtype = match v["dtype"].as_str() {
+            Some("F32") => DType::F32,
+            Some("F64") => DType::F64,
+            Some("F16") => DType::F16,
+            Some("BF16") => DType::BF16,
+            Some("I64") => DType::I64,
+            other => bail!("{}: tensor '{name}' has dtype {other:?}, not a float or int64", path.display()),
+        };
+        let shape: Vec<usize> = serde_json::from_value(v["shape"].clone()).map_err(|_| bad("a shape is not a list"))?;
+        let [a, b]: [usize; 2] =
+            serde_json::from_value(v["data_offsets"].clone()).map_err(|_| bad("offsets are not a pair"))?;
+        let raw = data.get(a..b).filter(|_| a <= b).ok_or_else(|| bad("offsets past the end"))?;
+        out.insert(name, Stored::Raw { shape, dtype, bytes: raw.to_vec() });
+    }
+    Ok(out)
 }
 
 fn half_to_f32(h: u16) -> f32 {
@@ -189,6 +283,15 @@ impl Converted {
     pub fn conv_module(&mut self, f: &mut Pth, from: &str, to: &str) -> Result<()> {
         self.conv(f, &format!("{from}.conv"), &format!("{to}.conv"))?;
         self.batch_norm(f, &format!("{from}.bn"), &format!("{to}.bn"))
+    }
+
+    /// Applies everything to `nets`, where only the tensors under `prefixes` must all be
+    /// given (the rest keep their initialisation), naming file tensors in errors.
+    pub fn apply_parts(self, nets: &mut Networks, what: &Path, prefixes: &[&str]) -> Result<()> {
+        let origin = self.origin;
+        let mut result = nets.apply(self.tensors, None, None, false);
+        result.missing.retain(|(p, _)| prefixes.iter().any(|q| p.starts_with(q)));
+        check_applied(what, &result, &|p| origin.get(p).cloned().unwrap_or_else(|| p.to_string()))
     }
 
     /// Applies everything to `nets`, naming file tensors in errors.
