@@ -13,6 +13,7 @@ pub mod map;
 pub mod model;
 pub mod ops;
 pub mod predict;
+pub mod pretrain;
 pub mod synth;
 pub mod train;
 pub mod viz;

@@ -9,6 +9,7 @@ mod export_gt;
 mod import;
 mod info;
 mod predict;
+mod pretrain;
 mod synth;
 mod train;
 
@@ -46,6 +47,9 @@ enum Command {
     Predict(predict::PredictArgs),
     /// Train depth and pose networks self-supervised from monocular video (KITTI raw layout).
     Train(Box<train::TrainArgs>),
+    /// Pretrain the Swin encoder on ImageNet-1k classification (ImageFolder layout, Swin's
+    /// recipe) and write encoder.safetensors for `train --weights-init`.
+    Pretrain(Box<pretrain::PretrainArgs>),
     /// The embedded default job, no downloads: render the synthetic world (cached), train a
     /// small SwinDepth on it self-supervised, evaluate on its test drives against the exact
     /// depth beside a constant-depth baseline, write depth PNGs and the loss plot.
@@ -71,6 +75,7 @@ pub fn run() -> ExitCode {
         Command::Import(args) => import::run(args),
         Command::Predict(args) => predict::run(args),
         Command::Train(args) => train::run(*args),
+        Command::Pretrain(args) => pretrain::run(*args),
         Command::Demo(args) => demo::run(args),
         Command::ExportGt(args) => export_gt::run(args),
         Command::Eval(args) => eval::run(args),

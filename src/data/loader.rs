@@ -26,6 +26,18 @@ impl<T: Send + 'static> Loader<T> {
         prefetch: usize,
         prepare: impl Fn(Vec<Sample>) -> T + Send + 'static,
     ) -> Result<Self> {
+        Self::spawn_with(move |i, seed| dataset.load(i, seed, with_depth), batches, workers, prefetch, prepare)
+    }
+
+    /// [`Self::spawn`] for any data set: `load(index, augmentation seed)` reads one sample
+    /// (the first error ends the batches, after it is handed over).
+    pub fn spawn_with<S: Send>(
+        load: impl Fn(usize, Option<u64>) -> Result<S> + Send + Sync + 'static,
+        batches: Vec<Vec<(usize, Option<u64>)>>,
+        workers: usize,
+        prefetch: usize,
+        prepare: impl Fn(Vec<S>) -> T + Send + 'static,
+    ) -> Result<Self> {
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(workers.max(1))
             .thread_name(|i| format!("loader-{i}"))
@@ -36,8 +48,8 @@ impl<T: Send + 'static> Loader<T> {
             .name("loader".into())
             .spawn(move || {
                 for batch in batches {
-                    let samples: Result<Vec<Sample>> =
-                        pool.install(|| batch.par_iter().map(|&(i, seed)| dataset.load(i, seed, with_depth)).collect());
+                    let samples: Result<Vec<S>> =
+                        pool.install(|| batch.par_iter().map(|&(i, seed)| load(i, seed)).collect());
                     let failed = samples.is_err();
                     if tx.send(samples.map(&prepare)).is_err() || failed {
                         return;

@@ -3,7 +3,10 @@
 //! [`crate::ops::photometric`]), per-pixel minimum reprojection with auto-masking
 //! (`reprojection`), edge-aware smoothness (`smoothness`), the multi-scale view-synthesis
 //! objective that combines them (`objective`), and known motion as supervision (`velocity`).
+//! For ImageNet pretraining of the encoder: label-smoothed cross-entropy and top-k hits
+//! (`classification`).
 
+pub mod classification;
 pub mod objective;
 pub mod reprojection;
 pub mod smoothness;

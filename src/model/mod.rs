@@ -1,7 +1,8 @@
-//! The networks: `swin` (SwinDepth's hierarchical Transformer encoder), `dcmnet` (its
-//! decoder), and Monodepth2's `resnet` encoders, U-Net `unet` decoder and `pose` decoder;
+//! The networks: `swin` (SwinDepth's hierarchical Transformer encoder), `classifier` (its
+//! ImageNet classifier variant, for `pretrain`), `dcmnet` (its decoder), and Monodepth2's `resnet` encoders, U-Net `unet` decoder and `pose` decoder;
 //! `init` says how each layer is initialised (as the official code from scratch).
 
+pub mod classifier;
 pub mod dcmnet;
 pub mod init;
 pub mod network;

@@ -306,8 +306,14 @@ impl SwinEncoder {
     /// `img` `[B, 3, H, W]` in [0, 1] (normalised inside: (x - 0.45) / 0.225) -> features
     /// `[B, C * 2^i, H / 2^(i+1), W / 2^(i+1)]` for i = 0..3 (sizes rounded up).
     pub fn forward(&self, img: Tensor<4>) -> Vec<Tensor<4>> {
-        let [_, _, h, w] = img.dims();
-        let x = img.sub_scalar(0.45).div_scalar(0.225);
+        self.forward_normalized(img.sub_scalar(0.45).div_scalar(0.225))
+    }
+
+    /// [`Self::forward`] on input normalised by the caller, `[B, 3, H, W]`: the classifier
+    /// variant (`H_Transformer(is_classifier=True)`), which gets ImageNet-normalised images
+    /// from its data pipeline instead of normalising inside.
+    pub fn forward_normalized(&self, x: Tensor<4>) -> Vec<Tensor<4>> {
+        let [_, _, h, w] = x.dims();
         let x = x.pad([(0, h % 2), (0, w % 2)], burn::tensor::ops::PadMode::Constant(0.0));
         let x = self.patch_embed.forward(x).permute([0, 2, 3, 1]); // [B, H/2, W/2, C]
         let mut x = layer_norm(&self.patch_norm, x, LN_EPS);

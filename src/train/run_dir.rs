@@ -1,5 +1,6 @@
 //! The run folder: `options.json`, `log.jsonl` (every logged step and every validation),
-//! `weights.safetensors` (the latest weights, loadable by `predict`), `loss.png`,
+//! `weights.safetensors` (the latest weights, loadable by `predict`; `pretrain` writes
+//! `encoder.safetensors` and `classes.txt` instead), `loss.png`,
 //! `checkpoints/step_NNNNNNNN/` (`model.bpk` with parameter ids, `optim.bin` with the Adam
 //! state, `state.json` with the [`Position`]) and the demo's `depth/` pictures. [`RunDir`]
 //! owns every one of these names.
@@ -8,10 +9,10 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, ensure};
+use burn::module::Module;
 use burn::optim::ModuleOptimizer;
 use burn::store::{BurnpackStore, ModuleSnapshot};
 
-use crate::model::network::Networks;
 use crate::viz::Curve;
 
 /// Where a run stands: the next (epoch, batch) to train and the global step.
@@ -42,6 +43,14 @@ impl RunDir {
     pub fn weights(&self) -> PathBuf {
         self.0.join("weights.safetensors")
     }
+    /// `pretrain`: the encoder for `train --weights-init` (a parts file).
+    pub fn encoder(&self) -> PathBuf {
+        self.0.join("encoder.safetensors")
+    }
+    /// `pretrain`: the class names, one a line (line i: label i).
+    pub fn classes(&self) -> PathBuf {
+        self.0.join("classes.txt")
+    }
     pub fn plot(&self) -> PathBuf {
         self.0.join("loss.png")
     }
@@ -55,6 +64,11 @@ impl RunDir {
 
     /// The options of the run in this folder.
     pub fn read_options(&self) -> Result<super::TrainOptions> {
+        self.read_options_as()
+    }
+
+    /// The options of the run in this folder, as `T` (`train`'s or `pretrain`'s).
+    pub fn read_options_as<T: serde::de::DeserializeOwned>(&self) -> Result<T> {
         let path = self.options();
         let text = std::fs::read_to_string(&path).with_context(|| format!("cannot read {}", path.display()))?;
         serde_json::from_str(&text).with_context(|| format!("{}: not a run's options", path.display()))
@@ -170,10 +184,10 @@ impl RunDir {
         Ok(self.checkpoints_newest_first()?.into_iter().next())
     }
 
-    /// Writes a resumable checkpoint (model with parameter ids, Adam state, position) as a
-    /// folder: every file fsynced in a temporary folder that is renamed into place, so a
+    /// Writes a resumable checkpoint (model with parameter ids, optimiser state, position) as
+    /// a folder: every file fsynced in a temporary folder that is renamed into place, so a
     /// checkpoint folder is complete or absent. On an error nothing of it is left behind.
-    pub fn save_checkpoint(&self, nets: &Networks, optim: &ModuleOptimizer, pos: &Position) -> Result<PathBuf> {
+    pub fn save_checkpoint<M: Module>(&self, nets: &M, optim: &ModuleOptimizer, pos: &Position) -> Result<PathBuf> {
         let checkpoints = self.checkpoints();
         let final_dir = checkpoints.join(format!("step_{:08}", pos.step));
         let tmp = checkpoints.join(format!("step_{:08}.tmp", pos.step));
@@ -209,7 +223,7 @@ impl RunDir {
 
     /// Loads checkpoint folder `dir` into `nets` and `optim` (which must be built from the
     /// run's options).
-    pub fn load_checkpoint(dir: &Path, nets: &mut Networks, optim: ModuleOptimizer) -> Result<ModuleOptimizer> {
+    pub fn load_checkpoint<M: Module>(dir: &Path, nets: &mut M, optim: ModuleOptimizer) -> Result<ModuleOptimizer> {
         let model = dir.join("model.bpk");
         ensure!(model.is_file(), "{}: no model.bpk", dir.display());
         let mut store = BurnpackStore::from_file(&model);

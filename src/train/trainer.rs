@@ -415,7 +415,7 @@ impl Trainer {
 }
 
 /// The name of a stop signal for messages.
-fn signal_name(signal: usize) -> String {
+pub fn signal_name(signal: usize) -> String {
     match signal {
         1 => "SIGHUP".into(),
         2 => "SIGINT".into(),
