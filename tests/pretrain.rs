@@ -5,6 +5,7 @@
 
 mod common;
 
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use burn::module::{Module, ModuleVisitor, Param};
@@ -63,12 +64,13 @@ fn p(path: &Path) -> String {
     path.to_str().unwrap().to_string()
 }
 
-/// The tiny encoder and recipe of these tests (`extra` appended).
+/// The tiny encoder and recipe of these tests (`extra` appended: at least `--batch-size`,
+/// `--epochs`, `--warmup-epochs`).
 fn pretrain(data: &Path, run: &Path, extra: &[&str]) -> std::process::Output {
     let mut args: Vec<String> = ["pretrain", "--data-path", &p(data), "--out", &p(run)].map(String::from).to_vec();
     args.extend(
         "--size 32 --embed-dim 16 --depths 1,1,1,1 --num-heads 1,1,2,2 --window-size 2 --drop-path-rate 0.1 \
-         --batch-size 16 --learning-rate 0.064 --warmup-lr 0.0001 --min-lr 0.0064 --warmup-epochs 2 --num-workers 2"
+         --learning-rate 0.064 --warmup-lr 0.0001 --min-lr 0.0064 --num-workers 2"
             .split(' ')
             .map(String::from),
     );
@@ -107,6 +109,21 @@ fn checkpointed(run: &Path) -> SwinClassifier {
     net
 }
 
+/// Every tensor of a safetensors file by name, as raw bytes.
+fn safetensors(path: &Path) -> BTreeMap<String, Vec<u8>> {
+    let bytes = std::fs::read(path).unwrap();
+    let n = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
+    let header: serde_json::Value = serde_json::from_slice(&bytes[8..8 + n]).unwrap();
+    let data = &bytes[8 + n..];
+    let tensors = header.as_object().unwrap().iter().filter(|(k, _)| *k != "__metadata__");
+    tensors
+        .map(|(k, v)| {
+            let (a, b) = (v["data_offsets"][0].as_u64().unwrap() as usize, v["data_offsets"][1].as_u64().unwrap());
+            (k.clone(), data[a..b as usize].to_vec())
+        })
+        .collect()
+}
+
 /// Every float tensor of a module in visiting order, as values.
 fn tensors<M: Module>(m: &M) -> Vec<Vec<f32>> {
     struct All(Vec<Vec<f32>>);
@@ -127,12 +144,16 @@ fn a_tiny_encoder_learns_textures_well_above_chance() {
     image_folder(&data, 24, 8);
     let run = dir.0.join("run");
     let t0 = std::time::Instant::now();
-    ok(&pretrain(&data, &run, &["--epochs", "30"]));
+    ok(&pretrain(&data, &run, &["--batch-size", "16", "--epochs", "30", "--warmup-epochs", "2"]));
     let vals: Vec<_> = log(&run).into_iter().filter(|v| v["kind"] == "val").collect();
     assert_eq!(vals.len(), 30);
     let (first, last) = (&vals[0], &vals[29]);
     let top1 = last["top1"].as_f64().unwrap();
-    eprintln!("top-1 {} after epoch 0, {top1} after 30 (chance 25); {:.1} s", first["top1"], t0.elapsed().as_secs_f64());
+    eprintln!(
+        "top-1 {} after epoch 0, {top1} after 30 (chance 25); {:.1} s",
+        first["top1"],
+        t0.elapsed().as_secs_f64()
+    );
     assert!(top1 >= 75.0, "top-1 {top1}% (chance 25%)");
     assert_eq!(last["top5"].as_f64(), Some(100.0));
     assert_eq!(std::fs::read_to_string(run.join("classes.txt")).unwrap(), CLASSES.join("\n") + "\n");
@@ -145,20 +166,25 @@ fn resume_continues_exactly() {
     image_folder(&data, 8, 2);
     let (full, part) = (dir.0.join("full"), dir.0.join("part"));
     // 2 steps an epoch: the interruption at step 3 falls inside the second epoch.
-    ok(&pretrain(&data, &full, &["--epochs", "3"]));
-    ok(&pretrain(&data, &part, &["--epochs", "3", "--steps", "3"]));
+    let recipe = ["--batch-size", "16", "--epochs", "3", "--warmup-epochs", "1"];
+    ok(&pretrain(&data, &full, &recipe));
+    ok(&pretrain(&data, &part, &[&recipe[..], &["--steps", "3"]].concat()));
     let out = swindepth(&["pretrain", "--resume", &p(&part), "--epochs", "3"]);
     ok(&out);
     let losses = |run: &Path| -> Vec<(String, u64, f64)> {
         log(run)
             .iter()
-            .map(|v| (v["kind"].as_str().unwrap().to_string(), v["step"].as_u64().unwrap(), v["loss"].as_f64().unwrap()))
+            .map(|v| {
+                (v["kind"].as_str().unwrap().to_string(), v["step"].as_u64().unwrap(), v["loss"].as_f64().unwrap())
+            })
             .collect()
     };
     assert_eq!(losses(&full), losses(&part));
     assert_eq!(losses(&full).iter().filter(|l| l.0 == "train").count(), 6);
     assert_eq!(tensors(&checkpointed(&full)), tensors(&checkpointed(&part)));
-    assert_eq!(std::fs::read(full.join("encoder.safetensors")).unwrap(), std::fs::read(part.join("encoder.safetensors")).unwrap());
+    let (a, b) = (safetensors(&full.join("encoder.safetensors")), safetensors(&part.join("encoder.safetensors")));
+    assert!(a.len() > 10);
+    assert_eq!(a, b);
 }
 
 #[test]
@@ -167,25 +193,40 @@ fn bad_folders_and_images_are_errors_naming_the_path() {
     let data = dir.0.join("data");
     image_folder(&data, 2, 1);
     let run = dir.0.join("run");
+    let recipe = ["--batch-size", "2", "--epochs", "1", "--warmup-epochs", "0"];
+    let pretrain = |data: &Path, extra: &[&str]| pretrain(data, &run, &[&recipe[..], extra].concat());
     // No train/.
-    fails_naming(&pretrain(&dir.0.join("nowhere"), &run, &[]), &p(&dir.0.join("nowhere/train")));
+    fails_naming(&pretrain(&dir.0.join("nowhere"), &[]), &p(&dir.0.join("nowhere/train")));
     // val/ lacks a class.
     std::fs::rename(data.join("val/plain"), dir.0.join("plain")).unwrap();
-    let err = fails_naming(&pretrain(&data, &run, &["--overwrite"]), &p(&data.join("val")));
+    let err = fails_naming(&pretrain(&data, &["--overwrite"]), &p(&data.join("val")));
     assert!(err.contains("plain"), "{err}");
     std::fs::rename(dir.0.join("plain"), data.join("val/plain")).unwrap();
     // An empty class folder.
     std::fs::create_dir_all(data.join("train/zebra")).unwrap();
     std::fs::create_dir_all(data.join("val/zebra")).unwrap();
-    fails_naming(&pretrain(&data, &run, &["--overwrite"]), &p(&data.join("train/zebra")));
+    fails_naming(&pretrain(&data, &["--overwrite"]), &p(&data.join("train/zebra")));
     std::fs::remove_dir(data.join("train/zebra")).unwrap();
     std::fs::remove_dir(data.join("val/zebra")).unwrap();
     // A corrupt image: every image is read in the first epoch.
     let bad = data.join("train/plain/001.png");
     std::fs::write(&bad, b"not a png at all").unwrap();
-    fails_naming(&pretrain(&data, &run, &["--overwrite", "--batch-size", "2", "--epochs", "1"]), &p(&bad));
+    fails_naming(&pretrain(&data, &["--overwrite"]), &p(&bad));
     // A new run into a used folder needs --overwrite.
-    fails_naming(&pretrain(&data, &run, &[]), "--overwrite");
+    fails_naming(&pretrain(&data, &[]), "--overwrite");
+    // An encoder the depth network cannot take (two stages).
+    let err = swindepth(&[
+        "pretrain",
+        "--data-path",
+        &p(&data),
+        "--out",
+        &p(&dir.0.join("two")),
+        "--depths",
+        "2,2",
+        "--num-heads",
+        "1,2",
+    ]);
+    fails_naming(&err, "four stages");
 }
 
 #[test]
@@ -194,7 +235,7 @@ fn the_encoder_file_starts_a_depth_training() {
     let data = dir.0.join("data");
     image_folder(&data, 4, 1);
     let run = dir.0.join("run");
-    ok(&pretrain(&data, &run, &["--epochs", "1"]));
+    ok(&pretrain(&data, &run, &["--batch-size", "4", "--epochs", "1", "--warmup-epochs", "0"]));
     let classifier = checkpointed(&run);
     let encoder = run.join("encoder.safetensors");
     assert_eq!(swindepth::weights::read_parts(&encoder).unwrap(), Some(vec!["depth.encoder.".to_string()]));
@@ -237,7 +278,7 @@ fn options_json_holds_the_absolute_data_path() {
     image_folder(&data, 2, 1);
     let out = std::process::Command::new(env!("CARGO_BIN_EXE_swindepth"))
         .current_dir(&dir.0)
-        .args("pretrain --data-path data --out run --size 32 --embed-dim 8 --depths 1,1 --num-heads 1,2 --window-size 2 --batch-size 4 --epochs 1".split(' '))
+        .args("pretrain --data-path data --out run --size 32 --embed-dim 8 --depths 1,1,1,1 --num-heads 1,1,2,2 --window-size 2 --batch-size 4 --epochs 1 --warmup-epochs 0".split(' '))
         .output()
         .unwrap();
     ok(&out);

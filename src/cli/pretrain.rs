@@ -167,7 +167,10 @@ pub fn run(args: PretrainArgs) -> Result<()> {
     trainer.overwrite = args.overwrite;
     trainer.stop = Some(super::stop_on_signals()?);
     let summary = trainer.run(resume)?;
-    let val = summary.last_val.as_ref().map_or(String::new(), |v| format!("; val top-1 {:.2}%, top-5 {:.2}%", v.top1, v.top5));
+    let val = summary
+        .last_val
+        .as_ref()
+        .map_or(String::new(), |v| format!("; val top-1 {:.2}%, top-5 {:.2}%", v.top1, v.top5));
     println!(
         "pretrained to epoch {} step {}{}{val}; encoder {} (start a depth training from it with train --weights-init)",
         summary.position.epoch,

@@ -122,7 +122,11 @@ fn is_image(path: &Path) -> bool {
 
 /// The sorted names of the subfolders of `dir` (hidden ones left out).
 fn class_folders(dir: &Path) -> Result<Vec<String>> {
-    ensure!(dir.is_dir(), "{}: no such folder (the layout is ROOT/train/<class>/*.JPEG, ROOT/val/<class>/...)", dir.display());
+    ensure!(
+        dir.is_dir(),
+        "{}: no such folder (the layout is ROOT/train/<class>/*.JPEG, ROOT/val/<class>/...)",
+        dir.display()
+    );
     let mut classes: Vec<String> = std::fs::read_dir(dir)
         .with_context(|| format!("cannot list {}", dir.display()))?
         .filter_map(|e| e.ok())
@@ -181,7 +185,8 @@ pub fn resize_center_crop(img: &RgbImage, size: usize) -> RgbImage {
     } else {
         ((short_target as u64 * w as u64 / h as u64) as u32, short_target)
     };
-    let resized = if (nw, nh) == (w, h) { img.clone() } else { image::imageops::resize(img, nw, nh, FilterType::Triangle) };
+    let resized =
+        if (nw, nh) == (w, h) { img.clone() } else { image::imageops::resize(img, nw, nh, FilterType::Triangle) };
     let s = size as u32;
     // torchvision: int(round((h - size) / 2)).
     let top = ((nh - s) as f64 / 2.0).round_ties_even() as u32;

@@ -14,8 +14,10 @@
 
 use std::path::PathBuf;
 
-use anyhow::{Result, ensure};
+use anyhow::{Context, Result, ensure};
 
+use crate::model::dcmnet::DcmConfig;
+use crate::model::network::{DecoderConfig, EncoderConfig, NetConfig};
 use crate::model::swin::SwinConfig;
 
 /// The batch size the base, warm-up and final rates are given for.
@@ -102,11 +104,13 @@ impl PretrainOptions {
             ensure!(h > 0 && dim % h == 0, "stage {s}: {dim} channels do not split into {h} heads (--num-heads)");
         }
         ensure!((0.0..1.0).contains(&c.drop_path_rate), "--drop-path-rate must lie in [0, 1)");
+        self.export_config().check().context("the encoder must fit SwinDepth's depth network (four stages)")?;
         ensure!(self.size >= 8, "--size must be at least 8 pixels");
         ensure!(self.batch_size > 0, "--batch-size must be at least 1");
         ensure!(self.epochs > 0, "--epochs must be at least 1");
         ensure!(self.warmup_epochs <= self.epochs, "--warmup-epochs must not exceed --epochs");
-        for (name, v) in [("--learning-rate", self.base_lr), ("--warmup-lr", self.warmup_lr), ("--min-lr", self.min_lr)] {
+        for (name, v) in [("--learning-rate", self.base_lr), ("--warmup-lr", self.warmup_lr), ("--min-lr", self.min_lr)]
+        {
             ensure!(v.is_finite() && v >= 0.0, "{name} must be a non-negative number");
         }
         ensure!(self.base_lr > 0.0, "--learning-rate must be positive");
@@ -123,6 +127,18 @@ impl PretrainOptions {
             "--max-minutes must be a positive number of minutes"
         );
         Ok(())
+    }
+
+    /// The configuration `encoder.safetensors` carries: the paper's depth network (192x640,
+    /// DCMNet on this encoder's channels, no pose network) with this run's encoder.
+    pub fn export_config(&self) -> NetConfig {
+        let dcm = DcmConfig { in_channels: self.swin.num_features(), ..DcmConfig::swindepth() };
+        NetConfig {
+            encoder: EncoderConfig::Swin(self.swin.clone()),
+            decoder: DecoderConfig::Dcmnet(dcm),
+            pose: false,
+            ..NetConfig::swindepth()
+        }
     }
 
     /// Whether the step or time budget is spent at `step` after `seconds` of training.
@@ -153,7 +169,12 @@ mod tests {
 
     #[test]
     fn the_schedule_warms_up_linearly_then_decays_to_the_minimum() {
-        let o = PretrainOptions { batch_size: 512, epochs: 10, warmup_epochs: 2, ..PretrainOptions::swin_recipe(".".into()) };
+        let o = PretrainOptions {
+            batch_size: 512,
+            epochs: 10,
+            warmup_epochs: 2,
+            ..PretrainOptions::swin_recipe(".".into())
+        };
         let per_epoch = 100;
         assert!((o.learning_rate(0, per_epoch) - 5e-7).abs() < 1e-15);
         assert!((o.learning_rate(100, per_epoch) - (5e-7 + (5e-4 - 5e-7) / 2.0)).abs() < 1e-12);

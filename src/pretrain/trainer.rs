@@ -22,8 +22,7 @@ use crate::data::imagefolder::{ImageFolder, LabeledImage, open_splits};
 use crate::data::loader::Loader;
 use crate::loss::classification::{cross_entropy, top_k_hits};
 use crate::model::classifier::SwinClassifier;
-use crate::model::dcmnet::DcmConfig;
-use crate::model::network::{DecoderConfig, Encoder, EncoderConfig, NetConfig, Networks};
+use crate::model::network::{Encoder, Networks};
 use crate::train::batch::{epoch_batches, mix, scalar};
 use crate::train::run_dir::{Position, RunDir, log_line, truncate_log};
 use crate::train::trainer::{MessageHook, StepHook, StepInfo, signal_name};
@@ -183,7 +182,7 @@ impl Pretrainer {
             );
         }
         state.export.depth.encoder = Encoder::Swin(state.net.encoder.valid());
-        let config = export_config(&self.opts);
+        let config = self.opts.export_config();
         crate::weights::save_parts(&self.run.encoder(), &state.export, &config, &["depth.encoder."])?;
         let dir = self.run.save_checkpoint(&state.net, &state.optim, &state.pos)?;
         self.run.prune(self.opts.keep_checkpoints)?;
@@ -197,7 +196,7 @@ impl Pretrainer {
         let cpu = Device::flex().autodiff();
         cpu.seed(mix(self.opts.seed, 0x1417));
         let mut net = SwinClassifier::new(&self.opts.swin, train.classes.len(), &cpu);
-        let export = export_config(&self.opts).init(&Device::flex())?;
+        let export = self.opts.export_config().init(&Device::flex())?;
         if !crate::ops::kernel_runs(&self.device) {
             net = net.fork(&self.device);
         }
@@ -227,7 +226,8 @@ impl Pretrainer {
                     Err(e) => self.message(&format!("skipping damaged checkpoint {}: {e:#}", dir.display())),
                 }
             }
-            let (p, dir, o) = loaded.with_context(|| format!("{}: every checkpoint is damaged", self.run.0.display()))?;
+            let (p, dir, o) =
+                loaded.with_context(|| format!("{}: every checkpoint is damaged", self.run.0.display()))?;
             (pos, optim) = (p, o);
             truncate_log(&self.run.log(), &pos)?;
             self.message(&format!("resuming from {} (epoch {}, step {})", dir.display(), pos.epoch, pos.step));
@@ -341,18 +341,6 @@ impl Pretrainer {
         self.checkpoint(state)?;
         let _ = self.run.plot_losses();
         Ok(())
-    }
-}
-
-/// The configuration `encoder.safetensors` carries: the paper's depth network (192x640,
-/// DCMNet on this encoder's channels, no pose network) with this run's encoder.
-pub fn export_config(opts: &PretrainOptions) -> NetConfig {
-    let dcm = DcmConfig { in_channels: opts.swin.num_features(), ..DcmConfig::swindepth() };
-    NetConfig {
-        encoder: EncoderConfig::Swin(opts.swin.clone()),
-        decoder: DecoderConfig::Dcmnet(dcm),
-        pose: false,
-        ..NetConfig::swindepth()
     }
 }
 
@@ -482,7 +470,13 @@ mod tests {
     use crate::model::swin::SwinConfig;
 
     fn tiny() -> SwinConfig {
-        SwinConfig { embed_dim: 8, depths: vec![1, 1], num_heads: vec![1, 2], window_size: 2, ..SwinConfig::swindepth() }
+        SwinConfig {
+            embed_dim: 8,
+            depths: vec![1, 1],
+            num_heads: vec![1, 2],
+            window_size: 2,
+            ..SwinConfig::swindepth()
+        }
     }
 
     #[test]
