@@ -169,7 +169,8 @@ fn resume_continues_exactly() {
     let recipe = ["--batch-size", "16", "--epochs", "3", "--warmup-epochs", "1"];
     ok(&pretrain(&data, &full, &recipe));
     ok(&pretrain(&data, &part, &[&recipe[..], &["--steps", "3"]].concat()));
-    let out = swindepth(&["pretrain", "--resume", &p(&part), "--epochs", "3"]);
+    // The resumed run keeps its 3 epochs.
+    let out = swindepth(&["pretrain", "--resume", &p(&part)]);
     ok(&out);
     let losses = |run: &Path| -> Vec<(String, u64, f64)> {
         log(run)

@@ -43,8 +43,9 @@ pub struct PretrainArgs {
     drop_path_rate: Option<f64>,
     #[arg(long, conflicts_with = "resume", default_value_t = 128)]
     batch_size: usize,
-    #[arg(long, default_value_t = 300)]
-    epochs: usize,
+    /// Epochs in all (default 300; a resumed run keeps its own unless given).
+    #[arg(long)]
+    epochs: Option<usize>,
     #[arg(long, conflicts_with = "resume", default_value_t = 20)]
     warmup_epochs: usize,
     /// Peak AdamW rate for a batch of 1024 (used times batch-size / 1024).
@@ -95,7 +96,7 @@ pub struct PretrainArgs {
 impl PretrainArgs {
     /// What may change on a resume (and is given for a new run too).
     fn apply_limits(&self, o: &mut PretrainOptions) {
-        o.epochs = self.epochs;
+        o.epochs = self.epochs.unwrap_or(o.epochs);
         o.steps = self.steps.or(o.steps);
         o.max_minutes = self.max_minutes.or(o.max_minutes);
         o.num_workers = self.num_workers.unwrap_or(o.num_workers);
