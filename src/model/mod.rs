@@ -1,9 +1,11 @@
-//! The networks: `swin` (SwinDepth's hierarchical Transformer encoder), `dcmnet` (its
-//! decoder), Monodepth2's `resnet` encoders, U-Net `unet` decoder and `pose` decoder, and the
-//! ablation's plain `vit` encoders;
-//! `init` says how each layer is initialised (as the official code from scratch).
+//! The networks: `swin` (SwinDepth's hierarchical Transformer encoder), `classifier` (its
+//! ImageNet classifier variant, for `pretrain`), `dcmnet` (its decoder), Monodepth2's `resnet`
+//! encoders, U-Net `unet` decoder and `pose` decoder, and the ablation's plain `vit` encoders;
+//! `architecture` names every network of the paper's ablation tables; `init` says how each
+//! layer is initialised (as the official code from scratch).
 
 pub mod architecture;
+pub mod classifier;
 pub mod dcmnet;
 pub mod init;
 pub mod network;
