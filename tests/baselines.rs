@@ -1,5 +1,5 @@
 //! Monodepth2's baselines: ResNet encoders, U-Net depth decoder, pose network — parameter
-//! counts at full size and shapes at a small input.
+//! counts at full size and shapes at a small input; the ablation backbones train.
 
 mod common;
 
@@ -108,5 +108,39 @@ fn batch_norm_running_variance_is_unbiased_as_in_pytorch() {
             var[c],
             0.9 + 0.1 * unbiased
         );
+    }
+}
+
+/// One training step of each new ablation backbone on the tiny world: the dilated ResNet-101
+/// at full size, a small ViT (the ViT-B/16 code path with fewer channels and blocks).
+#[test]
+fn the_ablation_backbones_train() {
+    use swindepth::model::architecture::Architecture;
+    use swindepth::model::network::{EncoderConfig, NetConfig};
+    use swindepth::model::vit::VitConfig;
+    let dir = TempDir::new("backbones");
+    let world = dir.0.join("world");
+    common::training::tiny_world(&world);
+    let small_vit = VitConfig { embed_dim: 64, depth: 2, num_heads: 2, ..VitConfig::vit_b16() };
+    let nets = [
+        NetConfig { height: 64, width: 96, ..Architecture::Resnet101DilatedUnet.config() },
+        NetConfig {
+            height: 64,
+            width: 96,
+            encoder: EncoderConfig::Vit(small_vit),
+            ..Architecture::VitB16Unet.config()
+        },
+    ];
+    for (k, net) in nets.into_iter().enumerate() {
+        let mut opts = common::training::tiny_options(&world);
+        opts.net = net;
+        opts.steps = Some(2);
+        opts.val_samples = Some(2);
+        let run = dir.0.join(format!("run{k}"));
+        let summary = common::training::train(&opts, &run, false).expect("train");
+        assert_eq!(summary.position.step, 2);
+        assert!(summary.last_loss.is_some_and(f64::is_finite), "{:?}", summary.last_loss);
+        let (config, _) = common::training::load_weights(&run.join("weights.safetensors"));
+        assert_eq!(config.encoder, opts.net.encoder);
     }
 }

@@ -81,11 +81,69 @@ fn info_json_has_the_parameter_counts() {
     assert_eq!(v["depth_decoder"].as_u64(), Some(3_420_420));
     assert_eq!(v["depth_total"].as_u64(), Some(25_150_396));
     assert_eq!(v["pose"].as_u64(), Some(12_500_492));
-    assert_eq!(v["config"]["encoder"]["depths"], serde_json::json!([2, 2, 18, 2]));
+    assert_eq!(v["config"]["encoder"]["swin"]["depths"], serde_json::json!([2, 2, 18, 2]));
     let out = swindepth(&["info", "--model", "monodepth2-r18", "--json"]);
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("JSON");
     assert_eq!(v["depth_total"].as_u64(), Some(14_329_236));
     assert_eq!(swindepth(&["info", "--model", "vgg"]).status.code(), Some(2));
+}
+
+#[test]
+fn info_lists_every_ablation_row_beside_the_papers_count() {
+    let out = swindepth(&["info"]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let text = String::from_utf8_lossy(&out.stdout);
+    for (name, paper) in [
+        ("monodepth2-r18", "14.8"),
+        ("resnet101-dilated-unet", "51.6"),
+        ("vit-b16-unet", "88.9"),
+        ("deit-b-unet", "88.9"),
+        ("swin-unet", "23.0"),
+        ("swindepth ", "25.2"),
+        ("swindepth-no-ppm", "23.9"),
+        ("swindepth-no-ta", "25.2"),
+        ("swindepth-no-dc", "24.3"),
+    ] {
+        let line = text.lines().find(|l| l.starts_with(name)).unwrap_or_else(|| panic!("no row {name}:\n{text}"));
+        assert!(line.trim_end().ends_with(paper), "{line}");
+    }
+    let out = swindepth(&["info", "--model", "vit-b16-unet", "--json"]);
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("JSON");
+    // timm's vit_base_patch16_224: 86,567,656 parameters, 769,000 in its head; the position
+    // embedding of the 40x12 grid holds (481 - 197) x 768 more than the 14x14 one.
+    assert_eq!(v["encoder"].as_u64(), Some(86_567_656 - 769_000 + (481 - 197) * 768));
+    assert_eq!(v["ablation"].as_array().map(Vec::len), Some(10));
+    let out = swindepth(&["info", "--model", "resnet101-dilated-unet", "--json"]);
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("JSON");
+    // torchvision's resnet101: 44,549,160 parameters, 2,049,000 in its classifier.
+    assert_eq!(v["encoder"].as_u64(), Some(44_549_160 - 2_049_000));
+}
+
+#[test]
+fn import_of_pretrained_encoders_from_the_command_line() {
+    let dir = TempDir::new("cli-pretrained");
+    let packed = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/pretrained/resnet18.pth.zst");
+    let r18 = dir.0.join("resnet18-f37072fd.pth");
+    std::fs::write(&r18, zstd::decode_all(std::fs::read(packed).unwrap().as_slice()).unwrap()).unwrap();
+    let (r18, parts) = (r18.to_str().unwrap(), dir.0.join("r18.safetensors"));
+    let parts_s = parts.to_str().unwrap();
+    let base = ["import", "--format", "torchvision", "--encoder", r18, "--out", parts_s];
+    let err = |args: &[&str]| {
+        let out = swindepth(args);
+        assert_eq!(out.status.code(), Some(1), "{args:?}");
+        String::from_utf8_lossy(&out.stderr).to_string()
+    };
+    assert!(err(&base).contains("--model"));
+    assert!(err(&[&base[..], &["--model", "monodepth2-r18", "--depth", r18]].concat()).contains("--depth"));
+    let e = err(&["import", "--format", "timm", "--model", "monodepth2-r18", "--encoder", r18, "--out", parts_s]);
+    assert!(e.contains("resnet18-f37072fd.pth") && e.contains("monodepth2-r18"), "{e}");
+    assert!(!parts.exists(), "nothing written on an error");
+    let out = swindepth(&[&base[..], &["--model", "monodepth2-r18", "--pose-encoder", r18]].concat());
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(String::from_utf8_lossy(&out.stdout).contains("depth.encoder., pose.encoder."));
+    // Not a model to predict with: the error says what it is for.
+    let e = err(&["predict", "--weights", parts_s, "--input", r18, "--out", dir.0.join("p").to_str().unwrap()]);
+    assert!(e.contains("r18.safetensors") && e.contains("--weights-init"), "{e}");
 }
 
 #[test]
