@@ -22,7 +22,7 @@ fn networks(c: &mut Criterion) {
         .bench_function("swindepth_forward", |b| b.iter(|| dec.forward(&enc.forward(x.clone())).remove(0).into_data()));
     let (r18, unet) = (ResnetLayers::R18.init(1, &dev), UnetDecoder::new(&ResnetLayers::R18.num_ch_enc(), &dev));
     group.bench_function("monodepth2_r18_forward", |b| {
-        b.iter(|| unet.forward(&r18.forward(x.clone())).remove(0).into_data())
+        b.iter(|| unet.forward(&r18.forward(x.clone()), [192, 640]).remove(0).into_data())
     });
     group.finish();
 }

@@ -179,12 +179,13 @@ fn a_training_starts_from_the_imported_encoders() {
         weights::save_parts(&parts, &p.nets, &p.config, &p.parts).expect("save");
     }
     // A parts file is not a model to predict with.
-    let err = weights::load(&parts, &Device::flex()).err().expect("refused").to_string();
+    let Err(err) = weights::load(&parts, &Device::flex()) else { panic!("a parts file loaded as a model") };
+    let err = err.to_string();
     assert!(err.contains("r18.safetensors") && err.contains("--weights-init"), "{err}");
 
     let mut opts = tiny_options(&world);
     opts.net = swindepth::model::network::NetConfig { height: 64, width: 96, ..Architecture::Monodepth2R18.config() };
-    opts.weights_init = Some(parts.clone());
+    opts.weights_init = vec![parts.clone()];
     opts.weights_init_part = InitPart::All;
     opts.steps = Some(1);
     opts.learning_rate = 1e-12; // the one update leaves the weights as they started
@@ -206,7 +207,8 @@ fn a_training_starts_from_the_imported_encoders() {
     // The same file for another architecture: a clear error naming it.
     let mut other = opts.clone();
     other.net = tiny_options(&world).net;
-    let err = common::training::train(&other, &dir.0.join("run2"), false).err().expect("refused").to_string();
+    let Err(err) = common::training::train(&other, &dir.0.join("run2"), false) else { panic!("trained") };
+    let err = err.to_string();
     assert!(err.contains("r18.safetensors"), "{err}");
 }
 
@@ -227,4 +229,45 @@ fn tensors(path: &Path) -> std::collections::BTreeMap<String, Vec<f32>> {
             (k.clone(), t)
         })
         .collect()
+}
+
+#[test]
+fn two_files_combine_the_official_encoder_and_torchvisions_pose_encoder() {
+    let dir = TempDir::new("pre-two");
+    let (swin, r18) = (unpack("imagenet_encoder.pth", &dir), unpack("resnet18.pth", &dir));
+    let world = dir.0.join("world");
+    tiny_world(&world);
+    let (depth_file, pose_file) = (dir.0.join("swin.safetensors"), dir.0.join("pose.safetensors"));
+    {
+        let _g = RNG_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+        let arch = Architecture::Swindepth;
+        let p = import(PretrainedFormat::OfficialImagenet, arch, Some(&swin), None, [64, 96]).expect("swin");
+        assert_eq!(p.parts, vec!["depth.encoder."]);
+        weights::save_parts(&depth_file, &p.nets, &p.config, &p.parts).expect("save");
+        let p = import(PretrainedFormat::OfficialImagenet, arch, None, Some(&r18), [64, 96]).expect("pose");
+        assert_eq!(p.parts, vec!["pose.encoder."]);
+        weights::save_parts(&pose_file, &p.nets, &p.config, &p.parts).expect("save");
+    }
+    let mut opts = tiny_options(&world);
+    opts.net = swindepth::model::network::NetConfig { height: 64, width: 96, ..Architecture::Swindepth.config() };
+    opts.weights_init = vec![depth_file.clone(), pose_file.clone()];
+    opts.steps = Some(1);
+    opts.learning_rate = 1e-12;
+    let run = dir.0.join("run");
+    common::training::train(&opts, &run, false).expect("train");
+    let trained = tensors(&run.join("weights.safetensors"));
+    for file in [&depth_file, &pose_file] {
+        for (path, want) in tensors(file) {
+            if !path.contains("running_") {
+                assert_close(&trained[&path], &want, 1e-6, 0.0, &path);
+            }
+        }
+    }
+    // options.json lists both; one written before the list (a single path) still reads.
+    let o: serde_json::Value = serde_json::from_slice(&std::fs::read(run.join("options.json")).unwrap()).unwrap();
+    assert_eq!(o["weights_init"].as_array().map(Vec::len), Some(2));
+    let mut old = o.clone();
+    old["weights_init"] = serde_json::json!(depth_file);
+    let read: swindepth::train::TrainOptions = serde_json::from_value(old).expect("old options.json");
+    assert_eq!(read.weights_init, vec![depth_file]);
 }

@@ -191,9 +191,11 @@ pub struct TrainArgs {
     /// Replace what the --out folder holds (a new run into a non-empty folder is refused).
     #[arg(long, conflicts_with = "resume")]
     overwrite: bool,
-    /// Initial weights: one of our checkpoints (`swindepth import` for official ones).
+    /// Initial weights: one of our checkpoints (`swindepth import` for official ones), or
+    /// pretrained encoders (`import --format official-imagenet|torchvision|timm`, `pretrain`'s
+    /// `encoder.safetensors`); repeat it to combine files (loaded in order).
     #[arg(long, conflicts_with = "resume")]
-    weights_init: Option<PathBuf>,
+    weights_init: Vec<PathBuf>,
     /// Which part of --weights-init to take.
     #[arg(long, conflicts_with = "resume", value_enum, default_value = "all")]
     weights_init_part: InitPartArg,

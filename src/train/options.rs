@@ -38,8 +38,10 @@ pub struct TrainOptions {
     pub steps: Option<usize>,
     /// Stop after this many minutes of training (with a checkpoint).
     pub max_minutes: Option<f64>,
-    /// Initial weights (ours or imported) and which part of them.
-    pub weights_init: Option<PathBuf>,
+    /// Initial weights (ours or imported), loaded in order (a later file overrides an
+    /// earlier one where both hold a tensor), and which part of them.
+    #[serde(deserialize_with = "one_or_many")]
+    pub weights_init: Vec<PathBuf>,
     pub weights_init_part: InitPart,
     /// Validate on at most this many samples of the validation split.
     pub val_samples: Option<usize>,
@@ -64,6 +66,21 @@ pub struct TrainOptions {
     /// without it both use `learning_rate`, as the official code.
     #[serde(default)]
     pub pose_learning_rate: Option<f64>,
+}
+
+/// `weights_init` as written before it took several files (one path or null) or as a list.
+fn one_or_many<'de, D: serde::Deserializer<'de>>(d: D) -> std::result::Result<Vec<PathBuf>, D::Error> {
+    #[derive(serde::Deserialize)]
+    #[serde(untagged)]
+    enum Paths {
+        One(PathBuf),
+        Many(Vec<PathBuf>),
+    }
+    Ok(match <Option<Paths> as serde::Deserialize>::deserialize(d)? {
+        None => Vec::new(),
+        Some(Paths::One(p)) => vec![p],
+        Some(Paths::Many(v)) => v,
+    })
 }
 
 fn default_keep() -> usize {
@@ -203,7 +220,7 @@ impl Preset {
             log_every: 1,
             steps: None,
             max_minutes: None,
-            weights_init: None,
+            weights_init: Vec::new(),
             weights_init_part: InitPart::All,
             val_samples: Some(500),
             eval_max_depth: crate::eval::metrics::MAX_DEPTH,
@@ -316,7 +333,7 @@ pub struct Overrides {
     pub disable_automasking: bool,
     pub seed: Option<u64>,
     pub log_every: Option<usize>,
-    pub weights_init: Option<PathBuf>,
+    pub weights_init: Vec<PathBuf>,
     pub weights_init_part: Option<InitPart>,
     pub val_samples: Option<usize>,
     pub limits: RunLimits,
@@ -351,7 +368,7 @@ impl Overrides {
         o.seed = self.seed.unwrap_or(o.seed);
         self.limits.apply(&mut o);
         o.log_every = self.log_every.unwrap_or(o.log_every);
-        o.weights_init = self.weights_init.as_deref().map(absolute).transpose()?;
+        o.weights_init = self.weights_init.iter().map(|p| absolute(p)).collect::<Result<_>>()?;
         o.weights_init_part = self.weights_init_part.unwrap_or(o.weights_init_part);
         o.val_samples = self.val_samples.or(o.val_samples);
         Ok(o)

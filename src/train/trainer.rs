@@ -268,7 +268,7 @@ impl Trainer {
             if let (Some(d), Some(pose)) = (self.opts.initial_motion, nets.pose.take()) {
                 nets.pose = Some(pose.set_initial_translation([0.0, 0.0, -d]));
             }
-            if let Some(init) = &self.opts.weights_init {
+            for init in &self.opts.weights_init {
                 crate::weights::load_into(init, &mut nets, self.opts.weights_init_part)?;
             }
             let options = serde_json::to_string_pretty(&self.opts)?;
