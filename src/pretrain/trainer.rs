@@ -25,6 +25,7 @@ use crate::model::classifier::SwinClassifier;
 use crate::model::network::{Encoder, Networks};
 use crate::train::batch::{epoch_batches, mix, scalar};
 use crate::train::run_dir::{Position, RunDir, log_line, truncate_log};
+use crate::train::run_loop::{EpochEnd, EpochLoop, Progress, advance, check_loss, nothing_to_do, open_run, run_epochs};
 use crate::train::trainer::{MessageHook, StepHook, StepInfo, signal_name};
 
 /// The top-1 / top-5 accuracy (in %) and mean cross-entropy (no smoothing) on `val`.
@@ -65,13 +66,7 @@ struct Batch {
     labels: Vec<usize>,
 }
 
-enum EpochEnd {
-    Completed,
-    Budget,
-    Interrupted(String),
-}
-
-struct RunState {
+pub struct RunState {
     net: SwinClassifier,
     optim: ModuleOptimizer,
     pos: Position,
@@ -106,13 +101,7 @@ impl Pretrainer {
     /// non-finite loss or weights end it without one.
     pub fn run(&mut self, resume: bool) -> Result<PretrainSummary> {
         self.opts.check()?;
-        let _lock = self.run.lock()?;
-        if resume {
-            anyhow::ensure!(self.run.is_run(), "{}: no run to resume (no options.json)", self.run.0.display());
-        } else {
-            self.run.prepare_fresh(self.overwrite)?;
-        }
-        self.run.clean_stale()?;
+        let _lock = open_run(&self.run, resume, self.overwrite)?;
         let (train, val) = open_splits(&self.opts.data_path)?;
         anyhow::ensure!(
             train.len() >= self.opts.batch_size,
@@ -123,52 +112,15 @@ impl Pretrainer {
         );
         let (train, val) = (Arc::new(train), Arc::new(val));
         let mut state = self.start(resume, &train)?;
-        if state.pos.epoch >= self.opts.epochs || self.opts.out_of_budget(state.pos.step, state.pos.seconds) {
+        if nothing_to_do(self, &state) {
             let p = state.pos;
-            self.message(&format!("nothing to train: the run is at epoch {}, step {} already", p.epoch, p.step));
             return Ok(PretrainSummary { position: p, last_loss: None, last_val: None, stopped_early: false });
         }
-        let mut stopped_early = false;
-        while state.pos.epoch < self.opts.epochs {
-            match self.epoch(&mut state, &train)? {
-                EpochEnd::Completed => {}
-                EpochEnd::Budget => {
-                    stopped_early = true;
-                    break;
-                }
-                EpochEnd::Interrupted(why) => return Err(self.interrupted(&mut state, &why)),
-            }
-            self.end_epoch(&mut state, &val)?;
-            if self.opts.out_of_budget(state.pos.step, state.pos.seconds) && state.pos.epoch < self.opts.epochs {
-                stopped_early = true;
-                break;
-            }
-        }
-        if stopped_early && state.checkpointed != Some(state.pos.step) {
-            let dir = self.checkpoint(&mut state)?;
-            self.message(&format!("stopped at step {}; checkpoint {}", state.pos.step, dir.display()));
-        }
+        let run = RunDir(self.run.0.clone());
+        let stopped_early = run_epochs(self, &mut state, &(train, val), &run)?;
         self.run.plot_losses()?;
         let RunState { pos, last_loss, last_val, .. } = state;
         Ok(PretrainSummary { position: pos, last_loss, last_val, stopped_early })
-    }
-
-    fn interrupted(&mut self, state: &mut RunState, why: &str) -> anyhow::Error {
-        let step = state.pos.step;
-        let saved = if state.checkpointed == Some(step) || step == 0 {
-            Ok(state.last_good.clone())
-        } else {
-            self.checkpoint(state).map(Some)
-        };
-        let run = self.run.0.display();
-        match saved {
-            Ok(Some(dir)) => anyhow::anyhow!(
-                "{why}: stopped at step {step}; checkpoint {} (continue with --resume {run})",
-                dir.display()
-            ),
-            Ok(None) => anyhow::anyhow!("{why}: stopped at step {step}, before any checkpoint"),
-            Err(e) => anyhow::anyhow!("{why}: stopped at step {step}; the checkpoint failed too: {e:#}"),
-        }
     }
 
     /// A checkpoint at the current position (every tensor checked finite first) and
@@ -300,18 +252,10 @@ impl Pretrainer {
         let grad_norm = opts.clip_grad.map(|max| clip_grad_norm(&state.net, &mut grads, max));
         state.net = state.optim.step(lr, state.net.clone(), grads);
         let value = scalar(loss);
-        if !value.is_finite() {
-            bail!(
-                "non-finite loss ({value}) at step {} (epoch {}); stopped. Last good checkpoint: {}",
-                state.pos.step,
-                state.pos.epoch,
-                state.last_good.as_ref().map_or("none".into(), |p| p.display().to_string())
-            );
-        }
+        check_loss(value, &state.pos, state.last_good.as_ref())?;
         let ips = batch.labels.len() as f64 / t0.elapsed().as_secs_f64();
-        let pos = &mut state.pos;
-        (pos.step, pos.batch) = (pos.step + 1, pos.batch + 1);
-        pos.seconds = state.base_seconds + state.start.elapsed().as_secs_f64();
+        advance(&mut state.pos, state.base_seconds, state.start);
+        let pos = &state.pos;
         state.last_loss = Some(value);
         if (pos.step - 1).is_multiple_of(opts.log_every.max(1)) {
             let record = serde_json::json!({"kind": "train", "step": pos.step - 1, "epoch": pos.epoch,
@@ -341,6 +285,39 @@ impl Pretrainer {
         self.checkpoint(state)?;
         let _ = self.run.plot_losses();
         Ok(())
+    }
+}
+
+impl EpochLoop for Pretrainer {
+    type State = RunState;
+    type Data = (Arc<ImageFolder>, Arc<ImageFolder>);
+
+    fn progress(s: &RunState) -> Progress {
+        Progress { pos: s.pos, checkpointed: s.checkpointed, last_good: s.last_good.clone() }
+    }
+
+    fn epochs(&self) -> usize {
+        self.opts.epochs
+    }
+
+    fn out_of_budget(&self, step: usize, seconds: f64) -> bool {
+        self.opts.out_of_budget(step, seconds)
+    }
+
+    fn epoch(&mut self, state: &mut RunState, data: &Self::Data) -> Result<EpochEnd> {
+        Pretrainer::epoch(self, state, &data.0)
+    }
+
+    fn end_epoch(&mut self, state: &mut RunState, data: &Self::Data) -> Result<()> {
+        Pretrainer::end_epoch(self, state, &data.1)
+    }
+
+    fn checkpoint(&mut self, state: &mut RunState) -> Result<PathBuf> {
+        Pretrainer::checkpoint(self, state)
+    }
+
+    fn message(&mut self, m: &str) {
+        Pretrainer::message(self, m)
     }
 }
 

@@ -1,11 +1,12 @@
 //! Training: `options` (what a run is configured with, the paper's and the demo's presets),
 //! `trainer` (the step loop: start or resume, epochs, steps, epoch ends), `batch` (batch
-//! order, collation, the per-batch objective), `validation`, and `run_dir` (the run folder
-//! and every file name in it).
+//! order, collation, the per-batch objective), `validation`, `run_dir` (the run folder
+//! and every file name in it) and `run_loop` (the epoch loop `train` and `pretrain` share).
 
 pub mod batch;
 pub mod options;
 pub mod run_dir;
+pub mod run_loop;
 pub mod trainer;
 pub mod validation;
 

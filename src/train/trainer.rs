@@ -24,6 +24,7 @@ use rand_chacha::ChaCha8Rng;
 use super::batch::{BatchTensors, batch_loss, collate, epoch_batches, mix, scalar};
 use super::options::{TrainOptions, learning_rate, pose_learning_rate};
 use super::run_dir::{Position, RunDir, log_line, truncate_log};
+use super::run_loop::{EpochEnd, EpochLoop, Progress, advance, check_loss, nothing_to_do, open_run, run_epochs};
 use super::validation::{ValResult, validation_pass};
 use crate::data::dataset::{Dataset, DatasetOptions, Sample};
 use crate::data::loader::Loader;
@@ -67,18 +68,8 @@ pub struct Trainer {
     pub stop: Option<Arc<AtomicUsize>>,
 }
 
-/// How the steps of an epoch ended.
-enum EpochEnd {
-    /// Every batch was trained.
-    Completed,
-    /// The step or time budget ran out.
-    Budget,
-    /// A sample could not be read, or a stop was requested: the reason.
-    Interrupted(String),
-}
-
 /// The state of a run between steps.
-struct RunState {
+pub struct RunState {
     nets: Networks,
     optim: ModuleOptimizer,
     pos: Position,
@@ -161,63 +152,18 @@ impl Trainer {
     /// the cause; a non-finite loss or weights end it without one.
     pub fn run(&mut self, resume: bool) -> Result<TrainSummary> {
         self.opts.check()?;
-        let _lock = self.run.lock()?;
-        if resume {
-            anyhow::ensure!(self.run.is_run(), "{}: no run to resume (no options.json)", self.run.0.display());
-        } else {
-            self.run.prepare_fresh(self.overwrite)?;
-        }
-        self.run.clean_stale()?;
-        let (train, val) = self.open_data()?;
-        let mut state = self.start(resume, train.len())?;
-        if state.pos.epoch >= self.opts.epochs || self.opts.out_of_budget(state.pos.step, state.pos.seconds) {
+        let _lock = open_run(&self.run, resume, self.overwrite)?;
+        let data = self.open_data()?;
+        let mut state = self.start(resume, data.0.len())?;
+        if nothing_to_do(self, &state) {
             let p = state.pos;
-            self.message(&format!("nothing to train: the run is at epoch {}, step {} already", p.epoch, p.step));
             return Ok(TrainSummary { position: p, last_loss: None, last_val: None, stopped_early: false });
         }
-        let mut stopped_early = false;
-        while state.pos.epoch < self.opts.epochs {
-            match self.epoch(&mut state, &train)? {
-                EpochEnd::Completed => {}
-                EpochEnd::Budget => {
-                    stopped_early = true;
-                    break;
-                }
-                EpochEnd::Interrupted(why) => return Err(self.interrupted(&mut state, &why)),
-            }
-            self.end_epoch(&mut state, val.as_ref())?;
-            if self.opts.out_of_budget(state.pos.step, state.pos.seconds) && state.pos.epoch < self.opts.epochs {
-                stopped_early = true;
-                break;
-            }
-        }
-        if stopped_early && state.checkpointed != Some(state.pos.step) {
-            let dir = self.checkpoint(&mut state)?;
-            self.message(&format!("stopped at step {}; checkpoint {}", state.pos.step, dir.display()));
-        }
+        let run = RunDir(self.run.0.clone());
+        let stopped_early = run_epochs(self, &mut state, &data, &run)?;
         self.run.plot_losses()?;
         let RunState { pos, last_loss, last_val, .. } = state;
         Ok(TrainSummary { position: pos, last_loss, last_val, stopped_early })
-    }
-
-    /// The error of an interrupted run, after a checkpoint at the current step (when it is
-    /// past the newest one).
-    fn interrupted(&mut self, state: &mut RunState, why: &str) -> anyhow::Error {
-        let step = state.pos.step;
-        let saved = if state.checkpointed == Some(step) || step == 0 {
-            Ok(state.last_good.clone())
-        } else {
-            self.checkpoint(state).map(Some)
-        };
-        let run = self.run.0.display();
-        match saved {
-            Ok(Some(dir)) => anyhow::anyhow!(
-                "{why}: stopped at step {step}; checkpoint {} (continue with --resume {run})",
-                dir.display()
-            ),
-            Ok(None) => anyhow::anyhow!("{why}: stopped at step {step}, before any checkpoint"),
-            Err(e) => anyhow::anyhow!("{why}: stopped at step {step}; the checkpoint failed too: {e:#}"),
-        }
     }
 
     /// Saves the latest weights and a checkpoint at the current position (running statistics
@@ -368,18 +314,10 @@ impl Trainer {
             }
         }
         let value = scalar(loss);
-        if !value.is_finite() {
-            bail!(
-                "non-finite loss ({value}) at step {} (epoch {}); stopped. Last good checkpoint: {}",
-                state.pos.step,
-                state.pos.epoch,
-                state.last_good.as_ref().map_or("none".into(), |p| p.display().to_string())
-            );
-        }
+        check_loss(value, &state.pos, state.last_good.as_ref())?;
         let ips = n as f64 / t0.elapsed().as_secs_f64();
-        let pos = &mut state.pos;
-        (pos.step, pos.batch) = (pos.step + 1, pos.batch + 1);
-        pos.seconds = state.base_seconds + state.start.elapsed().as_secs_f64();
+        advance(&mut state.pos, state.base_seconds, state.start);
+        let pos = &state.pos;
         state.last_loss = Some(value);
         if (pos.step - 1).is_multiple_of(opts.log_every.max(1)) {
             let scales: Vec<f64> = per_scale.into_iter().map(scalar).collect();
@@ -427,4 +365,37 @@ pub fn signal_name(signal: usize) -> String {
 /// Adam as PyTorch's defaults (0.9, 0.999, eps 1e-8); the rate is given per step.
 fn adam() -> ModuleOptimizer {
     AdamConfig::new().with_beta_1(0.9).with_beta_2(0.999).with_epsilon(1e-8).init()
+}
+
+impl EpochLoop for Trainer {
+    type State = RunState;
+    type Data = (Arc<Dataset>, Option<Arc<Dataset>>);
+
+    fn progress(s: &RunState) -> Progress {
+        Progress { pos: s.pos, checkpointed: s.checkpointed, last_good: s.last_good.clone() }
+    }
+
+    fn epochs(&self) -> usize {
+        self.opts.epochs
+    }
+
+    fn out_of_budget(&self, step: usize, seconds: f64) -> bool {
+        self.opts.out_of_budget(step, seconds)
+    }
+
+    fn epoch(&mut self, state: &mut RunState, data: &Self::Data) -> Result<EpochEnd> {
+        Trainer::epoch(self, state, &data.0)
+    }
+
+    fn end_epoch(&mut self, state: &mut RunState, data: &Self::Data) -> Result<()> {
+        Trainer::end_epoch(self, state, data.1.as_ref())
+    }
+
+    fn checkpoint(&mut self, state: &mut RunState) -> Result<PathBuf> {
+        Trainer::checkpoint(self, state)
+    }
+
+    fn message(&mut self, m: &str) {
+        Trainer::message(self, m)
+    }
 }

@@ -1,0 +1,134 @@
+//! The epoch loop that `train` and `pretrain` share: the run folder locked and prepared, the
+//! epochs run until done or out of budget, a checkpoint where a run stops early, and the
+//! error of an interrupted run (after a checkpoint at the current step).
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use anyhow::Result;
+
+use super::run_dir::{Position, RunDir, RunLock};
+
+/// How the steps of an epoch ended.
+pub enum EpochEnd {
+    /// Every batch was trained.
+    Completed,
+    /// The step or time budget ran out.
+    Budget,
+    /// A sample could not be read, or a stop was requested: the reason.
+    Interrupted(String),
+}
+
+/// A run's state as the loop reads it.
+pub struct Progress {
+    pub pos: Position,
+    /// The step of the newest checkpoint of this process (or of the resumed one).
+    pub checkpointed: Option<usize>,
+    /// The newest checkpoint folder known good.
+    pub last_good: Option<PathBuf>,
+}
+
+/// What a trainer gives the loop.
+pub trait EpochLoop {
+    type State;
+    /// The training and validation data.
+    type Data;
+    fn progress(state: &Self::State) -> Progress;
+    fn epochs(&self) -> usize;
+    fn out_of_budget(&self, step: usize, seconds: f64) -> bool;
+    fn epoch(&mut self, state: &mut Self::State, data: &Self::Data) -> Result<EpochEnd>;
+    fn end_epoch(&mut self, state: &mut Self::State, data: &Self::Data) -> Result<()>;
+    fn checkpoint(&mut self, state: &mut Self::State) -> Result<PathBuf>;
+    fn message(&mut self, m: &str);
+}
+
+/// Locks `run` for the run's life and prepares it: a resume needs a run there; a fresh run
+/// needs an empty folder (or `overwrite`); stale temporary files go.
+pub fn open_run(run: &RunDir, resume: bool, overwrite: bool) -> Result<RunLock> {
+    let lock = run.lock()?;
+    if resume {
+        anyhow::ensure!(run.is_run(), "{}: no run to resume (no options.json)", run.0.display());
+    } else {
+        run.prepare_fresh(overwrite)?;
+    }
+    run.clean_stale()?;
+    Ok(lock)
+}
+
+/// Whether there is nothing left to train (said in a message), before the loop.
+pub fn nothing_to_do<L: EpochLoop>(l: &mut L, state: &L::State) -> bool {
+    let p = L::progress(state).pos;
+    let done = p.epoch >= l.epochs() || l.out_of_budget(p.step, p.seconds);
+    if done {
+        l.message(&format!("nothing to train: the run is at epoch {}, step {} already", p.epoch, p.step));
+    }
+    done
+}
+
+/// Runs the epochs until the last, or until the budget runs out (then a checkpoint at the
+/// current step, and `Ok(true)`: stopped early). An interruption is an error after its
+/// checkpoint ([`interrupted`]).
+pub fn run_epochs<L: EpochLoop>(l: &mut L, state: &mut L::State, data: &L::Data, run: &RunDir) -> Result<bool> {
+    let mut stopped_early = false;
+    while L::progress(state).pos.epoch < l.epochs() {
+        match l.epoch(state, data)? {
+            EpochEnd::Completed => {}
+            EpochEnd::Budget => {
+                stopped_early = true;
+                break;
+            }
+            EpochEnd::Interrupted(why) => return Err(interrupted(l, state, &why, run)),
+        }
+        l.end_epoch(state, data)?;
+        let p = L::progress(state).pos;
+        if l.out_of_budget(p.step, p.seconds) && p.epoch < l.epochs() {
+            stopped_early = true;
+            break;
+        }
+    }
+    let p = L::progress(state);
+    if stopped_early && p.checkpointed != Some(p.pos.step) {
+        let dir = l.checkpoint(state)?;
+        l.message(&format!("stopped at step {}; checkpoint {}", p.pos.step, dir.display()));
+    }
+    Ok(stopped_early)
+}
+
+/// The error of an interrupted run, after a checkpoint at the current step (when it is
+/// past the newest one).
+pub fn interrupted<L: EpochLoop>(l: &mut L, state: &mut L::State, why: &str, run: &RunDir) -> anyhow::Error {
+    let p = L::progress(state);
+    let step = p.pos.step;
+    let saved = if p.checkpointed == Some(step) || step == 0 { Ok(p.last_good) } else { l.checkpoint(state).map(Some) };
+    let run = run.0.display();
+    match saved {
+        Ok(Some(dir)) => {
+            anyhow::anyhow!(
+                "{why}: stopped at step {step}; checkpoint {} (continue with --resume {run})",
+                dir.display()
+            )
+        }
+        Ok(None) => anyhow::anyhow!("{why}: stopped at step {step}, before any checkpoint"),
+        Err(e) => anyhow::anyhow!("{why}: stopped at step {step}; the checkpoint failed too: {e:#}"),
+    }
+}
+
+/// A non-finite loss stops the run before anything is saved: the error names the step and
+/// the last good checkpoint.
+pub fn check_loss(value: f64, pos: &Position, last_good: Option<&PathBuf>) -> Result<()> {
+    anyhow::ensure!(
+        value.is_finite(),
+        "non-finite loss ({value}) at step {} (epoch {}); stopped. Last good checkpoint: {}",
+        pos.step,
+        pos.epoch,
+        last_good.map_or("none".into(), |p| p.display().to_string())
+    );
+    Ok(())
+}
+
+/// Counts a finished step: step and batch advance; the training seconds are those before
+/// this session plus this session's since `start`.
+pub fn advance(pos: &mut Position, base_seconds: f64, start: Instant) {
+    (pos.step, pos.batch) = (pos.step + 1, pos.batch + 1);
+    pos.seconds = base_seconds + start.elapsed().as_secs_f64();
+}
