@@ -154,6 +154,14 @@ pub fn memory_reserved(device: &Device) -> Option<u64> {
     device.clone().without_autodiff().memory_pool_usage().map(|u| u.bytes_reserved)
 }
 
+/// Seeds `device`'s random generator and Flex's. What training draws at random on a device
+/// (stochastic depth's masks) is drawn by Flex and uploaded, so that a seeded run draws the
+/// same numbers on every device; the device's own generator is seeded too for anything else.
+pub fn seed(device: &Device, seed: u64) {
+    device.seed(seed);
+    Device::flex().seed(seed);
+}
+
 /// Waits for the device's queued work (timings on a GPU, whose calls return before the work
 /// is done). An execution failure is an error.
 pub fn sync(device: &Device) -> Result<()> {

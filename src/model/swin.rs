@@ -273,7 +273,10 @@ impl Block {
         let keep = 1.0 - self.drop_path;
         let mut shape = [1usize; D];
         shape[0] = x.dims()[0];
-        let mask = Tensor::<D>::random(shape, Distribution::Bernoulli(keep), &x.device());
+        // Drawn by Flex's generator on every device (`device::seed` seeds it), then
+        // uploaded: a seeded training draws the same masks on a GPU as on the CPU.
+        let mask = Tensor::<1>::random([shape[0]], Distribution::Bernoulli(keep), &Device::flex()).into_data();
+        let mask = Tensor::<D>::from_data(TensorData::new(mask.iter::<f32>().collect(), shape), &x.device());
         x * mask.div_scalar(keep)
     }
 

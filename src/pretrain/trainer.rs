@@ -245,7 +245,7 @@ impl Pretrainer {
         let opts = &self.opts;
         let t0 = Instant::now();
         let lr = opts.learning_rate(state.pos.step, state.per_epoch);
-        self.device.seed(mix(opts.seed ^ 0xD0D0, state.pos.step as u64));
+        crate::device::seed(&self.device, mix(opts.seed ^ 0xD0D0, state.pos.step as u64));
         let logits = state.net.forward(batch.images.clone());
         let loss = cross_entropy(logits, &batch.labels, opts.label_smoothing);
         let mut grads = GradientsParams::from_grads(loss.backward(), &state.net);

@@ -293,7 +293,7 @@ impl Trainer {
         let t0 = Instant::now();
         let lr = learning_rate(opts, state.pos.epoch);
         let step = state.pos.step as u64;
-        self.device.seed(mix(opts.seed ^ 0xD0D0, step));
+        crate::device::seed(&self.device, mix(opts.seed ^ 0xD0D0, step));
         let mut rng = ChaCha8Rng::seed_from_u64(mix(opts.seed ^ 0x10CC, step));
         let out = batch_loss(&state.nets, batch, &opts.frame_ids, &opts.objective, &mut rng);
         let (loss, per_scale) = (out.total, out.per_scale);
