@@ -371,3 +371,22 @@ fn with_known_motion_depth_is_scored_without_median_scaling() {
     let (unscaled, ratio) = depth_metrics_for(disp, &gt, &metric, 80.0).unwrap();
     assert!((unscaled.abs_rel - 0.5).abs() < 1e-5 && (ratio - 2.0).abs() < 1e-5, "{unscaled:?} {ratio}");
 }
+
+/// The paper's preset (no start priors: `initial_motion` and `initial_depth` unset) trains
+/// with its pose network (a regression: the pose network was dropped when no initial motion
+/// was given, and the first step panicked).
+#[test]
+fn the_paper_preset_trains_with_its_pose_network() {
+    let dir = TempDir::new("paper-preset");
+    let world = dir.0.join("world");
+    tiny_world(&world);
+    let mut opts = Preset::Paper.options(world.clone(), world.join("splits/train_files.txt"));
+    assert!(opts.initial_motion.is_none() && opts.initial_depth.is_none());
+    (opts.net.height, opts.net.width, opts.png, opts.batch_size, opts.steps) = (H, W, true, 2, Some(1));
+    opts.num_workers = 1;
+    let run = dir.0.join("run");
+    let summary = train(&opts, &run, false).expect("the paper preset trains");
+    assert_eq!(summary.position.step, 1);
+    let (_, nets) = load_weights(&run.join("weights.safetensors"));
+    assert!(nets.pose.is_some(), "the pose network was saved");
+}

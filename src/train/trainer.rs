@@ -211,8 +211,8 @@ impl Trainer {
                 let sigmoid = crate::geometry::depth_to_disp(depth, o.min_depth, o.max_depth);
                 nets.depth = nets.depth.set_initial_disparity(sigmoid);
             }
-            if let (Some(d), Some(pose)) = (self.opts.initial_motion, nets.pose.take()) {
-                nets.pose = Some(pose.set_initial_translation([0.0, 0.0, -d]));
+            if let Some(d) = self.opts.initial_motion {
+                nets.pose = nets.pose.take().map(|pose| pose.set_initial_translation([0.0, 0.0, -d]));
             }
             for init in &self.opts.weights_init {
                 crate::weights::load_into(init, &mut nets, self.opts.weights_init_part)?;
