@@ -27,7 +27,9 @@ fn gpu() -> Device {
     DeviceKind::Wgpu.open(adapter).unwrap_or_else(|e| panic!("{e:#}"))
 }
 
-/// A network's config without drop-path (random on each device, so not comparable).
+/// A network's config without drop-path, for comparisons outside the trainer: its masks come
+/// from Flex's generator on every device, but two forward passes in a row draw different ones
+/// (the trainer seeds the generator at every step, so its runs keep drop-path).
 fn deterministic(mut net: NetConfig) -> NetConfig {
     if let swindepth::model::network::EncoderConfig::Swin(s) = &mut net.encoder {
         s.drop_path_rate = 0.0;
@@ -348,10 +350,10 @@ fn losses(run: &Path) -> Vec<f64> {
     read_log(&run.join("log.jsonl")).unwrap().0.into_iter().map(|(_, l)| l).collect()
 }
 
-/// A tiny-world run of `steps` steps of batch 2 (lr 1e-3).
+/// A tiny-world run of `steps` steps of batch 2 (lr 1e-3), with drop-path (seeded per step,
+/// drawn the same on both devices).
 fn short_options(world: &Path, steps: usize) -> TrainOptions {
     let mut o = tiny_options(world);
-    o.net = deterministic(o.net);
     (o.epochs, o.steps, o.learning_rate, o.val_split_file) = (20, Some(steps), 1e-3, None);
     o
 }
