@@ -212,22 +212,11 @@ fn a_training_starts_from_the_imported_encoders() {
     assert!(err.contains("r18.safetensors"), "{err}");
 }
 
-/// Every float32 tensor of a safetensors file by name.
+/// Every tensor of a safetensors file by name, as float32 (our checkpoints hold only float32).
 fn tensors(path: &Path) -> std::collections::BTreeMap<String, Vec<f32>> {
-    let bytes = std::fs::read(path).unwrap();
-    let n = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
-    let header: serde_json::Value = serde_json::from_slice(&bytes[8..8 + n]).unwrap();
-    let data = &bytes[8 + n..];
-    header
-        .as_object()
-        .unwrap()
-        .iter()
-        .filter(|(k, v)| *k != "__metadata__" && v["dtype"] == "F32")
-        .map(|(k, v)| {
-            let (a, b) = (v["data_offsets"][0].as_u64().unwrap() as usize, v["data_offsets"][1].as_u64().unwrap());
-            let t = data[a..b as usize].chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().unwrap())).collect();
-            (k.clone(), t)
-        })
+    common::safetensors_bytes(path)
+        .into_iter()
+        .map(|(k, b)| (k, b.chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().unwrap())).collect()))
         .collect()
 }
 

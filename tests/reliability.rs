@@ -18,20 +18,7 @@ use swindepth::train::{RunDir, TrainOptions, read_log};
 
 /// Every tensor of a safetensors file by name, as raw bytes.
 fn tensors(path: &Path) -> BTreeMap<String, Vec<u8>> {
-    let bytes = std::fs::read(path).unwrap();
-    let n = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
-    let header: serde_json::Value = serde_json::from_slice(&bytes[8..8 + n]).unwrap();
-    let data = &bytes[8 + n..];
-    header
-        .as_object()
-        .unwrap()
-        .iter()
-        .filter(|(k, _)| *k != "__metadata__")
-        .map(|(k, v)| {
-            let (a, b) = (v["data_offsets"][0].as_u64().unwrap() as usize, v["data_offsets"][1].as_u64().unwrap());
-            (k.clone(), data[a..b as usize].to_vec())
-        })
-        .collect()
+    common::safetensors_bytes(path)
 }
 
 fn checkpoint_steps(run: &Path) -> Vec<usize> {

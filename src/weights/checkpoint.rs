@@ -23,7 +23,12 @@ pub const PARTS_KEY: &str = "swindepth_parts";
 
 /// Writes `nets` and `config` to `path` (temporary file + rename).
 pub fn save(path: &Path, nets: &Networks, config: &NetConfig) -> Result<()> {
-    let mut store = SafetensorsStore::from_bytes(None).metadata(META_KEY, serde_json::to_string(config)?);
+    let store = SafetensorsStore::from_bytes(None).metadata(META_KEY, serde_json::to_string(config)?);
+    write_store(path, nets, store)
+}
+
+/// Serialises `nets` through `store` (its metadata and filter) and writes the file atomically.
+fn write_store(path: &Path, nets: &Networks, mut store: SafetensorsStore) -> Result<()> {
     nets.save_into(&mut store).map_err(|e| anyhow::anyhow!("{}: serialising the weights: {e}", path.display()))?;
     let bytes = store.get_bytes().map_err(|e| anyhow::anyhow!("{}: serialising the weights: {e}", path.display()))?;
     crate::io::write_bytes_atomic(path, &bytes)
@@ -34,13 +39,11 @@ pub fn save(path: &Path, nets: &Networks, config: &NetConfig) -> Result<()> {
 pub fn save_parts(path: &Path, nets: &Networks, config: &NetConfig, prefixes: &[&str]) -> Result<()> {
     ensure!(!prefixes.is_empty(), "{}: no part to save", path.display());
     let patterns: Vec<String> = prefixes.iter().map(|p| format!("^{}", regex_escape(p))).collect();
-    let mut store = SafetensorsStore::from_bytes(None)
+    let store = SafetensorsStore::from_bytes(None)
         .metadata(META_KEY, serde_json::to_string(config)?)
         .metadata(PARTS_KEY, serde_json::to_string(prefixes)?)
         .with_regexes(patterns);
-    nets.save_into(&mut store).map_err(|e| anyhow::anyhow!("{}: serialising the weights: {e}", path.display()))?;
-    let bytes = store.get_bytes().map_err(|e| anyhow::anyhow!("{}: serialising the weights: {e}", path.display()))?;
-    crate::io::write_bytes_atomic(path, &bytes)
+    write_store(path, nets, store)
 }
 
 fn regex_escape(s: &str) -> String {

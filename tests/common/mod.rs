@@ -83,3 +83,21 @@ pub fn central_diff(f: impl Fn(&[f32]) -> f64, x: &[f32], k: usize, eps: f32) ->
     m[k] -= eps;
     ((f(&p) - f(&m)) / (2.0 * eps as f64)) as f32
 }
+
+/// Every tensor of a safetensors file by name, as raw bytes.
+pub fn safetensors_bytes(path: &std::path::Path) -> std::collections::BTreeMap<String, Vec<u8>> {
+    let bytes = std::fs::read(path).unwrap();
+    let n = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
+    let header: serde_json::Value = serde_json::from_slice(&bytes[8..8 + n]).unwrap();
+    let data = &bytes[8 + n..];
+    header
+        .as_object()
+        .unwrap()
+        .iter()
+        .filter(|(k, _)| *k != "__metadata__")
+        .map(|(k, v)| {
+            let (a, b) = (v["data_offsets"][0].as_u64().unwrap() as usize, v["data_offsets"][1].as_u64().unwrap());
+            (k.clone(), data[a..b as usize].to_vec())
+        })
+        .collect()
+}
