@@ -41,7 +41,10 @@ fn deterministic(mut net: NetConfig) -> NetConfig {
 fn flex_networks(net: &NetConfig, device: &Device) -> Networks {
     let _guard = RNG_LOCK.lock().unwrap_or_else(|e| e.into_inner());
     device.seed(7);
-    net.init(device).unwrap()
+    let nets = net.init(device).unwrap();
+    // Drawn now, under the lock, not at first use.
+    swindepth::model::materialize(&nets);
+    nets
 }
 
 /// `max |a - b| / max(max |b|, floor)`.
@@ -370,12 +373,14 @@ fn training_on_the_gpu_lowers_the_loss() {
     let (first, last) = (l[..4].iter().sum::<f64>() / 4.0, l[16..].iter().sum::<f64>() / 4.0);
     eprintln!("gpu training: first 4 steps {first:.4}, last 4 {last:.4}");
     assert!(last < 0.9 * first, "the loss did not fall: {l:?}");
-    // The first step's loss beside Flex's (same options and seed): printed, not asserted. On
-    // lavapipe it is 0.6% off (0.07845 against 0.07896) although the objective of the same
-    // weights and batch matches to 1e-5 (the test above): an open defect, see the README.
+    // The first step's loss equals Flex's (same options and seed): the run starts from the
+    // same weights on both devices (drawn on the CPU before anything else uses the generator;
+    // burn's lazy initializers would otherwise draw them on the GPU at the first forward pass).
     let flex_run = dir.0.join("flex");
     train(&TrainOptions { steps: Some(1), ..opts }, &flex_run, false).unwrap();
-    eprintln!("first step: gpu {:.6}, flex {:.6}", l[0], losses(&flex_run)[0]);
+    let flex_first = losses(&flex_run)[0];
+    eprintln!("first step: gpu {:.6}, flex {flex_first:.6}", l[0]);
+    assert!((l[0] - flex_first).abs() <= 1e-3 * flex_first, "first step: gpu {} vs flex {flex_first}", l[0]);
 }
 
 fn copy_dir(from: &Path, to: &Path) {

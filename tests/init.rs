@@ -123,3 +123,25 @@ fn the_expected_table_tells_the_layers_apart() {
     );
     assert!(matches!(expected("x.bn.running_var", &[8], &shapes), Expect::Constant(1.0)));
 }
+
+/// burn draws a parameter at its first use; `materialize` draws them all at once, so that a
+/// run's start depends on the seed alone (not on the device's generator at the first forward
+/// pass, which stochastic depth reseeds, nor on a move to a GPU, which only moves where an
+/// undrawn parameter will be drawn).
+#[test]
+fn a_materialised_network_no_longer_depends_on_the_generator() {
+    let device = Device::flex();
+    let config = swindepth::train::options::demo_net();
+    let nets = config.init(&device).unwrap();
+    assert!(!swindepth::model::is_materialized(&nets), "burn's initializers are expected to be lazy");
+    swindepth::model::materialize(&nets);
+    assert!(swindepth::model::is_materialized(&nets));
+    let before = tensors(&nets);
+    device.seed(12345);
+    let forked = nets.clone().fork(&device);
+    let after = tensors(&forked);
+    assert_eq!(before.len(), after.len());
+    for ((p, _, a), (_, _, b)) in before.iter().zip(&after) {
+        assert_eq!(a, b, "{p} changed after reseeding the generator");
+    }
+}

@@ -170,7 +170,10 @@ fn validation_reports_loss_and_depth_metrics() {
     let v = s.last_val.expect("validation ran");
     assert_eq!(v.samples, 7);
     let d = v.depth.expect("the world has depth");
-    assert!(d.abs_rel > 0.0 && d.abs_rel < 1.0 && d.a1 > 0.0 && d.a1 <= 1.0, "{d:?}");
+    // Three steps from the demo's start: any depth, but the metrics of a real comparison
+    // (0.7 to 1.4 abs_rel over seeds 0 to 3; thresholds nested as they must be).
+    assert!(d.abs_rel.is_finite() && d.abs_rel > 0.0 && d.rmse > 0.0, "{d:?}");
+    assert!(0.0 < d.a1 && d.a1 <= d.a2 && d.a2 <= d.a3 && d.a3 <= 1.0, "{d:?}");
     let (_, val) = read_log(&dir.0.join("run/log.jsonl")).unwrap();
     assert_eq!(val.len(), 1);
 }

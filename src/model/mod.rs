@@ -44,6 +44,49 @@ pub fn trainable_params<M: Module>(module: &M) -> usize {
     count.total
 }
 
+/// Draws every lazily initialised tensor of `module` now, in the module's visiting order.
+///
+/// burn's initializers are lazy: a parameter is drawn at its first use, from whatever the
+/// generator of the device it lives on holds then, and moving an undrawn parameter to another
+/// device (`fork`) only moves where it will be drawn. A new run materialises its networks on
+/// the CPU before anything else uses the generator, so its start depends on the seed alone:
+/// not on the device it trains on, nor on when the first forward pass (or stochastic depth)
+/// draws.
+pub fn materialize<M: Module>(module: &M) {
+    struct Draw;
+    impl ModuleVisitor for Draw {
+        fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+            let _ = param.val();
+        }
+        fn visit_int<const D: usize>(&mut self, param: &Param<Tensor<D, burn::tensor::Int>>) {
+            let _ = param.val();
+        }
+        fn visit_bool<const D: usize>(&mut self, param: &Param<Tensor<D, burn::tensor::Bool>>) {
+            let _ = param.val();
+        }
+    }
+    module.visit(&mut Draw);
+}
+
+/// Whether every tensor of `module` has been drawn (none is still lazy; see [`materialize`]).
+pub fn is_materialized<M: Module>(module: &M) -> bool {
+    struct Drawn(bool);
+    impl ModuleVisitor for Drawn {
+        fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+            self.0 &= param.is_initialized();
+        }
+        fn visit_int<const D: usize>(&mut self, param: &Param<Tensor<D, burn::tensor::Int>>) {
+            self.0 &= param.is_initialized();
+        }
+        fn visit_bool<const D: usize>(&mut self, param: &Param<Tensor<D, burn::tensor::Bool>>) {
+            self.0 &= param.is_initialized();
+        }
+    }
+    let mut d = Drawn(true);
+    module.visit(&mut d);
+    d.0
+}
+
 /// Whether every float tensor of `module` (parameters and buffers) is finite.
 pub fn all_finite<M: Module>(module: &M) -> bool {
     struct Finite(bool);

@@ -148,6 +148,9 @@ impl Pretrainer {
         let cpu = Device::flex().autodiff();
         cpu.seed(mix(self.opts.seed, 0x1417));
         let mut net = SwinClassifier::new(&self.opts.swin, train.classes.len(), &cpu);
+        if !resume {
+            crate::model::materialize(&net);
+        }
         let export = self.opts.export_config().init(&Device::flex())?;
         if !crate::ops::kernel_runs(&self.device) {
             net = net.fork(&self.device);

@@ -195,6 +195,11 @@ impl Trainer {
         let cpu = Device::flex().autodiff();
         cpu.seed(mix(self.opts.seed, 0x1417));
         let mut nets = self.opts.net.init(&cpu)?;
+        if !resume {
+            // Drawn here, not at the first step's forward pass (which would draw them from
+            // the training device's generator, after stochastic depth's reseeding).
+            crate::model::materialize(&nets);
+        }
         if !crate::ops::kernel_runs(&self.device) {
             nets = nets.fork(&self.device);
         }
