@@ -296,6 +296,13 @@ fn the_objective_and_its_gradients_match_flex() {
     let (_, _, g0, _, _) = run(&nets, &flex, &smooth);
     let (_, _, g1, _, _) = run(&gpu_nets, &gpu().autodiff(), &smooth);
     assert_gradients_agree("pose network, no minimum", &pose(&g1), &pose(&g0), 1e-3, 1e-4);
+    // The depth network's, the four scales' terms summed through it (burn-cubecl's fusion made
+    // the coarser heads' gradients differ by 0.7 to 2.7 of their largest entry here: `gpu` now
+    // builds without it, see the README).
+    let depth =
+        |g: &[(String, Vec<f32>)]| g.iter().filter(|(p, _)| p.starts_with("depth")).cloned().collect::<Vec<_>>();
+    let n = assert_gradients_agree("depth network, no minimum", &depth(&g1), &depth(&g0), 2e-3, 1e-4);
+    assert!(n > 20, "depth gradients compared: {n}");
 
     // The objective alone (no minimum), with respect to the disparities (Flex's network
     // outputs as leaves) and the poses.
@@ -349,6 +356,30 @@ fn the_depth_networks_backward_matches_flex_at_each_output_scale() {
     }
 }
 
+/// The same with the four scales' terms summed, as the objective sums them.
+#[test]
+fn the_depth_networks_backward_matches_flex_over_all_scales_together() {
+    let flex = Device::flex().autodiff();
+    let nets = flex_networks(&deterministic(tiny_net()), &flex);
+    let gpu_nets = nets.clone().fork(&gpu().autodiff());
+    let x = uniform(&mut rng(3), 2 * 3 * H * W, 0.0, 1.0);
+    let run = |nets: &Networks, d: &Device| {
+        let disps = nets.depth.forward(tensor(x.clone(), [2, 3, H, W], d));
+        let mut loss: Option<Tensor<1>> = None;
+        for (scale, y) in disps.iter().enumerate() {
+            let w = uniform(&mut rng(9 + scale as u64), y.dims().iter().product(), -1.0, 1.0);
+            let term = (y.clone() * tensor(w, y.dims(), d)).sum();
+            loss = Some(match loss {
+                Some(l) => l + term,
+                None => term,
+            });
+        }
+        gradients(nets, &loss.expect("four scales").backward())
+    };
+    let n = assert_gradients_agree("all scales", &run(&gpu_nets, &gpu().autodiff()), &run(&nets, &flex), 2e-3, 1e-4);
+    assert!(n > 20, "depth gradients compared: {n}");
+}
+
 fn losses(run: &Path) -> Vec<f64> {
     read_log(&run.join("log.jsonl")).unwrap().0.into_iter().map(|(_, l)| l).collect()
 }
@@ -395,8 +426,7 @@ fn copy_dir(from: &Path, to: &Path) {
 /// A checkpoint written on one device resumes on the other: 3 steps on one device, then the
 /// run folder copied and resumed for 3 more on each device. The first resumed step's loss
 /// (the checkpoint's weights, before any further update) is the same on both, and each
-/// continues to step 6. (Later steps are not compared: the GPU's depth gradients over the
-/// four scales together differ from Flex's on lavapipe, see the README's GPU section.)
+/// continues to step 6.
 #[test]
 fn checkpoints_resume_on_the_other_device() {
     let dir = TempDir::new("gpu-resume");
