@@ -114,16 +114,7 @@ pub fn demo_with(opts: &DemoOptions, mut t: crate::train::TrainOptions, hooks: D
     let device = opts.device.clone();
     let (config, nets) = crate::weights::load(&run.weights(), &device)?;
     let nets = nets.valid();
-    let test_opts = DatasetOptions {
-        root: opts.data.clone(),
-        height: config.height,
-        width: config.width,
-        // Evaluation needs the target frames only.
-        frame_ids: vec![0],
-        ext: "png".into(),
-        scales: 4,
-        kitti_default_k: false,
-    };
+    let test_opts = DatasetOptions::synth_targets(opts.data.clone(), config.height, config.width);
     let test = Dataset::open(test_opts, &splits.join("test_files.txt"))?;
     let split = crate::train::validation::evaluate_split(&nets, &test, &objective, eval_max_depth, &device)?;
     write_depth_pictures(&nets, &test, &run.depth_pictures(), &device)?;

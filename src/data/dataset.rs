@@ -38,6 +38,14 @@ pub struct DatasetOptions {
     pub kitti_default_k: bool,
 }
 
+impl DatasetOptions {
+    /// Target frames only (what evaluation reads) of a synthetic world (`swindepth synth`:
+    /// PNG, its own calibration) at `height x width`, with every decoder scale's target.
+    pub fn synth_targets(root: PathBuf, height: usize, width: usize) -> Self {
+        Self { root, height, width, frame_ids: vec![0], ext: "png".into(), scales: 4, kitti_default_k: false }
+    }
+}
+
 /// One loaded sample (planar `[3, H, W]` images in [0, 1] at the training size).
 pub struct Sample {
     pub height: usize,
