@@ -18,9 +18,8 @@
 use anyhow::{Context, Result, bail};
 use burn::tensor::{Device, Tensor, TensorData};
 use swindepth::data::dataset::{Dataset, DatasetOptions};
+use swindepth::loss::objective::warp_error;
 use swindepth::loss::photometric_error;
-use swindepth::ops::grid_sample::grid_sample_border;
-use swindepth::ops::projection::project_depth;
 use swindepth::train::batch::collate;
 
 /// Depth bands (metres): lower edges; the last band is everything from 80 m and the sky.
@@ -70,16 +69,8 @@ fn main() -> Result<()> {
             f.sources.iter().map(|src| photometric_error(src.clone(), f.target.clone())).collect();
         let min_error = |depth: &[f32]| -> (Vec<f32>, Vec<bool>) {
             let d = Tensor::<4>::from_data(TensorData::new(depth.to_vec(), [1, 1, height, width]), &device);
-            let reproj: Vec<Tensor<4>> = f
-                .sources
-                .iter()
-                .zip(&motions)
-                .map(|(src, pose)| {
-                    let p = f.k.clone().matmul(pose.clone()).slice([0..1, 0..3, 0..4]);
-                    let grid = project_depth(d.clone(), f.inv_k.clone(), p);
-                    photometric_error(grid_sample_border(src.clone(), grid), f.target.clone())
-                })
-                .collect();
+            let reproj: Vec<Tensor<4>> =
+                f.sources.iter().zip(&motions).map(|(src, pose)| warp_error(&d, src, pose, f)).collect();
             let ident = Tensor::cat(identity.clone(), 1).min_dim(1);
             let rep = Tensor::cat(reproj, 1).min_dim(1);
             let id_v = ident.into_data().try_to_vec::<f32>().expect("f32");

@@ -90,7 +90,7 @@ pub fn objective(
 ) -> ObjectiveOutput {
     assert_eq!(poses.len(), frames.sources.len(), "objective: one pose per source frame");
     assert_eq!(disps.len(), frames.target_scaled.len(), "objective: one target per scale");
-    let [b, _, h, w] = frames.target.dims();
+    let [_, _, h, w] = frames.target.dims();
     // The un-warped sources compete in the minimum (auto-masking); they do not depend on the
     // networks, so they are computed once for all scales.
     let identity: Option<Vec<Tensor<4>>> = (!opts.reprojection.disable_automasking)
@@ -99,24 +99,24 @@ pub fn objective(
     for (scale, disp) in disps.iter().enumerate() {
         let full = resize(disp.clone(), h, w);
         let (_, depth) = disp_to_depth(full, opts.min_depth, opts.max_depth);
-        let reprojection: Vec<Tensor<4>> = frames
-            .sources
-            .iter()
-            .zip(poses)
-            .map(|(source, pose)| {
-                // Monodepth2's Project3D matrix P = (K T)[:3, :], then the fused projection.
-                let p = frames.k.clone().matmul(pose.clone()).slice([0..b, 0..3, 0..4]);
-                let grid = project_depth(depth.clone(), frames.inv_k.clone(), p);
-                let warped = grid_sample_border(source.clone(), grid);
-                photometric_error(warped, frames.target.clone())
-            })
-            .collect();
+        let reprojection: Vec<Tensor<4>> =
+            frames.sources.iter().zip(poses).map(|(source, pose)| warp_error(&depth, source, pose, frames)).collect();
         let (reproj_loss, _) = min_reprojection(reprojection, identity.clone(), opts.reprojection, rng);
         let smooth = normalised_smooth_loss(disp.clone(), frames.target_scaled[scale].clone());
         per_scale.push(reproj_loss + smooth.mul_scalar(opts.smoothness / (1u32 << scale) as f32));
     }
     let total = combine_scales(&per_scale, opts.scale_weighting);
     ObjectiveOutput { total, per_scale }
+}
+
+/// The photometric error `[B, 1, H, W]` of `source` warped into the target view by the target's
+/// `depth` `[B, 1, H, W]` and `pose` (target camera into the source's, `[B, 4, 4]`).
+pub fn warp_error(depth: &Tensor<4>, source: &Tensor<4>, pose: &Tensor<3>, frames: &Frames) -> Tensor<4> {
+    let b = depth.dims()[0];
+    // Monodepth2's Project3D matrix P = (K T)[:3, :], then the fused projection.
+    let p = frames.k.clone().matmul(pose.clone()).slice([0..b, 0..3, 0..4]);
+    let grid = project_depth(depth.clone(), frames.inv_k.clone(), p);
+    photometric_error(grid_sample_border(source.clone(), grid), frames.target.clone())
 }
 
 /// Sums per-scale losses with the chosen weighting.
