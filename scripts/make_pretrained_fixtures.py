@@ -1,8 +1,8 @@
 """Writes tests/data/pretrained/: ImageNet-style checkpoints in the exact layouts of the real
-libraries (torch.save / safetensors of torchvision's ResNets, timm's ViT-B/16 and DeiT-B, the
-official SwinDepth ImageNet encoder), at full size with low-entropy (periodic) weights so that
-zstd shrinks them to kilobytes, and the features those libraries compute from them on a fixed
-image. Run: ~/ref-venv/bin/python scripts/make_pretrained_fixtures.py ../shared/reference/official
+libraries (torch.save / safetensors of torchvision's ResNets, timm's ViT-B/16, DeiT-B and the
+distilled DeiT-B, the official SwinDepth ImageNet encoder), at full size with low-entropy
+(periodic) weights so that zstd shrinks them to kilobytes, and the features those libraries
+compute from them on a fixed image. Run: ~/ref-venv/bin/python scripts/make_pretrained_fixtures.py ../shared/reference/official
 (torch 2.15, torchvision 0.29.2, timm 1.0.31, zstandard)."""
 import io, math, sys, os
 import numpy as np
@@ -120,11 +120,12 @@ for name, ctor, kw in [("resnet18", torchvision.models.resnet18, {}),
         for i, f in enumerate(monodepth2_features(pose, pair)):
             feats[f"pose_{i}"] = f
 
-# timm ViT-B/16 (safetensors, as the hub) and DeiT-B (torch archive with its `model` entry),
-# evaluated at a 32x64 input: timm resamples the 14x14 position embedding to the 2x4 grid.
+# timm ViT-B/16 (safetensors, as the hub), DeiT-B (torch archive with its `model` entry) and
+# the distilled DeiT-B (class and distillation tokens, a second head; safetensors), evaluated at a 32x64 input: timm resamples the 14x14 position embedding to the 2x4 grid.
 vimg = image(32, 64, 1.0)
 for name, arch, fmt in [("vit_b16", "vit_base_patch16_224.augreg_in21k", "safetensors"),
-                        ("deit_b", "deit_base_patch16_224", "pth")]:
+                        ("deit_b", "deit_base_patch16_224", "pth"),
+                       ("deit_b_distilled", "deit_base_distilled_patch16_224", "safetensors")]:
     net = timm.create_model(arch, pretrained=False).eval()
     sd = fill(net.state_dict())
     if fmt == "safetensors":

@@ -1,7 +1,7 @@
 //! ImageNet-pretrained encoders (`swindepth import --format torchvision|timm|official-imagenet`):
 //! checkpoints written by the real libraries in their exact layouts (torchvision's ResNet-18
-//! and -101, timm's ViT-B/16 as safetensors and DeiT-B as a torch archive with its `model`
-//! entry, the official ImageNet encoder's `{'encoder': ...}` archive), at full size with
+//! and -101, timm's ViT-B/16 as safetensors, DeiT-B as a torch archive with its `model`
+//! entry and the distilled DeiT-B as safetensors, the official ImageNet encoder's `{'encoder': ...}` archive), at full size with
 //! periodic weights so that they compress to kilobytes (`tests/data/pretrained/`, made by
 //! `scripts/make_pretrained_fixtures.py`), and samples of the features those libraries compute
 //! from them. Then `train --weights-init` starts from the imported encoders.
@@ -130,16 +130,23 @@ fn timm_vit_and_deit_import_with_the_position_embedding_resampled() {
     let dir = TempDir::new("pre-vit");
     let vit = unpack("vit_b16.safetensors", &dir);
     let deit = unpack("deit_b.pth", &dir);
+    let distilled = unpack("deit_b_distilled.safetensors", &dir);
     let _g = RNG_LOCK.lock().unwrap_or_else(|e| e.into_inner());
-    for (file, arch, key) in [(&vit, Architecture::VitB16Unet, "vit_b16"), (&deit, Architecture::DeitBUnet, "deit_b")] {
+    for (file, arch, key, prefix) in [
+        (&vit, Architecture::VitB16Unet, "vit_b16", 1),
+        (&deit, Architecture::DeitBUnet, "deit_b", 1),
+        // The class and the distillation token attend with the patches.
+        (&distilled, Architecture::DeitBUnet, "deit_b_distilled", 2),
+    ] {
         // 32x64: timm resamples the 14x14 grid to 2x4 (antialiased bicubic) for this input.
         let p = import(PretrainedFormat::Timm, arch, Some(file), None, [32, 64]).expect("import");
         let feats = features(&p.nets, image(32, 64, 1.0), 32, 64);
         matches(feats.into_iter().next().expect("one map"), &format!("{key}_features"), 1e-3);
-        // At the paper's 640x192 the grid is 12x40 (481 tokens with the class token).
+        // At the paper's 640x192 the grid is 12x40 (480 tokens after the prefix tokens).
         let p = import(PretrainedFormat::Timm, arch, Some(file), None, [192, 640]).expect("import");
         let Encoder::Vit(e) = &p.nets.depth.encoder else { panic!("a ViT") };
-        assert_eq!(e.pos_embed.dims(), [1, 481, 768]);
+        assert_eq!(e.pos_embed.dims(), [1, prefix + 480, 768]);
+        assert_eq!(e.dist_token.is_some(), prefix == 2, "{key}: distillation token");
         sampled(values(e.pos_embed.val()), &format!("{key}_pos_embed_12x40"), 1e-5);
     }
 }
@@ -210,6 +217,42 @@ fn a_training_starts_from_the_imported_encoders() {
     let Err(err) = common::training::train(&other, &dir.0.join("run2"), false) else { panic!("trained") };
     let err = err.to_string();
     assert!(err.contains("r18.safetensors"), "{err}");
+}
+
+#[test]
+fn deit_b_unet_trains_from_a_distilled_deit_with_both_tokens() {
+    let dir = TempDir::new("pre-distilled");
+    let file = unpack("deit_b_distilled.safetensors", &dir);
+    let world = dir.0.join("world");
+    tiny_world(&world);
+    let parts = dir.0.join("deit.safetensors");
+    {
+        let _g = RNG_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+        let p = import(PretrainedFormat::Timm, Architecture::DeitBUnet, Some(&file), None, [64, 96]).expect("import");
+        weights::save_parts(&parts, &p.nets, &p.config, &p.parts).expect("save");
+    }
+    // `--model deit-b-unet` names the plain DeiT-B (one prefix token); the run takes the
+    // file's two, records them in options.json, and starts from the imported tokens.
+    let mut opts = tiny_options(&world);
+    opts.net = swindepth::model::network::NetConfig { height: 64, width: 96, ..Architecture::DeitBUnet.config() };
+    let EncoderConfig::Vit(v) = &opts.net.encoder else { panic!("a ViT") };
+    assert_eq!(v.prefix_tokens, 1);
+    opts.weights_init = vec![parts.clone()];
+    opts.steps = Some(1);
+    opts.learning_rate = 1e-12;
+    let run = dir.0.join("run");
+    common::training::train(&opts, &run, false).expect("train");
+    let written: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(run.join("options.json")).expect("options")).expect("json");
+    assert_eq!(written["net"]["encoder"]["vit"]["prefix_tokens"], 2, "{}", written["net"]["encoder"]);
+    let (imported, trained) = (tensors(&parts), tensors(&run.join("weights.safetensors")));
+    for key in ["depth.encoder.Vit.dist_token", "depth.encoder.Vit.pos_embed"] {
+        assert_close(&trained[key], &imported[key], 1e-6, 0.0, key);
+    }
+    // And it resumes with them, from the options it wrote.
+    let mut resumed = swindepth::train::RunDir(run.clone()).read_options().expect("options.json");
+    resumed.steps = Some(2);
+    common::training::train(&resumed, &run, true).expect("resume");
 }
 
 /// Every tensor of a safetensors file by name, as float32 (our checkpoints hold only float32).

@@ -194,6 +194,15 @@ impl Trainer {
         // on every device.
         let cpu = Device::flex().autodiff();
         cpu.seed(mix(self.opts.seed, 0x1417));
+        if !resume {
+            // Before the networks are built (and `options.json` written, so a resume builds
+            // the same ones).
+            for init in self.opts.weights_init.clone() {
+                if crate::weights::adopt_prefix_tokens(&init, &mut self.opts.net)? {
+                    self.message(&format!("the ViT takes the class and distillation tokens of {}", init.display()));
+                }
+            }
+        }
         let mut nets = self.opts.net.init(&cpu)?;
         if !resume {
             // Drawn here, not at the first step's forward pass (which would draw them from

@@ -11,7 +11,8 @@ pub mod pretrained;
 pub mod pth;
 
 pub use checkpoint::{
-    InitPart, META_KEY, PARTS_KEY, load, load_into, read_config, read_metadata, read_parts, save, save_parts,
+    InitPart, META_KEY, PARTS_KEY, adopt_prefix_tokens, load, load_into, read_config, read_metadata, read_parts, save,
+    save_parts,
 };
 pub use import::{ImportFormat, ImportOptions, ImportPaths, import};
 pub use pretrained::{Pretrained, PretrainedFormat, PretrainedPaths, import_pretrained};
