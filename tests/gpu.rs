@@ -163,6 +163,20 @@ fn the_objectives_operations_and_their_gradients_match_flex() {
         photometric::photometric_error(x[0].clone(), x[1].clone())
     });
     same_on_both("SSIM", &[pred.clone(), target.clone()], 1e-4, &|x| photometric::ssim(x[0].clone(), x[1].clone()));
+    // On the GPU the photometric error is our CubeCL kernel: against the composed formula there,
+    // at odd sizes (and the smallest, 2x2, where reflection reads a pixel twice per window).
+    for (c, h, w) in [(3, h, w), (3, 7, 5), (1, 2, 2)] {
+        let (p, t) = (img(&mut r, c, h, w), img(&mut r, c, h, w));
+        let dev = gpu().autodiff();
+        let (y0, g0) =
+            value_and_grads(&[p.clone(), t.clone()], 5, &dev, &|x| photometric::reference(x[0].clone(), x[1].clone()));
+        let (y1, g1) =
+            value_and_grads(&[p, t], 5, &dev, &|x| photometric::photometric_error(x[0].clone(), x[1].clone()));
+        let e = relative_error(&y1, &y0, 1e-6);
+        assert!(e <= 1e-4, "photometric kernel {c}x{h}x{w}: output differs from the reference by {e:.2e}");
+        let e = relative_error(&g1[0], &g0[0], 1e-9);
+        assert!(e <= 1e-4, "photometric kernel {c}x{h}x{w}: gradient differs from the reference by {e:.2e}");
+    }
     // A view-synthesis grid reaching past the border on the left.
     let mut grid = Vec::with_capacity(b * h * w * 2);
     for _ in 0..b {

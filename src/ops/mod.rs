@@ -60,6 +60,21 @@ pub fn kernel_runs(device: &Device) -> bool {
     matches!(device.clone().inner().as_dispatch(), DispatchDevice::Flex(_))
 }
 
+/// Whether the project's CubeCL kernels run for tensors on `device`: a device of the `gpu`
+/// feature's wgpu backend (or an autodiff device wrapping one). Only the kernels that have a
+/// CubeCL version ask.
+pub fn cube_kernel_runs(device: &Device) -> bool {
+    #[cfg(feature = "gpu")]
+    {
+        matches!(device.clone().inner().as_dispatch(), DispatchDevice::Cube(_))
+    }
+    #[cfg(not(feature = "gpu"))]
+    {
+        let _ = device;
+        false
+    }
+}
+
 /// Whether the CPU has AVX2 and FMA: kernels then run a copy compiled for them (the
 /// default binary stays portable to any x86-64).
 pub(crate) fn has_avx2_fma() -> bool {

@@ -4,8 +4,9 @@
 //! C1 = 0.01^2, C2 = 0.03^2, output `clamp((1 - SSIM) / 2, 0, 1)`.
 //!
 //! Forward and backward are computed in one pass per image plane over raw buffers; the
-//! gradient flows to `pred` only (`target` is always data: the target frame). On other
-//! backends [`photometric_error`] runs [`reference`], the same formula composed of burn ops.
+//! gradient flows to `pred` only (`target` is always data: the target frame). On the `gpu`
+//! feature's devices the same passes run as CubeCL kernels (`cube`, the project's first);
+//! elsewhere [`photometric_error`] runs [`reference`], the same formula composed of burn ops.
 
 use burn::backend::autodiff::checkpoint::base::Checkpointer;
 use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;
@@ -301,52 +302,341 @@ fn shape_of(pred: &[usize], target: &[usize]) -> PlaneShape {
     PlaneShape { n: pred[0], c: pred[1], h: pred[2], w: pred[3] }
 }
 
-/// The fused photometric error as a backend operation.
-#[backend_extension(Flex, Autodiff)]
+/// The fused photometric error as a backend operation: the Flex kernel above, and on the
+/// `gpu` feature's devices the CubeCL kernels of [`cube`].
+#[backend_extension(Flex, Autodiff, Cube: cfg(feature = "gpu"))]
 pub trait PhotometricBackend: burn::backend::Backend {
     /// `pred`, `target` `[N, C, H, W]` -> `[N, 1, H, W]`.
     fn photometric_error(pred: FloatTensor<Self>, target: FloatTensor<Self>) -> FloatTensor<Self>;
 }
 
-fn flex_forward(pred: &FlexTensor, target: &FlexTensor) -> FlexTensor {
-    let s = shape_of(&dims(pred), &dims(target));
-    flex_from_vec(forward(&flex_to_vec(pred), &flex_to_vec(target), s), vec![s.n, 1, s.h, s.w])
+/// The forward and backward passes of a backend that has them as kernels; the autodiff
+/// registration below is shared.
+trait PhotometricKernels: burn::backend::Backend {
+    fn forward(pred: &FloatTensor<Self>, target: &FloatTensor<Self>) -> FloatTensor<Self>;
+    /// The gradient with respect to `pred` `[N, C, H, W]` of the output gradient `[N, 1, H, W]`.
+    fn backward(pred: &FloatTensor<Self>, target: &FloatTensor<Self>, grad: &FloatTensor<Self>) -> FloatTensor<Self>;
+}
+
+impl PhotometricKernels for Flex {
+    fn forward(pred: &FlexTensor, target: &FlexTensor) -> FlexTensor {
+        let s = shape_of(&dims(pred), &dims(target));
+        flex_from_vec(forward(&flex_to_vec(pred), &flex_to_vec(target), s), vec![s.n, 1, s.h, s.w])
+    }
+
+    fn backward(pred: &FlexTensor, target: &FlexTensor, grad: &FlexTensor) -> FlexTensor {
+        let s = shape_of(&dims(pred), &dims(target));
+        let g = backward(&flex_to_vec(pred), &flex_to_vec(target), &flex_to_vec(grad), s);
+        flex_from_vec(g, vec![s.n, s.c, s.h, s.w])
+    }
 }
 
 impl PhotometricBackend for Flex {
     fn photometric_error(pred: FloatTensor<Self>, target: FloatTensor<Self>) -> FloatTensor<Self> {
-        flex_forward(&pred, &target)
+        <Flex as PhotometricKernels>::forward(&pred, &target)
+    }
+}
+
+#[cfg(feature = "gpu")]
+impl PhotometricBackend for burn_cubecl::CubeBackend {
+    fn photometric_error(pred: FloatTensor<Self>, target: FloatTensor<Self>) -> FloatTensor<Self> {
+        <Self as PhotometricKernels>::forward(&pred, &target)
     }
 }
 
 #[derive(Debug)]
 struct PhotometricBackward;
 
-impl Backward<Flex, 1> for PhotometricBackward {
-    type State = (FlexTensor, FlexTensor);
+impl<B: PhotometricKernels> Backward<B, 1> for PhotometricBackward {
+    type State = (FloatTensor<B>, FloatTensor<B>);
 
     fn backward(self, ops: Ops<Self::State, 1>, grads: &mut Gradients, _: &mut Checkpointer) {
         let [node_pred] = ops.parents;
-        let grad = grads.consume::<Flex>(&ops.node);
+        let grad = grads.consume::<B>(&ops.node);
         let (pred, target) = ops.state;
         if let Some(node) = node_pred {
-            let s = shape_of(&dims(&pred), &dims(&target));
-            let g = backward(&flex_to_vec(&pred), &flex_to_vec(&target), &flex_to_vec(&grad), s);
-            grads.register::<Flex>(node.id, flex_from_vec(g, vec![s.n, s.c, s.h, s.w]));
+            grads.register::<B>(node.id, B::backward(&pred, &target, &grad));
         }
     }
 }
 
-impl<C: CheckpointStrategy> PhotometricBackend for Autodiff<Flex, C> {
+impl<B: PhotometricKernels, C: CheckpointStrategy> PhotometricBackend for Autodiff<B, C> {
     fn photometric_error(pred: FloatTensor<Self>, target: FloatTensor<Self>) -> FloatTensor<Self> {
         // `target` is treated as a constant: only `pred` is a parent in the graph.
         let target = target.into_primitive();
         match PhotometricBackward.prepare::<C>([pred.node()]).compute_bound().stateful() {
             OpsKind::Tracked(prep) => {
-                let out = flex_forward(pred.primitive(), &target);
+                let out = B::forward(pred.primitive(), &target);
                 prep.finish((pred.into_primitive(), target), out)
             }
-            OpsKind::UnTracked(prep) => prep.finish(flex_forward(pred.primitive(), &target)),
+            OpsKind::UnTracked(prep) => prep.finish(B::forward(pred.primitive(), &target)),
+        }
+    }
+}
+
+/// The same operation as CubeCL kernels (the `gpu` feature), float32 and contiguous: the
+/// forward pass one thread per output pixel; the backward pass in two kernels, first the
+/// gradient with respect to each window's pooled statistics (mean of x, of x^2, of xy), then
+/// per input pixel the sum over the windows that read it (counting a pixel twice where the
+/// reflection padding reads it twice), plus the L1 term's.
+#[cfg(feature = "gpu")]
+pub mod cube {
+    use burn::backend::tensor::FloatTensor;
+    use burn::tensor::{DType, Shape};
+    use burn_cubecl::cubecl::prelude::*;
+    // `cubecl` by name: the `#[cube]` expansion refers to it.
+    use burn_cubecl::cubecl::{self, calculate_cube_count_elemwise};
+    use burn_cubecl::kernel::into_contiguous;
+    use burn_cubecl::ops::numeric::empty_device_dtype;
+    use burn_cubecl::tensor::CubeTensor;
+
+    use super::{C1, C2, PhotometricKernels, SSIM_WEIGHT, shape_of};
+
+    /// `i` in `[-1, n]` reflected into `[0, n)` (`x[-1] = x[1]`, `x[n] = x[n - 2]`).
+    #[cube]
+    fn reflect(i: i32, n: i32) -> i32 {
+        select(i < 0, -i, select(i >= n, n + n - 2 - i, i))
+    }
+
+    /// How many of the 3 taps of the window centred at `p` read pixel `q` (a row or column
+    /// coordinate, `n` long).
+    #[cube]
+    fn taps(p: i32, q: i32, n: i32) -> u32 {
+        let mut count = 0u32;
+        for d in 0..3u32 {
+            if reflect(p + d as i32 - 1, n) == q {
+                count += 1u32;
+            }
+        }
+        count
+    }
+
+    /// The 3x3 window sums (reflection padded) of x, y, x^2, y^2, xy around `(y, x)` of the
+    /// plane starting at `base`.
+    #[cube]
+    fn window<F: Float>(pred: &[F], target: &[F], base: usize, y: i32, x: i32, h: i32, w: i32) -> (F, F, F, F, F) {
+        let mut s = (F::new(0.0), F::new(0.0), F::new(0.0), F::new(0.0), F::new(0.0));
+        for dy in 0..3u32 {
+            let ry = reflect(y + dy as i32 - 1, h);
+            for dx in 0..3u32 {
+                let rx = reflect(x + dx as i32 - 1, w);
+                let i = base + (ry * w + rx) as usize;
+                let (a, b) = (pred[i], target[i]);
+                s.0 += a;
+                s.1 += b;
+                s.2 += a * a;
+                s.3 += b * b;
+                s.4 += a * b;
+            }
+        }
+        s
+    }
+
+    /// SSIM's four factors from the window sums: `(2 mx my + C1, 2 sxy + C2, mx^2 + my^2 + C1,
+    /// sx + sy + C2)` and the means `mx`, `my`.
+    #[cube]
+    fn factors<F: Float>(s: (F, F, F, F, F)) -> (F, F, F, F, F, F) {
+        let k = F::new(1.0 / 9.0);
+        let (mx, my) = (s.0 * k, s.1 * k);
+        let (c1, c2) = (F::new(C1), F::new(C2));
+        let a = F::new(2.0) * mx * my + c1;
+        let b = F::new(2.0) * (s.4 * k - mx * my) + c2;
+        let c = mx * mx + my * my + c1;
+        let e = (s.2 * k - mx * mx) + (s.3 * k - my * my) + c2;
+        (a, b, c, e, mx, my)
+    }
+
+    #[cube(launch)]
+    fn forward_kernel<F: Float>(
+        pred: &[F],
+        target: &[F],
+        out: &mut [F],
+        len: usize,
+        channels: usize,
+        h: usize,
+        w: usize,
+    ) {
+        let pos = ABSOLUTE_POS;
+        if pos >= len {
+            terminate!();
+        }
+        let hw = h * w;
+        let (n, p) = (pos / hw, pos % hw);
+        let (y, x) = ((p / w) as i32, (p % w) as i32);
+        let mut total = F::new(0.0);
+        for c in 0..channels {
+            let base = (n * channels + c) * hw;
+            let (a, b, cc, e, _mx, _my) = factors::<F>(window::<F>(pred, target, base, y, x, h as i32, w as i32));
+            let v = (F::new(1.0) - (a * b) / (cc * e)) * F::new(0.5);
+            let ssim = select(v < F::new(0.0), F::new(0.0), select(v > F::new(1.0), F::new(1.0), v));
+            let l1 = F::abs(pred[base + p] - target[base + p]);
+            total += F::new(SSIM_WEIGHT) * ssim + F::new(1.0 - SSIM_WEIGHT) * l1;
+        }
+        out[pos] = total / F::cast_from(channels as u32);
+    }
+
+    /// Per input element: the gradients of its window's SSIM term with respect to the window's
+    /// means of x, x^2 and xy (already divided by 9, the pooling weight), in `coef[3 i..3 i + 3]`.
+    #[cube(launch)]
+    fn statistics_kernel<F: Float>(
+        pred: &[F],
+        target: &[F],
+        grad_out: &[F],
+        coef: &mut [F],
+        len: usize,
+        channels: usize,
+        h: usize,
+        w: usize,
+    ) {
+        let i = ABSOLUTE_POS;
+        if i >= len {
+            terminate!();
+        }
+        let hw = h * w;
+        let (plane, p) = (i / hw, i % hw);
+        let n = plane / channels;
+        let (y, x) = ((p / w) as i32, (p % w) as i32);
+        let (a, b, c, e, mx, my) = factors::<F>(window::<F>(pred, target, plane * hw, y, x, h as i32, w as i32));
+        let (num, inv) = (a * b, F::new(1.0) / (c * e));
+        let v = (F::new(1.0) - num * inv) * F::new(0.5);
+        // Zero where the clamp to [0, 1] is active.
+        let live = v >= F::new(0.0) && v <= F::new(1.0);
+        let scale = F::new(SSIM_WEIGHT / 9.0) / F::cast_from(channels as u32);
+        let gv = select(live, grad_out[n * hw + p] * scale, F::new(0.0));
+        let d_num = -gv * F::new(0.5) * inv;
+        let d_den = gv * F::new(0.5) * num * inv * inv;
+        // d num / d mx = 2 my (b - a); d den / d mx = 2 mx (e - c).
+        coef[3 * i] = d_num * F::new(2.0) * my * (b - a) + d_den * F::new(2.0) * mx * (e - c);
+        coef[3 * i + 1] = d_den * c;
+        coef[3 * i + 2] = d_num * F::new(2.0) * a;
+    }
+
+    #[cube(launch)]
+    #[allow(clippy::too_many_arguments)]
+    fn gather_kernel<F: Float>(
+        pred: &[F],
+        target: &[F],
+        grad_out: &[F],
+        coef: &[F],
+        grad: &mut [F],
+        len: usize,
+        channels: usize,
+        h: usize,
+        w: usize,
+    ) {
+        let i = ABSOLUTE_POS;
+        if i >= len {
+            terminate!();
+        }
+        let hw = h * w;
+        let (plane, p) = (i / hw, i % hw);
+        let n = plane / channels;
+        let (hi, wi) = (h as i32, w as i32);
+        let (qy, qx) = ((p / w) as i32, (p % w) as i32);
+        let (xq, yq) = (pred[i], target[i]);
+        let mut acc = F::new(0.0);
+        for dy in 0..3u32 {
+            let py = qy + dy as i32 - 1;
+            if py >= 0 && py < hi {
+                let my = taps(py, qy, hi);
+                for dx in 0..3u32 {
+                    let px = qx + dx as i32 - 1;
+                    if px >= 0 && px < wi {
+                        let m = F::cast_from(my * taps(px, qx, wi));
+                        let j = 3 * (plane * hw + (py * wi + px) as usize);
+                        acc += m * (coef[j] + F::new(2.0) * xq * coef[j + 1] + yq * coef[j + 2]);
+                    }
+                }
+            }
+        }
+        let diff = xq - yq;
+        let sign = select(diff > F::new(0.0), F::new(1.0), select(diff < F::new(0.0), F::new(-1.0), F::new(0.0)));
+        let l1 = F::new(1.0 - SSIM_WEIGHT) / F::cast_from(channels as u32);
+        grad[i] = acc + grad_out[n * hw + p] * l1 * sign;
+    }
+
+    /// A float32, contiguous copy (or the tensor itself where it already is one).
+    fn prepared(t: &CubeTensor) -> CubeTensor {
+        assert_eq!(t.dtype, DType::F32, "photometric: float32 tensors only");
+        into_contiguous(t.clone())
+    }
+
+    fn buffer(t: &CubeTensor) -> BufferArg {
+        let len = t.meta.shape().num_elements();
+        // SAFETY: `t` is contiguous with `len` elements.
+        unsafe { BufferArg::from_raw_parts(t.handle.clone(), len) }
+    }
+
+    fn empty(like: &CubeTensor, shape: Vec<usize>) -> CubeTensor {
+        empty_device_dtype(like.client.clone(), like.device.clone(), Shape::from(shape), DType::F32)
+    }
+
+    fn launch_size(t: &CubeTensor, len: usize) -> (CubeCount, CubeDim) {
+        let dim = CubeDim::new(&t.client, len);
+        (calculate_cube_count_elemwise(&t.client, len, dim), dim)
+    }
+
+    impl PhotometricKernels for burn_cubecl::CubeBackend {
+        fn forward(pred: &FloatTensor<Self>, target: &FloatTensor<Self>) -> FloatTensor<Self> {
+            let s = shape_of(pred.meta.shape(), target.meta.shape());
+            let (pred, target) = (prepared(pred), prepared(target));
+            let out = empty(&pred, vec![s.n, 1, s.h, s.w]);
+            let len = s.n * s.h * s.w;
+            let (count, dim) = launch_size(&pred, len);
+            forward_kernel::launch::<f32>(
+                &pred.client,
+                count,
+                dim,
+                buffer(&pred),
+                buffer(&target),
+                buffer(&out),
+                len,
+                s.c,
+                s.h,
+                s.w,
+            );
+            out
+        }
+
+        fn backward(
+            pred: &FloatTensor<Self>,
+            target: &FloatTensor<Self>,
+            grad: &FloatTensor<Self>,
+        ) -> FloatTensor<Self> {
+            let s = shape_of(pred.meta.shape(), target.meta.shape());
+            let (pred, target, grad_out) = (prepared(pred), prepared(target), prepared(grad));
+            let len = s.n * s.c * s.h * s.w;
+            let coef = empty(&pred, vec![3 * len]);
+            let out = empty(&pred, vec![s.n, s.c, s.h, s.w]);
+            let (count, dim) = launch_size(&pred, len);
+            statistics_kernel::launch::<f32>(
+                &pred.client,
+                count.clone(),
+                dim,
+                buffer(&pred),
+                buffer(&target),
+                buffer(&grad_out),
+                buffer(&coef),
+                len,
+                s.c,
+                s.h,
+                s.w,
+            );
+            gather_kernel::launch::<f32>(
+                &pred.client,
+                count,
+                dim,
+                buffer(&pred),
+                buffer(&target),
+                buffer(&grad_out),
+                buffer(&coef),
+                buffer(&out),
+                len,
+                s.c,
+                s.h,
+                s.w,
+            );
+            out
         }
     }
 }
@@ -354,7 +644,8 @@ impl<C: CheckpointStrategy> PhotometricBackend for Autodiff<Flex, C> {
 /// Per-pixel photometric error `[N, 1, H, W]` of `pred` against `target` (`[N, C, H, W]`,
 /// at least 2x2). Differentiable with respect to `pred`; `target` is treated as a constant.
 pub fn photometric_error(pred: Tensor<4>, target: Tensor<4>) -> Tensor<4> {
-    if kernel_runs(&pred.device()) {
+    let device = pred.device();
+    if kernel_runs(&device) || super::cube_kernel_runs(&device) {
         Tensor::from_dispatch(<Dispatch as PhotometricBackend>::photometric_error(
             pred.into_dispatch(),
             target.detach().into_dispatch(),
