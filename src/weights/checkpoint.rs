@@ -50,11 +50,11 @@ fn regex_escape(s: &str) -> String {
     s.chars().flat_map(|c| if c.is_ascii_alphanumeric() || c == '_' { vec![c] } else { vec!['\\', c] }).collect()
 }
 
-/// The run's ViT takes the prefix-token count of a pretrained parts file made for the same
-/// ViT: an import of a distilled DeiT (`deit_base_distilled_patch16_224`) holds DeiT's
-/// distillation token beside the class token, and `--model deit-b-unet` then trains with both
-/// (the patch features depend on them through attention). Returns whether `config` changed.
-/// Whole checkpoints and other encoders are left to [`load_into`]'s checks.
+/// The run's ViT takes the distillation token of a pretrained parts file made for the same
+/// ViT: an import of a distilled DeiT (`deit_base_distilled_patch16_224`) holds it beside the
+/// class token, and `--model deit-b-unet` then trains with both (the patch features depend on
+/// them through attention). Returns whether `config` changed. Whole checkpoints, other
+/// encoders and any other difference are left to [`load_into`]'s checks.
 pub fn adopt_prefix_tokens(path: &Path, config: &mut NetConfig) -> Result<bool> {
     use crate::model::network::EncoderConfig;
     if read_parts(path)?.is_none() {
@@ -63,7 +63,8 @@ pub fn adopt_prefix_tokens(path: &Path, config: &mut NetConfig) -> Result<bool> 
     let file = read_config(path)?;
     match (&mut config.encoder, file.encoder) {
         (EncoderConfig::Vit(run), EncoderConfig::Vit(held))
-            if run.prefix_tokens != held.prefix_tokens
+            if run.prefix_tokens == 1
+                && held.prefix_tokens == 2
                 && crate::model::vit::VitConfig { prefix_tokens: run.prefix_tokens, ..held.clone() } == *run =>
         {
             run.prefix_tokens = held.prefix_tokens;
