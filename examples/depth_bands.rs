@@ -61,9 +61,7 @@ fn main() -> Result<()> {
             let c = canvas.get_or_insert_with(|| swindepth::viz::Canvas::new(4 * w, 5 * h));
             let img = s.target_tensor(&device);
             let img = resize(img, h, w).into_data().try_to_vec::<f32>().expect("f32 image");
-            let rgb: Vec<u8> = (0..h * w)
-                .flat_map(|q| [0, 1, 2].map(|ch| (img[ch * h * w + q] * 255.0).clamp(0.0, 255.0) as u8))
-                .collect();
+            let rgb = swindepth::viz::planar_to_rgb8(&img, h * w);
             let scaled: Vec<f32> = pred.iter().map(|p| p * r).collect();
             let ratio: Vec<u8> = gt
                 .data

@@ -141,11 +141,7 @@ fn write_depth_pictures(nets: &Networks, test: &Dataset, dir: &Path, device: &De
         let (_, depth) = disp_to_depth(disp, DEPTH_RANGE.0, DEPTH_RANGE.1);
         let mut depth = depth.into_data().try_to_vec::<f32>().expect("f32");
         let mut canvas = crate::viz::Canvas::new(w * 3, h);
-        let rgb: Vec<u8> = (0..h * w)
-            .flat_map(|p| (0..3).map(move |c| (c, p)))
-            .map(|(c, p)| (s.color[0][c * h * w + p] * 255.0) as u8)
-            .collect();
-        canvas.paste(0, 0, w, h, &rgb);
+        canvas.paste(0, 0, w, h, &crate::viz::planar_to_rgb8(&s.color[0], h * w));
         if let Some(gt) = &s.depth_gt {
             let gt = gt.resize_nearest(h, w).data;
             let (g, p) = masked_pairs(&gt, &depth, |g| g > MIN_DEPTH);

@@ -103,6 +103,12 @@ pub fn plot_losses(train: &Curve, val: &Curve, png: &std::path::Path) -> anyhow:
     crate::io::save_rgb_png(png, w, h, &c.rgb)
 }
 
+/// A planar `[3, H, W]` image in [0, 1] (`hw` = H * W pixels) as interleaved 8-bit RGB
+/// (values outside [0, 1] saturate).
+pub fn planar_to_rgb8(planar: &[f32], hw: usize) -> Vec<u8> {
+    (0..hw).flat_map(|p| [0, 1, 2].map(|c| (planar[c * hw + p] * 255.0) as u8)).collect()
+}
+
 /// A depth map (metres, 0 = none) as magma on inverse depth (near = bright), none = black.
 pub fn depth_to_rgb(depth: &[f32], max_depth: f32) -> Vec<u8> {
     let min_inv = 1.0 / max_depth;
