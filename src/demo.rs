@@ -66,7 +66,8 @@ pub fn ensure_world(data: &Path, opts: &SynthOptions, rendered: &(dyn Fn() + Syn
     if data.join("splits/test_files.txt").is_file() && last.is_file() {
         return Ok(false);
     }
-    crate::synth::generate(data, opts, rendered)?;
+    crate::synth::generate(data, opts, rendered)
+        .with_context(|| format!("the demo renders its world into {} (an empty or new folder)", data.display()))?;
     Ok(true)
 }
 
@@ -101,11 +102,10 @@ pub fn demo_with(opts: &DemoOptions, mut t: crate::train::TrainOptions, hooks: D
     anyhow::ensure!(left > 0.5, "the demo's {} minutes leave no time to train", opts.minutes);
     t.max_minutes = Some(left);
     let run = RunDir(opts.out.clone());
-    if run.is_run() {
-        let _ = std::fs::remove_dir_all(&opts.out);
-    }
     let (eval_max_depth, objective) = (t.eval_max_depth, t.objective);
     let mut trainer = Trainer::new(t, RunDir(opts.out.clone()), opts.device.clone().autodiff());
+    // The previous demo's run is replaced (only what a run writes: see RunDir::prepare_fresh).
+    trainer.overwrite = run.is_run();
     (trainer.on_step, trainer.on_message, trainer.stop) = (on_step, on_message, stop);
     let summary: TrainSummary = trainer.run(false)?;
     if let Some(f) = trainer.on_message.as_mut() {

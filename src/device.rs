@@ -12,6 +12,14 @@ use std::str::FromStr;
 use anyhow::{Result, bail};
 use burn::tensor::Device;
 
+/// The host's physical memory in bytes (`None` where the system does not say). Sizes whose
+/// tensors cannot fit it are refused before any work (`NetConfig::check_memory`).
+pub fn host_memory() -> Option<u64> {
+    // SAFETY: sysconf only reads system configuration values.
+    let (pages, page) = unsafe { (libc::sysconf(libc::_SC_PHYS_PAGES), libc::sysconf(libc::_SC_PAGESIZE)) };
+    (pages > 0 && page > 0).then(|| pages as u64 * page as u64)
+}
+
 /// The environment variable that selects the adapter where no `--adapter` is given.
 pub const ADAPTER_ENV: &str = "SWINDEPTH_ADAPTER";
 

@@ -1,6 +1,7 @@
 //! `swindepth predict`: disparity pictures (and arrays) for an image or a folder of images,
 //! named as Monodepth2's `test_simple.py` names them.
 
+use std::ffi::{OsStr, OsString};
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
@@ -33,7 +34,7 @@ fn has_image_ext(p: &Path) -> bool {
 
 /// Whether `p` is one of predict's outputs (`<stem>_disp.png`).
 fn is_output(p: &Path) -> bool {
-    p.file_stem().and_then(|s| s.to_str()).is_some_and(|s| s.ends_with("_disp"))
+    p.file_stem().is_some_and(|s| s.as_encoded_bytes().ends_with(b"_disp"))
 }
 
 /// The images to predict and the default output folder. In a folder, files named
@@ -59,31 +60,56 @@ fn inputs(input: &Path) -> Result<(Vec<PathBuf>, PathBuf)> {
     }
 }
 
-/// The output stem of each image: its file stem, or `<stem>_<ext>` where two inputs share a
-/// stem (`a.png` and `a.jpg` give `a_png_disp.png` and `a_jpg_disp.png`).
-fn output_stems(images: &[PathBuf]) -> Vec<String> {
-    let stem = |p: &PathBuf| p.file_stem().and_then(|s| s.to_str()).unwrap_or("image").to_string();
-    let stems: Vec<String> = images.iter().map(stem).collect();
-    images
+/// The output stem of each image: its file stem (as the file system has it: names that are
+/// not UTF-8 stay distinct), or `<stem>_<ext>` where two inputs share a stem (`a.png` and
+/// `a.jpg` give `a_png_disp.png` and `a_jpg_disp.png`), with `_<n>` added where that still
+/// collides: two inputs never write one output.
+fn output_stems(images: &[PathBuf]) -> Vec<OsString> {
+    let stem = |p: &PathBuf| p.file_stem().map_or_else(|| OsString::from("image"), OsString::from);
+    let stems: Vec<OsString> = images.iter().map(stem).collect();
+    let mut out: Vec<OsString> = images
         .iter()
         .zip(&stems)
         .map(|(p, s)| {
-            if stems.iter().filter(|t| *t == s).count() > 1 {
-                format!("{s}_{}", p.extension().and_then(|e| e.to_str()).unwrap_or_default())
-            } else {
-                s.clone()
+            let mut s = s.clone();
+            if stems.iter().filter(|t| **t == s).count() > 1 {
+                s.push("_");
+                s.push(p.extension().unwrap_or_default());
             }
+            s
         })
-        .collect()
+        .collect();
+    for i in 0..out.len() {
+        if out[..i].contains(&out[i]) {
+            let base = out[i].clone();
+            let mut n = 2;
+            out[i] = loop {
+                let mut candidate = base.clone();
+                candidate.push(format!("_{n}"));
+                if !out.contains(&candidate) {
+                    break candidate;
+                }
+                n += 1;
+            };
+        }
+    }
+    out
+}
+
+/// `name` followed by `suffix` (an output file name from an output stem).
+fn with_suffix(name: &OsStr, suffix: &str) -> OsString {
+    let mut s = name.to_os_string();
+    s.push(suffix);
+    s
 }
 
 /// `<stem>_disp.png` and, with `npy`, `<stem>_disp.npy` of one image.
-fn predict_one(predictor: &Predictor, path: &Path, out: &Path, stem: &str, npy: bool) -> Result<()> {
+fn predict_one(predictor: &Predictor, path: &Path, out: &Path, stem: &OsStr, npy: bool) -> Result<()> {
     let disp = predictor.disparity(swindepth::io::open_rgb8(path)?);
     let rgb = swindepth::viz::colorize(&disp);
-    swindepth::io::save_rgb_png(&out.join(format!("{stem}_disp.png")), disp.width, disp.height, &rgb)?;
+    swindepth::io::save_rgb_png(&out.join(with_suffix(stem, "_disp.png")), disp.width, disp.height, &rgb)?;
     if npy {
-        let path = out.join(format!("{stem}_disp.npy"));
+        let path = out.join(with_suffix(stem, "_disp.npy"));
         swindepth::io::write_npy_f32(&path, &[disp.height, disp.width], &disp.data)?;
     }
     Ok(())

@@ -3,7 +3,7 @@
 
 use std::path::PathBuf;
 
-use anyhow::Result;
+use anyhow::{Context, Result};
 use clap::Args;
 use swindepth::model::swin::SwinConfig;
 use swindepth::pretrain::{PretrainOptions, Pretrainer};
@@ -13,7 +13,7 @@ use swindepth::train::trainer::{MessageHook, StepHook, StepInfo};
 #[derive(Args)]
 pub struct PretrainArgs {
     /// The ImageNet root: train/<class>/*.JPEG and val/<class>/*.JPEG (.jpg, .jpeg, .png).
-    #[arg(long, required_unless_present = "resume")]
+    #[arg(long, required_unless_present = "resume", conflicts_with = "resume")]
     data_path: Option<PathBuf>,
     /// Run folder (options.json, classes.txt, log.jsonl, encoder.safetensors, checkpoints/).
     #[arg(long, required_unless_present = "resume", conflicts_with = "resume")]
@@ -151,7 +151,9 @@ fn progress_hooks() -> (StepHook, MessageHook) {
 pub fn run(args: PretrainArgs) -> Result<()> {
     let (opts, out, resume) = match &args.resume {
         Some(run) => {
-            let mut o: PretrainOptions = RunDir(run.clone()).read_options_as()?;
+            let dir = RunDir(run.clone());
+            let mut o: PretrainOptions = dir.read_options_as()?;
+            o.check().with_context(|| format!("{}: the run's stored options", dir.options().display()))?;
             // A resumed run stops where it is told to now, not where it was told before.
             (o.steps, o.max_minutes) = (None, None);
             args.apply_limits(&mut o);

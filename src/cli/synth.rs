@@ -9,7 +9,7 @@ use swindepth::synth::{self, SynthOptions};
 
 #[derive(Args)]
 pub struct SynthArgs {
-    /// Output folder (created if missing; existing files of the same names are replaced).
+    /// Output folder: a new or empty one (the world appears there complete, or not at all).
     #[arg(long)]
     out: PathBuf,
     /// Random seed: the same seed gives the same bytes.
@@ -55,6 +55,13 @@ pub fn run(args: SynthArgs) -> Result<()> {
     pb.finish_and_clear();
     if let Some(path) = &args.preview {
         synth::preview(&args.out, &opts, path)?;
+    }
+    if synth::splits(&opts).1.is_empty() {
+        eprintln!(
+            "note: two drives of {} frames leave no frame for validation: no splits/val_files.txt (4 frames or 3 \
+             drives give one)",
+            opts.frames
+        );
     }
     println!(
         "wrote {} drives x {} frames at {}x{} to {} in {:.1} s",

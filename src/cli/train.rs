@@ -2,7 +2,7 @@
 
 use std::path::PathBuf;
 
-use anyhow::Result;
+use anyhow::{Context, Result};
 use clap::Args;
 use swindepth::loss::objective::ScaleWeighting;
 use swindepth::train::options::{DecoderChoice, EncoderChoice, Overrides, RunLimits};
@@ -63,10 +63,10 @@ enum InitPartArg {
 #[command(allow_negative_numbers = true)]
 pub struct TrainArgs {
     /// The data folder (KITTI raw layout; a `swindepth synth` world is one).
-    #[arg(long, required_unless_present = "resume")]
+    #[arg(long, required_unless_present = "resume", conflicts_with = "resume")]
     data_path: Option<PathBuf>,
     /// Training split file (Monodepth2 format: `folder frame side`).
-    #[arg(long, required_unless_present = "resume")]
+    #[arg(long, required_unless_present = "resume", conflicts_with = "resume")]
     split_file: Option<PathBuf>,
     /// Validation split file (validated on at the end of every epoch).
     #[arg(long, conflicts_with = "resume")]
@@ -295,7 +295,9 @@ pub fn progress_hooks() -> (StepHook, MessageHook) {
 pub fn run(args: TrainArgs) -> Result<()> {
     let (opts, out, resume) = match &args.resume {
         Some(run) => {
-            let mut o = RunDir(run.clone()).read_options()?;
+            let dir = RunDir(run.clone());
+            let mut o = dir.read_options()?;
+            o.check().with_context(|| format!("{}: the run's stored options", dir.options().display()))?;
             // A resumed run stops where it is told to now, not where it was told before.
             (o.steps, o.max_minutes) = (None, None);
             args.limits().apply(&mut o);

@@ -158,6 +158,9 @@ impl Oxts {
         if v.len() < 6 {
             bail!("{}: expected at least 6 numbers, found {}", path.display(), v.len());
         }
+        if let Some(i) = v[..6].iter().position(|x| !x.is_finite()) {
+            bail!("{}: number {} (of lat, lon, alt, roll, pitch, yaw) is {}", path.display(), i + 1, v[i]);
+        }
         Ok(Self { lat: v[0], lon: v[1], alt: v[2], roll: v[3], pitch: v[4], yaw: v[5] })
     }
 }
@@ -314,6 +317,7 @@ pub fn read_poses(path: &Path) -> Result<Vec<Mat4>> {
         let v: Vec<f64> =
             l.split_whitespace().map(str::parse).collect::<Result<_, _>>().context("not a list of numbers")?;
         ensure!(v.len() == 12, "expected 12 numbers, found {}", v.len());
+        ensure!(v.iter().all(|x| x.is_finite()), "a number is not finite (NaN or infinity): not a pose");
         let mut m = mat4_identity();
         for i in 0..3 {
             m[i].copy_from_slice(&v[4 * i..4 * i + 4]);

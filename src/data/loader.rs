@@ -48,10 +48,17 @@ impl<T: Send + 'static> Loader<T> {
             .name("loader".into())
             .spawn(move || {
                 for batch in batches {
-                    let samples: Result<Vec<S>> =
-                        pool.install(|| batch.par_iter().map(|&(i, seed)| load(i, seed)).collect());
-                    let failed = samples.is_err();
-                    if tx.send(samples.map(&prepare)).is_err() || failed {
+                    // A panic while loading or preparing (a bug, or a case no check caught)
+                    // is handed over as an error, so the run stops with a checkpoint and a
+                    // non-zero exit instead of seeing the batches end early.
+                    let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+                        let samples: Result<Vec<S>> =
+                            pool.install(|| batch.par_iter().map(|&(i, seed)| load(i, seed)).collect());
+                        samples.map(&prepare)
+                    }))
+                    .unwrap_or_else(|panic| Err(anyhow::anyhow!("a loader thread failed: {}", panic_message(&panic))));
+                    let failed = result.is_err();
+                    if tx.send(result).is_err() || failed {
                         return;
                     }
                 }
@@ -59,6 +66,15 @@ impl<T: Send + 'static> Loader<T> {
             .context("cannot start the loader thread")?;
         Ok(Self { rx, _thread: thread })
     }
+}
+
+/// The message of a caught panic.
+fn panic_message(panic: &Box<dyn std::any::Any + Send>) -> String {
+    panic
+        .downcast_ref::<String>()
+        .cloned()
+        .or_else(|| panic.downcast_ref::<&str>().map(|s| s.to_string()))
+        .unwrap_or_else(|| "a panic".into())
 }
 
 impl<T> Iterator for Loader<T> {

@@ -35,6 +35,9 @@ pub fn compute_ate(gt: &[[f64; 3]], pred: &[[f64; 3]]) -> f64 {
     err.sqrt() / n as f64
 }
 
+/// Frames per snippet of the ATE (Monodepth2's `evaluate_pose.py`: `track_length = 5`).
+pub const SNIPPET: usize = 5;
+
 /// ATE over 5-frame snippets as `evaluate_pose.py`: `pred[i]` is the predicted transform
 /// from frame i+1 to frame i (the pose network on frames (i, i+1)); ground-truth local poses
 /// are `inv(inv(G[i-1]) G[i])`; snippets `i..i+4` (shorter at the end). Returns (mean, std).
@@ -42,7 +45,7 @@ pub fn snippet_ate(gt_global: &[Mat4], pred: &[Mat4]) -> (f64, f64) {
     let gt_local: Vec<_> = (1..gt_global.len())
         .map(|i| mat4_rigid_inverse(&mat4_mul(&mat4_rigid_inverse(&gt_global[i - 1]), &gt_global[i])))
         .collect();
-    let track = 5;
+    let track = SNIPPET;
     let ates: Vec<f64> = (0..gt_global.len().saturating_sub(1))
         .map(|i| {
             let p = &pred[i.min(pred.len())..(i + track - 1).min(pred.len())];
@@ -74,8 +77,23 @@ pub fn evaluate_odometry(
     let seq = root.join("sequences").join(format!("{sequence:02}"));
     let gt_path = root.join("poses").join(format!("{sequence:02}.txt"));
     let gt = crate::data::kitti::read_poses(&gt_path)?;
-    ensure!(gt.len() >= 2, "{}: fewer than two poses", gt_path.display());
+    ensure!(
+        gt.len() >= SNIPPET,
+        "{}: {} poses, too few for one {SNIPPET}-frame snippet (the ATE is computed over snippets of {SNIPPET})",
+        gt_path.display(),
+        gt.len()
+    );
     let frame = |i: usize| seq.join("image_2").join(format!("{i:06}.{ext}"));
+    // Every frame is there before the network runs on the first pair.
+    if let Some(i) = (0..gt.len()).find(|&i| !frame(i).is_file()) {
+        anyhow::bail!(
+            "{}: missing: {} has {} poses, so the sequence needs frames 0 to {}",
+            frame(i).display(),
+            gt_path.display(),
+            gt.len(),
+            gt.len() - 1
+        );
+    }
     let mut pred = Vec::with_capacity(gt.len() - 1);
     let mut prev = crate::io::open_rgb8(&frame(0)).with_context(|| format!("sequence {sequence:02}"))?;
     for i in 1..gt.len() {
@@ -85,5 +103,9 @@ pub fn evaluate_odometry(
         progress(gt.len() - 1);
     }
     let (ate_mean, ate_std) = snippet_ate(&gt, &pred);
+    ensure!(
+        ate_mean.is_finite() && ate_std.is_finite(),
+        "sequence {sequence:02}: the trajectory error is not finite (the pose network gave non-finite poses)"
+    );
     Ok(PoseReport { ate_mean, ate_std, frames: gt.len() })
 }

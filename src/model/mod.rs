@@ -89,16 +89,34 @@ pub fn is_materialized<M: Module>(module: &M) -> bool {
 
 /// Whether every float tensor of `module` (parameters and buffers) is finite.
 pub fn all_finite<M: Module>(module: &M) -> bool {
-    struct Finite(bool);
+    first_non_finite(module).is_none()
+}
+
+/// The path of the first float tensor of `module` (parameters and buffers) holding a NaN or
+/// an infinity, and how many of its values are.
+pub fn first_non_finite<M: Module>(module: &M) -> Option<(String, usize)> {
+    struct Finite {
+        path: Vec<String>,
+        found: Option<(String, usize)>,
+    }
     impl ModuleVisitor for Finite {
+        fn enter_module(&mut self, name: &str, _: &str) {
+            self.path.push(name.to_string());
+        }
+        fn exit_module(&mut self, _: &str, _: &str) {
+            self.path.pop();
+        }
         fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
-            if self.0 {
+            if self.found.is_none() {
                 let data = param.val().into_data();
-                self.0 = data.iter::<f32>().all(f32::is_finite);
+                let bad = data.iter::<f32>().filter(|v| !v.is_finite()).count();
+                if bad > 0 {
+                    self.found = Some((self.path.join("."), bad));
+                }
             }
         }
     }
-    let mut f = Finite(true);
+    let mut f = Finite { path: Vec::new(), found: None };
     module.visit(&mut f);
-    f.0
+    f.found
 }

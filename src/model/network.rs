@@ -14,6 +14,13 @@ use super::unet::UnetDecoder;
 use super::vit::{VitConfig, VitEncoder};
 use crate::geometry::transformation_from_parameters;
 
+/// The largest input side a network takes (no camera's frames are larger; every size
+/// computation stays far from overflow).
+pub const MAX_SIDE: usize = 16384;
+
+/// The smallest side of the pose network's pooled input (ResNet-18 reduces it 32-fold).
+pub const MIN_POSE_SIDE: usize = 16;
+
 /// The depth encoder.
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -118,6 +125,27 @@ impl NetConfig {
             self.height,
             self.width
         );
+        ensure!(
+            self.height <= MAX_SIDE && self.width <= MAX_SIDE,
+            "input size {}x{} (height x width): at most {MAX_SIDE} a side",
+            self.height,
+            self.width
+        );
+        ensure!(
+            self.translation_gain.is_finite() && self.translation_gain > 0.0,
+            "the translation gain must be positive (--translation-gain)"
+        );
+        if self.pose {
+            let k = self.pose_input_scale;
+            ensure!(
+                k >= 1 && self.height / k.max(1) >= MIN_POSE_SIDE && self.width / k.max(1) >= MIN_POSE_SIDE,
+                "pose input scale {k}: the pose network must see at least {MIN_POSE_SIDE}x{MIN_POSE_SIDE} pixels of the \
+                 {}x{} input (a scale from 1 to {})",
+                self.height,
+                self.width,
+                self.height.min(self.width) / MIN_POSE_SIDE
+            );
+        }
         if let EncoderConfig::Swin(c) = &self.encoder {
             ensure!(c.embed_dim > 0 && c.window_size > 0, "Swin encoder: embed_dim and window must be positive");
             ensure!(
@@ -185,6 +213,65 @@ impl NetConfig {
         Ok(())
     }
 
+    /// A lower bound of the memory (bytes) that `batch` images take through the depth
+    /// network, or, with `frames`, a training step on `batch` samples of that many frames:
+    /// the tensors that must be alive at once (the encoder's stage outputs, or with autodiff
+    /// one map per block kept for the backward pass; the frames, the warped sources and their
+    /// errors at each of the four scales; a ViT's position embedding). Real use is higher:
+    /// this only refuses sizes that cannot fit.
+    pub fn memory_lower_bound(&self, batch: usize, frames: Option<usize>) -> u128 {
+        let pixels = (self.height as u128) * (self.width as u128);
+        // Float maps per input pixel, in 1/256 (the coarse stages hold fractions of one).
+        let per_block = |channels: usize, downsample: usize, blocks: usize| -> u128 {
+            let blocks = if frames.is_some() { blocks } else { 1 };
+            (channels * blocks) as u128 * 256 / (downsample * downsample) as u128
+        };
+        let mut maps: u128 = match &self.encoder {
+            EncoderConfig::Swin(c) => {
+                c.num_features().iter().zip(&c.depths).enumerate().map(|(i, (&ch, &d))| per_block(ch, 2 << i, d)).sum()
+            }
+            EncoderConfig::Resnet(d) | EncoderConfig::DilatedResnet(d) => {
+                d.num_ch_enc().iter().enumerate().map(|(i, &ch)| per_block(ch, 2 << i, 2)).sum()
+            }
+            EncoderConfig::Vit(v) => per_block(v.embed_dim, v.patch_size, v.depth),
+        };
+        // The input, and the disparities at 1/1..1/8.
+        maps += 3 * 256 + 341;
+        if let Some(f) = frames {
+            let (f, sources) = (f as u128, f.saturating_sub(1) as u128);
+            // Every frame plain and jittered; per scale and source the warped image and its
+            // error; per source the identity error.
+            maps += f * 6 * 256 + 4 * sources * 4 * 256 + sources * 256;
+        }
+        let mut bytes = maps * pixels * 4 * batch as u128 / 256;
+        if let EncoderConfig::Vit(v) = &self.encoder {
+            bytes += pixels / (v.patch_size * v.patch_size) as u128 * v.embed_dim as u128 * 4;
+        }
+        bytes
+    }
+
+    /// Refuses a size whose tensors cannot fit this machine's memory
+    /// ([`Self::memory_lower_bound`] against [`crate::device::host_memory`]); `what` names the
+    /// options or the file the size comes from.
+    pub fn check_memory(&self, batch: usize, frames: Option<usize>, what: &str) -> Result<()> {
+        let need = self.memory_lower_bound(batch, frames);
+        if let Some(have) = crate::device::host_memory() {
+            ensure!(
+                need <= have as u128,
+                "{what}: {} at {}x{} needs at least {} of memory, this machine has {}",
+                match frames {
+                    Some(_) => format!("a training step on batches of {batch}"),
+                    None => format!("the depth network on {batch} image{}", if batch == 1 { "" } else { "s" }),
+                },
+                self.height,
+                self.width,
+                crate::io::human_bytes(need),
+                crate::io::human_bytes(have as u128)
+            );
+        }
+        Ok(())
+    }
+
     pub fn init(&self, device: &Device) -> Result<Networks> {
         self.check()?;
         let encoder = match &self.encoder {
@@ -199,10 +286,6 @@ impl NetConfig {
             (DecoderConfig::Unet, _) => Decoder::Unet(UnetDecoder::new(&self.encoder_channels(), device)),
         };
         ensure!(self.pose_input_scale >= 1, "pose_input_scale must be at least 1");
-        ensure!(
-            self.translation_gain.is_finite() && self.translation_gain > 0.0,
-            "the translation gain must be positive"
-        );
         let pose = self.pose.then(|| PoseNet {
             encoder: ResnetLayers::R18.init_with(2, self.init, device),
             decoder: PoseDecoder::new(ResnetLayers::R18.num_ch_enc()[4], device),

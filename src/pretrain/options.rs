@@ -17,8 +17,9 @@ use std::path::PathBuf;
 use anyhow::{Context, Result, ensure};
 
 use crate::model::dcmnet::DcmConfig;
-use crate::model::network::{DecoderConfig, EncoderConfig, NetConfig};
+use crate::model::network::{DecoderConfig, EncoderConfig, MAX_SIDE, NetConfig};
 use crate::model::swin::SwinConfig;
+use crate::train::options::MAX_WORKERS;
 
 /// The batch size the base, warm-up and final rates are given for.
 pub const REFERENCE_BATCH: usize = 1024;
@@ -106,6 +107,12 @@ impl PretrainOptions {
         ensure!((0.0..1.0).contains(&c.drop_path_rate), "--drop-path-rate must lie in [0, 1)");
         self.export_config().check().context("the encoder must fit SwinDepth's depth network (four stages)")?;
         ensure!(self.size >= 8, "--size must be at least 8 pixels");
+        // The classifier's training step at --size: at least what the depth encoder keeps
+        // (no decoder, no frames), with a square input.
+        let square =
+            NetConfig { height: self.size.min(MAX_SIDE), width: self.size.min(MAX_SIDE), ..self.export_config() };
+        ensure!(self.size <= MAX_SIDE, "--size must be at most {MAX_SIDE} pixels");
+        square.check_memory(self.batch_size, Some(1), "--size/--batch-size")?;
         ensure!(self.batch_size > 0, "--batch-size must be at least 1");
         ensure!(self.epochs > 0, "--epochs must be at least 1");
         ensure!(self.warmup_epochs <= self.epochs, "--warmup-epochs must not exceed --epochs");
@@ -117,7 +124,7 @@ impl PretrainOptions {
         ensure!(self.weight_decay.is_finite() && self.weight_decay >= 0.0, "--weight-decay must be non-negative");
         ensure!((0.0..1.0).contains(&self.label_smoothing), "--label-smoothing must lie in [0, 1)");
         ensure!(self.clip_grad.is_none_or(|c| c.is_finite() && c > 0.0), "--clip-grad must be positive");
-        ensure!(self.num_workers > 0, "--num-workers must be at least 1");
+        ensure!((1..=MAX_WORKERS).contains(&self.num_workers), "--num-workers must be 1 to {MAX_WORKERS}");
         ensure!(self.log_every > 0, "--log-every must be at least 1");
         ensure!(self.val_samples != Some(0), "--val-samples must be at least 1");
         ensure!(self.checkpoint_every != Some(0), "--checkpoint-every must be at least 1 (steps)");

@@ -24,8 +24,10 @@ use crate::loss::classification::{cross_entropy, top_k_hits};
 use crate::model::classifier::SwinClassifier;
 use crate::model::network::{Encoder, Networks};
 use crate::train::batch::{epoch_batches, mix, scalar};
-use crate::train::run_dir::{Position, RunDir, log_line, truncate_log};
-use crate::train::run_loop::{EpochEnd, EpochLoop, Progress, advance, check_loss, nothing_to_do, open_run, run_epochs};
+use crate::train::run_dir::{Input, Position, RunDir, log_line, truncate_log};
+use crate::train::run_loop::{
+    EpochEnd, EpochLoop, Progress, advance, check_loss, lock_run, nothing_to_do, prepare_run, run_epochs,
+};
 use crate::train::trainer::{MessageHook, StepHook, StepInfo, signal_name};
 
 /// The top-1 / top-5 accuracy (in %) and mean cross-entropy (no smoothing) on `val`.
@@ -101,7 +103,8 @@ impl Pretrainer {
     /// non-finite loss or weights end it without one.
     pub fn run(&mut self, resume: bool) -> Result<PretrainSummary> {
         self.opts.check()?;
-        let _lock = open_run(&self.run, resume, self.overwrite)?;
+        let inputs = [Input { option: "--data-path", path: &self.opts.data_path }];
+        let _lock = lock_run(&self.run, resume, self.overwrite, &inputs)?;
         let (train, val) = open_splits(&self.opts.data_path)?;
         anyhow::ensure!(
             train.len() >= self.opts.batch_size,
@@ -110,13 +113,14 @@ impl Pretrainer {
             train.len(),
             self.opts.batch_size
         );
+        let run = RunDir(self.run.0.clone());
+        prepare_run(&run, resume, self.overwrite, &mut |m| self.message(m))?;
         let (train, val) = (Arc::new(train), Arc::new(val));
         let mut state = self.start(resume, &train)?;
         if nothing_to_do(self, &state) {
             let p = state.pos;
             return Ok(PretrainSummary { position: p, last_loss: None, last_val: None, stopped_early: false });
         }
-        let run = RunDir(self.run.0.clone());
         let stopped_early = run_epochs(self, &mut state, &(train, val), &run)?;
         self.run.plot_losses()?;
         let RunState { pos, last_loss, last_val, .. } = state;
@@ -143,12 +147,20 @@ impl Pretrainer {
     }
 
     /// A new run (seeded initialisation, `options.json`, `classes.txt`, a fresh log) or the
-    /// run folder's newest checkpoint (whose classes must be the data's).
+    /// run folder's newest checkpoint (whose classes must be the data's). A resumed run that
+    /// has no checkpoint yet starts again from step 0 with its stored options.
     fn start(&mut self, resume: bool, train: &ImageFolder) -> Result<RunState> {
         let cpu = Device::flex().autodiff();
         cpu.seed(mix(self.opts.seed, 0x1417));
         let mut net = SwinClassifier::new(&self.opts.swin, train.classes.len(), &cpu);
-        if !resume {
+        let from_checkpoint = resume && self.run.has_checkpoints()?;
+        if resume && !from_checkpoint {
+            self.message(&format!(
+                "{} has no checkpoint yet: pretraining it from step 0 with its options",
+                self.run.0.display()
+            ));
+        }
+        if !from_checkpoint {
             crate::model::materialize(&net);
         }
         let export = self.opts.export_config().init(&Device::flex())?;
@@ -158,7 +170,7 @@ impl Pretrainer {
         let classes = train.classes.join("\n") + "\n";
         let mut optim = adamw(&self.opts, &net);
         let mut pos = Position::default();
-        if resume {
+        if from_checkpoint {
             let path = self.run.classes();
             let saved = std::fs::read_to_string(&path).with_context(|| format!("cannot read {}", path.display()))?;
             anyhow::ensure!(
@@ -168,27 +180,26 @@ impl Pretrainer {
                 train.dir.display(),
                 path.display()
             );
-            let candidates = self.run.checkpoints_newest_first()?;
-            anyhow::ensure!(!candidates.is_empty(), "{}: no checkpoint to resume from", self.run.0.display());
-            let mut loaded = None;
-            for (p, dir) in candidates {
-                let fresh = adamw(&self.opts, &net);
-                match RunDir::load_checkpoint(&dir, &mut net, fresh) {
-                    Ok(o) => {
-                        loaded = Some((p, dir, o));
-                        break;
-                    }
-                    Err(e) => self.message(&format!("skipping damaged checkpoint {}: {e:#}", dir.display())),
-                }
-            }
+            let run = RunDir(self.run.0.clone());
+            let opts = self.opts.clone();
+            let load = |dir: &std::path::Path| {
+                let fresh = adamw(&opts, &net);
+                RunDir::load_checkpoint(dir, &mut net, fresh)
+            };
+            let point = run.resume_point(load, &mut |m| self.message(m))?;
             let (p, dir, o) =
-                loaded.with_context(|| format!("{}: every checkpoint is damaged", self.run.0.display()))?;
+                point.with_context(|| format!("{}: no checkpoint to resume from", self.run.0.display()))?;
             (pos, optim) = (p, o);
-            truncate_log(&self.run.log(), &pos)?;
+            let dropped = truncate_log(&self.run.log(), &pos)?;
+            if dropped > 0 {
+                self.message(&format!("{}: dropped {dropped} unreadable lines", self.run.log().display()));
+            }
             self.message(&format!("resuming from {} (epoch {}, step {})", dir.display(), pos.epoch, pos.step));
         } else {
-            let options = serde_json::to_string_pretty(&self.opts)?;
-            crate::io::write_bytes_atomic(&self.run.options(), options.as_bytes())?;
+            if !resume {
+                let options = serde_json::to_string_pretty(&self.opts)?;
+                crate::io::write_bytes_atomic(&self.run.options(), options.as_bytes())?;
+            }
             crate::io::write_bytes_atomic(&self.run.classes(), classes.as_bytes())?;
             let _ = std::fs::remove_file(self.run.log());
         }
@@ -210,7 +221,7 @@ impl Pretrainer {
             start: Instant::now(),
             last_loss: None,
             last_val: None,
-            checkpointed: resume.then_some(pos.step),
+            checkpointed: from_checkpoint.then_some(pos.step),
             last_good: self.run.latest_checkpoint()?.map(|(_, p)| p),
             export,
         })

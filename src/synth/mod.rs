@@ -57,7 +57,24 @@ impl SynthOptions {
         if self.supersample == 0 || self.supersample > 4 {
             bail!("--supersample must be 1..4, got {}", self.supersample);
         }
+        if self.drives > MAX_DRIVES || self.frames > MAX_FRAMES {
+            bail!(
+                "--drives and --frames: at most {MAX_DRIVES} drives of {MAX_FRAMES} frames (KITTI's longest drive has \
+                 under 5,000), got {} x {}",
+                self.drives,
+                self.frames
+            );
+        }
         Ok(())
+    }
+
+    /// About how many bytes the world takes on disk: per frame its PNG image (noise textures
+    /// compress little: taken at its raw size), its 16-bit depth PNG (about half its raw
+    /// size) and, with the LiDAR, a full scan.
+    pub fn disk_bytes(&self) -> u128 {
+        let pixels = (self.width * self.height) as u128;
+        let lidar = if self.lidar { (LIDAR_BEAMS * LIDAR_STEPS * 16) as u128 } else { 0 };
+        (self.drives * self.frames) as u128 * (pixels * 3 + pixels + lidar)
     }
 
     /// Intrinsics `(fx, fy, cx, cy)`: Monodepth2's normalised KITTI camera
@@ -176,9 +193,12 @@ pub fn render(world: &World, cam_to_world: &Mat4, opts: &SynthOptions) -> Frame 
     frame
 }
 
+/// Beams of the simulated LiDAR.
+const LIDAR_BEAMS: usize = 64;
+
 /// HDL-64E-like vertical beam angles: 64 beams from +2.0 to -24.8 degrees.
 fn beam_elevations() -> Vec<f64> {
-    (0..64).map(|i| (2.0 - 26.8 * i as f64 / 63.0).to_radians()).collect()
+    (0..LIDAR_BEAMS).map(|i| (2.0 - 26.8 * i as f64 / (LIDAR_BEAMS - 1) as f64).to_radians()).collect()
 }
 
 /// Horizontal steps of one LiDAR revolution.
@@ -246,9 +266,16 @@ fn write_calib(date_dir: &Path, opts: &SynthOptions) -> Result<()> {
     write_bytes_atomic(&date_dir.join("calib_velo_to_cam.txt"), text.as_bytes())
 }
 
+/// The most drives and frames per drive `synth` renders (folder and file names keep their
+/// KITTI widths).
+pub const MAX_DRIVES: usize = 9999;
+pub const MAX_FRAMES: usize = 100_000;
+
 /// Split assignment: the last `max(1, drives / 8)` drives are the test drives; with three or
 /// more drives the drive before them is the validation drive, otherwise every tenth training
-/// frame is held out for validation. Only frames with both neighbours are listed.
+/// frame is held out for validation (a drive too short for one gives its middle frame, where
+/// that leaves a frame to train on: two drives of three frames have no validation frame).
+/// Only frames with both neighbours are listed.
 pub fn splits(opts: &SynthOptions) -> (Vec<SplitLine>, Vec<SplitLine>, Vec<SplitLine>) {
     let n_test = (opts.drives / 8).max(1);
     let first_test = opts.drives - n_test;
@@ -257,9 +284,13 @@ pub fn splits(opts: &SynthOptions) -> (Vec<SplitLine>, Vec<SplitLine>, Vec<Split
     for drive in 0..opts.drives {
         for frame in 1..opts.frames - 1 {
             let line = SplitLine { folder: drive_folder(drive), frame: frame as u32, side: Side::Left };
+            // Frames 1..frames-1 have both neighbours: one of them is a multiple of ten from
+            // 12 frames on; below that the middle frame, from 4 frames (two candidates) on.
+            let held_out =
+                if opts.frames >= 12 { frame % 10 == 0 } else { opts.frames >= 4 && frame == opts.frames / 2 };
             if drive >= first_test {
                 test.push(line);
-            } else if Some(drive) == val_drive || (val_drive.is_none() && frame % 10 == 0) {
+            } else if Some(drive) == val_drive || (val_drive.is_none() && held_out) {
                 val.push(line);
             } else {
                 train.push(line);
@@ -274,9 +305,59 @@ fn write_split(path: &Path, lines: &[SplitLine]) -> Result<()> {
     write_bytes_atomic(path, text.as_bytes())
 }
 
-/// Writes the whole world under `out`; `progress` is called after each frame.
+/// Writes the whole world to `out` (a new or empty folder); `progress` is called after each
+/// frame. The world is rendered into `.NAME.partial` beside `out` and renamed into place once
+/// complete, so `out` never holds a partial world (an interrupted rendering leaves only the
+/// hidden folder, which the next `generate` into `out` replaces). A world that would not fit
+/// the free disk space is refused before anything is written. An empty validation split (two
+/// drives of three frames) is not written.
 pub fn generate(out: &Path, opts: &SynthOptions, progress: &(dyn Fn() + Sync)) -> Result<()> {
     opts.check()?;
+    let out = std::path::absolute(out).with_context(|| format!("{}: not a usable path", out.display()))?;
+    if out.exists() {
+        let mut entries = std::fs::read_dir(&out).with_context(|| format!("cannot list {}", out.display()))?;
+        anyhow::ensure!(
+            entries.next().is_none(),
+            "{} is not empty: synth writes a new world into an empty or new folder",
+            out.display()
+        );
+    }
+    let need = opts.disk_bytes();
+    if let Some(free) = crate::io::free_space(&out) {
+        anyhow::ensure!(
+            need <= free as u128,
+            "{} drives x {} frames at {}x{} take about {} on disk; {} has {} free",
+            opts.drives,
+            opts.frames,
+            opts.width,
+            opts.height,
+            crate::io::human_bytes(need),
+            out.display(),
+            crate::io::human_bytes(free as u128)
+        );
+    }
+    let name = out.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| "world".into());
+    let staging = out.with_file_name(format!(".{name}.partial"));
+    if staging.exists() {
+        std::fs::remove_dir_all(&staging).with_context(|| format!("cannot remove {}", staging.display()))?;
+    }
+    if let Err(e) = write_world(&staging, opts, progress) {
+        let _ = std::fs::remove_dir_all(&staging);
+        return Err(e);
+    }
+    if out.exists() {
+        std::fs::remove_dir(&out).with_context(|| format!("cannot replace {}", out.display()))?;
+    }
+    std::fs::rename(&staging, &out)
+        .with_context(|| format!("cannot rename {} to {}", staging.display(), out.display()))?;
+    if let Some(parent) = out.parent() {
+        crate::io::sync_dir(parent)?;
+    }
+    Ok(())
+}
+
+/// Renders every file of the world under `out`.
+fn write_world(out: &Path, opts: &SynthOptions, progress: &(dyn Fn() + Sync)) -> Result<()> {
     let date_dir = out.join(DATE);
     std::fs::create_dir_all(&date_dir).with_context(|| format!("cannot create {}", date_dir.display()))?;
     write_calib(&date_dir, opts)?;
@@ -313,7 +394,9 @@ pub fn generate(out: &Path, opts: &SynthOptions, progress: &(dyn Fn() + Sync)) -
     }
     let (train, val, test) = splits(opts);
     write_split(&out.join("splits/train_files.txt"), &train)?;
-    write_split(&out.join("splits/val_files.txt"), &val)?;
+    if !val.is_empty() {
+        write_split(&out.join("splits/val_files.txt"), &val)?;
+    }
     write_split(&out.join("splits/test_files.txt"), &test)?;
     Ok(())
 }

@@ -83,6 +83,12 @@ fn one_or_many<'de, D: serde::Deserializer<'de>>(d: D) -> std::result::Result<Ve
     })
 }
 
+/// The most loader threads (`--num-workers`).
+pub const MAX_WORKERS: usize = 256;
+
+/// The largest `--frame-ids` offset (frames apart from the target).
+pub const MAX_FRAME_OFFSET: u32 = 100;
+
 fn default_keep() -> usize {
     3
 }
@@ -98,7 +104,7 @@ impl TrainOptions {
         ensure!(self.checkpoint_every != Some(0), "--checkpoint-every must be at least 1 (steps)");
         ensure!(self.keep_checkpoints > 0, "--keep must be at least 1");
         ensure!(self.log_every > 0, "--log-every must be at least 1");
-        ensure!(self.num_workers > 0, "--num-workers must be at least 1");
+        ensure!((1..=MAX_WORKERS).contains(&self.num_workers), "--num-workers must be 1 to {MAX_WORKERS}");
         ensure!(
             self.max_minutes.is_none_or(|m| m.is_finite() && m > 0.0),
             "--max-minutes must be a positive number of minutes"
@@ -129,12 +135,19 @@ impl TrainOptions {
             "--initial-motion must be a number of metres per frame"
         );
         ensure!(self.net.pose, "training needs the pose network");
+        let ids = &self.frame_ids;
+        let distinct = ids.iter().enumerate().all(|(i, a)| !ids[..i].contains(a));
         ensure!(
-            self.frame_ids.len() >= 2 && self.frame_ids[0] == 0,
-            "frame ids {:?}: the target 0 first and at least one source frame",
-            self.frame_ids
+            ids.len() >= 2 && ids[0] == 0 && distinct,
+            "--frame-ids {}: the target 0 first, then at least one source frame, each offset once",
+            ids.iter().map(i32::to_string).collect::<Vec<_>>().join(",")
         );
-        Ok(())
+        ensure!(
+            ids.iter().all(|i| i.unsigned_abs() <= MAX_FRAME_OFFSET),
+            "--frame-ids: offsets of at most {MAX_FRAME_OFFSET} frames"
+        );
+        self.net.check()?;
+        self.net.check_memory(self.batch_size, Some(ids.len()), "--height/--width/--batch-size")
     }
 
     /// The image file extension of the data set.

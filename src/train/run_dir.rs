@@ -33,6 +33,35 @@ pub struct RunLock {
 /// A run folder and the names of its files.
 pub struct RunDir(pub PathBuf);
 
+/// Every entry a run writes into its folder (besides `lock` and the temporary files of
+/// atomic writes): what `--overwrite` may remove, and nothing else.
+pub const RUN_ENTRIES: [&str; 8] = [
+    "options.json",
+    "log.jsonl",
+    "weights.safetensors",
+    "encoder.safetensors",
+    "classes.txt",
+    "loss.png",
+    "checkpoints",
+    "depth",
+];
+
+/// An input a run reads, for the check that `--overwrite` cannot delete it: the option that
+/// names it and its path.
+pub struct Input<'a> {
+    pub option: &'a str,
+    pub path: &'a Path,
+}
+
+/// Checkpoint folders and their positions, newest first.
+pub type Checkpoints = Vec<(Position, PathBuf)>;
+
+/// A checkpoint folder that cannot serve a resume, and why.
+pub struct Damaged {
+    pub dir: PathBuf,
+    pub why: String,
+}
+
 impl RunDir {
     pub fn options(&self) -> PathBuf {
         self.0.join("options.json")
@@ -97,7 +126,18 @@ impl RunDir {
             .truncate(false)
             .open(&path)
             .with_context(|| format!("cannot open {}", path.display()))?;
-        if let Err(e) = file.try_lock() {
+        // A lock just released can still be held for a moment by a child process another
+        // thread is starting (a fork holds every open file until its exec closes them), so
+        // a busy lock is tried again for a second before it counts as another training's.
+        let mut result = file.try_lock();
+        for _ in 0..20 {
+            if !matches!(result, Err(std::fs::TryLockError::WouldBlock)) {
+                break;
+            }
+            std::thread::sleep(std::time::Duration::from_millis(50));
+            result = file.try_lock();
+        }
+        if let Err(e) = result {
             let holder = std::fs::read_to_string(&path).unwrap_or_default();
             return Err(match e {
                 std::fs::TryLockError::WouldBlock => anyhow::anyhow!(
@@ -112,28 +152,78 @@ impl RunDir {
         Ok(RunLock { _file: file })
     }
 
-    /// Prepares the folder for a new run (under the lock): an empty or missing folder is
-    /// used as it is; one that holds anything else is refused unless `overwrite`, which
-    /// removes its contents first.
-    pub fn prepare_fresh(&self, overwrite: bool) -> Result<()> {
+    /// Whether `name` is an entry a run writes (or leaves behind: the lock, temporary files).
+    fn is_run_entry(name: &str) -> bool {
+        RUN_ENTRIES.contains(&name) || name == "lock" || crate::io::is_atomic_tmp(name)
+    }
+
+    /// Prepares the folder for a new run (under the lock, after every input was checked):
+    /// an empty or missing folder (the lock and temporary files aside) is used as it is. One
+    /// that holds anything else is refused unless `overwrite`, which needs a run there (its
+    /// `options.json`) and removes only the entries a run writes ([`RUN_ENTRIES`]); what else
+    /// the folder holds is kept and returned.
+    pub fn prepare_fresh(&self, overwrite: bool) -> Result<Vec<PathBuf>> {
         let lock = self.lock_path();
         let entries: Vec<PathBuf> = std::fs::read_dir(&self.0)
             .with_context(|| format!("cannot list {}", self.0.display()))?
             .filter_map(|e| e.ok().map(|e| e.path()))
-            .filter(|p| *p != lock)
+            .filter(|p| *p != lock && !p.file_name().is_some_and(|n| crate::io::is_atomic_tmp(&n.to_string_lossy())))
             .collect();
         if entries.is_empty() {
-            return Ok(());
+            return Ok(Vec::new());
         }
+        let names = |v: &[PathBuf]| {
+            v.iter().filter_map(|p| p.file_name()).map(|n| n.to_string_lossy()).collect::<Vec<_>>().join(", ")
+        };
         ensure!(
             overwrite,
             "{} is not empty (it holds {}); continue that run with --resume, or replace it with --overwrite",
             self.0.display(),
-            entries.iter().filter_map(|p| p.file_name()).map(|n| n.to_string_lossy()).collect::<Vec<_>>().join(", ")
+            names(&entries)
         );
-        for p in entries {
+        ensure!(
+            self.is_run(),
+            "{} holds {} but no run (no options.json): --overwrite replaces only a run folder; choose an empty or new \
+             --out",
+            self.0.display(),
+            names(&entries)
+        );
+        let (ours, kept): (Vec<PathBuf>, Vec<PathBuf>) =
+            entries.into_iter().partition(|p| p.file_name().is_some_and(|n| Self::is_run_entry(&n.to_string_lossy())));
+        // options.json last: a removal that fails half-way still leaves a run folder.
+        let mut ours = ours;
+        ours.sort_by_key(|p| p.file_name().is_some_and(|n| n == "options.json"));
+        for p in ours {
             let r = if p.is_dir() { std::fs::remove_dir_all(&p) } else { std::fs::remove_file(&p) };
             r.with_context(|| format!("cannot remove {}", p.display()))?;
+        }
+        Ok(kept)
+    }
+
+    /// Refuses a run folder that is or holds one of `inputs` (a data folder, a split file,
+    /// initial weights) and, with `overwrite`, one that lies inside one: the run would write
+    /// over them, or `--overwrite` delete them. Paths are compared resolved (symbolic links
+    /// and `..` followed).
+    pub fn check_apart_from(&self, inputs: &[Input], overwrite: bool) -> Result<()> {
+        let out = resolved(&self.0)?;
+        for input in inputs {
+            let p = resolved(input.path)?;
+            let relation = if p == out {
+                "is"
+            } else if p.starts_with(&out) {
+                "holds"
+            } else if overwrite && out.starts_with(&p) {
+                "lies inside"
+            } else {
+                continue;
+            };
+            anyhow::bail!(
+                "the run folder {} {relation} the input {} {}: a run (and --overwrite) must not touch what it \
+                 reads; choose another --out",
+                self.0.display(),
+                input.option,
+                input.path.display()
+            );
         }
         Ok(())
     }
@@ -160,28 +250,79 @@ impl RunDir {
 
     /// The complete checkpoint folders (a readable `state.json`), newest first.
     pub fn checkpoints_newest_first(&self) -> Result<Vec<(Position, PathBuf)>> {
+        Ok(self.scan_checkpoints()?.0)
+    }
+
+    /// The checkpoint folders: those with a readable `state.json`, newest first, and those
+    /// whose `state.json` is missing or unreadable.
+    pub fn scan_checkpoints(&self) -> Result<(Checkpoints, Vec<Damaged>)> {
         let dir = self.checkpoints();
+        let (mut all, mut damaged) = (Vec::new(), Vec::new());
         if !dir.is_dir() {
-            return Ok(Vec::new());
+            return Ok((all, damaged));
         }
-        let mut all = Vec::new();
         for entry in std::fs::read_dir(&dir).with_context(|| format!("cannot list {}", dir.display()))? {
-            let path = entry?.path();
-            let name = path.file_name().and_then(|n| n.to_str()).unwrap_or_default();
-            if !name.starts_with("step_") || name.ends_with(".tmp") {
+            let path = entry.with_context(|| format!("cannot list {}", dir.display()))?.path();
+            let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+            if !name.starts_with("step_") || name.ends_with(".tmp") || !path.is_dir() {
                 continue;
             }
-            let Ok(text) = std::fs::read_to_string(path.join("state.json")) else { continue };
-            let Ok(pos) = serde_json::from_str::<Position>(&text) else { continue };
-            all.push((pos, path));
+            let state = path.join("state.json");
+            let read = std::fs::read(&state)
+                .map_err(|e| format!("{}: {e}", state.display()))
+                .and_then(|b| serde_json::from_slice::<Position>(&b).map_err(|e| format!("{}: {e}", state.display())));
+            match read {
+                Ok(pos) => all.push((pos, path)),
+                Err(why) => damaged.push(Damaged { dir: path, why }),
+            }
         }
         all.sort_by_key(|(pos, _)| std::cmp::Reverse(pos.step));
-        Ok(all)
+        damaged.sort_by(|a, b| b.dir.cmp(&a.dir));
+        Ok((all, damaged))
+    }
+
+    /// Whether the run has any checkpoint folder (intact or not).
+    pub fn has_checkpoints(&self) -> Result<bool> {
+        let (ok, damaged) = self.scan_checkpoints()?;
+        Ok(!ok.is_empty() || !damaged.is_empty())
     }
 
     /// The newest complete checkpoint folder.
     pub fn latest_checkpoint(&self) -> Result<Option<(Position, PathBuf)>> {
         Ok(self.checkpoints_newest_first()?.into_iter().next())
+    }
+
+    /// Where a resume starts: the newest checkpoint that `load` (which loads one folder into
+    /// the networks and returns the optimiser) accepts, each damaged one (newer ones that
+    /// fail to load, folders without a readable `state.json`) reported to `skipped`. `None`:
+    /// the run has no checkpoint at all (it died before its first), so it starts again from
+    /// step 0 with its options. Checkpoints that all fail are an error naming each.
+    pub fn resume_point(
+        &self,
+        mut load: impl FnMut(&Path) -> Result<ModuleOptimizer>,
+        skipped: &mut dyn FnMut(&str),
+    ) -> Result<Option<(Position, PathBuf, ModuleOptimizer)>> {
+        let (candidates, damaged) = self.scan_checkpoints()?;
+        let mut failures = Vec::new();
+        for d in damaged {
+            let why = format!("skipping damaged checkpoint {}: {}", d.dir.display(), d.why);
+            skipped(&why);
+            failures.push(why);
+        }
+        if candidates.is_empty() && failures.is_empty() {
+            return Ok(None);
+        }
+        for (pos, dir) in candidates {
+            match load(&dir) {
+                Ok(o) => return Ok(Some((pos, dir, o))),
+                Err(e) => {
+                    let why = format!("skipping damaged checkpoint {}: {e:#}", dir.display());
+                    skipped(&why);
+                    failures.push(why);
+                }
+            }
+        }
+        anyhow::bail!("{}: every checkpoint is damaged ({})", self.0.display(), failures.join("; "))
     }
 
     /// Writes a resumable checkpoint (model with parameter ids, optimiser state, position) as
@@ -227,17 +368,24 @@ impl RunDir {
         let model = dir.join("model.bpk");
         ensure!(model.is_file(), "{}: no model.bpk", dir.display());
         let mut store = BurnpackStore::from_file(&model);
-        let r = nets.load_from(&mut store).map_err(|e| anyhow::anyhow!("{}: {e}", model.display()))?;
+        let r = nets.load_from(&mut store).map_err(|e| {
+            let text = e.to_string();
+            let misfit = if text.contains("ShapeMismatch") { NOT_THE_NETWORKS } else { "" };
+            anyhow::anyhow!("{}: {misfit}{}", model.display(), brief(&text))
+        })?;
         ensure!(
             r.errors.is_empty() && r.missing.is_empty(),
-            "{}: checkpoint does not fit the networks of options.json",
-            dir.display()
+            "{}: {NOT_THE_NETWORKS}{} tensors of another shape, {} missing",
+            model.display(),
+            r.errors.len(),
+            r.missing.len()
         );
+        let optim_path = dir.join("optim.bin");
         let bytes =
-            std::fs::read(dir.join("optim.bin")).with_context(|| format!("{}: no optimizer state", dir.display()))?;
+            std::fs::read(&optim_path).with_context(|| format!("{}: no optimizer state", optim_path.display()))?;
         optim
             .from_bytes(burn::tensor::Bytes::from_bytes_vec(bytes))
-            .map_err(|e| anyhow::anyhow!("{}: optimizer state: {e}", dir.display()))
+            .map_err(|e| anyhow::anyhow!("{}: optimizer state: {}", optim_path.display(), brief(&e.to_string())))
     }
 
     /// Redraws `loss.png` from the log.
@@ -254,36 +402,57 @@ pub fn log_line(file: &mut std::fs::File, value: &serde_json::Value) -> Result<(
     Ok(())
 }
 
-/// Keeps the log entries of a run up to its checkpoint at `pos`: training records before
-/// `pos.step`, validations of the epochs before `pos.epoch` (a resumed run rewrites what
-/// followed).
-pub fn truncate_log(path: &Path, pos: &Position) -> Result<()> {
-    if !path.is_file() {
-        return Ok(());
+/// What a checkpoint that does not fit its run's networks says first.
+const NOT_THE_NETWORKS: &str = "does not fit the networks of the run's options.json (was its `net` edited?): ";
+
+/// An error text cut to its first 300 characters (burn's load errors list every tensor).
+fn brief(text: &str) -> String {
+    match text.char_indices().nth(300) {
+        Some((i, _)) => format!("{}... ({} characters in all)", &text[..i], text.chars().count()),
+        None => text.to_string(),
     }
-    let text = std::fs::read_to_string(path)?;
-    let kept: String = text
-        .lines()
-        .filter(|l| {
-            let Ok(v) = serde_json::from_str::<serde_json::Value>(l) else { return false };
-            let (step, epoch) = (v["step"].as_u64().map(|s| s as usize), v["epoch"].as_u64().map(|e| e as usize));
-            match v["kind"].as_str() {
-                Some("val") => epoch.is_some_and(|e| e < pos.epoch) && step.is_some_and(|s| s <= pos.step),
-                _ => step.is_some_and(|s| s < pos.step),
-            }
-        })
-        .map(|l| format!("{l}\n"))
-        .collect();
-    crate::io::write_bytes_atomic(path, kept.as_bytes())
 }
 
-/// Reads `(step, loss)` of the training records and of the validations of a log.
+/// Keeps the log entries of a run up to its checkpoint at `pos`: training records before
+/// `pos.step`, validations of the epochs before `pos.epoch` (a resumed run rewrites what
+/// followed). Lines that are not JSON records (a line torn by a kill, bytes that are not
+/// UTF-8) are dropped; their count is returned.
+pub fn truncate_log(path: &Path, pos: &Position) -> Result<usize> {
+    if !path.is_file() {
+        return Ok(0);
+    }
+    let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let mut dropped = 0;
+    let mut kept = String::new();
+    for line in bytes.split(|&b| b == b'\n').filter(|l| !l.is_empty()) {
+        let Some(v) = std::str::from_utf8(line).ok().and_then(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        else {
+            dropped += 1;
+            continue;
+        };
+        let (step, epoch) = (v["step"].as_u64().map(|s| s as usize), v["epoch"].as_u64().map(|e| e as usize));
+        let keep = match v["kind"].as_str() {
+            Some("val") => epoch.is_some_and(|e| e < pos.epoch) && step.is_some_and(|s| s <= pos.step),
+            _ => step.is_some_and(|s| s < pos.step),
+        };
+        if keep {
+            kept.push_str(&format!("{v}\n"));
+        }
+    }
+    crate::io::write_bytes_atomic(path, kept.as_bytes())?;
+    Ok(dropped)
+}
+
+/// Reads `(step, loss)` of the training records and of the validations of a log; a line
+/// that is not a JSON record is an error naming the file and the line.
 pub fn read_log(path: &Path) -> Result<(Curve, Curve)> {
-    let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
     let (mut train, mut val) = (Vec::new(), Vec::new());
-    for line in text.lines() {
-        let v: serde_json::Value =
-            serde_json::from_str(line).with_context(|| format!("{}: bad line", path.display()))?;
+    for (n, line) in bytes.split(|&b| b == b'\n').enumerate().filter(|(_, l)| !l.is_empty()) {
+        let v: serde_json::Value = std::str::from_utf8(line)
+            .map_err(anyhow::Error::from)
+            .and_then(|l| Ok(serde_json::from_str(l)?))
+            .with_context(|| format!("{}:{}: not a JSON record", path.display(), n + 1))?;
         let (Some(step), Some(loss)) = (v["step"].as_u64(), v["loss"].as_f64()) else { continue };
         match v["kind"].as_str() {
             Some("train") => train.push((step as usize, loss)),
@@ -292,4 +461,24 @@ pub fn read_log(path: &Path) -> Result<(Curve, Curve)> {
         }
     }
     Ok((train, val))
+}
+
+/// `path` made absolute and resolved as far as it exists (symbolic links, `..`), the rest
+/// appended: a path that does not exist yet compares as it will once made.
+pub fn resolved(path: &Path) -> Result<PathBuf> {
+    let abs = std::path::absolute(path).with_context(|| format!("{}: not a usable path", path.display()))?;
+    let mut head = abs.as_path();
+    let mut tail = Vec::new();
+    loop {
+        if let Ok(c) = head.canonicalize() {
+            return Ok(tail.iter().rev().fold(c, |p: PathBuf, t| p.join(t)));
+        }
+        match (head.parent(), head.file_name()) {
+            (Some(parent), Some(name)) => {
+                tail.push(name.to_os_string());
+                head = parent;
+            }
+            _ => return Ok(abs),
+        }
+    }
 }

@@ -7,7 +7,7 @@ use std::time::Instant;
 
 use anyhow::Result;
 
-use super::run_dir::{Position, RunDir, RunLock};
+use super::run_dir::{Input, Position, RunDir, RunLock};
 
 /// How the steps of an epoch ended.
 pub enum EpochEnd {
@@ -42,17 +42,32 @@ pub trait EpochLoop {
     fn message(&mut self, m: &str);
 }
 
-/// Locks `run` for the run's life and prepares it: a resume needs a run there; a fresh run
-/// needs an empty folder (or `overwrite`); stale temporary files go.
-pub fn open_run(run: &RunDir, resume: bool, overwrite: bool) -> Result<RunLock> {
+/// Locks `run` for the run's life: a resume needs a run there; a new run's folder must keep
+/// apart from its `inputs` ([`RunDir::check_apart_from`]). Nothing is changed in the folder
+/// yet: the caller checks its inputs, then calls [`prepare_run`].
+pub fn lock_run(run: &RunDir, resume: bool, overwrite: bool, inputs: &[Input]) -> Result<RunLock> {
+    if !resume {
+        run.check_apart_from(inputs, overwrite)?;
+    }
     let lock = run.lock()?;
     if resume {
         anyhow::ensure!(run.is_run(), "{}: no run to resume (no options.json)", run.0.display());
-    } else {
-        run.prepare_fresh(overwrite)?;
     }
-    run.clean_stale()?;
     Ok(lock)
+}
+
+/// Prepares a locked run folder once every input has been checked: a fresh run needs an
+/// empty folder (or `overwrite`, which removes only an old run's entries; what else is kept
+/// is said in a message); stale temporary files go.
+pub fn prepare_run(run: &RunDir, resume: bool, overwrite: bool, message: &mut dyn FnMut(&str)) -> Result<()> {
+    if !resume {
+        let kept = run.prepare_fresh(overwrite)?;
+        if !kept.is_empty() {
+            let names: Vec<_> = kept.iter().filter_map(|p| p.file_name()).map(|n| n.to_string_lossy()).collect();
+            message(&format!("--overwrite kept what a run does not write: {}", names.join(", ")));
+        }
+    }
+    run.clean_stale()
 }
 
 /// Whether there is nothing left to train (said in a message), before the loop.

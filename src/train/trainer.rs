@@ -23,8 +23,10 @@ use rand_chacha::ChaCha8Rng;
 
 use super::batch::{BatchTensors, batch_loss, collate, epoch_batches, mix, scalar};
 use super::options::{TrainOptions, learning_rate, pose_learning_rate};
-use super::run_dir::{Position, RunDir, log_line, truncate_log};
-use super::run_loop::{EpochEnd, EpochLoop, Progress, advance, check_loss, nothing_to_do, open_run, run_epochs};
+use super::run_dir::{Input, Position, RunDir, log_line, truncate_log};
+use super::run_loop::{
+    EpochEnd, EpochLoop, Progress, advance, check_loss, lock_run, nothing_to_do, prepare_run, run_epochs,
+};
 use super::validation::{ValResult, validation_pass};
 use crate::data::dataset::{Dataset, DatasetOptions, Sample};
 use crate::data::loader::Loader;
@@ -152,14 +154,27 @@ impl Trainer {
     /// the cause; a non-finite loss or weights end it without one.
     pub fn run(&mut self, resume: bool) -> Result<TrainSummary> {
         self.opts.check()?;
-        let _lock = open_run(&self.run, resume, self.overwrite)?;
+        let o = &self.opts;
+        let mut inputs = vec![
+            Input { option: "--data-path", path: &o.data_path },
+            Input { option: "--split-file", path: &o.split_file },
+        ];
+        inputs.extend(o.val_split_file.iter().map(|p| Input { option: "--val-split-file", path: p }));
+        inputs.extend(o.weights_init.iter().map(|p| Input { option: "--weights-init", path: p }));
+        let _lock = lock_run(&self.run, resume, self.overwrite, &inputs)?;
+        // Every input is checked before the run folder changes (an --overwrite removes the
+        // old run only then).
         let data = self.open_data()?;
+        for init in &self.opts.weights_init {
+            crate::weights::read_config(init)?;
+        }
+        let run = RunDir(self.run.0.clone());
+        prepare_run(&run, resume, self.overwrite, &mut |m| self.message(m))?;
         let mut state = self.start(resume, data.0.len())?;
         if nothing_to_do(self, &state) {
             let p = state.pos;
             return Ok(TrainSummary { position: p, last_loss: None, last_val: None, stopped_early: false });
         }
-        let run = RunDir(self.run.0.clone());
         let stopped_early = run_epochs(self, &mut state, &data, &run)?;
         self.run.plot_losses()?;
         let RunState { pos, last_loss, last_val, .. } = state;
@@ -188,13 +203,21 @@ impl Trainer {
     }
 
     /// A new run (seeded initialisation, `--weights-init`, `options.json`, a fresh log) or the
-    /// run folder's newest checkpoint.
+    /// run folder's newest checkpoint. A resumed run that has no checkpoint yet (it died
+    /// before its first) starts again from step 0 with its stored options.
     fn start(&mut self, resume: bool, samples: usize) -> Result<RunState> {
         // Seeded initialisation on the CPU, then moved: the same options give the same start
         // on every device.
         let cpu = Device::flex().autodiff();
         cpu.seed(mix(self.opts.seed, 0x1417));
-        if !resume {
+        let from_checkpoint = resume && self.run.has_checkpoints()?;
+        if resume && !from_checkpoint {
+            self.message(&format!(
+                "{} has no checkpoint yet: training it from step 0 with its options",
+                self.run.0.display()
+            ));
+        }
+        if !from_checkpoint {
             // Before the networks are built (and `options.json` written, so a resume builds
             // the same ones).
             for init in self.opts.weights_init.clone() {
@@ -204,7 +227,7 @@ impl Trainer {
             }
         }
         let mut nets = self.opts.net.init(&cpu)?;
-        if !resume {
+        if !from_checkpoint {
             // Drawn here, not at the first step's forward pass (which would draw them from
             // the training device's generator, after stochastic depth's reseeding).
             crate::model::materialize(&nets);
@@ -214,10 +237,13 @@ impl Trainer {
         }
         let mut optim = adam();
         let mut pos = Position::default();
-        if resume {
+        if from_checkpoint {
             let (p, dir, o) = self.newest_intact_checkpoint(&mut nets)?;
             (pos, optim) = (p, o);
-            truncate_log(&self.run.log(), &pos)?;
+            let dropped = truncate_log(&self.run.log(), &pos)?;
+            if dropped > 0 {
+                self.message(&format!("{}: dropped {dropped} unreadable lines", self.run.log().display()));
+            }
             self.message(&format!("resuming from {} (epoch {}, step {})", dir.display(), pos.epoch, pos.step));
         } else {
             if let Some(depth) = self.opts.initial_depth {
@@ -231,8 +257,10 @@ impl Trainer {
             for init in &self.opts.weights_init {
                 crate::weights::load_into(init, &mut nets, self.opts.weights_init_part)?;
             }
-            let options = serde_json::to_string_pretty(&self.opts)?;
-            crate::io::write_bytes_atomic(&self.run.options(), options.as_bytes())?;
+            if !resume {
+                let options = serde_json::to_string_pretty(&self.opts)?;
+                crate::io::write_bytes_atomic(&self.run.options(), options.as_bytes())?;
+            }
             let _ = std::fs::remove_file(self.run.log());
         }
         let log = std::fs::OpenOptions::new()
@@ -250,22 +278,16 @@ impl Trainer {
             start: Instant::now(),
             last_loss: None,
             last_val: None,
-            checkpointed: resume.then_some(pos.step),
+            checkpointed: from_checkpoint.then_some(pos.step),
             last_good: self.run.latest_checkpoint()?.map(|(_, p)| p),
         })
     }
 
     /// Loads the newest checkpoint that loads; damaged newer ones are reported and skipped.
     fn newest_intact_checkpoint(&mut self, nets: &mut Networks) -> Result<(Position, PathBuf, ModuleOptimizer)> {
-        let candidates = self.run.checkpoints_newest_first()?;
-        anyhow::ensure!(!candidates.is_empty(), "{}: no checkpoint to resume from", self.run.0.display());
-        for (pos, dir) in candidates {
-            match RunDir::load_checkpoint(&dir, nets, adam()) {
-                Ok(o) => return Ok((pos, dir, o)),
-                Err(e) => self.message(&format!("skipping damaged checkpoint {}: {e:#}", dir.display())),
-            }
-        }
-        anyhow::bail!("{}: every checkpoint is damaged", self.run.0.display())
+        let run = RunDir(self.run.0.clone());
+        let point = run.resume_point(|dir| RunDir::load_checkpoint(dir, nets, adam()), &mut |m| self.message(m))?;
+        point.with_context(|| format!("{}: no checkpoint to resume from", self.run.0.display()))
     }
 
     /// The rest of the current epoch: each step after checking the budget and the stop flag.

@@ -121,6 +121,7 @@ pub fn read_config(path: &Path) -> Result<NetConfig> {
 /// Builds the networks a checkpoint describes and loads every tensor into them.
 pub fn load(path: &Path, device: &Device) -> Result<(NetConfig, Networks)> {
     let config = read_config(path)?;
+    config.check_memory(1, None, &path.display().to_string())?;
     if let Some(parts) = read_parts(path)? {
         anyhow::bail!(
             "{}: holds only pretrained weights ({}), not a whole model: start a training from it with \
@@ -132,8 +133,18 @@ pub fn load(path: &Path, device: &Device) -> Result<(NetConfig, Networks)> {
     let mut nets = config.init(device)?;
     let mut store = SafetensorsStore::from_file(path).allow_partial(true).validate(true);
     let result = nets.load_from(&mut store).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
-    check_applied(path, &result, &|p| p.to_string())?;
+    check_applied(&path.display().to_string(), &result, &|_| None)?;
+    check_finite(path, &nets)?;
     Ok((config, nets))
+}
+
+/// Refuses weights holding a NaN or an infinity (they would give NaN depth maps), naming
+/// the file and the tensor.
+pub fn check_finite(path: &Path, nets: &Networks) -> Result<()> {
+    if let Some((tensor, n)) = crate::model::first_non_finite(nets) {
+        anyhow::bail!("{}: tensor '{tensor}' holds {n} non-finite values (NaN or infinity)", path.display());
+    }
+    Ok(())
 }
 
 /// Which part of a checkpoint `--weights-init` takes.
@@ -177,7 +188,7 @@ pub fn load_into(path: &Path, nets: &mut Networks, part: InitPart) -> Result<()>
         );
     }
     ensure!(!result.applied.is_empty(), "{}: no tensor applies to these networks", path.display());
-    Ok(())
+    check_finite(path, nets)
 }
 
 pub(super) fn join(items: impl Iterator<Item = String>) -> String {
@@ -191,33 +202,35 @@ pub(super) fn join(items: impl Iterator<Item = String>) -> String {
 }
 
 /// Turns an [`ApplyResult`] into an error naming what is missing, extra or mis-shaped;
-/// `source` names the file tensor behind one of our paths.
-pub(super) fn check_applied(path: &Path, result: &ApplyResult, source: &dyn Fn(&str) -> String) -> Result<()> {
-    ensure!(
-        result.errors.is_empty(),
-        "{}: {}",
-        path.display(),
-        join(result.errors.iter().map(|e| match e {
-            burn::store::ApplyError::ShapeMismatch { path, expected, found } => format!(
-                "tensor '{}' has shape {:?} where the network needs {:?}",
-                source(path),
-                found.as_slice(),
-                expected.as_slice()
-            ),
-            other => other.to_string(),
-        }))
-    );
+/// `what` names the files applied, `source` the file and the tensor behind one of our paths
+/// (where it knows them), so that each error names the file it comes from.
+pub(super) fn check_applied(
+    what: &str,
+    result: &ApplyResult,
+    source: &dyn Fn(&str) -> Option<(String, String)>,
+) -> Result<()> {
+    let named = |p: &str| source(p).unwrap_or_else(|| (what.to_string(), p.to_string()));
+    if let Some(burn::store::ApplyError::ShapeMismatch { path, expected, found }) = result.errors.first() {
+        let (file, tensor) = named(path);
+        anyhow::bail!(
+            "{file}: tensor '{tensor}' has shape {:?} where the network needs {:?}{}",
+            found.as_slice(),
+            expected.as_slice(),
+            if result.errors.len() > 1 { format!(" ({} more errors)", result.errors.len() - 1) } else { String::new() }
+        );
+    }
+    ensure!(result.errors.is_empty(), "{what}: {}", join(result.errors.iter().map(|e| e.to_string())));
     ensure!(
         result.missing.is_empty(),
-        "{}: missing tensors {}",
-        path.display(),
+        "{what}: missing tensors {}",
         join(result.missing.iter().map(|(p, _)| p.clone()))
     );
-    ensure!(
-        result.unused.is_empty(),
-        "{}: tensors the network does not have: {}",
-        path.display(),
-        join(result.unused.iter().map(|p| source(p)))
-    );
+    if let Some(first) = result.unused.first() {
+        let (file, _) = named(first);
+        let from_file: Vec<String> =
+            result.unused.iter().filter_map(|p| source(p).filter(|(f, _)| *f == file).map(|(_, t)| t)).collect();
+        let list = if from_file.is_empty() { join(result.unused.iter().cloned()) } else { join(from_file.into_iter()) };
+        anyhow::bail!("{file}: tensors the network does not have: {list}");
+    }
     Ok(())
 }

@@ -52,8 +52,16 @@ pub fn import(
     let mut enc = Pth::open(paths.encoder)?;
     let mut dec = Pth::open(paths.depth)?;
     let size = |f: &Pth, k: &str| -> Result<usize> {
+        if let Some(kind) = f.others.get(k) {
+            anyhow::bail!("{}: '{k}' is {kind}, not an integer (the input size)", f.name());
+        }
         let v = *f.ints.get(k).with_context(|| format!("{}: no '{k}' entry (the input size)", f.name()))?;
-        ensure!(v > 0, "{}: '{k}' is {v}", f.name());
+        ensure!(
+            v > 0 && v as u64 <= crate::model::network::MAX_SIDE as u64,
+            "{}: '{k}' is {v}, not an input size (1 to {})",
+            f.name(),
+            crate::model::network::MAX_SIDE
+        );
         Ok(v as usize)
     };
     let (height, width) = (size(&enc, "height")?, size(&enc, "width")?);
@@ -98,6 +106,8 @@ pub fn import(
     for f in files {
         f.finish()?;
     }
-    out.apply(&mut nets, paths.encoder)?;
+    let mut read = vec![paths.encoder.display().to_string(), paths.depth.display().to_string()];
+    read.extend(paths.pose_encoder.iter().chain(&paths.pose).map(|p| p.display().to_string()));
+    out.apply(&mut nets, &read.join(", "))?;
     Ok((config, nets))
 }

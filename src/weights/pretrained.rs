@@ -68,6 +68,8 @@ pub fn import_pretrained(
         "nothing to import: give --encoder and/or --pose-encoder"
     );
     let mut config = NetConfig { height, width, ..arch.config() };
+    config.check().context("--height/--width")?;
+    config.check_memory(1, None, "--height/--width")?;
     let mut out = Converted::default();
     let mut files = Vec::new();
     let mut parts = Vec::new();

@@ -22,6 +22,9 @@ pub struct Pth {
     tensors: HashMap<String, Stored>,
     /// Plain-int entries (the official `encoder.pth` stores `height` and `width`).
     pub ints: HashMap<String, i64>,
+    /// The Python type of every other non-tensor entry at the top level (for errors that say
+    /// what an entry is instead of the int it should be).
+    pub others: HashMap<String, String>,
     used: BTreeSet<String>,
 }
 
@@ -66,7 +69,8 @@ impl Pth {
         let strip = |k: &str| k.strip_prefix("module.").unwrap_or(k).to_string();
         if path.extension().is_some_and(|e| e.eq_ignore_ascii_case("safetensors")) {
             let tensors = read_safetensors(path)?.into_iter().map(|(k, v)| (strip(&k), v)).collect();
-            return Ok(Self { path: path.to_path_buf(), tensors, ints: HashMap::new(), used: BTreeSet::new() });
+            let (ints, others) = (HashMap::new(), HashMap::new());
+            return Ok(Self { path: path.to_path_buf(), tensors, ints, others, used: BTreeSet::new() });
         }
         let reader = match key {
             None => PytorchReader::new(path),
@@ -74,15 +78,27 @@ impl Pth {
         }
         .map_err(|e| anyhow::anyhow!("{}: not a readable PyTorch checkpoint: {e}", path.display()))?;
         let tensors = reader.into_tensors().into_iter().map(|(k, v)| (strip(&k), Stored::Torch(v))).collect();
-        let mut ints = HashMap::new();
+        let (mut ints, mut others) = (HashMap::new(), HashMap::new());
         if let Ok(PickleValue::Dict(d)) = PytorchReader::read_pickle_data(path, None) {
             for (k, v) in d {
-                if let PickleValue::Int(i) = v {
-                    ints.insert(strip(&k), i);
-                }
+                let kind = match v {
+                    PickleValue::Int(i) => {
+                        ints.insert(strip(&k), i);
+                        continue;
+                    }
+                    PickleValue::None => "None".to_string(),
+                    PickleValue::Bool(b) => format!("the bool {}", if b { "True" } else { "False" }),
+                    PickleValue::Float(f) => format!("the float {f}"),
+                    PickleValue::String(t) => format!("the string {t:?}"),
+                    PickleValue::List(_) => "a list".to_string(),
+                    PickleValue::Dict(_) => "a dict".to_string(),
+                    PickleValue::Bytes(_) => "bytes".to_string(),
+                    PickleValue::Unsupported(t) => format!("a {t}"),
+                };
+                others.insert(strip(&k), kind);
             }
         }
-        Ok(Self { path: path.to_path_buf(), tensors, ints, used: BTreeSet::new() })
+        Ok(Self { path: path.to_path_buf(), tensors, ints, others, used: BTreeSet::new() })
     }
 
     /// Every tensor name of the file.
@@ -136,6 +152,8 @@ impl Pth {
                 .collect(),
             other => bail!("{}: tensor '{key}' has dtype {other:?}, expected a float type", self.name()),
         };
+        let bad = values.iter().filter(|v| !v.is_finite()).count();
+        ensure!(bad == 0, "{}: tensor '{key}' holds {bad} non-finite values (NaN or infinity)", self.name());
         self.used.insert(key.to_string());
         Ok((t.shape().to_vec(), values))
     }
@@ -225,12 +243,13 @@ fn half_to_f32(h: u16) -> f32 {
 #[derive(Default)]
 pub struct Converted {
     tensors: Vec<burn::store::burn_pack::Tensor>,
-    origin: HashMap<String, String>,
+    /// Our path -> (file, its tensor name).
+    origin: HashMap<String, (String, String)>,
 }
 
 impl Converted {
     pub fn push(&mut self, ours: String, file: &Pth, key: &str, shape: Vec<usize>, values: Vec<f32>) {
-        self.origin.insert(ours.clone(), format!("{}: '{key}'", file.name()));
+        self.origin.insert(ours.clone(), (file.name(), key.to_string()));
         self.tensors.push(burn::store::bridge::from_data(TensorData::new(values, shape), ours, None));
     }
 
@@ -291,13 +310,14 @@ impl Converted {
         let origin = self.origin;
         let mut result = nets.apply(self.tensors, None, None, false);
         result.missing.retain(|(p, _)| prefixes.iter().any(|q| p.starts_with(q)));
-        check_applied(what, &result, &|p| origin.get(p).cloned().unwrap_or_else(|| p.to_string()))
+        check_applied(&what.display().to_string(), &result, &|p| origin.get(p).cloned())
     }
 
-    /// Applies everything to `nets`, naming file tensors in errors.
-    pub fn apply(self, nets: &mut Networks, what: &Path) -> Result<()> {
+    /// Applies everything to `nets`, naming file tensors in errors (`what`: the files read,
+    /// for errors about our tensors).
+    pub fn apply(self, nets: &mut Networks, what: &str) -> Result<()> {
         let origin = self.origin;
         let result = nets.apply(self.tensors, None, None, false);
-        check_applied(what, &result, &|p| origin.get(p).cloned().unwrap_or_else(|| p.to_string()))
+        check_applied(what, &result, &|p| origin.get(p).cloned())
     }
 }
