@@ -63,11 +63,40 @@ enum InitPartArg {
 #[command(allow_negative_numbers = true)]
 pub struct TrainArgs {
     /// The data folder (KITTI raw layout; a `swindepth synth` world is one).
-    #[arg(long, required_unless_present = "resume", conflicts_with = "resume")]
+    #[arg(long, required_unless_present_any = ["resume", "sequences"], conflicts_with_all = ["resume", "sequences"])]
     data_path: Option<PathBuf>,
     /// Training split file (Monodepth2 format: `folder frame side`).
-    #[arg(long, required_unless_present = "resume", conflicts_with = "resume")]
+    #[arg(long, required_unless_present_any = ["resume", "sequences"], conflicts_with_all = ["resume", "sequences"])]
     split_file: Option<PathBuf>,
+    /// Train on your own camera: a folder whose subfolders of frames (png/jpg, in name order)
+    /// and video files (mp4 mov mkv avi webm) are sequences; no split files.
+    #[arg(long, conflicts_with = "resume")]
+    sequences: Option<PathBuf>,
+    /// Validation sequences (default: the last --val-fraction of each sequence).
+    #[arg(long, requires = "sequences")]
+    val_sequences: Option<PathBuf>,
+    /// The share of each sequence held out for validation without --val-sequences.
+    #[arg(long, requires = "sequences", conflicts_with = "val_sequences", default_value_t = 0.1)]
+    val_fraction: f64,
+    /// The camera's intrinsics in pixels of the stored frames: fx,fy,cx,cy (default: each
+    /// sequence's cam.txt, SC-Depth's 3x3 K).
+    #[arg(long, requires = "sequences", value_delimiter = ',', num_args = 4, allow_negative_numbers = true)]
+    intrinsics: Option<Vec<f64>>,
+    /// An approximate camera: this horizontal field of view in degrees, the principal point
+    /// at the centre.
+    #[arg(long, requires = "sequences", conflicts_with = "intrinsics")]
+    fov: Option<f64>,
+    /// Keep frames at about this rate (videos by their timestamps; folders with
+    /// --source-fps). KITTI's 10 fps is what the presets were tuned for.
+    #[arg(long, requires = "sequences")]
+    fps: Option<f64>,
+    /// The frame rate image folders were recorded at (for --fps).
+    #[arg(long, requires = "sequences")]
+    source_fps: Option<f64>,
+    /// Frames whose mean absolute grey difference to the last kept one is below this are
+    /// static and dropped.
+    #[arg(long, requires = "sequences", default_value_t = swindepth::data::sequences::DEFAULT_STATIC_THRESHOLD)]
+    static_threshold: f64,
     /// Validation split file (validated on at the end of every epoch).
     #[arg(long, conflicts_with = "resume")]
     val_split_file: Option<PathBuf>,
@@ -219,8 +248,29 @@ impl TrainArgs {
     }
 
     /// The library's view of the flags of a new run.
+    /// How `--sequences` is read.
+    fn sequence_options(&self) -> Option<swindepth::data::sequences::SequenceOptions> {
+        use swindepth::data::sequences::{GivenIntrinsics, SequenceOptions};
+        let dir = self.sequences.clone()?;
+        let intrinsics = match (&self.intrinsics, self.fov) {
+            (Some(k), _) => Some(GivenIntrinsics::Pixels([k[0], k[1], k[2], k[3]])),
+            (None, Some(f)) => Some(GivenIntrinsics::Fov(f)),
+            (None, None) => None,
+        };
+        Some(SequenceOptions {
+            val_dir: self.val_sequences.clone(),
+            val_fraction: self.val_fraction,
+            intrinsics,
+            fps: self.fps,
+            source_fps: self.source_fps,
+            static_threshold: self.static_threshold,
+            ..SequenceOptions::new(dir)
+        })
+    }
+
     fn overrides(&self) -> Overrides {
         Overrides {
+            sequences: self.sequence_options(),
             val_split_file: self.val_split_file.clone(),
             encoder: self.encoder.map(|e| match e {
                 EncoderArg::Swindepth => EncoderChoice::Swindepth,
@@ -308,9 +358,14 @@ pub fn run(args: TrainArgs) -> Result<()> {
                 PresetArg::Paper => Preset::Paper,
                 PresetArg::Demo => Preset::Demo,
             };
-            let (data, split) = (args.data_path.clone(), args.split_file.clone());
-            let (data, split) = (data.expect("clap requires it"), split.expect("clap requires it"));
-            (args.overrides().apply(preset, data, split)?, args.out.clone().expect("clap requires it"), false)
+            let overrides = args.overrides();
+            let opts = if overrides.sequences.is_some() {
+                overrides.apply_sequences(preset)?
+            } else {
+                let (data, split) = (args.data_path.clone(), args.split_file.clone());
+                overrides.apply(preset, data.expect("clap requires it"), split.expect("clap requires it"))?
+            };
+            (opts, args.out.clone().expect("clap requires it"), false)
         }
     };
     let mut trainer = Trainer::new(opts, RunDir(out), args.device.open()?.autodiff());

@@ -18,6 +18,7 @@ use rayon::prelude::*;
 
 use super::augment::ColorJitter;
 use super::kitti::{CameraCalib, KITTI_DEFAULT_K, Side, SplitLine, gt_depth_path, image_path};
+use super::sequences::{Part, SequenceOptions, SequenceSet};
 use crate::geometry::{Mat4, mat4_mul, mat4_rigid_inverse, mirror_x};
 use crate::map::Map;
 
@@ -86,6 +87,9 @@ pub struct Dataset {
     sizes: HashMap<(String, u8), (usize, usize)>,
     /// Camera poses per (drive folder, side), read when first asked for.
     poses: std::sync::Mutex<HashMap<(String, Side), DrivePoses>>,
+    /// The source when it is a folder of sequences ([`super::sequences`]): its lines are
+    /// `(sequence name, kept frame)`; otherwise the KITTI raw layout under `opts.root`.
+    sequences: Option<std::sync::Arc<SequenceSet>>,
 }
 
 /// The camera-to-world poses of a drive's frames, where it has them.
@@ -121,7 +125,42 @@ impl Dataset {
             }
         }
         let poses = Default::default();
-        Ok(Self { opts, split_file: split_file.to_path_buf(), lines, k_norm, sizes, poses })
+        Ok(Self { opts, split_file: split_file.to_path_buf(), lines, k_norm, sizes, poses, sequences: None })
+    }
+
+    /// The `part` of a folder of sequences as a data set (every frame read once: sizes,
+    /// static frames, intrinsics; see [`super::sequences`]). `opts.root` is the folder.
+    pub fn open_sequences(opts: DatasetOptions, seq: &SequenceOptions, part: Part) -> Result<Self> {
+        ensure!(opts.frame_ids.first() == Some(&0), "frame ids {:?} must start with 0 (the target)", opts.frame_ids);
+        let set = SequenceSet::open(seq, part, &opts.frame_ids, (opts.width, opts.height))?;
+        let dir =
+            if part == Part::Val { seq.val_dir.clone().unwrap_or_else(|| seq.dir.clone()) } else { seq.dir.clone() };
+        Ok(Self {
+            opts,
+            split_file: dir,
+            lines: set.lines.clone(),
+            k_norm: HashMap::new(),
+            sizes: HashMap::new(),
+            poses: Default::default(),
+            sequences: Some(std::sync::Arc::new(set)),
+        })
+    }
+
+    /// The sequences behind this data set, when it reads a folder of them.
+    pub fn sequences(&self) -> Option<&SequenceSet> {
+        self.sequences.as_deref()
+    }
+
+    /// Frame `line.frame + id` at its stored size (a sequence's: cropped to the training
+    /// aspect ratio).
+    fn frame_image(&self, line: &SplitLine, id: i32) -> Result<image::RgbImage> {
+        let frame = line.frame as i64 + id as i64;
+        ensure!(frame >= 0, "'{line}': frame {} {id:+} is before the first frame", line.frame);
+        if let Some(set) = &self.sequences {
+            return set.sequence(line).frame(frame as usize);
+        }
+        let path = image_path(&self.opts.root, &line.folder, line.side, frame as u32, &self.opts.ext);
+        crate::io::open_rgb8(&path)
     }
 
     pub fn len(&self) -> usize {
@@ -142,6 +181,17 @@ impl Dataset {
     /// the line's ground truth (where it has one) is readable; the first bad line is named
     /// with its line number.
     pub fn check_files(&self, with_depth: bool) -> Result<()> {
+        if self.sequences.is_some() {
+            // Every frame was read when the sequences were opened; their depth here.
+            if with_depth {
+                for i in 0..self.lines.len() {
+                    if let Some(p) = self.depth_gt_path(i) {
+                        check_depth_gt(&p).with_context(|| format!("'{}'", self.lines[i]))?;
+                    }
+                }
+            }
+            return Ok(());
+        }
         let bad = self.lines.par_iter().enumerate().find_map_first(|(i, line)| {
             let frames = self.opts.frame_ids.iter().map(|&id| self.check_frame(line, id));
             let depth = with_depth.then(|| self.depth_gt_path(i).map_or(Ok(()), |p| check_depth_gt(&p)));
@@ -177,6 +227,10 @@ impl Dataset {
     /// network predicts it), where the data set has poses.
     pub fn relative_motion(&self, index: usize, id: i32) -> Result<Option<Mat4>> {
         let line = &self.lines[index];
+        if let Some(set) = &self.sequences {
+            let source = (line.frame as i64 + id as i64) as usize;
+            return Ok(set.sequence(line).relative_motion(line.frame as usize, source));
+        }
         let key = (line.folder.clone(), line.side);
         let poses = {
             let mut cache = self.poses.lock().unwrap_or_else(|e| e.into_inner());
@@ -204,7 +258,8 @@ impl Dataset {
                 if self.relative_motion(i, id)?.is_none() {
                     bail!(
                         "{}:{}: '{}': the data set has no poses for this drive (poses.txt, or KITTI's oxts/data \
-                         with calib_imu_to_velo.txt), which known motion (--motion) needs",
+                         with calib_imu_to_velo.txt; a sequence: poses.txt in its folder, <video stem>.poses.txt \
+                         beside a video), which known motion (--motion) needs",
                         self.split_file.display(),
                         i + 1,
                         self.lines[i]
@@ -219,6 +274,9 @@ impl Dataset {
     /// KITTI's projected LiDAR `proj_depth/velodyne/*.npz`).
     pub fn depth_gt_path(&self, index: usize) -> Option<PathBuf> {
         let l = &self.lines[index];
+        if let Some(set) = &self.sequences {
+            return set.sequence(l).depth_path(l.frame as usize);
+        }
         let png = gt_depth_path(&self.opts.root, &l.folder, l.side, l.frame);
         if png.is_file() {
             return Some(png);
@@ -229,6 +287,9 @@ impl Dataset {
 
     /// `(fx, fy, cx, cy)` of `line`'s camera at the training size.
     fn k(&self, line: &SplitLine) -> [f64; 4] {
+        if let Some(set) = &self.sequences {
+            return set.sequence(line).k_at(self.opts.width, self.opts.height);
+        }
         let n = if self.opts.kitti_default_k {
             KITTI_DEFAULT_K
         } else {
@@ -249,10 +310,7 @@ impl Dataset {
         let mut color = Vec::with_capacity(self.opts.frame_ids.len());
         let mut target_scaled = Vec::new();
         for &id in &self.opts.frame_ids {
-            let path = self
-                .frame_path(line, id)
-                .with_context(|| format!("'{line}': frame {} {id:+} is before the first frame", line.frame))?;
-            let mut img = crate::io::open_rgb8(&path)?;
+            let mut img = self.frame_image(line, id)?;
             if flip {
                 image::imageops::flip_horizontal_in_place(&mut img);
             }
@@ -270,8 +328,16 @@ impl Dataset {
             Some(j) => color.iter().map(|c| j.apply(c, w * h)).collect(),
             None => color.clone(),
         };
-        let depth_gt =
-            if with_depth { self.depth_gt_path(index).map(|p| load_depth_gt(&p, flip)).transpose()? } else { None };
+        let depth_gt = match (&self.sequences, with_depth) {
+            (_, false) => None,
+            (Some(set), true) => set.sequence(line).depth(line.frame as usize)?.map(|mut m| {
+                if flip {
+                    m.flip_horizontal();
+                }
+                m
+            }),
+            (None, true) => self.depth_gt_path(index).map(|p| load_depth_gt(&p, flip)).transpose()?,
+        };
         let motion = self.opts.frame_ids[1..]
             .iter()
             .map(|&id| Ok(self.relative_motion(index, id)?.map(|m| if flip { mirror_x(&m) } else { m })))

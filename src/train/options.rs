@@ -3,7 +3,7 @@
 
 use std::path::PathBuf;
 
-use anyhow::{Result, ensure};
+use anyhow::{Context, Result, ensure};
 
 use crate::loss::objective::ObjectiveOptions;
 use crate::model::dcmnet::DcmConfig;
@@ -16,8 +16,18 @@ use crate::weights::InitPart;
 /// Everything a run is configured with (written to `RUN/options.json`).
 #[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
 pub struct TrainOptions {
+    /// The KITTI raw folder; with `sequences`, the folder of sequences.
     pub data_path: PathBuf,
+    /// The training split file; with `sequences`, the folder of sequences too (no split).
     pub split_file: PathBuf,
+    /// Train on a folder of frame sequences and videos instead of split files
+    /// (`--sequences`): how they are read.
+    #[serde(default)]
+    pub sequences: Option<crate::data::sequences::SequenceOptions>,
+    /// What the sequences held when the run started: per sequence the frames kept, those
+    /// dropped as static or by `--fps`, the stored size and K and where K came from.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sequences_read: Option<serde_json::Value>,
     pub val_split_file: Option<PathBuf>,
     pub net: NetConfig,
     pub frame_ids: Vec<i32>,
@@ -135,6 +145,17 @@ impl TrainOptions {
             "--initial-motion must be a number of metres per frame"
         );
         ensure!(self.net.pose, "training needs the pose network");
+        if let Some(seq) = &self.sequences {
+            seq.check()?;
+            ensure!(
+                self.val_split_file.is_none(),
+                "--val-split-file goes with --split-file; sequences take --val-sequences or --val-fraction"
+            );
+            ensure!(
+                !self.kitti_default_k,
+                "--kitti-default-k is for KITTI's layout; sequences take --intrinsics or --fov"
+            );
+        }
         let ids = &self.frame_ids;
         let distinct = ids.iter().enumerate().all(|(i, a)| !ids[..i].contains(a));
         ensure!(
@@ -217,6 +238,8 @@ impl Preset {
         let paper = TrainOptions {
             data_path,
             split_file,
+            sequences: None,
+            sequences_read: None,
             val_split_file: None,
             net: NetConfig::swindepth(),
             frame_ids: vec![0, -1, 1],
@@ -311,6 +334,8 @@ impl RunLimits {
 #[derive(Clone, Debug, Default)]
 pub struct Overrides {
     pub val_split_file: Option<PathBuf>,
+    /// Train on these sequences (with `apply_sequences`).
+    pub sequences: Option<crate::data::sequences::SequenceOptions>,
     /// A named architecture: its encoder and decoder (with `--encoder`/`--decoder` and the
     /// DCMNet ablations, an error).
     pub model: Option<crate::model::architecture::Architecture>,
@@ -384,6 +409,26 @@ impl Overrides {
         o.weights_init = self.weights_init.iter().map(|p| absolute(p)).collect::<Result<_>>()?;
         o.weights_init_part = self.weights_init_part.unwrap_or(o.weights_init_part);
         o.val_samples = self.val_samples.or(o.val_samples);
+        Ok(o)
+    }
+
+    /// The options of a new run on the sequences of `self.sequences`: `preset`'s, overridden
+    /// by these; without `--width`, the width keeps the first sequence's aspect ratio at the
+    /// training height (rounded to a multiple of 32), without `--height` too, the preset's
+    /// height.
+    pub fn apply_sequences(&self, preset: Preset) -> Result<TrainOptions> {
+        let mut seq = self.sequences.clone().context("no sequences")?;
+        seq.dir = absolute(&seq.dir)?;
+        seq.val_dir = seq.val_dir.as_deref().map(absolute).transpose()?;
+        let mut me = self.clone();
+        if me.width.is_none() {
+            let first = crate::data::sequences::discover(&seq.dir)?.remove(0).1;
+            let stored = crate::data::sequences::stored_size(&first)?;
+            let height = me.height.unwrap_or(preset.options(PathBuf::new(), PathBuf::new()).net.height);
+            me.width = Some(crate::data::sequences::default_width(stored, height, 32));
+        }
+        let mut o = me.apply(preset, seq.dir.clone(), seq.dir.clone())?;
+        o.sequences = Some(seq);
         Ok(o)
     }
 

@@ -30,6 +30,7 @@ use super::run_loop::{
 use super::validation::{ValResult, validation_pass};
 use crate::data::dataset::{Dataset, DatasetOptions, Sample};
 use crate::data::loader::Loader;
+use crate::data::sequences::Part;
 use crate::model::network::Networks;
 
 /// How a run ended.
@@ -98,7 +99,8 @@ impl Trainer {
         }
     }
 
-    fn dataset(&self, split: &std::path::Path) -> Result<Dataset> {
+    /// The data set of a split file, or the `part` of the run's sequences.
+    fn dataset(&self, split: &std::path::Path, part: Part) -> Result<Dataset> {
         let o = &self.opts;
         let opts = DatasetOptions {
             root: o.data_path.clone(),
@@ -109,7 +111,10 @@ impl Trainer {
             scales: 4,
             kitti_default_k: o.kitti_default_k,
         };
-        Dataset::open(opts, split)
+        match &o.sequences {
+            Some(seq) => Dataset::open_sequences(opts, seq, part),
+            None => Dataset::open(opts, split),
+        }
     }
 
     /// Total steps the run takes with `n` training samples.
@@ -122,7 +127,7 @@ impl Trainer {
     fn open_data(&self) -> Result<(Arc<Dataset>, Option<Arc<Dataset>>)> {
         let opts = &self.opts;
         let known_motion = opts.objective.motion.is_metric();
-        let train = self.dataset(&opts.split_file)?;
+        let train = self.dataset(&opts.split_file, Part::Train)?;
         train.check_files(false)?;
         if known_motion {
             train.check_motion()?;
@@ -134,9 +139,17 @@ impl Trainer {
             train.len(),
             opts.batch_size
         );
-        let val = match &opts.val_split_file {
+        let val_split = match &opts.sequences {
+            Some(_) => Some(opts.split_file.clone()),
+            None => opts.val_split_file.clone(),
+        };
+        let val = match &val_split {
             Some(p) => {
-                let d = self.dataset(p)?;
+                let d = self.dataset(p, Part::Val)?;
+                if d.is_empty() {
+                    // Sequences too short to hold out a part (or --val-fraction 0).
+                    return Ok((Arc::new(train), None));
+                }
                 d.check_files(true)?;
                 if known_motion {
                     d.check_motion()?;
@@ -155,16 +168,41 @@ impl Trainer {
     pub fn run(&mut self, resume: bool) -> Result<TrainSummary> {
         self.opts.check()?;
         let o = &self.opts;
-        let mut inputs = vec![
-            Input { option: "--data-path", path: &o.data_path },
-            Input { option: "--split-file", path: &o.split_file },
-        ];
+        let mut inputs = match &o.sequences {
+            Some(seq) => {
+                let mut v = vec![Input { option: "--sequences", path: &seq.dir }];
+                v.extend(seq.val_dir.iter().map(|p| Input { option: "--val-sequences", path: p }));
+                v
+            }
+            None => vec![
+                Input { option: "--data-path", path: &o.data_path },
+                Input { option: "--split-file", path: &o.split_file },
+            ],
+        };
         inputs.extend(o.val_split_file.iter().map(|p| Input { option: "--val-split-file", path: p }));
         inputs.extend(o.weights_init.iter().map(|p| Input { option: "--weights-init", path: p }));
         let _lock = lock_run(&self.run, resume, self.overwrite, &inputs)?;
         // Every input is checked before the run folder changes (an --overwrite removes the
         // old run only then).
         let data = self.open_data()?;
+        if let Some(set) = data.0.sequences() {
+            let summary = set.summary();
+            for s in summary.as_array().into_iter().flatten() {
+                self.message(&format!(
+                    "sequence {}: {} frames kept ({} static, {} by --fps dropped), {} for training; K {} from {}",
+                    s["name"].as_str().unwrap_or_default(),
+                    s["frames"],
+                    s["dropped_static"],
+                    s["dropped_fps"],
+                    s["in_part"],
+                    s["k"],
+                    s["k_from"].as_str().unwrap_or_default()
+                ));
+            }
+            if !resume {
+                self.opts.sequences_read = Some(summary);
+            }
+        }
         for init in &self.opts.weights_init {
             crate::weights::read_config(init)?;
         }

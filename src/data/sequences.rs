@@ -1,0 +1,599 @@
+//! Sequences as a data source (`train --sequences DIR`): any moving camera's frames, without
+//! split files. DIR holds sequences in name order: each subfolder of images (frames sorted by
+//! file name; png/jpg, any case) and each video file ([`super::video`]) is one. The camera's
+//! intrinsics come from the command line (`--intrinsics fx,fy,cx,cy`, or `--fov` for an
+//! approximate K), else SC-Depth's `cam.txt` (the 3x3 K, row-major, in pixels of the stored
+//! frames) in the sequence folder, `<video stem>.cam.txt` beside a video, or `DIR/cam.txt`.
+//!
+//! Frames are centre-cropped to the training size's aspect ratio (the principal point
+//! follows the crop) and resized; `--fps` subsamples by timestamps; static frames (the camera
+//! standing still) are dropped by a photometric test against the last kept frame. A sequence
+//! folder may hold `depth/` (KITTI's 16-bit PNGs, metres x 256, same stems as the frames) for
+//! validation and `poses.txt` (camera-to-world, 3x4 per stored frame) for known motion.
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use anyhow::{Context, Result, bail, ensure};
+use image::RgbImage;
+
+use super::kitti::{Side, SplitLine};
+use crate::geometry::Mat4;
+
+/// Where a sequence's intrinsics come from when the command line gives them.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum GivenIntrinsics {
+    /// `fx, fy, cx, cy` in pixels of the frames as stored.
+    Pixels([f64; 4]),
+    /// An approximate K: this horizontal field of view in degrees, the principal point at
+    /// the centre, square pixels.
+    Fov(f64),
+}
+
+/// How sequences are read (part of a run's options).
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct SequenceOptions {
+    pub dir: PathBuf,
+    /// A folder of validation sequences; without it the last `val_fraction` of each
+    /// sequence is held out.
+    pub val_dir: Option<PathBuf>,
+    pub val_fraction: f64,
+    /// Intrinsics for every sequence (else each sequence's `cam.txt`).
+    pub intrinsics: Option<GivenIntrinsics>,
+    /// Keep frames at about this rate (by timestamps); `None`: every frame.
+    pub fps: Option<f64>,
+    /// The frame rate of image folders (their frames have no timestamps): needed with `fps`.
+    pub source_fps: Option<f64>,
+    /// A frame whose mean absolute difference to the last kept frame (grey levels in [0, 1],
+    /// at 1/8 of the size) is below this is static and dropped.
+    pub static_threshold: f64,
+}
+
+impl SequenceOptions {
+    pub fn new(dir: PathBuf) -> Self {
+        Self {
+            dir,
+            val_dir: None,
+            val_fraction: 0.1,
+            intrinsics: None,
+            fps: None,
+            source_fps: None,
+            static_threshold: DEFAULT_STATIC_THRESHOLD,
+        }
+    }
+
+    /// Checks the options' values before anything is read.
+    pub fn check(&self) -> Result<()> {
+        ensure!(
+            self.val_fraction.is_finite() && (0.0..1.0).contains(&self.val_fraction),
+            "--val-fraction must lie in [0, 1), got {}",
+            self.val_fraction
+        );
+        match self.intrinsics {
+            Some(GivenIntrinsics::Pixels(k)) => ensure!(
+                k.iter().all(|v| v.is_finite()) && k[0] > 0.0 && k[1] > 0.0,
+                "--intrinsics fx,fy,cx,cy: the focal lengths must be positive numbers, got {k:?}"
+            ),
+            Some(GivenIntrinsics::Fov(f)) => {
+                ensure!(f.is_finite() && f > 1.0 && f < 179.0, "--fov must be a field of view in degrees (1 to 179)")
+            }
+            None => {}
+        }
+        for (name, v) in [("--fps", self.fps), ("--source-fps", self.source_fps)] {
+            ensure!(
+                v.is_none_or(|f| f.is_finite() && f > 0.0),
+                "{name} must be a positive number of frames per second"
+            );
+        }
+        ensure!(
+            self.static_threshold.is_finite() && self.static_threshold >= 0.0,
+            "--static-threshold must be a non-negative number"
+        );
+        Ok(())
+    }
+}
+
+/// The default static-frame threshold: 1% of the grey range (sensor noise and compression
+/// stay below it; a camera moving at walking pace is far above it).
+pub const DEFAULT_STATIC_THRESHOLD: f64 = 0.01;
+
+/// Where a frame's pixels are.
+#[derive(Clone)]
+enum FrameData {
+    /// An image file, at its stored size.
+    File(PathBuf),
+    /// A decoded video frame, already cropped and resized to the training size.
+    Decoded(Arc<RgbImage>),
+}
+
+/// One sequence: its kept frames, its camera and what it has for validation and motion.
+pub struct Sequence {
+    /// The folder or file name (unique in its directory).
+    pub name: String,
+    /// The folder or video file.
+    pub path: PathBuf,
+    frames: Vec<FrameData>,
+    /// Each kept frame's index among the stored ones.
+    pub stored_index: Vec<usize>,
+    /// Each kept frame's file stem (`depth/` is matched by it); videos: the frame number.
+    stems: Vec<String>,
+    /// `(fx, fy, cx, cy)` in pixels of the stored frames, and where it came from.
+    pub k_stored: [f64; 4],
+    pub k_source: String,
+    /// Stored frame size `(width, height)`.
+    pub stored_size: (usize, usize),
+    /// The centre crop `(x0, y0, width, height)` of the stored frames that keeps the
+    /// training size's aspect ratio.
+    pub crop: (usize, usize, usize, usize),
+    /// Camera-to-world poses of the stored frames (`poses.txt`).
+    poses: Option<Arc<Vec<Mat4>>>,
+    /// `depth/` beside the frames.
+    depth_dir: Option<PathBuf>,
+    /// Frames dropped as static, and by `--fps`.
+    pub dropped_static: usize,
+    pub dropped_fps: usize,
+}
+
+impl Sequence {
+    pub fn len(&self) -> usize {
+        self.frames.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.frames.is_empty()
+    }
+
+    /// Kept frame `i` cropped to the training aspect ratio (videos: already at the
+    /// training size).
+    pub fn frame(&self, i: usize) -> Result<RgbImage> {
+        match &self.frames[i] {
+            FrameData::Decoded(img) => Ok((**img).clone()),
+            FrameData::File(p) => {
+                let img = crate::io::open_rgb8(p)?;
+                ensure!(
+                    (img.width() as usize, img.height() as usize) == self.stored_size,
+                    "{} is {}x{}, the sequence's first frame {}x{}",
+                    p.display(),
+                    img.width(),
+                    img.height(),
+                    self.stored_size.0,
+                    self.stored_size.1
+                );
+                let (x0, y0, w, h) = self.crop;
+                Ok(image::imageops::crop_imm(&img, x0 as u32, y0 as u32, w as u32, h as u32).to_image())
+            }
+        }
+    }
+
+    /// `(fx, fy, cx, cy)` at the training size `width x height`: the crop moves the principal
+    /// point, the resize scales everything.
+    pub fn k_at(&self, width: usize, height: usize) -> [f64; 4] {
+        let [fx, fy, cx, cy] = self.k_stored;
+        let (x0, y0, w, h) = self.crop;
+        let (sx, sy) = (width as f64 / w as f64, height as f64 / h as f64);
+        [fx * sx, fy * sy, (cx - x0 as f64) * sx, (cy - y0 as f64) * sy]
+    }
+
+    /// The true motion from kept frame `target` to kept frame `source` (target-camera points
+    /// into the source camera), where the sequence has `poses.txt`.
+    pub fn relative_motion(&self, target: usize, source: usize) -> Option<Mat4> {
+        let poses = self.poses.as_ref()?;
+        let (t, s) = (poses.get(self.stored_index[target])?, poses.get(self.stored_index[source])?);
+        Some(crate::geometry::mat4_mul(&crate::geometry::mat4_rigid_inverse(s), t))
+    }
+
+    /// Kept frame `i`'s ground-truth depth file (`depth/<stem>.png`), where there is one.
+    pub fn depth_path(&self, i: usize) -> Option<PathBuf> {
+        let p = self.depth_dir.as_ref()?.join(format!("{}.png", self.stems[i]));
+        p.is_file().then_some(p)
+    }
+
+    /// Kept frame `i`'s ground truth cropped as the frames are (0 = no value).
+    pub fn depth(&self, i: usize) -> Result<Option<crate::map::Map>> {
+        let Some(p) = self.depth_path(i) else { return Ok(None) };
+        let m = crate::io::load_depth_png(&p)?;
+        ensure!(
+            (m.width, m.height) == self.stored_size,
+            "{} is {}x{}, the frames {}x{}",
+            p.display(),
+            m.width,
+            m.height,
+            self.stored_size.0,
+            self.stored_size.1
+        );
+        let (x0, y0, w, h) = self.crop;
+        let data = (y0..y0 + h).flat_map(|y| m.data[y * m.width + x0..y * m.width + x0 + w].to_vec()).collect();
+        Ok(Some(crate::map::Map::new(h, w, data)))
+    }
+}
+
+/// Reads SC-Depth's `cam.txt`: a 3x3 K, row-major (whitespace separated), in pixels of the
+/// stored frames: `(fx, fy, cx, cy)`, checked (positive focal lengths, principal point
+/// inside the `size` frame, a pinhole matrix).
+pub fn read_cam_txt(path: &Path, size: (usize, usize)) -> Result<[f64; 4]> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let v: Vec<f64> =
+        text.split_whitespace().map(|t| t.trim_matches(',').parse::<f64>()).collect::<Result<_, _>>().map_err(
+            |_| anyhow::anyhow!("{}: not a list of numbers (SC-Depth's cam.txt: the 3x3 K)", path.display()),
+        )?;
+    ensure!(v.len() == 9, "{}: {} numbers, a 3x3 K has 9", path.display(), v.len());
+    ensure!(v.iter().all(|x| x.is_finite()), "{}: a number is not finite", path.display());
+    let k = [v[0], v[4], v[2], v[5]];
+    ensure!(k[0] > 0.0 && k[1] > 0.0, "{}: the focal lengths ({}, {}) must be positive", path.display(), k[0], k[1]);
+    ensure!(
+        v[1] == 0.0 && v[3] == 0.0 && v[6] == 0.0 && v[7] == 0.0 && v[8] == 1.0,
+        "{}: not a pinhole K (expected 0 skew and a last row 0 0 1)",
+        path.display()
+    );
+    check_principal_point(&k, size).with_context(|| path.display().to_string())?;
+    Ok(k)
+}
+
+fn check_principal_point(k: &[f64; 4], (w, h): (usize, usize)) -> Result<()> {
+    ensure!(
+        (0.0..=w as f64).contains(&k[2]) && (0.0..=h as f64).contains(&k[3]),
+        "the principal point ({}, {}) lies outside the {w}x{h} frame",
+        k[2],
+        k[3]
+    );
+    Ok(())
+}
+
+/// K of an approximate camera: horizontal field of view `fov` degrees, centre principal
+/// point, square pixels, for `width x height` frames.
+pub fn fov_k(fov: f64, (width, height): (usize, usize)) -> [f64; 4] {
+    let f = width as f64 / 2.0 / (fov.to_radians() / 2.0).tan();
+    [f, f, width as f64 / 2.0, height as f64 / 2.0]
+}
+
+/// The centre crop `(x0, y0, w, h)` of a `stored` frame with the aspect ratio of `target`.
+pub fn centre_crop((sw, sh): (usize, usize), (tw, th): (usize, usize)) -> (usize, usize, usize, usize) {
+    // Compare sw/sh with tw/th in integers.
+    if sw * th > tw * sh {
+        let w = (sh * tw).div_ceil(th).min(sw);
+        ((sw - w) / 2, 0, w, sh)
+    } else {
+        let h = (sw * th).div_ceil(tw).min(sh);
+        (0, (sh - h) / 2, sw, h)
+    }
+}
+
+/// The training size that keeps `stored`'s aspect ratio at `height`: the width rounded to
+/// a multiple of `multiple` (at least one).
+pub fn default_width((sw, sh): (usize, usize), height: usize, multiple: usize) -> usize {
+    let w = height as f64 * sw as f64 / sh as f64;
+    ((w / multiple as f64).round() as usize).max(1) * multiple
+}
+
+/// The stored frame size `(width, height)` of a sequence (its first frame; a video's stream).
+pub fn stored_size(path: &Path) -> Result<(usize, usize)> {
+    if path.is_dir() {
+        let files = image_files(path)?;
+        let first = files.first().with_context(|| format!("{}: no png/jpg frames", path.display()))?;
+        let (w, h) = image::image_dimensions(first).with_context(|| format!("cannot read {}", first.display()))?;
+        return Ok((w as usize, h as usize));
+    }
+    super::video::frame_size(path)
+}
+
+/// The sequences of a folder in name order: subfolders that hold images, and video files.
+/// Each is `(name, path)`.
+pub fn discover(dir: &Path) -> Result<Vec<(String, PathBuf)>> {
+    ensure!(dir.is_dir(), "{}: no such folder of sequences", dir.display());
+    let mut found = Vec::new();
+    for e in std::fs::read_dir(dir).with_context(|| format!("cannot list {}", dir.display()))? {
+        let path = e.with_context(|| format!("cannot list {}", dir.display()))?.path();
+        let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+        if name.starts_with('.') {
+            continue;
+        }
+        if (path.is_dir() && !image_files(&path)?.is_empty()) || (path.is_file() && super::video::is_video(&path)) {
+            found.push((name, path));
+        }
+    }
+    found.sort();
+    ensure!(
+        !found.is_empty(),
+        "{}: no sequences (subfolders of png/jpg frames, or {} videos)",
+        dir.display(),
+        super::video::VIDEO_EXTENSIONS.join("/")
+    );
+    Ok(found)
+}
+
+/// The image files of a folder, sorted by name.
+fn image_files(dir: &Path) -> Result<Vec<PathBuf>> {
+    let mut v: Vec<PathBuf> = std::fs::read_dir(dir)
+        .with_context(|| format!("cannot list {}", dir.display()))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| {
+            p.is_file()
+                && p.extension()
+                    .and_then(|e| e.to_str())
+                    .is_some_and(|e| ["png", "jpg", "jpeg"].iter().any(|x| e.eq_ignore_ascii_case(x)))
+        })
+        .collect();
+    v.sort();
+    Ok(v)
+}
+
+/// The intrinsics of a sequence in pixels of its stored frames, and where they came from:
+/// the command line, else `cam.txt` in the folder, `<stem>.cam.txt` beside a video, or
+/// `DIR/cam.txt`.
+fn intrinsics(opts: &SequenceOptions, dir: &Path, path: &Path, size: (usize, usize)) -> Result<([f64; 4], String)> {
+    match opts.intrinsics {
+        Some(GivenIntrinsics::Pixels(k)) => {
+            check_principal_point(&k, size).with_context(|| format!("--intrinsics for {}", path.display()))?;
+            return Ok((k, "--intrinsics".into()));
+        }
+        Some(GivenIntrinsics::Fov(f)) => return Ok((fov_k(f, size), format!("--fov {f}"))),
+        None => {}
+    }
+    let own = if path.is_dir() {
+        path.join("cam.txt")
+    } else {
+        path.with_file_name(format!("{}.cam.txt", path.file_stem().unwrap_or_default().to_string_lossy()))
+    };
+    for cam in [own.clone(), dir.join("cam.txt")] {
+        if cam.is_file() {
+            return Ok((read_cam_txt(&cam, size)?, cam.display().to_string()));
+        }
+    }
+    bail!(
+        "{}: no intrinsics: give --intrinsics fx,fy,cx,cy (pixels of the stored frames) or --fov DEG (an \
+         approximate K), or write SC-Depth's 3x3 K to {} or {}",
+        path.display(),
+        own.display(),
+        dir.join("cam.txt").display()
+    )
+}
+
+/// Grey levels of `img` at about 1/8 of its size (the static-frame test's view).
+fn thumbnail(img: &RgbImage) -> Vec<f32> {
+    let (w, h) = ((img.width() / 8).max(1), (img.height() / 8).max(1));
+    let small = image::imageops::resize(img, w, h, image::imageops::FilterType::Triangle);
+    small.pixels().map(|p| (p[0] as f32 * 0.299 + p[1] as f32 * 0.587 + p[2] as f32 * 0.114) / 255.0).collect()
+}
+
+fn mean_abs_diff(a: &[f32], b: &[f32]) -> f64 {
+    a.iter().zip(b).map(|(x, y)| (x - y).abs() as f64).sum::<f64>() / a.len().max(1) as f64
+}
+
+/// Keeps frames by time (`--fps`) and motion (static frames dropped): `keep(time, thumb)`
+/// is asked per frame in order and says whether it is kept; the counts of frames dropped by
+/// rate and as static.
+struct Selector {
+    fps: Option<f64>,
+    threshold: f64,
+    next_time: f64,
+    last: Option<Vec<f32>>,
+    dropped_fps: usize,
+    dropped_static: usize,
+}
+
+impl Selector {
+    fn new(opts: &SequenceOptions) -> Self {
+        Self {
+            fps: opts.fps,
+            threshold: opts.static_threshold,
+            next_time: f64::NEG_INFINITY,
+            last: None,
+            dropped_fps: 0,
+            dropped_static: 0,
+        }
+    }
+
+    fn keep(&mut self, time: f64, img: &RgbImage) -> bool {
+        if let Some(fps) = self.fps {
+            // Half a frame of slack: a 30 fps clip at --fps 10 keeps every third frame.
+            if time + 0.5 / fps < self.next_time {
+                self.dropped_fps += 1;
+                return false;
+            }
+        }
+        let thumb = thumbnail(img);
+        if let Some(last) = &self.last
+            && mean_abs_diff(last, &thumb) < self.threshold
+        {
+            self.dropped_static += 1;
+            return false;
+        }
+        if let Some(fps) = self.fps {
+            self.next_time = time.max(self.next_time) + 1.0 / fps;
+        }
+        self.last = Some(thumb);
+        true
+    }
+}
+
+/// Opens sequence `path` of folder `dir` for training at `width x height`: every frame is
+/// read once (sizes checked, static frames found; a video is decoded and kept at the
+/// training size).
+pub fn open_sequence(
+    opts: &SequenceOptions,
+    dir: &Path,
+    name: &str,
+    path: &Path,
+    (width, height): (usize, usize),
+) -> Result<Sequence> {
+    let mut selector = Selector::new(opts);
+    let (mut frames, mut stored_index, mut stems) = (Vec::new(), Vec::new(), Vec::new());
+    let (stored_size, depth_dir, poses_file);
+    if path.is_dir() {
+        let files = image_files(path)?;
+        let first = files.first().with_context(|| format!("{}: no png/jpg frames", path.display()))?;
+        let (w0, h0) = image::image_dimensions(first).with_context(|| format!("cannot read {}", first.display()))?;
+        stored_size = (w0 as usize, h0 as usize);
+        ensure!(
+            opts.fps.is_none() || opts.source_fps.is_some(),
+            "{}: --fps needs --source-fps for image folders (their frames have no timestamps)",
+            path.display()
+        );
+        for (i, f) in files.iter().enumerate() {
+            let img = crate::io::open_rgb8(f)?;
+            ensure!(
+                (img.width(), img.height()) == (w0, h0),
+                "{}: {} is {}x{}, the first frame {} is {w0}x{h0}: a sequence's frames share one size",
+                path.display(),
+                f.file_name().unwrap_or_default().to_string_lossy(),
+                img.width(),
+                img.height(),
+                first.file_name().unwrap_or_default().to_string_lossy()
+            );
+            let time = i as f64 / opts.source_fps.unwrap_or(1.0);
+            if selector.keep(time, &img) {
+                frames.push(FrameData::File(f.clone()));
+                stored_index.push(i);
+                stems.push(f.file_stem().unwrap_or_default().to_string_lossy().into_owned());
+            }
+        }
+        let d = path.join("depth");
+        depth_dir = d.is_dir().then_some(d);
+        poses_file = Some(path.join("poses.txt")).filter(|p| p.is_file());
+    } else {
+        let mut size = None;
+        let mut crop = (0, 0, 0, 0);
+        super::video::decode(path, &mut |i, time, img| {
+            let s = (img.width() as usize, img.height() as usize);
+            if size.is_none() {
+                size = Some(s);
+                crop = centre_crop(s, (width, height));
+            }
+            if selector.keep(time, &img) {
+                let (x0, y0, w, h) = crop;
+                let cropped = image::imageops::crop_imm(&img, x0 as u32, y0 as u32, w as u32, h as u32).to_image();
+                frames.push(FrameData::Decoded(Arc::new(crate::io::resize_lanczos(cropped, width, height))));
+                stored_index.push(i);
+                stems.push(format!("{i:06}"));
+            }
+            Ok(())
+        })?;
+        stored_size = size.with_context(|| format!("{}: no frames", path.display()))?;
+        depth_dir = None;
+        let stem = path.file_stem().unwrap_or_default().to_string_lossy();
+        poses_file = Some(path.with_file_name(format!("{stem}.poses.txt"))).filter(|p| p.is_file());
+    }
+    let (k_stored, k_source) = intrinsics(opts, dir, path, stored_size)?;
+    let poses = match poses_file {
+        Some(p) => {
+            let poses = super::kitti::read_poses(&p)?;
+            let needed = stored_index.last().map_or(0, |&i| i + 1);
+            ensure!(poses.len() >= needed, "{}: {} poses for {needed} frames", p.display(), poses.len());
+            Some(Arc::new(poses))
+        }
+        None => None,
+    };
+    ensure!(
+        stored_index.len() > 1 || selector.dropped_static == 0,
+        "{}: every frame is static (the camera does not move): a still camera cannot train self-supervised depth, \
+         which needs the parallax of a moving one",
+        path.display()
+    );
+    Ok(Sequence {
+        name: name.to_string(),
+        path: path.to_path_buf(),
+        frames,
+        stored_index,
+        stems,
+        k_stored,
+        k_source,
+        stored_size,
+        crop: centre_crop(stored_size, (width, height)),
+        poses,
+        depth_dir,
+        dropped_static: selector.dropped_static,
+        dropped_fps: selector.dropped_fps,
+    })
+}
+
+/// Which part of the sequences a data set reads.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Part {
+    Train,
+    Val,
+}
+
+/// The sequences of a run, opened, and the samples of one part: `(sequence, kept frame)`
+/// targets whose neighbours (`frame_ids`) lie in the same sequence and part.
+pub struct SequenceSet {
+    pub sequences: Vec<Sequence>,
+    /// As split lines: folder = the sequence's name, frame = the kept frame.
+    pub lines: Vec<SplitLine>,
+    /// Per sequence, the kept frames of this part (`start..end`).
+    pub ranges: Vec<std::ops::Range<usize>>,
+}
+
+impl SequenceSet {
+    /// Opens the sequences of `opts` for `part` at the training size; with no validation
+    /// folder, the last `val_fraction` of each sequence is the validation part (a sequence
+    /// too short to give both parts a target trains whole).
+    pub fn open(opts: &SequenceOptions, part: Part, frame_ids: &[i32], size: (usize, usize)) -> Result<Self> {
+        opts.check()?;
+        let dir = match (part, &opts.val_dir) {
+            (Part::Val, Some(v)) => v.clone(),
+            _ => opts.dir.clone(),
+        };
+        let (lo, hi) = (*frame_ids.iter().min().unwrap_or(&0), *frame_ids.iter().max().unwrap_or(&0));
+        let span = (hi - lo) as usize + 1;
+        let mut sequences = Vec::new();
+        let mut ranges = Vec::new();
+        let mut lines = Vec::new();
+        for (name, path) in discover(&dir)? {
+            let seq = open_sequence(opts, &dir, &name, &path, size)?;
+            let n = seq.len();
+            let range = if opts.val_dir.is_some() {
+                0..n
+            } else {
+                let held = (n as f64 * opts.val_fraction).ceil() as usize;
+                let split = n - held;
+                // Both parts need a target (span frames each), else the whole trains.
+                let both = held >= span && split >= span;
+                match (part, both) {
+                    (Part::Train, true) => 0..split,
+                    (Part::Val, true) => split..n,
+                    (Part::Train, false) => 0..n,
+                    (Part::Val, false) => 0..0,
+                }
+            };
+            ensure!(
+                part == Part::Val || range.len() >= span,
+                "{}: {} frames kept ({} static, {} by --fps), fewer than the {span} that --frame-ids {:?} need",
+                path.display(),
+                n,
+                seq.dropped_static,
+                seq.dropped_fps,
+                frame_ids
+            );
+            for t in range.clone() {
+                if (t as i64 + lo as i64) >= range.start as i64 && (t as i64 + hi as i64) < range.end as i64 {
+                    lines.push(SplitLine { folder: name.clone(), frame: t as u32, side: Side::Left });
+                }
+            }
+            sequences.push(seq);
+            ranges.push(range);
+        }
+        ensure!(part == Part::Val || !lines.is_empty(), "{}: no training samples", dir.display());
+        Ok(Self { sequences, lines, ranges })
+    }
+
+    /// The sequence a line names.
+    pub fn sequence(&self, line: &SplitLine) -> &Sequence {
+        self.sequences.iter().find(|s| s.name == line.folder).expect("a line of this set")
+    }
+
+    /// What was read, per sequence, for the run's log: frames kept, dropped, the K's source.
+    pub fn summary(&self) -> serde_json::Value {
+        let per: Vec<serde_json::Value> = self
+            .sequences
+            .iter()
+            .zip(&self.ranges)
+            .map(|(s, r)| {
+                serde_json::json!({"name": s.name, "frames": s.len(), "in_part": r.len(),
+                    "dropped_static": s.dropped_static, "dropped_fps": s.dropped_fps,
+                    "size": [s.stored_size.0, s.stored_size.1], "k": s.k_stored, "k_from": s.k_source})
+            })
+            .collect();
+        serde_json::Value::Array(per)
+    }
+}
