@@ -24,6 +24,14 @@ pub fn disp_to_depth<const D: usize>(disp: Tensor<D>, min_depth: f32, max_depth:
 
 /// The inverse of [`disp_to_depth`] for one value: the sigmoid disparity that decodes to
 /// `depth` (which must lie in `(min_depth, max_depth)`).
+/// The camera point of pixel `(u, v)` (column, row; pixel `(0, 0)` at the origin of the
+/// grid, as `BackprojectDepth`'s meshgrid) at depth `z`, for intrinsics `(fx, fy, cx, cy)`:
+/// `z K^-1 [u, v, 1]`.
+pub fn backproject_pixel(k: [f64; 4], u: f64, v: f64, z: f64) -> [f64; 3] {
+    let [fx, fy, cx, cy] = k;
+    [(u - cx) / fx * z, (v - cy) / fy * z, z]
+}
+
 pub fn depth_to_disp(depth: f32, min_depth: f32, max_depth: f32) -> f32 {
     (1.0 / depth - 1.0 / max_depth) / (1.0 / min_depth - 1.0 / max_depth)
 }

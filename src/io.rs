@@ -47,6 +47,34 @@ pub fn sync_dir(dir: &Path) -> Result<()> {
     File::open(dir).and_then(|d| d.sync_all()).with_context(|| format!("cannot sync folder {}", dir.display()))
 }
 
+/// Writes a coloured point cloud as a binary little-endian PLY (`x y z` float32, `red green
+/// blue` uchar per vertex; what Open3D and MeshLab read), atomically.
+pub fn write_ply(path: &Path, points: &[[f32; 3]], colours: &[[u8; 3]]) -> Result<()> {
+    anyhow::ensure!(
+        points.len() == colours.len(),
+        "{}: {} points, {} colours",
+        path.display(),
+        points.len(),
+        colours.len()
+    );
+    write_atomic(path, |w| {
+        let header = format!(
+            "ply\nformat binary_little_endian 1.0\nelement vertex {}\nproperty float x\nproperty float y\n\
+             property float z\nproperty uchar red\nproperty uchar green\nproperty uchar blue\nend_header\n",
+            points.len()
+        );
+        let err = || format!("cannot write {}", path.display());
+        w.write_all(header.as_bytes()).with_context(err)?;
+        for (p, c) in points.iter().zip(colours) {
+            for v in p {
+                w.write_all(&v.to_le_bytes()).with_context(err)?;
+            }
+            w.write_all(c).with_context(err)?;
+        }
+        Ok(())
+    })
+}
+
 /// A byte count for messages: `1.5 GB`, `320 MB`, `12 kB` (powers of 1000).
 pub fn human_bytes(n: u128) -> String {
     let units = ["bytes", "kB", "MB", "GB", "TB", "PB", "EB"];

@@ -21,6 +21,23 @@ pub struct Predictor {
     pub device: Device,
 }
 
+/// The coloured point cloud of an image and its depth (same size) seen by a camera `k`
+/// (`fx, fy, cx, cy` in the image's pixels): one point per pixel, in the camera frame (x
+/// right, y down, z forward).
+pub fn point_cloud(img: &image::RgbImage, depth: &Map, k: [f64; 4]) -> (Vec<[f32; 3]>, Vec<[u8; 3]>) {
+    let (w, h) = (depth.width, depth.height);
+    let mut points = Vec::with_capacity(w * h);
+    let mut colours = Vec::with_capacity(w * h);
+    for v in 0..h {
+        for u in 0..w {
+            let p = crate::geometry::backproject_pixel(k, u as f64, v as f64, depth.data[v * w + u] as f64);
+            points.push(p.map(|x| x as f32));
+            colours.push(img.get_pixel(u as u32, v as u32).0);
+        }
+    }
+    (points, colours)
+}
+
 /// The values of a `[1, 1, h, w]` tensor as a map.
 pub fn tensor_map(t: Tensor<4>) -> Map {
     let [_, _, h, w] = t.dims();
@@ -44,6 +61,16 @@ impl Predictor {
     pub fn disparity(&self, img: image::RgbImage) -> Map {
         let (w0, h0) = (img.width() as usize, img.height() as usize);
         tensor_map(resize(self.nets.depth.disparity(self.input(img)), h0, w0))
+    }
+
+    /// Depth from a disparity map (`disp_to_depth` with Monodepth2's range): metres where the
+    /// model was trained with known motion, otherwise at the scale the training settled on.
+    pub fn depth(&self, disp: &Map) -> Map {
+        let t = Tensor::<4>::from_data(
+            burn::tensor::TensorData::new(disp.data.clone(), [1, 1, disp.height, disp.width]),
+            &self.device,
+        );
+        tensor_map(disp_to_depth(t, DEPTH_RANGE.0, DEPTH_RANGE.1).1)
     }
 
     /// The evaluation disparity of `img` at the network's size: `disp_to_depth`'s scaled

@@ -13,7 +13,8 @@ pub struct PredictArgs {
     /// A checkpoint: ours (`swindepth train`) or imported (`swindepth import`).
     #[arg(long)]
     weights: PathBuf,
-    /// An image (jpg/png) or a folder of them.
+    /// An image (jpg/png), a folder of them, or a video (mp4 mov mkv avi webm): per frame
+    /// `<stem>_<index>_disp.png`, and `<stem>_depth.mp4` (the frames above their disparity).
     #[arg(long)]
     input: PathBuf,
     /// Output folder (created if missing); default: the image's folder, as test_simple.py.
@@ -22,6 +23,15 @@ pub struct PredictArgs {
     /// Also write `<stem>_disp.npy`.
     #[arg(long)]
     save_npy: bool,
+    /// Also write a coloured point cloud per image or frame (`<stem>.ply`, `<stem>_<index>.ply`:
+    /// binary PLY, x y z in the camera frame, at the depth as the model predicts it: metres
+    /// where it was trained with known motion).
+    #[arg(long)]
+    ply: bool,
+    /// The camera for --ply: fx,fy,cx,cy in pixels of the input (default: SC-Depth's cam.txt:
+    /// `<stem>.cam.txt` beside the input, or `cam.txt` in its folder).
+    #[arg(long, requires = "ply", value_delimiter = ',', num_args = 4, allow_negative_numbers = true)]
+    intrinsics: Option<Vec<f64>>,
     #[command(flatten)]
     device: super::DeviceArgs,
 }
@@ -103,20 +113,128 @@ fn with_suffix(name: &OsStr, suffix: &str) -> OsString {
     s
 }
 
-/// `<stem>_disp.png` and, with `npy`, `<stem>_disp.npy` of one image.
-fn predict_one(predictor: &Predictor, path: &Path, out: &Path, stem: &OsStr, npy: bool) -> Result<()> {
-    let disp = predictor.disparity(swindepth::io::open_rgb8(path)?);
+/// What to write per image besides its disparity picture.
+struct Outputs {
+    npy: bool,
+    /// `--ply`: the camera given on the command line.
+    ply: bool,
+    intrinsics: Option<[f64; 4]>,
+}
+
+/// The camera of `input` for `--ply`: `--intrinsics`, else `<stem>.cam.txt` beside it, else
+/// `cam.txt` in its folder.
+fn camera(outputs: &Outputs, input: &Path, size: (usize, usize)) -> Result<[f64; 4]> {
+    if let Some(k) = outputs.intrinsics {
+        anyhow::ensure!(k[0] > 0.0 && k[1] > 0.0 && k.iter().all(|v| v.is_finite()), "--intrinsics: {k:?}");
+        return Ok(k);
+    }
+    let own = with_suffix(input.file_stem().unwrap_or_default(), ".cam.txt");
+    let folder =
+        if input.is_dir() { input.to_path_buf() } else { input.parent().map(PathBuf::from).unwrap_or_default() };
+    for cam in [input.with_file_name(own), folder.join("cam.txt")] {
+        if cam.is_file() {
+            return swindepth::data::sequences::read_cam_txt(&cam, size);
+        }
+    }
+    anyhow::bail!(
+        "{}: --ply needs the camera: --intrinsics fx,fy,cx,cy, or SC-Depth's 3x3 K in {} or {}",
+        input.display(),
+        input.with_file_name(with_suffix(input.file_stem().unwrap_or_default(), ".cam.txt")).display(),
+        folder.join("cam.txt").display()
+    )
+}
+
+/// `<stem>_disp.png` and, as asked, `<stem>_disp.npy` and `<stem>.ply` of one image; the
+/// disparity.
+fn predict_image(
+    predictor: &Predictor,
+    img: image::RgbImage,
+    out: &Path,
+    stem: &OsStr,
+    outputs: &Outputs,
+    k: Option<[f64; 4]>,
+) -> Result<swindepth::map::Map> {
+    let disp = predictor.disparity(img.clone());
     let rgb = swindepth::viz::colorize(&disp);
     swindepth::io::save_rgb_png(&out.join(with_suffix(stem, "_disp.png")), disp.width, disp.height, &rgb)?;
-    if npy {
+    if outputs.npy {
         let path = out.join(with_suffix(stem, "_disp.npy"));
         swindepth::io::write_npy_f32(&path, &[disp.height, disp.width], &disp.data)?;
     }
-    Ok(())
+    if let Some(k) = k {
+        let (points, colours) = swindepth::predict::point_cloud(&img, &predictor.depth(&disp), k);
+        swindepth::io::write_ply(&out.join(with_suffix(stem, ".ply")), &points, &colours)?;
+    }
+    Ok(disp)
+}
+
+/// One image of a folder (or the one image given).
+fn predict_one(predictor: &Predictor, path: &Path, out: &Path, stem: &OsStr, outputs: &Outputs) -> Result<()> {
+    let img = swindepth::io::open_rgb8(path)?;
+    let k =
+        if outputs.ply { Some(camera(outputs, path, (img.width() as usize, img.height() as usize))?) } else { None };
+    predict_image(predictor, img, out, stem, outputs, k).map(|_| ())
+}
+
+/// Every frame of a video: `<stem>_<index>_disp.png` (and `.npy`, `.ply`), and
+/// `<stem>_depth.mp4`: each frame above its disparity in magma, at the frames' own times.
+fn predict_video(predictor: &Predictor, path: &Path, out: &Path, outputs: &Outputs) -> Result<(u64, PathBuf)> {
+    let stem = path.file_stem().unwrap_or_default().to_os_string();
+    let video = out.join(with_suffix(&stem, "_depth.mp4"));
+    let pb = super::bar(0, "predicting");
+    let mut writer: Option<swindepth::data::video::VideoWriter> = None;
+    let mut k = None;
+    swindepth::data::video::decode(path, &mut |i, t, img| {
+        let (w, h) = (img.width() as usize, img.height() as usize);
+        if outputs.ply && k.is_none() {
+            k = Some(camera(outputs, path, (w, h))?);
+        }
+        let frame_stem = with_suffix(&stem, &format!("_{i:06}"));
+        let disp = predict_image(predictor, img.clone(), out, &frame_stem, outputs, k)?;
+        // H.264 needs even sizes: the last odd row or column is left out of the video.
+        let (ew, eh) = (w & !1, h & !1);
+        if writer.is_none() {
+            writer = Some(swindepth::data::video::VideoWriter::create(&video, ew, 2 * eh, 30.0)?);
+        }
+        let magma = image::RgbImage::from_raw(w as u32, h as u32, swindepth::viz::colorize(&disp))
+            .expect("a picture of the frame's size");
+        let mut both = image::RgbImage::new(ew as u32, 2 * eh as u32);
+        image::imageops::replace(
+            &mut both,
+            &image::imageops::crop_imm(&img, 0, 0, ew as u32, eh as u32).to_image(),
+            0,
+            0,
+        );
+        image::imageops::replace(
+            &mut both,
+            &image::imageops::crop_imm(&magma, 0, 0, ew as u32, eh as u32).to_image(),
+            0,
+            eh as i64,
+        );
+        writer.as_mut().expect("created above").push(&both, t)?;
+        pb.set_length(i as u64 + 1);
+        pb.set_position(i as u64 + 1);
+        Ok(())
+    })?;
+    pb.finish_and_clear();
+    let frames = writer.context("no frames")?.finish()?;
+    Ok((frames, video))
 }
 
 pub fn run(args: PredictArgs) -> Result<()> {
     let predictor = Predictor::load(&args.weights, &args.device.open()?)?;
+    let outputs = Outputs {
+        npy: args.save_npy,
+        ply: args.ply,
+        intrinsics: args.intrinsics.as_ref().map(|k| [k[0], k[1], k[2], k[3]]),
+    };
+    if args.input.is_file() && swindepth::data::video::is_video(&args.input) {
+        let out = args.out.clone().unwrap_or_else(|| args.input.parent().map(PathBuf::from).unwrap_or_default());
+        std::fs::create_dir_all(&out).with_context(|| format!("cannot create {}", out.display()))?;
+        let (frames, video) = predict_video(&predictor, &args.input, &out, &outputs)?;
+        println!("wrote {frames} frames' disparity maps to {} and the depth video {}", out.display(), video.display());
+        return Ok(());
+    }
     let (images, default_out) = inputs(&args.input)?;
     let out = args.out.unwrap_or(default_out);
     std::fs::create_dir_all(&out).with_context(|| format!("cannot create {}", out.display()))?;
@@ -126,7 +244,7 @@ pub fn run(args: PredictArgs) -> Result<()> {
     }
     let mut failed = 0;
     for (path, stem) in images.iter().zip(output_stems(&images)) {
-        if let Err(e) = predict_one(&predictor, path, &out, &stem, args.save_npy) {
+        if let Err(e) = predict_one(&predictor, path, &out, &stem, &outputs) {
             pb.suspend(|| eprintln!("error: {e:#}"));
             failed += 1;
         }

@@ -33,6 +33,11 @@ pub struct SynthArgs {
     /// Do not simulate the LiDAR scans (velodyne_points/).
     #[arg(long)]
     no_lidar: bool,
+    /// Write the world as sequences for `train --sequences` instead of KITTI's layout: frame
+    /// folders (with cam.txt, depth/, poses.txt) and H.264 MP4s per drive, in train/, val/,
+    /// test/ and videos/{train,val,test}/.
+    #[arg(long, conflicts_with = "preview")]
+    sequences: bool,
     /// Also write a PNG montage of a few frames and their depth to this file.
     #[arg(long)]
     preview: Option<PathBuf>,
@@ -51,12 +56,16 @@ pub fn run(args: SynthArgs) -> Result<()> {
     opts.check()?;
     let start = Instant::now();
     let pb = super::bar((opts.drives * opts.frames) as u64, "rendering");
-    synth::generate(&args.out, &opts, &|| pb.inc(1))?;
+    if args.sequences {
+        synth::generate_sequences(&args.out, &opts, &|| pb.inc(1))?;
+    } else {
+        synth::generate(&args.out, &opts, &|| pb.inc(1))?;
+    }
     pb.finish_and_clear();
     if let Some(path) = &args.preview {
         synth::preview(&args.out, &opts, path)?;
     }
-    if synth::splits(&opts).1.is_empty() {
+    if synth::splits(&opts).1.is_empty() && !args.sequences {
         eprintln!(
             "note: two drives of {} frames leave no frame for validation: no splits/val_files.txt (4 frames or 3 \
              drives give one)",

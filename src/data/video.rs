@@ -4,6 +4,8 @@
 //! so the default build needs no system package. Every other container or codec goes through
 //! the `ffmpeg` executable (Debian's `ffmpeg`) as a raw RGB pipe; its absence is an error
 //! naming the package. Frames come out in display order with their presentation time.
+//! [`VideoWriter`] writes frames as an H.264 MP4 with the same two crates (OpenH264's encoder:
+//! Constrained Baseline, which every player reads).
 
 use std::io::{BufReader, Read};
 use std::path::Path;
@@ -288,4 +290,172 @@ fn read_full(r: &mut impl Read, buf: &mut [u8]) -> std::io::Result<usize> {
         }
     }
     Ok(k)
+}
+
+/// Writes RGB frames as an H.264 MP4 (Constrained Baseline, OpenH264's encoder; plays in
+/// browsers, players and ffmpeg), with no system package. Frames must share one size, even
+/// in both directions (YUV 4:2:0). The file is written to a temporary name and renamed by
+/// [`VideoWriter::finish`]; dropped unfinished, nothing is left.
+pub struct VideoWriter {
+    path: std::path::PathBuf,
+    tmp: std::path::PathBuf,
+    encoder: openh264::encoder::Encoder,
+    mp4: Option<mp4::Mp4Writer<std::io::BufWriter<std::fs::File>>>,
+    file: Option<std::fs::File>,
+    size: (usize, usize),
+    /// The last frame's sample, written once the next frame's time gives its duration.
+    pending: Option<(u64, bool, Vec<u8>)>,
+    /// The duration of the last sample written (the last frame's, at the end).
+    last_duration: u32,
+    frames: u64,
+}
+
+/// Ticks per second of the written video track.
+const TIMESCALE: u32 = 90_000;
+
+impl VideoWriter {
+    /// A video of `width x height` frames (even) at about `fps` frames per second (the rate
+    /// control's guide; each frame's own time is given to [`Self::push`]), at `path`.
+    pub fn create(path: &Path, width: usize, height: usize, fps: f64) -> Result<Self> {
+        use openh264::encoder::{BitRate, EncoderConfig, FrameRate};
+        ensure!(
+            width >= 16 && height >= 16 && width.is_multiple_of(2) && height.is_multiple_of(2),
+            "{}: a {width}x{height} video: H.264 needs even sizes of at least 16",
+            path.display()
+        );
+        ensure!(fps.is_finite() && fps > 0.0, "{}: frame rate {fps}", path.display());
+        let bitrate = ((width * height) as f64 * fps * 0.5).clamp(200_000.0, 50_000_000.0) as u32;
+        let config = EncoderConfig::new()
+            .bitrate(BitRate::from_bps(bitrate))
+            .max_frame_rate(FrameRate::from_hz(fps as f32))
+            .skip_frames(false);
+        let encoder = openh264::encoder::Encoder::with_api_config(openh264::OpenH264API::from_source(), config)
+            .map_err(|e| anyhow::anyhow!("cannot start the H.264 encoder: {e}"))?;
+        let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+        let tmp = path.with_file_name(format!(".{name}.{}.tmp", std::process::id()));
+        if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+            std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+        }
+        let file = std::fs::File::create(&tmp).with_context(|| format!("cannot create {}", tmp.display()))?;
+        let last_duration = (TIMESCALE as f64 / fps).round() as u32;
+        Ok(Self {
+            path: path.to_path_buf(),
+            tmp,
+            encoder,
+            mp4: None,
+            file: Some(file),
+            size: (width, height),
+            pending: None,
+            last_duration,
+            frames: 0,
+        })
+    }
+
+    /// Appends one frame shown at `seconds` (later than the frame before).
+    pub fn push(&mut self, img: &RgbImage, seconds: f64) -> Result<()> {
+        use openh264::formats::{RgbSliceU8, YUVBuffer};
+        let (w, h) = self.size;
+        ensure!(
+            (img.width() as usize, img.height() as usize) == (w, h),
+            "{}: frame {} is {}x{}, the video {w}x{h}",
+            self.path.display(),
+            self.frames,
+            img.width(),
+            img.height()
+        );
+        let yuv = YUVBuffer::from_rgb8_source(RgbSliceU8::new(img.as_raw(), (w, h)));
+        let stream =
+            self.encoder.encode(&yuv).map_err(|e| anyhow::anyhow!("{}: encoding: {e}", self.path.display()))?;
+        let (mut sps, mut pps, mut sample) = (None, None, Vec::new());
+        for l in 0..stream.num_layers() {
+            let layer = stream.layer(l).context("an encoded layer")?;
+            for n in 0..layer.nal_count() {
+                let nal = layer.nal_unit(n).context("an encoded NAL unit")?;
+                let body = strip_start_code(nal);
+                match body.first().map(|b| b & 0x1f) {
+                    Some(7) => sps = Some(body.to_vec()),
+                    Some(8) => pps = Some(body.to_vec()),
+                    Some(_) => {
+                        sample.extend((body.len() as u32).to_be_bytes());
+                        sample.extend(body);
+                    }
+                    None => {}
+                }
+            }
+        }
+        if self.mp4.is_none() {
+            let (Some(sps), Some(pps)) = (sps, pps) else {
+                bail!("{}: the encoder gave no parameter sets with the first frame", self.path.display())
+            };
+            let config = mp4::Mp4Config {
+                major_brand: str::parse("isom").expect("a four-character code"),
+                minor_version: 512,
+                compatible_brands: ["isom", "iso2", "avc1", "mp41"].map(|b| str::parse(b).expect("fourcc")).to_vec(),
+                timescale: 1000,
+            };
+            let file = std::io::BufWriter::new(self.file.take().context("the video file")?);
+            let mut writer = mp4::Mp4Writer::write_start(file, &config)
+                .map_err(|e| anyhow::anyhow!("{}: {e}", self.tmp.display()))?;
+            let avc = mp4::AvcConfig { width: w as u16, height: h as u16, seq_param_set: sps, pic_param_set: pps };
+            let track = mp4::TrackConfig {
+                track_type: mp4::TrackType::Video,
+                timescale: TIMESCALE,
+                language: "und".into(),
+                media_conf: mp4::MediaConfig::AvcConfig(avc),
+            };
+            writer.add_track(&track).map_err(|e| anyhow::anyhow!("{}: {e}", self.tmp.display()))?;
+            self.mp4 = Some(writer);
+        }
+        let start = (seconds.max(0.0) * TIMESCALE as f64).round() as u64;
+        let is_sync =
+            matches!(stream.frame_type(), openh264::encoder::FrameType::IDR | openh264::encoder::FrameType::I);
+        self.flush_pending(Some(start))?;
+        self.pending = Some((start, is_sync, sample));
+        self.frames += 1;
+        Ok(())
+    }
+
+    /// Writes the pending sample, lasting until `next` (the end: as long as the one before).
+    fn flush_pending(&mut self, next: Option<u64>) -> Result<()> {
+        let Some((start, is_sync, bytes)) = self.pending.take() else { return Ok(()) };
+        let duration = match next {
+            Some(n) => {
+                ensure!(n > start, "{}: frame {} is not later than the one before", self.path.display(), self.frames);
+                (n - start) as u32
+            }
+            None => self.last_duration,
+        };
+        self.last_duration = duration;
+        let s = mp4::Mp4Sample { start_time: start, duration, rendering_offset: 0, is_sync, bytes: bytes.into() };
+        let writer = self.mp4.as_mut().expect("started with the first frame");
+        writer.write_sample(1, &s).map_err(|e| anyhow::anyhow!("{}: {e}", self.tmp.display()))
+    }
+
+    /// Completes the file (index, fsync) and renames it into place; the frames written.
+    pub fn finish(mut self) -> Result<u64> {
+        self.flush_pending(None)?;
+        let mut writer = self.mp4.take().with_context(|| format!("{}: no frames", self.path.display()))?;
+        writer.write_end().map_err(|e| anyhow::anyhow!("{}: {e}", self.tmp.display()))?;
+        let file = writer.into_writer().into_inner().map_err(|e| anyhow::anyhow!("{}: {e}", self.tmp.display()))?;
+        file.sync_all().with_context(|| format!("cannot write {}", self.tmp.display()))?;
+        std::fs::rename(&self.tmp, &self.path).with_context(|| format!("cannot write {}", self.path.display()))?;
+        Ok(self.frames)
+    }
+}
+
+impl Drop for VideoWriter {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_file(&self.tmp);
+    }
+}
+
+/// An Annex B NAL unit without its start code.
+fn strip_start_code(nal: &[u8]) -> &[u8] {
+    if nal.starts_with(&[0, 0, 0, 1]) {
+        &nal[4..]
+    } else if nal.starts_with(&[0, 0, 1]) {
+        &nal[3..]
+    } else {
+        nal
+    }
 }

@@ -341,14 +341,21 @@ pub fn generate(out: &Path, opts: &SynthOptions, progress: &(dyn Fn() + Sync)) -
     if staging.exists() {
         std::fs::remove_dir_all(&staging).with_context(|| format!("cannot remove {}", staging.display()))?;
     }
-    if let Err(e) = write_world(&staging, opts, progress) {
-        let _ = std::fs::remove_dir_all(&staging);
+    let written = write_world(&staging, opts, progress);
+    publish(&staging, &out, written)
+}
+
+/// Renames a world rendered into `staging` to `out` (an empty or missing folder) once
+/// `written` says it is complete; otherwise removes it and returns the error.
+fn publish(staging: &Path, out: &Path, written: Result<()>) -> Result<()> {
+    if let Err(e) = written {
+        let _ = std::fs::remove_dir_all(staging);
         return Err(e);
     }
     if out.exists() {
-        std::fs::remove_dir(&out).with_context(|| format!("cannot replace {}", out.display()))?;
+        std::fs::remove_dir(out).with_context(|| format!("cannot replace {}", out.display()))?;
     }
-    std::fs::rename(&staging, &out)
+    std::fs::rename(staging, out)
         .with_context(|| format!("cannot rename {} to {}", staging.display(), out.display()))?;
     if let Some(parent) = out.parent() {
         crate::io::sync_dir(parent)?;
@@ -398,6 +405,93 @@ fn write_world(out: &Path, opts: &SynthOptions, progress: &(dyn Fn() + Sync)) ->
         write_split(&out.join("splits/val_files.txt"), &val)?;
     }
     write_split(&out.join("splits/test_files.txt"), &test)?;
+    Ok(())
+}
+
+/// Writes the world as sequences for `train --sequences` (the layout a user's camera gives):
+/// per drive of each part (`train`, `val`, `test`, split as [`splits`] splits the drives;
+/// with two drives there is no validation drive) a frame folder `OUT/PART/drive_NNNN/`
+/// (`%06d.png`, SC-Depth's `cam.txt`, the exact depth as `depth/%06d.png`, `poses.txt`) and
+/// the same frames as an H.264 MP4 `OUT/videos/PART/drive_NNNN.mp4` at 10 fps (KITTI's rate)
+/// with `drive_NNNN.cam.txt` and `drive_NNNN.poses.txt` beside it. Atomic as [`generate`]:
+/// the KITTI layout is rendered in a hidden folder, converted, then renamed into place.
+pub fn generate_sequences(out: &Path, opts: &SynthOptions, progress: &(dyn Fn() + Sync)) -> Result<()> {
+    let out = std::path::absolute(out).with_context(|| format!("{}: not a usable path", out.display()))?;
+    let name = out.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| "world".into());
+    anyhow::ensure!(
+        !out.exists() || std::fs::read_dir(&out).map(|mut d| d.next().is_none()).unwrap_or(false),
+        "{} is not empty: synth writes a new world into an empty or new folder",
+        out.display()
+    );
+    anyhow::ensure!(
+        opts.width.is_multiple_of(2) && opts.height.is_multiple_of(2),
+        "--sequences writes H.264 videos: --width and --height must be even, got {}x{}",
+        opts.width,
+        opts.height
+    );
+    let kitti = out.with_file_name(format!(".{name}.kitti"));
+    if kitti.exists() {
+        std::fs::remove_dir_all(&kitti).with_context(|| format!("cannot remove {}", kitti.display()))?;
+    }
+    generate(&kitti, opts, progress)?;
+    let staging = out.with_file_name(format!(".{name}.sequences"));
+    let result = (|| {
+        if staging.exists() {
+            std::fs::remove_dir_all(&staging)?;
+        }
+        write_sequences(&kitti, &staging, opts)
+    })();
+    let _ = std::fs::remove_dir_all(&kitti);
+    publish(&staging, &out, result)
+}
+
+/// The drive folders of the world in `kitti` as sequences under `out`.
+fn write_sequences(kitti: &Path, out: &Path, opts: &SynthOptions) -> Result<()> {
+    let (fx, fy, cx, cy) = opts.intrinsics();
+    let cam = format!("{fx} 0 {cx}\n0 {fy} {cy}\n0 0 1\n");
+    let (train, val, test) = splits(opts);
+    let part_of = |drive: usize| {
+        let folder = drive_folder(drive);
+        [("train", &train), ("val", &val), ("test", &test)]
+            .into_iter()
+            .find(|(_, lines)| lines.iter().any(|l| l.folder == folder))
+            .map(|(p, _)| p)
+    };
+    for drive in 0..opts.drives {
+        // A drive of two drives' world shares train and val frames: it trains (use
+        // --val-fraction to hold out its end).
+        let Some(part) = part_of(drive) else { continue };
+        let folder = drive_folder(drive);
+        let name = format!("drive_{:04}", drive + 1);
+        let seq = out.join(part).join(&name);
+        std::fs::create_dir_all(seq.join("depth")).with_context(|| format!("cannot create {}", seq.display()))?;
+        let videos = out.join("videos").join(part);
+        let mut video = crate::data::video::VideoWriter::create(
+            &videos.join(format!("{name}.mp4")),
+            opts.width,
+            opts.height,
+            10.0,
+        )?;
+        for f in 0..opts.frames as u32 {
+            let img = image_path(kitti, &folder, Side::Left, f, "png");
+            let dst = seq.join(format!("{f:06}.png"));
+            std::fs::copy(&img, &dst).with_context(|| format!("cannot write {}", dst.display()))?;
+            let depth = seq.join("depth").join(format!("{f:06}.png"));
+            std::fs::copy(gt_depth_path(kitti, &folder, Side::Left, f), &depth)
+                .with_context(|| format!("cannot write {}", depth.display()))?;
+            video.push(&crate::io::open_rgb8(&img)?, f as f64 / 10.0)?;
+        }
+        video.finish()?;
+        let poses = std::fs::read(kitti.join(&folder).join("poses.txt")).context("the drive's poses")?;
+        for (path, bytes) in [
+            (seq.join("cam.txt"), cam.as_bytes()),
+            (seq.join("poses.txt"), &poses[..]),
+            (videos.join(format!("{name}.cam.txt")), cam.as_bytes()),
+            (videos.join(format!("{name}.poses.txt")), &poses[..]),
+        ] {
+            write_bytes_atomic(&path, bytes)?;
+        }
+    }
     Ok(())
 }
 
