@@ -229,6 +229,14 @@ fn bad_sequences_are_errors_naming_the_file() {
     // Too few frames for the frame ids.
     let e = format!("{:#}", SequenceSet::open(&opts, Part::Train, &[0, -5, 5], (W, H)).err().unwrap());
     assert!(e.contains("fewer than the 11"), "{e}");
+    // An unreadable depth/ file is named before the first step.
+    std::fs::create_dir_all(frames.join("depth")).unwrap();
+    std::fs::write(frames.join("depth/000003.png"), b"\x89PNG\r\n\x1a\n broken").unwrap();
+    let o = SequenceOptions { val_fraction: 0.0, ..opts.clone() };
+    let d = Dataset::open_sequences(dataset_opts(&seqs, W, H), &o, Part::Train).unwrap();
+    let e = format!("{:#}", d.check_files(true).unwrap_err());
+    assert!(e.contains("depth/000003.png") && e.contains("drive 0000000003"), "{e}");
+    std::fs::remove_dir_all(frames.join("depth")).unwrap();
     // Videos that do not decode, or stop early.
     let videos = dir.0.join("videos");
     std::fs::create_dir_all(&videos).unwrap();
