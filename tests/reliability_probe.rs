@@ -314,14 +314,9 @@ fn a_run_that_died_before_its_first_checkpoint_resumes_from_the_start() {
     train(&TrainOptions { steps: Some(1), ..opts.clone() }, &run, false).unwrap();
     std::fs::remove_dir_all(run.join("checkpoints")).unwrap();
     std::fs::remove_file(run.join("weights.safetensors")).unwrap();
-    let messages = std::sync::Arc::new(std::sync::Mutex::new(Vec::<String>::new()));
-    let m = messages.clone();
-    let s = train_with(&opts, &run, true, |t| {
-        t.on_message = Some(Box::new(move |s| m.lock().unwrap().push(s.to_string())))
-    })
-    .unwrap();
-    assert_eq!(s.position.step, 6);
-    assert!(messages.lock().unwrap().join("\n").contains("no checkpoint yet"), "{:?}", messages.lock().unwrap());
+    let (s, messages) = train_collecting(&opts, &run, true);
+    assert_eq!(s.unwrap().position.step, 6);
+    assert!(messages.contains("no checkpoint yet"), "{messages}");
     assert_eq!(common::safetensors_bytes(&full.join("weights.safetensors")), {
         common::safetensors_bytes(&run.join("weights.safetensors"))
     });
@@ -346,14 +341,8 @@ fn damaged_logs_and_state_files_are_named_or_reported() {
     assert!(e.contains("log.jsonl:4") && e.contains("not a JSON record"), "{e}");
     std::fs::write(run.join("checkpoints/step_00000003/state.json"), "garbage").unwrap();
     std::fs::remove_file(run.join("checkpoints/step_00000002/state.json")).unwrap();
-    let messages = std::sync::Arc::new(std::sync::Mutex::new(Vec::<String>::new()));
-    let m = messages.clone();
-    let s = train_with(&opts, &run, true, |t| {
-        t.on_message = Some(Box::new(move |s| m.lock().unwrap().push(s.to_string())))
-    })
-    .unwrap();
-    assert_eq!(s.position.step, 6);
-    let messages = messages.lock().unwrap().join("\n");
+    let (s, messages) = train_collecting(&opts, &run, true);
+    assert_eq!(s.unwrap().position.step, 6);
     for what in ["step_00000003/state.json", "step_00000002/state.json", "dropped 1 unreadable lines", "step 1)"] {
         assert!(messages.contains(what), "'{what}' not in {messages}");
     }

@@ -109,9 +109,8 @@ impl PretrainOptions {
         ensure!(self.size >= 8, "--size must be at least 8 pixels");
         // The classifier's training step at --size: at least what the depth encoder keeps
         // (no decoder, no frames), with a square input.
-        let square =
-            NetConfig { height: self.size.min(MAX_SIDE), width: self.size.min(MAX_SIDE), ..self.export_config() };
         ensure!(self.size <= MAX_SIDE, "--size must be at most {MAX_SIDE} pixels");
+        let square = NetConfig { height: self.size, width: self.size, ..self.export_config() };
         square.check_memory(self.batch_size, Some(1), "--size/--batch-size")?;
         ensure!(self.batch_size > 0, "--batch-size must be at least 1");
         ensure!(self.epochs > 0, "--epochs must be at least 1");

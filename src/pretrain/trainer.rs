@@ -26,7 +26,8 @@ use crate::model::network::{Encoder, Networks};
 use crate::train::batch::{epoch_batches, mix, scalar};
 use crate::train::run_dir::{Input, Position, RunDir, log_line, truncate_log};
 use crate::train::run_loop::{
-    EpochEnd, EpochLoop, Progress, advance, check_loss, lock_run, nothing_to_do, prepare_run, run_epochs,
+    EpochEnd, EpochLoop, Progress, advance, check_loss, lock_run, nothing_to_do, prepare_run, resumes_from_checkpoint,
+    run_epochs,
 };
 use crate::train::trainer::{MessageHook, StepHook, StepInfo, signal_name};
 
@@ -153,13 +154,8 @@ impl Pretrainer {
         let cpu = Device::flex().autodiff();
         cpu.seed(mix(self.opts.seed, 0x1417));
         let mut net = SwinClassifier::new(&self.opts.swin, train.classes.len(), &cpu);
-        let from_checkpoint = resume && self.run.has_checkpoints()?;
-        if resume && !from_checkpoint {
-            self.message(&format!(
-                "{} has no checkpoint yet: pretraining it from step 0 with its options",
-                self.run.0.display()
-            ));
-        }
+        let run = RunDir(self.run.0.clone());
+        let from_checkpoint = resumes_from_checkpoint(&run, resume, &mut |m| self.message(m))?;
         if !from_checkpoint {
             crate::model::materialize(&net);
         }
@@ -180,7 +176,6 @@ impl Pretrainer {
                 train.dir.display(),
                 path.display()
             );
-            let run = RunDir(self.run.0.clone());
             let opts = self.opts.clone();
             let load = |dir: &std::path::Path| {
                 let fresh = adamw(&opts, &net);

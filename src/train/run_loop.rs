@@ -70,6 +70,17 @@ pub fn prepare_run(run: &RunDir, resume: bool, overwrite: bool, message: &mut dy
     run.clean_stale()
 }
 
+/// Whether a run starts from a checkpoint: a resume of a run that has one (intact or not).
+/// A resumed run without any (it died before its first) starts again from step 0 with its
+/// stored options, said in a message.
+pub fn resumes_from_checkpoint(run: &RunDir, resume: bool, message: &mut dyn FnMut(&str)) -> Result<bool> {
+    let from_checkpoint = resume && run.has_checkpoints()?;
+    if resume && !from_checkpoint {
+        message(&format!("{} has no checkpoint yet: training it from step 0 with its options", run.0.display()));
+    }
+    Ok(from_checkpoint)
+}
+
 /// Whether there is nothing left to train (said in a message), before the loop.
 pub fn nothing_to_do<L: EpochLoop>(l: &mut L, state: &L::State) -> bool {
     let p = L::progress(state).pos;

@@ -25,7 +25,8 @@ use super::batch::{BatchTensors, batch_loss, collate, epoch_batches, mix, scalar
 use super::options::{TrainOptions, learning_rate, pose_learning_rate};
 use super::run_dir::{Input, Position, RunDir, log_line, truncate_log};
 use super::run_loop::{
-    EpochEnd, EpochLoop, Progress, advance, check_loss, lock_run, nothing_to_do, prepare_run, run_epochs,
+    EpochEnd, EpochLoop, Progress, advance, check_loss, lock_run, nothing_to_do, prepare_run, resumes_from_checkpoint,
+    run_epochs,
 };
 use super::validation::{ValResult, validation_pass};
 use crate::data::dataset::{Dataset, DatasetOptions, Sample};
@@ -248,13 +249,8 @@ impl Trainer {
         // on every device.
         let cpu = Device::flex().autodiff();
         cpu.seed(mix(self.opts.seed, 0x1417));
-        let from_checkpoint = resume && self.run.has_checkpoints()?;
-        if resume && !from_checkpoint {
-            self.message(&format!(
-                "{} has no checkpoint yet: training it from step 0 with its options",
-                self.run.0.display()
-            ));
-        }
+        let run = RunDir(self.run.0.clone());
+        let from_checkpoint = resumes_from_checkpoint(&run, resume, &mut |m| self.message(m))?;
         if !from_checkpoint {
             // Before the networks are built (and `options.json` written, so a resume builds
             // the same ones).

@@ -107,3 +107,17 @@ fn train_setup_on(
     setup(&mut trainer);
     trainer.run(resume)
 }
+
+/// [`train`] with the trainer's status messages collected, one a line.
+#[allow(dead_code)]
+pub fn train_collecting(
+    opts: &TrainOptions,
+    run: &Path,
+    resume: bool,
+) -> (anyhow::Result<swindepth::train::TrainSummary>, String) {
+    let messages = std::sync::Arc::new(std::sync::Mutex::new(Vec::<String>::new()));
+    let m = messages.clone();
+    let r = train_with(opts, run, resume, |t| t.on_message = Some(Box::new(move |s| m.lock().unwrap().push(s.into()))));
+    let text = messages.lock().unwrap().join("\n");
+    (r, text)
+}
