@@ -33,6 +33,10 @@ pub struct SynthArgs {
     /// Do not simulate the LiDAR scans (velodyne_points/).
     #[arg(long)]
     no_lidar: bool,
+    /// The camera only translates (no yaw or pitch): the world where a learned focal length
+    /// is not observable (Gordon et al., ICCV 2019).
+    #[arg(long)]
+    no_rotation: bool,
     /// Write the world as sequences for `train --sequences` instead of KITTI's layout: frame
     /// folders (with cam.txt, depth/, poses.txt) and H.264 MP4s per drive, in train/, val/,
     /// test/ and videos/{train,val,test}/.
@@ -52,6 +56,7 @@ pub fn run(args: SynthArgs) -> Result<()> {
         height: args.height,
         supersample: args.supersample,
         lidar: !args.no_lidar,
+        rotation: !args.no_rotation,
     };
     opts.check()?;
     let start = Instant::now();

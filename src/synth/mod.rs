@@ -34,11 +34,14 @@ pub struct SynthOptions {
     pub supersample: usize,
     /// Whether to write the simulated LiDAR scans.
     pub lidar: bool,
+    /// Whether the camera yaws and pitches (off: it only translates, the case where Gordon
+    /// et al. find the focal length unobservable).
+    pub rotation: bool,
 }
 
 impl Default for SynthOptions {
     fn default() -> Self {
-        Self { seed: 0, drives: 8, frames: 60, width: 320, height: 96, supersample: 2, lidar: true }
+        Self { seed: 0, drives: 8, frames: 60, width: 320, height: 96, supersample: 2, lidar: true, rotation: true }
     }
 }
 
@@ -102,8 +105,8 @@ pub fn drive_folder(drive: usize) -> String {
 }
 
 /// Camera-to-world poses of one drive: forward 0.5-1.5 m per frame, slow yaw and pitch
-/// oscillations of a couple of degrees, a small lateral sway.
-pub fn camera_path(seed: u64, frames: usize) -> Vec<Mat4> {
+/// oscillations of a couple of degrees (none without `rotation`), a small lateral sway.
+pub fn camera_path(seed: u64, frames: usize, rotation: bool) -> Vec<Mat4> {
     let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x00ca_3e7a);
     let speed = rng.random_range(0.6..1.4);
     let (yaw_amp, yaw_per, yaw_ph) =
@@ -119,8 +122,9 @@ pub fn camera_path(seed: u64, frames: usize) -> Vec<Mat4> {
             if f > 0 {
                 z += step;
             }
-            let yaw = yaw_amp * (std::f64::consts::TAU * ft / yaw_per + yaw_ph).sin();
-            let pitch = pitch_amp * (std::f64::consts::TAU * ft / pitch_per + pitch_ph).sin();
+            let turns = if rotation { 1.0 } else { 0.0 };
+            let yaw = turns * yaw_amp * (std::f64::consts::TAU * ft / yaw_per + yaw_ph).sin();
+            let pitch = turns * pitch_amp * (std::f64::consts::TAU * ft / pitch_per + pitch_ph).sin();
             let x = 1.6 + sway * (std::f64::consts::TAU * ft / sway_per).sin();
             // Yaw about the (down) y axis, pitch about x.
             let r = mat3_mul(&rotation_xyz(0.0, yaw, 0.0), &rotation_xyz(pitch, 0.0, 0.0));
@@ -370,7 +374,7 @@ fn write_world(out: &Path, opts: &SynthOptions, progress: &(dyn Fn() + Sync)) ->
     write_calib(&date_dir, opts)?;
     for drive in 0..opts.drives {
         let drive_seed = opts.seed.wrapping_mul(1_000_003).wrapping_add(drive as u64);
-        let poses = camera_path(drive_seed, opts.frames);
+        let poses = camera_path(drive_seed, opts.frames, opts.rotation);
         let z_end = poses.last().map_or(0.0, |p| p[2][3]) as f32;
         let world = World::generate(drive_seed, 0.0, z_end);
         let folder = drive_folder(drive);
