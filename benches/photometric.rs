@@ -102,6 +102,7 @@ fn full_loss(c: &mut Criterion) {
         sources: (0..2).map(|_| random(&mut rng, [batch, 3, H, W], 0.0, 1.0, &dev)).collect(),
         k: mat4_tensor(&[k, k], &dev),
         inv_k: mat4_tensor(&[inv, inv], &dev),
+        learned_k: false,
     };
     // Realistic inputs: a smooth disparity (near at the bottom, far at the horizon, plus a
     // ripple) and a forward motion of about a metre with a small rotation.

@@ -49,7 +49,7 @@ fn main() -> Result<()> {
         kitti_default_k: false,
     };
     let ds = Dataset::open(opts, &root.join("splits").join(format!("{split}_files.txt")))?;
-    ds.check_motion()?;
+    ds.check_motion(true)?;
     let device = Device::flex();
     let nb = BANDS.len();
     // Per band: pixels, auto-masked pixels at the exact depth, error sums per factor (1 first).

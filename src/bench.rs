@@ -34,8 +34,12 @@ pub fn random_batch(b: usize, h: usize, w: usize, device: &Device) -> BatchTenso
             sources: vec![img(), img()],
             k: crate::geometry::mat4_tensor(&vec![k; b], device),
             inv_k: crate::geometry::mat4_tensor(&vec![inv; b], device),
+            learned_k: false,
         },
         motions: None,
+        travelled: None,
+        cameras: vec![0; b],
+        flipped: vec![false; b],
     }
 }
 

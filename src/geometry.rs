@@ -226,6 +226,11 @@ pub fn mirror_x(m: &Mat4) -> Mat4 {
     std::array::from_fn(|i| std::array::from_fn(|j| s[i] * s[j] * m[i][j]))
 }
 
+/// The length of a rigid transform's translation (the distance it moves the origin).
+pub fn translation_length(m: &Mat4) -> f64 {
+    (m[0][3] * m[0][3] + m[1][3] * m[1][3] + m[2][3] * m[2][3]).sqrt()
+}
+
 /// `[B, 4, 4]` tensor from `f64` matrices.
 pub fn mat4_tensor(ms: &[Mat4], device: &Device) -> Tensor<3> {
     let data: Vec<f32> = ms.iter().flat_map(|m| m.iter().flatten().map(|&v| v as f32)).collect();

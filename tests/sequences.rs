@@ -482,3 +482,154 @@ fn kitti_tiny_through_sequences_beats_a_constant_depth() {
         r.baseline.abs_rel
     );
 }
+
+#[test]
+fn learned_intrinsics_are_written_scored_against_cam_txt_and_resume_exactly() {
+    let dir = TempDir::new("seq-learn");
+    let w = dir.0.join("world");
+    tiny_world(&w);
+    let seqs = dir.0.join("seqs");
+    frame_folder(&w, &seqs, "a");
+    frame_folder(&w, &seqs, "b");
+    let truth = write_cam(&seqs.join("cam.txt"));
+    let bin = env!("CARGO_BIN_EXE_swindepth");
+    let train = |out: &Path, extra: &[&str]| {
+        std::process::Command::new(bin)
+            .args(["train", "--sequences"])
+            .arg(&seqs)
+            .arg("--out")
+            .arg(out)
+            .args(["--preset", "demo", "--height", "64", "--batch-size", "2", "--num-workers", "1"])
+            .args(extra)
+            .output()
+            .unwrap()
+    };
+    // Two sequences of 9 frames train whole: 14 samples, 7 steps an epoch.
+    let full = dir.0.join("full");
+    let o = train(&full, &["--intrinsics", "learn", "--fov", "70", "--steps", "8"]);
+    let said = String::from_utf8_lossy(&o.stderr).to_string();
+    assert!(o.status.success(), "{said}");
+    assert!(said.contains("learned intrinsics: fx"), "{said}");
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(full.join("intrinsics.json")).unwrap()).unwrap();
+    let fx = report["fx"].as_f64().unwrap();
+    // From --fov 70 over the 96-pixel width (68.6 px), a few steps on.
+    let start = fov_k(70.0, (W, H))[0];
+    assert!((fx - start).abs() < 0.1 * start && fx != start, "fx {fx} from {start}");
+    let err = report["error"]["fx"].as_f64().unwrap();
+    assert!((err - (fx / truth[0] - 1.0)).abs() < 1e-9, "{report}");
+    assert!(report["error"]["against"].as_str().unwrap().ends_with("cam.txt"));
+    assert_eq!((report["width"].as_u64(), report["height"].as_u64()), (Some(W as u64), Some(H as u64)));
+    // One camera for both sequences: no per-sequence entries.
+    assert!(report.get("sequences").is_none(), "{report}");
+    let log = std::fs::read_to_string(full.join("log.jsonl")).unwrap();
+    let record = log.lines().map(|l| serde_json::from_str::<serde_json::Value>(l).unwrap());
+    let logged: Vec<_> = record.filter(|r| r["kind"] == "intrinsics").collect();
+    assert_eq!(logged.len(), 1, "one epoch end");
+    assert_eq!(logged[0]["step"], 7);
+    // The model's weights do not hold the camera; they predict as any model.
+    let names: Vec<String> = common::safetensors_bytes(&full.join("weights.safetensors")).into_keys().collect();
+    assert!(names.iter().all(|n| !n.starts_with("intrinsics")) && names.len() > 10, "{names:?}");
+    swindepth::weights::load(&full.join("weights.safetensors"), &burn::tensor::Device::flex()).unwrap();
+    // Interrupted and resumed: the same camera and weights.
+    let part = dir.0.join("part");
+    assert!(train(&part, &["--intrinsics", "learn", "--fov", "70", "--steps", "3"]).status.success());
+    let o = std::process::Command::new(bin).args(["train", "--resume"]).arg(&part).args(["--steps", "8"]).output();
+    assert!(o.unwrap().status.success());
+    assert_eq!(
+        std::fs::read_to_string(full.join("intrinsics.json")).unwrap(),
+        std::fs::read_to_string(part.join("intrinsics.json")).unwrap()
+    );
+    assert_eq!(
+        common::safetensors_bytes(&full.join("weights.safetensors")),
+        common::safetensors_bytes(&part.join("weights.safetensors"))
+    );
+    // One camera per sequence: the second is listed where it differs.
+    let per = dir.0.join("per");
+    assert!(train(&per, &["--intrinsics", "learn-per-sequence", "--steps", "2"]).status.success());
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(per.join("intrinsics.json")).unwrap()).unwrap();
+    assert!(report["sequences"]["b"]["fx"].as_f64().is_some(), "{report}");
+    assert_ne!(report["sequences"]["b"]["fx"], report["fx"]);
+    // Refused: a K per sequence with other validation sequences; a given K with learning.
+    let mut cmd = std::process::Command::new(bin);
+    let o = cmd
+        .args(["train", "--sequences"])
+        .arg(&seqs)
+        .args(["--val-sequences"])
+        .arg(&seqs)
+        .args(["--intrinsics", "learn-per-sequence", "--out"])
+        .arg(dir.0.join("y"))
+        .output()
+        .unwrap();
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "{e}");
+    assert!(e.contains("--intrinsics learn (one K for all)"), "{e}");
+    let o = train(&dir.0.join("z"), &["--intrinsics", "1,2,3"]);
+    assert_eq!(o.status.code(), Some(2), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(!dir.0.join("y").join("options.json").exists());
+}
+
+#[test]
+fn speeds_give_the_distance_for_the_velocity_loss_and_not_poses() {
+    let dir = TempDir::new("seq-speeds");
+    let w = dir.0.join("world");
+    tiny_world(&w);
+    let with_poses = dir.0.join("poses");
+    let seq = frame_folder(&w, &with_poses, "a");
+    write_cam(&with_poses.join("cam.txt"));
+    let poses_txt = w.join(swindepth::synth::drive_folder(0)).join("poses.txt");
+    std::fs::copy(&poses_txt, seq.join("poses.txt")).unwrap();
+    // The same drive with speeds only: central differences of the positions at 10 fps.
+    let with_speeds = dir.0.join("speeds");
+    let seq = frame_folder(&w, &with_speeds, "a");
+    write_cam(&with_speeds.join("cam.txt"));
+    let poses = swindepth::data::kitti::read_poses(&poses_txt).unwrap();
+    let pos = |i: usize| [poses[i][0][3], poses[i][1][3], poses[i][2][3]];
+    let dist =
+        |a: [f64; 3], b: [f64; 3]| ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt();
+    let speeds: Vec<String> = (0..9)
+        .map(|i: usize| {
+            let (lo, hi) = (i.saturating_sub(1), (i + 1).min(8));
+            format!("{}", dist(pos(lo), pos(hi)) * 10.0 / (hi - lo) as f64)
+        })
+        .collect();
+    std::fs::write(seq.join("speeds.txt"), speeds.join("\n")).unwrap();
+    let open = |root: &Path, fps: Option<f64>| {
+        let o = SequenceOptions { source_fps: fps, ..SequenceOptions::new(root.to_path_buf()) };
+        Dataset::open_sequences(dataset_opts(root, W, H), &o, Part::Train)
+    };
+    let (a, b) = (open(&with_poses, None).unwrap(), open(&with_speeds, Some(10.0)).unwrap());
+    for i in 0..a.len() {
+        for id in [-1, 1] {
+            let (truth, from_speeds) = (a.travelled(i, id).unwrap().unwrap(), b.travelled(i, id).unwrap().unwrap());
+            assert!((from_speeds / truth - 1.0).abs() < 0.1, "sample {i} {id:+}: {from_speeds} m, truly {truth} m");
+        }
+    }
+    assert!(b.relative_motion(0, 1).unwrap().is_none());
+    // A folder's speeds need its frame rate.
+    let e = format!("{:#}", open(&with_speeds, None).unwrap().check_motion(false).err().unwrap());
+    assert!(e.contains("speeds.txt: needs --source-fps"), "{e}");
+    let bin = env!("CARGO_BIN_EXE_swindepth");
+    let train = |out: &str, motion: &str| {
+        std::process::Command::new(bin)
+            .args(["train", "--sequences"])
+            .arg(&with_speeds)
+            .arg("--out")
+            .arg(dir.0.join(out))
+            .args(["--preset", "demo", "--height", "64", "--batch-size", "2", "--num-workers", "1", "--steps", "2"])
+            .args(["--source-fps", "10", "--motion", motion])
+            .output()
+            .unwrap()
+    };
+    let o = train("velocity", "velocity");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let o = train("poses", "poses");
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "{e}");
+    assert!(e.contains("speeds") && e.contains("poses.txt"), "{e}");
+    // A bad line is named.
+    std::fs::write(seq.join("speeds.txt"), "1.0\nfast\n").unwrap();
+    let e = format!("{:#}", open(&with_speeds, Some(10.0)).err().unwrap());
+    assert!(e.contains("speeds.txt:2") && e.contains("fast"), "{e}");
+}

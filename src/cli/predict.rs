@@ -29,7 +29,8 @@ pub struct PredictArgs {
     #[arg(long)]
     ply: bool,
     /// The camera for --ply: fx,fy,cx,cy in pixels of the input (default: SC-Depth's cam.txt:
-    /// `<stem>.cam.txt` beside the input, or `cam.txt` in its folder).
+    /// `<stem>.cam.txt` beside the input, or `cam.txt` in its folder; else the run's learned
+    /// intrinsics, `intrinsics.json` beside the weights).
     #[arg(long, requires = "ply", value_delimiter = ',', num_args = 4, allow_negative_numbers = true)]
     intrinsics: Option<Vec<f64>>,
     #[command(flatten)]
@@ -119,10 +120,12 @@ struct Outputs {
     /// `--ply`: the camera given on the command line.
     ply: bool,
     intrinsics: Option<[f64; 4]>,
+    /// The run's learned intrinsics (`intrinsics.json` beside the weights), where they are.
+    learned: Option<PathBuf>,
 }
 
 /// The camera of `input` for `--ply`: `--intrinsics`, else `<stem>.cam.txt` beside it, else
-/// `cam.txt` in its folder.
+/// `cam.txt` in its folder, else the run's learned intrinsics.
 fn camera(outputs: &Outputs, input: &Path, size: (usize, usize)) -> Result<[f64; 4]> {
     if let Some(k) = outputs.intrinsics {
         anyhow::ensure!(k[0] > 0.0 && k[1] > 0.0 && k.iter().all(|v| v.is_finite()), "--intrinsics: {k:?}");
@@ -136,8 +139,12 @@ fn camera(outputs: &Outputs, input: &Path, size: (usize, usize)) -> Result<[f64;
             return swindepth::data::sequences::read_cam_txt(&cam, size);
         }
     }
+    if let Some(learned) = &outputs.learned {
+        return swindepth::data::sequences::read_intrinsics_json(learned, size);
+    }
     anyhow::bail!(
-        "{}: --ply needs the camera: --intrinsics fx,fy,cx,cy, or SC-Depth's 3x3 K in {} or {}",
+        "{}: --ply needs the camera: --intrinsics fx,fy,cx,cy, SC-Depth's 3x3 K in {} or {}, or weights from a run \
+         that learned it (intrinsics.json beside them)",
         input.display(),
         input.with_file_name(with_suffix(input.file_stem().unwrap_or_default(), ".cam.txt")).display(),
         folder.join("cam.txt").display()
@@ -227,6 +234,7 @@ pub fn run(args: PredictArgs) -> Result<()> {
         npy: args.save_npy,
         ply: args.ply,
         intrinsics: args.intrinsics.as_ref().map(|k| [k[0], k[1], k[2], k[3]]),
+        learned: Some(args.weights.with_file_name("intrinsics.json")).filter(|p| p.is_file()),
     };
     if args.input.is_file() && swindepth::data::video::is_video(&args.input) {
         let out = args.out.clone().unwrap_or_else(|| args.input.parent().map(PathBuf::from).unwrap_or_default());

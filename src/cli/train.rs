@@ -59,6 +59,31 @@ enum InitPartArg {
     All,
 }
 
+/// `--intrinsics`: given in pixels, or learned.
+#[derive(Clone, Copy, Debug)]
+enum IntrinsicsArg {
+    Pixels([f64; 4]),
+    Learn(swindepth::data::sequences::LearnIntrinsics),
+}
+
+fn parse_intrinsics(s: &str) -> Result<IntrinsicsArg, String> {
+    use swindepth::data::sequences::LearnIntrinsics;
+    match s {
+        "learn" => return Ok(IntrinsicsArg::Learn(LearnIntrinsics::Shared)),
+        "learn-per-sequence" => return Ok(IntrinsicsArg::Learn(LearnIntrinsics::PerSequence)),
+        _ => {}
+    }
+    let v: Vec<f64> = s
+        .split(',')
+        .map(|t| t.trim().parse::<f64>())
+        .collect::<Result<_, _>>()
+        .map_err(|_| format!("'{s}': expected fx,fy,cx,cy (pixels), learn or learn-per-sequence"))?;
+    match v[..] {
+        [fx, fy, cx, cy] => Ok(IntrinsicsArg::Pixels([fx, fy, cx, cy])),
+        _ => Err(format!("'{s}': {} numbers, expected fx,fy,cx,cy", v.len())),
+    }
+}
+
 #[derive(Args)]
 #[command(allow_negative_numbers = true)]
 pub struct TrainArgs {
@@ -78,14 +103,18 @@ pub struct TrainArgs {
     /// The share of each sequence held out for validation without --val-sequences.
     #[arg(long, requires = "sequences", conflicts_with = "val_sequences", default_value_t = 0.1)]
     val_fraction: f64,
-    /// The camera's intrinsics in pixels of the stored frames: fx,fy,cx,cy (default: each
+    /// The camera's intrinsics: fx,fy,cx,cy in pixels of the stored frames; `learn` (one K
+    /// for all sequences, learned with the networks) or `learn-per-sequence` (default: each
     /// sequence's cam.txt, SC-Depth's 3x3 K).
-    #[arg(long, requires = "sequences", value_delimiter = ',', num_args = 4, allow_negative_numbers = true)]
-    intrinsics: Option<Vec<f64>>,
+    #[arg(long, requires = "sequences", value_parser = parse_intrinsics, allow_hyphen_values = true)]
+    intrinsics: Option<IntrinsicsArg>,
     /// An approximate camera: this horizontal field of view in degrees, the principal point
-    /// at the centre.
-    #[arg(long, requires = "sequences", conflicts_with = "intrinsics")]
+    /// at the centre (with --intrinsics learn: where the learned K starts).
+    #[arg(long, requires = "sequences")]
     fov: Option<f64>,
+    /// The learned intrinsics' Adam rate (default: 10x --learning-rate).
+    #[arg(long, requires = "intrinsics", conflicts_with = "resume")]
+    intrinsics_learning_rate: Option<f64>,
     /// Keep frames at about this rate (videos by their timestamps; folders with
     /// --source-fps). KITTI's 10 fps is what the presets were tuned for.
     #[arg(long, requires = "sequences")]
@@ -249,28 +278,37 @@ impl TrainArgs {
 
     /// The library's view of the flags of a new run.
     /// How `--sequences` is read.
-    fn sequence_options(&self) -> Option<swindepth::data::sequences::SequenceOptions> {
-        use swindepth::data::sequences::{GivenIntrinsics, SequenceOptions};
-        let dir = self.sequences.clone()?;
-        let intrinsics = match (&self.intrinsics, self.fov) {
-            (Some(k), _) => Some(GivenIntrinsics::Pixels([k[0], k[1], k[2], k[3]])),
-            (None, Some(f)) => Some(GivenIntrinsics::Fov(f)),
-            (None, None) => None,
+    fn sequence_options(&self) -> Result<Option<swindepth::data::sequences::SequenceOptions>> {
+        use swindepth::data::sequences::{GivenIntrinsics, LearnIntrinsics, SequenceOptions};
+        let Some(dir) = self.sequences.clone() else { return Ok(None) };
+        let fov = self.fov.map(GivenIntrinsics::Fov);
+        let (intrinsics, learn_intrinsics) = match self.intrinsics {
+            Some(IntrinsicsArg::Pixels(k)) => {
+                anyhow::ensure!(fov.is_none(), "--fov and --intrinsics fx,fy,cx,cy give the camera twice: give one");
+                (Some(GivenIntrinsics::Pixels(k)), None)
+            }
+            Some(IntrinsicsArg::Learn(l)) => (fov, Some(l)),
+            None => (fov, None),
         };
-        Some(SequenceOptions {
+        if self.intrinsics_learning_rate.is_some() && learn_intrinsics.is_none() {
+            anyhow::bail!("--intrinsics-learning-rate goes with --intrinsics learn");
+        }
+        let _: Option<LearnIntrinsics> = learn_intrinsics;
+        Ok(Some(SequenceOptions {
             val_dir: self.val_sequences.clone(),
             val_fraction: self.val_fraction,
             intrinsics,
+            learn_intrinsics,
             fps: self.fps,
             source_fps: self.source_fps,
             static_threshold: self.static_threshold,
             ..SequenceOptions::new(dir)
-        })
+        }))
     }
 
-    fn overrides(&self) -> Overrides {
-        Overrides {
-            sequences: self.sequence_options(),
+    fn overrides(&self) -> Result<Overrides> {
+        Ok(Overrides {
+            sequences: self.sequence_options()?,
             val_split_file: self.val_split_file.clone(),
             encoder: self.encoder.map(|e| match e {
                 EncoderArg::Swindepth => EncoderChoice::Swindepth,
@@ -296,6 +334,7 @@ impl TrainArgs {
             initial_depth: self.initial_depth,
             initial_motion: self.initial_motion,
             pose_learning_rate: self.pose_learning_rate,
+            intrinsics_learning_rate: self.intrinsics_learning_rate,
             translation_gain: self.translation_gain,
             height: self.height,
             width: self.width,
@@ -326,7 +365,7 @@ impl TrainArgs {
             }),
             val_samples: self.val_samples,
             limits: self.limits(),
-        }
+        })
     }
 }
 
@@ -358,7 +397,7 @@ pub fn run(args: TrainArgs) -> Result<()> {
                 PresetArg::Paper => Preset::Paper,
                 PresetArg::Demo => Preset::Demo,
             };
-            let overrides = args.overrides();
+            let overrides = args.overrides()?;
             let opts = if overrides.sequences.is_some() {
                 overrides.apply_sequences(preset)?
             } else {

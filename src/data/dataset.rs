@@ -66,6 +66,13 @@ pub struct Sample {
     /// the target ([`Dataset::relative_motion`], mirrored with the sample), where the data set
     /// has poses.
     pub motion: Vec<Option<Mat4>>,
+    /// The index of the sample's camera among the learned intrinsics (`--intrinsics learn`;
+    /// 0 with one camera) and whether the sample is mirrored.
+    pub camera: usize,
+    pub flipped: bool,
+    /// Per source frame, the distance in metres travelled from the target
+    /// ([`Dataset::travelled`]), where the data set has poses or speeds.
+    pub travelled: Vec<Option<f64>>,
 }
 
 impl Sample {
@@ -250,16 +257,46 @@ impl Dataset {
         Ok(get(target).zip(get(source)).map(|(t, s)| mat4_mul(&mat4_rigid_inverse(s), t)))
     }
 
-    /// Checks that every line has the true motion to each of its source frames (what known
-    /// motion supervision needs); the first line without is named.
-    pub fn check_motion(&self) -> Result<()> {
+    /// The distance in metres travelled from line `index`'s target frame to its frame
+    /// `frame + id`: the true motion's length, or (a sequence with `speeds.txt`) its speeds
+    /// over the time between the frames.
+    pub fn travelled(&self, index: usize, id: i32) -> Result<Option<f64>> {
+        let line = &self.lines[index];
+        if let Some(set) = &self.sequences {
+            let source = (line.frame as i64 + id as i64) as usize;
+            return Ok(set.sequence(line).travelled(line.frame as usize, source));
+        }
+        Ok(self.relative_motion(index, id)?.map(|m| crate::geometry::translation_length(&m)))
+    }
+
+    /// Checks that every line has what known motion needs to each of its source frames: the
+    /// true motion (`poses`, `--motion poses`) or the distance travelled (`--motion
+    /// velocity`); the first line without is named.
+    pub fn check_motion(&self, poses: bool) -> Result<()> {
         for i in 0..self.lines.len() {
             for &id in &self.opts.frame_ids[1..] {
-                if self.relative_motion(i, id)?.is_none() {
+                let line = &self.lines[i];
+                let speeds_only = self.sequences.as_ref().is_some_and(|s| s.sequence(line).has_speeds_only());
+                if poses && speeds_only {
+                    bail!(
+                        "{}: '{}' has speeds (speeds.txt) but no poses: --motion poses needs poses.txt; --motion \
+                         velocity takes speeds",
+                        self.split_file.display(),
+                        line.folder
+                    );
+                }
+                let known =
+                    if poses { self.relative_motion(i, id)?.is_some() } else { self.travelled(i, id)?.is_some() };
+                if let Some(p) = self.sequences.as_ref().and_then(|s| s.sequence(line).speeds_without_rate.clone())
+                    && !known
+                {
+                    bail!("{}: needs --source-fps for an image folder (the time between its frames)", p.display());
+                }
+                if !known {
                     bail!(
                         "{}:{}: '{}': the data set has no poses for this drive (poses.txt, or KITTI's oxts/data \
-                         with calib_imu_to_velo.txt; a sequence: poses.txt in its folder, <video stem>.poses.txt \
-                         beside a video), which known motion (--motion) needs",
+                         with calib_imu_to_velo.txt; a sequence: poses.txt or speeds.txt in its folder, <video \
+                         stem>.poses.txt or .speeds.txt beside a video), which known motion (--motion) needs",
                         self.split_file.display(),
                         i + 1,
                         self.lines[i]
@@ -342,7 +379,27 @@ impl Dataset {
             .iter()
             .map(|&id| Ok(self.relative_motion(index, id)?.map(|m| if flip { mirror_x(&m) } else { m })))
             .collect::<Result<Vec<_>>>()?;
-        Ok(Sample { height: h, width: w, color, color_aug, target_scaled, k: self.k(line), depth_gt, motion })
+        let camera = self.sequences.as_ref().map_or(0, |set| set.camera_of(line));
+        let travelled = (motion.iter().zip(&self.opts.frame_ids[1..]))
+            .map(|(m, &id)| match m {
+                Some(m) => Ok(Some(crate::geometry::translation_length(m))),
+                None => self.travelled(index, id),
+            })
+            .collect::<Result<Vec<_>>>()?;
+        let k = self.k(line);
+        Ok(Sample {
+            height: h,
+            width: w,
+            color,
+            color_aug,
+            target_scaled,
+            k,
+            depth_gt,
+            motion,
+            camera,
+            flipped: flip,
+            travelled,
+        })
     }
 }
 

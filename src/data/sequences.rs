@@ -31,6 +31,17 @@ pub enum GivenIntrinsics {
     Fov(f64),
 }
 
+/// `--intrinsics learn`: the intrinsics are learned with the networks
+/// ([`crate::model::intrinsics`]), one K for every sequence (one camera) or one per
+/// sequence. A `cam.txt` found as usual is then the reference the learned K is scored
+/// against; `--fov` is the starting point (else `fx = fy = ln 2 x width`, softplus(0)).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum LearnIntrinsics {
+    Shared,
+    PerSequence,
+}
+
 /// How sequences are read (part of a run's options).
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct SequenceOptions {
@@ -41,6 +52,9 @@ pub struct SequenceOptions {
     pub val_fraction: f64,
     /// Intrinsics for every sequence (else each sequence's `cam.txt`).
     pub intrinsics: Option<GivenIntrinsics>,
+    /// Learn the intrinsics (`intrinsics` then holds only a `--fov` starting point).
+    #[serde(default)]
+    pub learn_intrinsics: Option<LearnIntrinsics>,
     /// Keep frames at about this rate (by timestamps); `None`: every frame.
     pub fps: Option<f64>,
     /// The frame rate of image folders (their frames have no timestamps): needed with `fps`.
@@ -57,6 +71,7 @@ impl SequenceOptions {
             val_dir: None,
             val_fraction: 0.1,
             intrinsics: None,
+            learn_intrinsics: None,
             fps: None,
             source_fps: None,
             static_threshold: DEFAULT_STATIC_THRESHOLD,
@@ -79,6 +94,17 @@ impl SequenceOptions {
                 ensure!(f.is_finite() && f > 1.0 && f < 179.0, "--fov must be a field of view in degrees (1 to 179)")
             }
             None => {}
+        }
+        match (self.learn_intrinsics, self.intrinsics, &self.val_dir) {
+            (Some(_), Some(GivenIntrinsics::Pixels(_)), _) => {
+                bail!("--intrinsics learn replaces fx,fy,cx,cy: give one")
+            }
+            (Some(LearnIntrinsics::PerSequence), _, Some(v)) => bail!(
+                "--intrinsics learn-per-sequence learns a K for each training sequence, and the validation \
+                 sequences of --val-sequences {} have none: use --intrinsics learn (one K for all) or --val-fraction",
+                v.display()
+            ),
+            _ => {}
         }
         for (name, v) in [("--fps", self.fps), ("--source-fps", self.source_fps)] {
             ensure!(
@@ -121,6 +147,9 @@ pub struct Sequence {
     /// `(fx, fy, cx, cy)` in pixels of the stored frames, and where it came from.
     pub k_stored: [f64; 4],
     pub k_source: String,
+    /// With learned intrinsics, the K found as usual (`cam.txt`) and where: what the learned
+    /// one is scored against.
+    pub k_reference: Option<([f64; 4], String)>,
     /// Stored frame size `(width, height)`.
     pub stored_size: (usize, usize),
     /// The centre crop `(x0, y0, width, height)` of the stored frames that keeps the
@@ -128,6 +157,13 @@ pub struct Sequence {
     pub crop: (usize, usize, usize, usize),
     /// Camera-to-world poses of the stored frames (`poses.txt`).
     poses: Option<Arc<Vec<Mat4>>>,
+    /// The speed in m/s at each stored frame (`speeds.txt`), and each kept frame's time in
+    /// seconds: the distance travelled between frames for `--motion velocity`.
+    speeds: Option<Arc<Vec<f64>>>,
+    times: Vec<f64>,
+    /// An image folder's `speeds.txt` left unread: without `--source-fps` its frames have no
+    /// times.
+    pub speeds_without_rate: Option<PathBuf>,
     /// `depth/` beside the frames.
     depth_dir: Option<PathBuf>,
     /// Frames dropped as static, and by `--fps`.
@@ -175,12 +211,37 @@ impl Sequence {
         [fx * sx, fy * sy, (cx - x0 as f64) * sx, (cy - y0 as f64) * sy]
     }
 
+    /// `(fx, fy, cx, cy)` at the training size `width x height` back in pixels of the stored
+    /// frames (the inverse of [`Sequence::k_at`]).
+    pub fn k_stored_of(&self, k: [f64; 4], width: usize, height: usize) -> [f64; 4] {
+        let (x0, y0, w, h) = self.crop;
+        let (sx, sy) = (width as f64 / w as f64, height as f64 / h as f64);
+        [k[0] / sx, k[1] / sy, k[2] / sx + x0 as f64, k[3] / sy + y0 as f64]
+    }
+
     /// The true motion from kept frame `target` to kept frame `source` (target-camera points
     /// into the source camera), where the sequence has `poses.txt`.
     pub fn relative_motion(&self, target: usize, source: usize) -> Option<Mat4> {
         let poses = self.poses.as_ref()?;
         let (t, s) = (poses.get(self.stored_index[target])?, poses.get(self.stored_index[source])?);
         Some(crate::geometry::mat4_mul(&crate::geometry::mat4_rigid_inverse(s), t))
+    }
+
+    /// The distance in metres the camera travelled from kept frame `target` to `source`: the
+    /// length of the true motion (`poses.txt`), else the mean of the two frames' speeds
+    /// (`speeds.txt`) times the time between them.
+    pub fn travelled(&self, target: usize, source: usize) -> Option<f64> {
+        if let Some(m) = self.relative_motion(target, source) {
+            return Some(crate::geometry::translation_length(&m));
+        }
+        let speeds = self.speeds.as_ref()?;
+        let (vt, vs) = (speeds.get(self.stored_index[target])?, speeds.get(self.stored_index[source])?);
+        Some((self.times[source] - self.times[target]).abs() * (vt + vs) / 2.0)
+    }
+
+    /// Whether the sequence has only speeds (`speeds.txt`, no `poses.txt`).
+    pub fn has_speeds_only(&self) -> bool {
+        self.poses.is_none() && self.speeds.is_some()
     }
 
     /// Kept frame `i`'s ground-truth depth file (`depth/<stem>.png`), where there is one.
@@ -238,6 +299,49 @@ fn check_principal_point(k: &[f64; 4], (w, h): (usize, usize)) -> Result<()> {
         k[3]
     );
     Ok(())
+}
+
+/// Reads a run's learned intrinsics (`RUN/intrinsics.json`, [`SequenceSet::learned_report`]:
+/// its first camera) for frames of `size`: the K scaled from the stored size it was learned
+/// at. Frames of another aspect ratio (beyond 1%) are refused: their crop is unknown.
+pub fn read_intrinsics_json(path: &Path, (width, height): (usize, usize)) -> Result<[f64; 4]> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let v: serde_json::Value = serde_json::from_str(&text)
+        .with_context(|| format!("{}: not JSON (a run's intrinsics.json)", path.display()))?;
+    let num = |k: &str| {
+        v[k].as_f64()
+            .filter(|x| x.is_finite())
+            .with_context(|| format!("{}: no number '{k}' (a run's intrinsics.json)", path.display()))
+    };
+    let (k, (w0, h0)) = ([num("fx")?, num("fy")?, num("cx")?, num("cy")?], (num("width")?, num("height")?));
+    ensure!(k[0] > 0.0 && k[1] > 0.0 && w0 > 0.0 && h0 > 0.0, "{}: non-positive focal length or size", path.display());
+    let (sx, sy) = (width as f64 / w0, height as f64 / h0);
+    ensure!(
+        (sx / sy - 1.0).abs() <= 0.01,
+        "{}: learned on {w0}x{h0} frames, these are {width}x{height} (another aspect ratio): give --intrinsics",
+        path.display()
+    );
+    Ok([k[0] * sx, k[1] * sy, k[2] * sx, k[3] * sy])
+}
+
+/// Reads `speeds.txt`: one speed in m/s per stored frame, one per line (finite, not
+/// negative); a bad line is named.
+pub fn read_speeds(path: &Path) -> Result<Vec<f64>> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let mut v = Vec::new();
+    for (i, line) in text.lines().enumerate().filter(|(_, l)| !l.trim().is_empty()) {
+        let x: f64 = line.trim().parse().map_err(|_| {
+            anyhow::anyhow!(
+                "{}:{}: '{}' is not a speed in m/s (one number per frame)",
+                path.display(),
+                i + 1,
+                line.trim()
+            )
+        })?;
+        ensure!(x.is_finite() && x >= 0.0, "{}:{}: the speed {x} must be a finite number >= 0", path.display(), i + 1);
+        v.push(x);
+    }
+    Ok(v)
 }
 
 /// K of an approximate camera: horizontal field of view `fov` degrees, centre principal
@@ -322,6 +426,15 @@ fn image_files(dir: &Path) -> Result<Vec<PathBuf>> {
 /// the command line, else `cam.txt` in the folder, `<stem>.cam.txt` beside a video, or
 /// `DIR/cam.txt`.
 fn intrinsics(opts: &SequenceOptions, dir: &Path, path: &Path, size: (usize, usize)) -> Result<([f64; 4], String)> {
+    if opts.learn_intrinsics.is_some() {
+        return Ok(match opts.intrinsics {
+            Some(GivenIntrinsics::Fov(f)) => (fov_k(f, size), format!("learned, starting at --fov {f}")),
+            _ => {
+                let f = std::f64::consts::LN_2 * size.0 as f64;
+                ([f, f, size.0 as f64 / 2.0, size.1 as f64 / 2.0], "learned, starting at fx = fy = ln 2 x width".into())
+            }
+        });
+    }
     match opts.intrinsics {
         Some(GivenIntrinsics::Pixels(k)) => {
             check_principal_point(&k, size).with_context(|| format!("--intrinsics for {}", path.display()))?;
@@ -330,23 +443,39 @@ fn intrinsics(opts: &SequenceOptions, dir: &Path, path: &Path, size: (usize, usi
         Some(GivenIntrinsics::Fov(f)) => return Ok((fov_k(f, size), format!("--fov {f}"))),
         None => {}
     }
+    let (own, shared) = cam_txt_paths(dir, path);
+    if let Some(found) = cam_txt(dir, path, size)? {
+        return Ok(found);
+    }
+    bail!(
+        "{}: no intrinsics: give --intrinsics fx,fy,cx,cy (pixels of the stored frames), --fov DEG (an \
+         approximate K) or --intrinsics learn, or write SC-Depth's 3x3 K to {} or {}",
+        path.display(),
+        own.display(),
+        shared.display()
+    )
+}
+
+/// Where a sequence's `cam.txt` may be: its own (`cam.txt` in the folder, `<stem>.cam.txt`
+/// beside a video), and `DIR/cam.txt`.
+fn cam_txt_paths(dir: &Path, path: &Path) -> (PathBuf, PathBuf) {
     let own = if path.is_dir() {
         path.join("cam.txt")
     } else {
         path.with_file_name(format!("{}.cam.txt", path.file_stem().unwrap_or_default().to_string_lossy()))
     };
-    for cam in [own.clone(), dir.join("cam.txt")] {
+    (own, dir.join("cam.txt"))
+}
+
+/// The first `cam.txt` of a sequence that exists, read, and its path.
+fn cam_txt(dir: &Path, path: &Path, size: (usize, usize)) -> Result<Option<([f64; 4], String)>> {
+    let (own, shared) = cam_txt_paths(dir, path);
+    for cam in [own, shared] {
         if cam.is_file() {
-            return Ok((read_cam_txt(&cam, size)?, cam.display().to_string()));
+            return Ok(Some((read_cam_txt(&cam, size)?, cam.display().to_string())));
         }
     }
-    bail!(
-        "{}: no intrinsics: give --intrinsics fx,fy,cx,cy (pixels of the stored frames) or --fov DEG (an \
-         approximate K), or write SC-Depth's 3x3 K to {} or {}",
-        path.display(),
-        own.display(),
-        dir.join("cam.txt").display()
-    )
+    Ok(None)
 }
 
 /// Grey levels of `img` at about 1/8 of its size (the static-frame test's view).
@@ -418,8 +547,8 @@ pub fn open_sequence(
     (width, height): (usize, usize),
 ) -> Result<Sequence> {
     let mut selector = Selector::new(opts);
-    let (mut frames, mut stored_index, mut stems) = (Vec::new(), Vec::new(), Vec::new());
-    let (stored_size, depth_dir, poses_file);
+    let (mut frames, mut stored_index, mut stems, mut times) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    let (stored_size, depth_dir, poses_file, speeds_file);
     if path.is_dir() {
         let files = image_files(path)?;
         let first = files.first().with_context(|| format!("{}: no png/jpg frames", path.display()))?;
@@ -444,6 +573,7 @@ pub fn open_sequence(
             let time = i as f64 / opts.source_fps.unwrap_or(1.0);
             if selector.keep(time, &img) {
                 frames.push(FrameData::File(f.clone()));
+                times.push(time);
                 stored_index.push(i);
                 stems.push(f.file_stem().unwrap_or_default().to_string_lossy().into_owned());
             }
@@ -451,6 +581,7 @@ pub fn open_sequence(
         let d = path.join("depth");
         depth_dir = d.is_dir().then_some(d);
         poses_file = Some(path.join("poses.txt")).filter(|p| p.is_file());
+        speeds_file = Some(path.join("speeds.txt")).filter(|p| p.is_file());
     } else {
         let mut size = None;
         let mut crop = (0, 0, 0, 0);
@@ -464,6 +595,7 @@ pub fn open_sequence(
                 let (x0, y0, w, h) = crop;
                 let cropped = image::imageops::crop_imm(&img, x0 as u32, y0 as u32, w as u32, h as u32).to_image();
                 frames.push(FrameData::Decoded(Arc::new(crate::io::resize_lanczos(cropped, width, height))));
+                times.push(time);
                 stored_index.push(i);
                 stems.push(format!("{i:06}"));
             }
@@ -473,8 +605,25 @@ pub fn open_sequence(
         depth_dir = None;
         let stem = path.file_stem().unwrap_or_default().to_string_lossy();
         poses_file = Some(path.with_file_name(format!("{stem}.poses.txt"))).filter(|p| p.is_file());
+        speeds_file = Some(path.with_file_name(format!("{stem}.speeds.txt"))).filter(|p| p.is_file());
     }
+    let needed = stored_index.last().map_or(0, |&i| i + 1);
+    // An image folder's frame times need its rate: without it, its speeds give no distance.
+    let timed = !path.is_dir() || opts.source_fps.is_some();
+    let speeds_without_rate = speeds_file.clone().filter(|_| !timed);
+    let speeds = match speeds_file.filter(|_| timed) {
+        Some(p) => {
+            let v = read_speeds(&p)?;
+            ensure!(v.len() >= needed, "{}: {} speeds for {needed} frames", p.display(), v.len());
+            Some(Arc::new(v))
+        }
+        None => None,
+    };
     let (k_stored, k_source) = intrinsics(opts, dir, path, stored_size)?;
+    let k_reference = match opts.learn_intrinsics {
+        Some(_) => cam_txt(dir, path, stored_size)?,
+        None => None,
+    };
     let poses = match poses_file {
         Some(p) => {
             let poses = super::kitti::read_poses(&p)?;
@@ -498,9 +647,13 @@ pub fn open_sequence(
         stems,
         k_stored,
         k_source,
+        k_reference,
         stored_size,
         crop: centre_crop(stored_size, (width, height)),
         poses,
+        speeds,
+        speeds_without_rate,
+        times,
         depth_dir,
         dropped_static: selector.dropped_static,
         dropped_fps: selector.dropped_fps,
@@ -522,6 +675,8 @@ pub struct SequenceSet {
     pub lines: Vec<SplitLine>,
     /// Per sequence, the kept frames of this part (`start..end`).
     pub ranges: Vec<std::ops::Range<usize>>,
+    /// Learned intrinsics: one camera for all, or one per sequence.
+    pub learn: Option<LearnIntrinsics>,
 }
 
 impl SequenceSet {
@@ -574,12 +729,75 @@ impl SequenceSet {
             ranges.push(range);
         }
         ensure!(part == Part::Val || !lines.is_empty(), "{}: no training samples", dir.display());
-        Ok(Self { sequences, lines, ranges })
+        Ok(Self { sequences, lines, ranges, learn: opts.learn_intrinsics })
     }
 
     /// The sequence a line names.
     pub fn sequence(&self, line: &SplitLine) -> &Sequence {
         self.sequences.iter().find(|s| s.name == line.folder).expect("a line of this set")
+    }
+
+    /// The learned camera of a line's sequence: its index with one per sequence, else 0.
+    pub fn camera_of(&self, line: &SplitLine) -> usize {
+        match self.learn {
+            Some(LearnIntrinsics::PerSequence) => {
+                self.sequences.iter().position(|s| s.name == line.folder).expect("a line of this set")
+            }
+            _ => 0,
+        }
+    }
+
+    /// The learned cameras' starting intrinsics at the training size: per sequence, or
+    /// their mean for one shared camera.
+    pub fn initial_cameras(&self, width: usize, height: usize) -> Vec<[f64; 4]> {
+        let per: Vec<[f64; 4]> = self.sequences.iter().map(|s| s.k_at(width, height)).collect();
+        match self.learn {
+            Some(LearnIntrinsics::PerSequence) => per,
+            _ => {
+                let n = per.len() as f64;
+                vec![std::array::from_fn(|j| per.iter().map(|k| k[j]).sum::<f64>() / n)]
+            }
+        }
+    }
+
+    /// The learned intrinsics `values` (per camera, at the training size `width x height`)
+    /// in pixels of the stored frames, for `RUN/intrinsics.json`: `fx, fy, cx, cy` and the
+    /// stored `width, height` of the first sequence, and under `sequences` every other one
+    /// whose K differs; each with its `error` against the sequence's `cam.txt` where it has
+    /// one (focal lengths relative, the principal point in pixels).
+    pub fn learned_report(&self, values: &[[f64; 4]], width: usize, height: usize) -> serde_json::Value {
+        let entry = |i: usize, s: &Sequence| {
+            let k = s.k_stored_of(values[if values.len() == 1 { 0 } else { i }], width, height);
+            let mut e = serde_json::json!({"fx": k[0], "fy": k[1], "cx": k[2], "cy": k[3],
+                "width": s.stored_size.0, "height": s.stored_size.1});
+            if let Some((r, from)) = &s.k_reference {
+                e["error"] = serde_json::json!({"fx": k[0] / r[0] - 1.0, "fy": k[1] / r[1] - 1.0,
+                    "cx_px": k[2] - r[2], "cy_px": k[3] - r[3], "against": from});
+            }
+            e
+        };
+        let mut report = entry(0, &self.sequences[0]);
+        report["sequence"] = self.sequences[0].name.clone().into();
+        let mut others = serde_json::Map::new();
+        for (i, s) in self.sequences.iter().enumerate().skip(1) {
+            let e = entry(i, s);
+            // Listed where the K or its error differs from the first's (`against` aside).
+            let plain = |v: &serde_json::Value| {
+                let mut v = v.clone();
+                if let Some(err) = v.get_mut("error").and_then(|e| e.as_object_mut()) {
+                    err.remove("against");
+                }
+                v.as_object_mut().map(|o| o.remove("sequence"));
+                v
+            };
+            if plain(&e) != plain(&report) {
+                others.insert(s.name.clone(), e);
+            }
+        }
+        if !others.is_empty() {
+            report["sequences"] = serde_json::Value::Object(others);
+        }
+        report
     }
 
     /// What was read, per sequence, for the run's log: frames kept, dropped, the K's source.
@@ -591,7 +809,8 @@ impl SequenceSet {
             .map(|(s, r)| {
                 serde_json::json!({"name": s.name, "frames": s.len(), "in_part": r.len(),
                     "dropped_static": s.dropped_static, "dropped_fps": s.dropped_fps,
-                    "size": [s.stored_size.0, s.stored_size.1], "k": s.k_stored, "k_from": s.k_source})
+                    "size": [s.stored_size.0, s.stored_size.1], "k": s.k_stored, "k_from": s.k_source,
+                    "k_reference": s.k_reference.as_ref().map(|r| serde_json::json!({"k": r.0, "from": r.1}))})
             })
             .collect();
         serde_json::Value::Array(per)

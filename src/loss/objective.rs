@@ -70,6 +70,9 @@ pub struct Frames {
     /// Intrinsics at the full resolution and their inverse, `[B, 4, 4]`.
     pub k: Tensor<3>,
     pub inv_k: Tensor<3>,
+    /// `k` and `inv_k` are learned ([`crate::model::intrinsics`]): the warp differentiates
+    /// through both.
+    pub learned_k: bool,
 }
 
 /// The loss and the per-scale terms.
@@ -113,9 +116,17 @@ pub fn objective(
 /// `depth` `[B, 1, H, W]` and `pose` (target camera into the source's, `[B, 4, 4]`).
 pub fn warp_error(depth: &Tensor<4>, source: &Tensor<4>, pose: &Tensor<3>, frames: &Frames) -> Tensor<4> {
     let b = depth.dims()[0];
-    // Monodepth2's Project3D matrix P = (K T)[:3, :], then the fused projection.
-    let p = frames.k.clone().matmul(pose.clone()).slice([0..b, 0..3, 0..4]);
-    let grid = project_depth(depth.clone(), frames.inv_k.clone(), p);
+    // Monodepth2's Project3D matrix P = (K T)[:3, :], then the fused projection. The fused
+    // projection treats its inverse intrinsics as calibration (no gradient): learned ones
+    // are folded into P instead, P = (K T K^-1)[:3, :] on the pixel grid scaled by depth,
+    // the same points.
+    let (inv_k, p) = if frames.learned_k {
+        let eye = crate::geometry::mat4_tensor(&vec![crate::geometry::mat4_identity(); b], &depth.device());
+        (eye, frames.k.clone().matmul(pose.clone()).matmul(frames.inv_k.clone()))
+    } else {
+        (frames.inv_k.clone(), frames.k.clone().matmul(pose.clone()))
+    };
+    let grid = project_depth(depth.clone(), inv_k, p.slice([0..b, 0..3, 0..4]));
     photometric_error(grid_sample_border(source.clone(), grid), frames.target.clone())
 }
 

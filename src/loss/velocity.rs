@@ -31,13 +31,21 @@ pub const VELOCITY_WEIGHT: f32 = 0.1;
 /// PackNet-SfM's `VelocityLoss`: per source frame the mean over the batch of
 /// `| |t_pred| - |t_true| |` (translations of `[B, 4, 4]` transforms), averaged over sources.
 pub fn velocity_loss(pred: &[Tensor<3>], truth: &[Tensor<3>]) -> Tensor<1> {
-    assert!(!pred.is_empty() && pred.len() == truth.len(), "velocity_loss: one true motion per source");
-    let length = |t: &Tensor<3>| {
-        let [b, _, _] = t.dims();
-        // Guarded like the rotation angle: a zero translation has a finite gradient.
-        t.clone().slice([0..b, 0..3, 3..4]).powi_scalar(2).sum_dim(1).clamp_min(1e-20).sqrt().reshape([b])
-    };
-    let terms: Vec<Tensor<1>> = pred.iter().zip(truth).map(|(p, t)| (length(p) - length(t)).abs().mean()).collect();
+    let lengths: Vec<Tensor<1>> = truth.iter().map(length).collect();
+    velocity_loss_to(pred, &lengths)
+}
+
+/// The translation length of transforms `[B, 4, 4]`, `[B]`; guarded like the rotation
+/// angle: a zero translation has a finite gradient.
+fn length(t: &Tensor<3>) -> Tensor<1> {
+    let [b, _, _] = t.dims();
+    t.clone().slice([0..b, 0..3, 3..4]).powi_scalar(2).sum_dim(1).clamp_min(1e-20).sqrt().reshape([b])
+}
+
+/// [`velocity_loss`] against the distances travelled `[B]` per source (what speeds give).
+pub fn velocity_loss_to(pred: &[Tensor<3>], travelled: &[Tensor<1>]) -> Tensor<1> {
+    assert!(!pred.is_empty() && pred.len() == travelled.len(), "velocity_loss: one true motion per source");
+    let terms: Vec<Tensor<1>> = pred.iter().zip(travelled).map(|(p, t)| (length(p) - t.clone()).abs().mean()).collect();
     let n = terms.len() as f32;
     terms.into_iter().reduce(|a, b| a + b).expect("non-empty").div_scalar(n)
 }

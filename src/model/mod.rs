@@ -8,6 +8,7 @@ pub mod architecture;
 pub mod classifier;
 pub mod dcmnet;
 pub mod init;
+pub mod intrinsics;
 pub mod network;
 pub mod norm;
 pub mod pose;

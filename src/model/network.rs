@@ -292,7 +292,7 @@ impl NetConfig {
             input_scale: self.pose_input_scale,
             translation_gain: self.translation_gain,
         });
-        Ok(Networks { depth: DepthNet { encoder, decoder }, pose })
+        Ok(Networks { depth: DepthNet { encoder, decoder }, pose, intrinsics: None })
     }
 }
 
@@ -438,6 +438,9 @@ impl PoseNet {
 pub struct Networks {
     pub depth: DepthNet,
     pub pose: Option<PoseNet>,
+    /// The cameras' learned intrinsics (`train --intrinsics learn`); a training-time part,
+    /// not written to the weights a model predicts with.
+    pub intrinsics: Option<super::intrinsics::LearnedIntrinsics>,
 }
 
 impl Networks {

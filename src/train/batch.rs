@@ -10,7 +10,7 @@ use rand_chacha::ChaCha8Rng;
 use crate::data::dataset::Sample;
 use crate::geometry::{Mat4, intrinsics, mat4_tensor};
 use crate::loss::objective::{Frames, ObjectiveOptions, objective};
-use crate::loss::velocity::{Motion, velocity_loss};
+use crate::loss::velocity::{Motion, velocity_loss_to};
 use crate::model::network::Networks;
 
 /// splitmix64 of the pair: independent random streams per (seed, position).
@@ -45,6 +45,13 @@ pub struct BatchTensors {
     pub frames: Frames,
     /// Per source frame the true motion from the target `[B, 4, 4]`, when every sample has it.
     pub motions: Option<Vec<Tensor<3>>>,
+    /// Per source frame the distance travelled from the target `[B]`, when every sample has
+    /// it (poses or speeds).
+    pub travelled: Option<Vec<Tensor<1>>>,
+    /// Per sample, its camera (the index of its learned intrinsics) and whether it is
+    /// mirrored.
+    pub cameras: Vec<usize>,
+    pub flipped: Vec<bool>,
 }
 
 /// Stacks samples into a batch on `device` (images `[B, 3, h, w]`, intrinsics `[B, 4, 4]`).
@@ -75,10 +82,18 @@ pub fn collate(samples: &[Sample], h: usize, w: usize, device: &Device) -> Batch
     let motions = (0..sources)
         .map(|j| samples.iter().map(|s| s.motion[j]).collect::<Option<Vec<Mat4>>>().map(|m| mat4_tensor(&m, device)))
         .collect::<Option<Vec<_>>>();
+    let travelled = (0..sources)
+        .map(|j| {
+            let d = samples.iter().map(|s| s.travelled[j].map(|d| d as f32)).collect::<Option<Vec<f32>>>()?;
+            Some(Tensor::<1>::from_data(TensorData::new(d, [b]), device))
+        })
+        .collect::<Option<Vec<_>>>();
     let mut color = color.into_iter();
     let target = color.next().expect("target frame");
-    let frames = Frames { target, target_scaled, sources: color.collect(), k, inv_k };
-    BatchTensors { color_aug, frames, motions }
+    let frames = Frames { target, target_scaled, sources: color.collect(), k, inv_k, learned_k: false };
+    let cameras = samples.iter().map(|s| s.camera).collect();
+    let flipped = samples.iter().map(|s| s.flipped).collect();
+    BatchTensors { color_aug, frames, motions, travelled, cameras, flipped }
 }
 
 /// The objective of one batch and what it was computed from.
@@ -103,9 +118,30 @@ pub fn batch_loss(
     let disps = nets.depth.forward(batch.color_aug[0].clone());
     let known = || batch.motions.clone().expect("known motion: checked when the data set is opened");
     let poses = if opts.motion == Motion::Poses { known() } else { predicted_poses(nets, batch, frame_ids) };
-    let out = objective(&disps, &poses, &batch.frames, opts, rng);
+    let learned;
+    let frames = match &nets.intrinsics {
+        Some(cameras) => {
+            let f = &batch.frames;
+            let [_, _, h, w] = f.target.dims();
+            let (k, inv_k) = cameras.matrices(&batch.cameras, &batch.flipped, w, h);
+            learned = Frames {
+                target: f.target.clone(),
+                target_scaled: f.target_scaled.clone(),
+                sources: f.sources.clone(),
+                k,
+                inv_k,
+                learned_k: true,
+            };
+            &learned
+        }
+        None => &batch.frames,
+    };
+    let out = objective(&disps, &poses, frames, opts, rng);
     let total = match opts.motion {
-        Motion::Velocity => out.total + velocity_loss(&poses, &known()).mul_scalar(opts.velocity_weight),
+        Motion::Velocity => {
+            let travelled = batch.travelled.as_ref().expect("distances: checked when the data set is opened");
+            out.total + velocity_loss_to(&poses, travelled).mul_scalar(opts.velocity_weight)
+        }
         _ => out.total,
     };
     BatchLoss { total, per_scale: out.per_scale, disps, poses }

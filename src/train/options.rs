@@ -76,7 +76,16 @@ pub struct TrainOptions {
     /// without it both use `learning_rate`, as the official code.
     #[serde(default)]
     pub pose_learning_rate: Option<f64>,
+    /// The learned intrinsics' Adam rate (`--intrinsics learn`; the schedule scales it as
+    /// the depth network's); without it [`INTRINSICS_RATE_FACTOR`] times `learning_rate`.
+    #[serde(default)]
+    pub intrinsics_learning_rate: Option<f64>,
 }
+
+/// The learned intrinsics' rate against the networks' without `--intrinsics-learning-rate`:
+/// four numbers that every sample informs move faster than a network's weights (README,
+/// "Your own camera").
+pub const INTRINSICS_RATE_FACTOR: f64 = 10.0;
 
 /// `weights_init` as written before it took several files (one path or null) or as a list.
 fn one_or_many<'de, D: serde::Deserializer<'de>>(d: D) -> std::result::Result<Vec<PathBuf>, D::Error> {
@@ -137,6 +146,10 @@ impl TrainOptions {
             "--pose-learning-rate must be positive"
         );
         ensure!(
+            self.intrinsics_learning_rate.is_none_or(|r| r.is_finite() && r > 0.0),
+            "--intrinsics-learning-rate must be positive"
+        );
+        ensure!(
             self.initial_depth.is_none_or(|d| d > lo && d < hi),
             "--initial-depth must lie inside the depth range ({lo}, {hi}) m"
         );
@@ -185,6 +198,11 @@ impl TrainOptions {
 /// `lr * gamma^(epoch / step)`: the paper's "x0.1 after 15 epochs".
 pub fn learning_rate(opts: &TrainOptions, epoch: usize) -> f64 {
     opts.learning_rate * schedule(opts, epoch)
+}
+
+/// The learned intrinsics' rate at `epoch`.
+pub fn intrinsics_learning_rate(opts: &TrainOptions, epoch: usize) -> f64 {
+    opts.intrinsics_learning_rate.unwrap_or(opts.learning_rate * INTRINSICS_RATE_FACTOR) * schedule(opts, epoch)
 }
 
 /// The pose network's rate at `epoch` (its own, or the depth network's).
@@ -265,6 +283,7 @@ impl Preset {
             initial_depth: None,
             initial_motion: None,
             pose_learning_rate: None,
+            intrinsics_learning_rate: None,
         };
         match self {
             Preset::Paper => paper,
@@ -351,6 +370,7 @@ pub struct Overrides {
     pub initial_depth: Option<f32>,
     pub initial_motion: Option<f32>,
     pub pose_learning_rate: Option<f64>,
+    pub intrinsics_learning_rate: Option<f64>,
     pub height: Option<usize>,
     pub width: Option<usize>,
     pub frame_ids: Option<Vec<i32>>,
@@ -391,6 +411,7 @@ impl Overrides {
         o.batch_size = self.batch_size.unwrap_or(o.batch_size);
         o.learning_rate = self.learning_rate.unwrap_or(o.learning_rate);
         o.pose_learning_rate = self.pose_learning_rate.or(o.pose_learning_rate);
+        o.intrinsics_learning_rate = self.intrinsics_learning_rate.or(o.intrinsics_learning_rate);
         o.initial_depth = self.initial_depth.or(o.initial_depth);
         o.initial_motion = self.initial_motion.or(o.initial_motion);
         o.scheduler_step = self.scheduler_step.unwrap_or(o.scheduler_step);

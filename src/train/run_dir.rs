@@ -35,8 +35,9 @@ pub struct RunDir(pub PathBuf);
 
 /// Every entry a run writes into its folder (besides `lock` and the temporary files of
 /// atomic writes): what `--overwrite` may remove, and nothing else.
-pub const RUN_ENTRIES: [&str; 8] = [
+pub const RUN_ENTRIES: [&str; 9] = [
     "options.json",
+    "intrinsics.json",
     "log.jsonl",
     "weights.safetensors",
     "encoder.safetensors",
@@ -68,6 +69,10 @@ impl RunDir {
     }
     pub fn log(&self) -> PathBuf {
         self.0.join("log.jsonl")
+    }
+    /// The learned intrinsics (`--intrinsics learn`), rewritten at every validation.
+    pub fn intrinsics(&self) -> PathBuf {
+        self.0.join("intrinsics.json")
     }
     pub fn weights(&self) -> PathBuf {
         self.0.join("weights.safetensors")

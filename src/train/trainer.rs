@@ -22,7 +22,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
 use super::batch::{BatchTensors, batch_loss, collate, epoch_batches, mix, scalar};
-use super::options::{TrainOptions, learning_rate, pose_learning_rate};
+use super::options::{TrainOptions, intrinsics_learning_rate, learning_rate, pose_learning_rate};
 use super::run_dir::{Input, Position, RunDir, log_line, truncate_log};
 use super::run_loop::{
     EpochEnd, EpochLoop, Progress, advance, check_loss, lock_run, nothing_to_do, prepare_run, resumes_from_checkpoint,
@@ -32,6 +32,7 @@ use super::validation::{ValResult, validation_pass};
 use crate::data::dataset::{Dataset, DatasetOptions, Sample};
 use crate::data::loader::Loader;
 use crate::data::sequences::Part;
+use crate::model::intrinsics::LearnedIntrinsics;
 use crate::model::network::Networks;
 
 /// How a run ended.
@@ -87,6 +88,8 @@ pub struct RunState {
     last_good: Option<PathBuf>,
     /// The step of the newest checkpoint (none: no checkpoint yet).
     checkpointed: Option<usize>,
+    /// The training data (its sequences' cameras, for the learned intrinsics' report).
+    train: Option<Arc<Dataset>>,
 }
 
 impl Trainer {
@@ -128,10 +131,11 @@ impl Trainer {
     fn open_data(&self) -> Result<(Arc<Dataset>, Option<Arc<Dataset>>)> {
         let opts = &self.opts;
         let known_motion = opts.objective.motion.is_metric();
+        let poses = opts.objective.motion == crate::loss::velocity::Motion::Poses;
         let train = self.dataset(&opts.split_file, Part::Train)?;
         train.check_files(false)?;
         if known_motion {
-            train.check_motion()?;
+            train.check_motion(poses)?;
         }
         anyhow::ensure!(
             train.len() >= opts.batch_size,
@@ -153,7 +157,7 @@ impl Trainer {
                 }
                 d.check_files(true)?;
                 if known_motion {
-                    d.check_motion()?;
+                    d.check_motion(poses)?;
                 }
                 Some(Arc::new(d))
             }
@@ -190,7 +194,7 @@ impl Trainer {
             let summary = set.summary();
             for s in summary.as_array().into_iter().flatten() {
                 self.message(&format!(
-                    "sequence {}: {} frames kept ({} static, {} by --fps dropped), {} for training; K {} from {}",
+                    "sequence {}: {} frames kept ({} static, {} by --fps dropped), {} for training; K {} ({})",
                     s["name"].as_str().unwrap_or_default(),
                     s["frames"],
                     s["dropped_static"],
@@ -209,7 +213,10 @@ impl Trainer {
         }
         let run = RunDir(self.run.0.clone());
         prepare_run(&run, resume, self.overwrite, &mut |m| self.message(m))?;
-        let mut state = self.start(resume, data.0.len())?;
+        let (w, h) = (self.opts.net.width, self.opts.net.height);
+        let cameras = data.0.sequences().filter(|s| s.learn.is_some()).map(|s| s.initial_cameras(w, h));
+        let mut state = self.start(resume, data.0.len(), cameras)?;
+        state.train = Some(data.0.clone());
         if nothing_to_do(self, &state) {
             let p = state.pos;
             return Ok(TrainSummary { position: p, last_loss: None, last_val: None, stopped_early: false });
@@ -235,6 +242,9 @@ impl Trainer {
             );
         }
         crate::weights::save(&self.run.weights(), &state.nets, &self.opts.net)?;
+        if let Some(train) = state.train.clone() {
+            self.write_intrinsics(state, &train)?;
+        }
         let dir = self.run.save_checkpoint(&state.nets, &state.optim, &state.pos)?;
         self.run.prune(self.opts.keep_checkpoints)?;
         (state.last_good, state.checkpointed) = (Some(dir.clone()), Some(state.pos.step));
@@ -244,7 +254,8 @@ impl Trainer {
     /// A new run (seeded initialisation, `--weights-init`, `options.json`, a fresh log) or the
     /// run folder's newest checkpoint. A resumed run that has no checkpoint yet (it died
     /// before its first) starts again from step 0 with its stored options.
-    fn start(&mut self, resume: bool, samples: usize) -> Result<RunState> {
+    /// `cameras`: the learned intrinsics' starting values (`--intrinsics learn`).
+    fn start(&mut self, resume: bool, samples: usize, cameras: Option<Vec<[f64; 4]>>) -> Result<RunState> {
         // Seeded initialisation on the CPU, then moved: the same options give the same start
         // on every device.
         let cpu = Device::flex().autodiff();
@@ -261,6 +272,7 @@ impl Trainer {
             }
         }
         let mut nets = self.opts.net.init(&cpu)?;
+        nets.intrinsics = cameras.map(|c| LearnedIntrinsics::new(&c, self.opts.net.width, self.opts.net.height, &cpu));
         if !from_checkpoint {
             // Drawn here, not at the first step's forward pass (which would draw them from
             // the training device's generator, after stochastic depth's reseeding).
@@ -314,6 +326,7 @@ impl Trainer {
             last_val: None,
             checkpointed: from_checkpoint.then_some(pos.step),
             last_good: self.run.latest_checkpoint()?.map(|(_, p)| p),
+            train: None,
         })
     }
 
@@ -369,18 +382,23 @@ impl Trainer {
         let (loss, per_scale) = (out.total, out.per_scale);
         let mut grads = loss.backward();
         let pose_lr = pose_learning_rate(opts, state.pos.epoch);
-        match state.nets.pose.as_ref().filter(|_| pose_lr != lr) {
-            // Two steps of the one optimiser over disjoint parameters: its state per
-            // parameter is the same as one step's.
-            Some(pose) => {
-                let pose_grads = GradientsParams::from_module(&mut grads, pose);
-                let depth_grads = GradientsParams::from_module(&mut grads, &state.nets.depth);
-                state.nets = state.optim.step(pose_lr, state.nets.clone(), pose_grads);
-                state.nets = state.optim.step(lr, state.nets.clone(), depth_grads);
+        let k_lr = intrinsics_learning_rate(opts, state.pos.epoch);
+        if state.nets.intrinsics.is_none() && (state.nets.pose.is_none() || pose_lr == lr) {
+            let grads = GradientsParams::from_grads(grads, &state.nets);
+            state.nets = state.optim.step(lr, state.nets.clone(), grads);
+        } else {
+            // Steps of the one optimiser over disjoint parameters, each at its rate: its
+            // state per parameter is the same as one step's.
+            let mut groups = Vec::new();
+            if let Some(pose) = &state.nets.pose {
+                groups.push((pose_lr, GradientsParams::from_module(&mut grads, pose)));
             }
-            None => {
-                let grads = GradientsParams::from_grads(grads, &state.nets);
-                state.nets = state.optim.step(lr, state.nets.clone(), grads);
+            if let Some(cameras) = &state.nets.intrinsics {
+                groups.push((k_lr, GradientsParams::from_module(&mut grads, cameras)));
+            }
+            groups.push((lr, GradientsParams::from_module(&mut grads, &state.nets.depth)));
+            for (rate, g) in groups {
+                state.nets = state.optim.step(rate, state.nets.clone(), g);
             }
         }
         let value = scalar(loss);
@@ -401,11 +419,30 @@ impl Trainer {
         Ok(())
     }
 
+    /// Writes the learned intrinsics to `RUN/intrinsics.json` (in pixels of the stored
+    /// frames, with their error against `cam.txt`), where the run learns them.
+    fn write_intrinsics(&self, state: &RunState, train: &Dataset) -> Result<Option<serde_json::Value>> {
+        let (Some(cameras), Some(set)) = (&state.nets.intrinsics, train.sequences()) else { return Ok(None) };
+        let (w, h) = (self.opts.net.width, self.opts.net.height);
+        let report = set.learned_report(&cameras.values(w, h), w, h);
+        let json = serde_json::to_string_pretty(&report)?;
+        crate::io::write_bytes_atomic(&self.run.intrinsics(), json.as_bytes())?;
+        Ok(Some(report))
+    }
+
     /// The end of an epoch: validation, the latest weights, a checkpoint, the loss plot.
-    fn end_epoch(&mut self, state: &mut RunState, val: Option<&Arc<Dataset>>) -> Result<()> {
+    fn end_epoch(&mut self, state: &mut RunState, train: &Dataset, val: Option<&Arc<Dataset>>) -> Result<()> {
         state.pos.epoch += 1;
         state.pos.batch = 0;
         let (step, epoch) = (state.pos.step, state.pos.epoch - 1);
+        if let Some(report) = self.write_intrinsics(state, train)? {
+            log_line(
+                &mut state.log,
+                &serde_json::json!({"kind": "intrinsics", "step": step, "epoch": epoch,
+                "intrinsics": report}),
+            )?;
+            self.message(&format!("epoch {epoch} learned intrinsics: {}", describe_intrinsics(&report)));
+        }
         if let Some(val) = val {
             let r = validation_pass(&state.nets.valid(), val, &self.opts, &self.device.clone().without_autodiff())?;
             let record = serde_json::json!({"kind": "val", "step": step, "epoch": epoch, "loss": r.loss,
@@ -420,6 +457,24 @@ impl Trainer {
         let _ = self.run.plot_losses();
         Ok(())
     }
+}
+
+/// `fx 301.2 fy 299.8 cx 320.4 cy 95.1 (error against cam.txt: fx +3.1%, ...)` of an
+/// `intrinsics.json` report's first camera.
+fn describe_intrinsics(r: &serde_json::Value) -> String {
+    let v = |k: &str| r[k].as_f64().unwrap_or(f64::NAN);
+    let mut s = format!("fx {:.1} fy {:.1} cx {:.1} cy {:.1}", v("fx"), v("fy"), v("cx"), v("cy"));
+    if let Some(e) = r.get("error") {
+        let e = |k: &str| e[k].as_f64().unwrap_or(f64::NAN);
+        s.push_str(&format!(
+            " (against cam.txt: fx {:+.1}%, fy {:+.1}%, cx {:+.1} px, cy {:+.1} px)",
+            100.0 * e("fx"),
+            100.0 * e("fy"),
+            e("cx_px"),
+            e("cy_px")
+        ));
+    }
+    s
 }
 
 /// The name of a stop signal for messages.
@@ -458,7 +513,7 @@ impl EpochLoop for Trainer {
     }
 
     fn end_epoch(&mut self, state: &mut RunState, data: &Self::Data) -> Result<()> {
-        Trainer::end_epoch(self, state, data.1.as_ref())
+        Trainer::end_epoch(self, state, &data.0, data.1.as_ref())
     }
 
     fn checkpoint(&mut self, state: &mut RunState) -> Result<PathBuf> {

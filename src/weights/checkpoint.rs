@@ -21,10 +21,12 @@ pub const META_KEY: &str = "swindepth";
 /// (`--weights-init`); it is not a model to predict with.
 pub const PARTS_KEY: &str = "swindepth_parts";
 
-/// Writes `nets` and `config` to `path` (temporary file + rename).
+/// Writes `nets` and `config` to `path` (temporary file + rename): the model, without the
+/// training-time learned intrinsics (the run's `intrinsics.json` holds them).
 pub fn save(path: &Path, nets: &Networks, config: &NetConfig) -> Result<()> {
     let store = SafetensorsStore::from_bytes(None).metadata(META_KEY, serde_json::to_string(config)?);
-    write_store(path, nets, store)
+    let model = Networks { intrinsics: None, ..nets.clone() };
+    write_store(path, &model, store)
 }
 
 /// Serialises `nets` through `store` (its metadata and filter) and writes the file atomically.
