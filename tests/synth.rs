@@ -148,3 +148,22 @@ fn lidar_projects_onto_the_exact_depth() {
     assert!(n > 1000, "only {n} LiDAR points project into the image");
     assert!(good as f64 > 0.9 * n as f64, "{good} of {n} LiDAR points agree with the depth map");
 }
+
+#[test]
+fn without_rotation_the_camera_only_translates_along_the_same_path() {
+    let turning = synth::camera_path(7, 40, true);
+    let straight = synth::camera_path(7, 40, false);
+    let mut max_angle = 0.0f64;
+    for (t, s) in turning.iter().zip(&straight) {
+        // The same positions; the rotation is the identity only without rotation.
+        for r in 0..3 {
+            assert!((t[r][3] - s[r][3]).abs() < 1e-12, "{t:?} vs {s:?}");
+            for c in 0..3 {
+                let eye = if r == c { 1.0 } else { 0.0 };
+                assert!((s[r][c] - eye).abs() < 1e-12, "a rotation without rotation: {s:?}");
+            }
+        }
+        max_angle = max_angle.max(((t[0][0] + t[1][1] + t[2][2] - 1.0) / 2.0).clamp(-1.0, 1.0).acos().to_degrees());
+    }
+    assert!(max_angle > 0.3, "the default path turns: at most {max_angle} degrees");
+}
