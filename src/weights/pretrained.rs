@@ -41,15 +41,21 @@ pub enum PretrainedFormat {
 /// What a pretrained import reads: the depth encoder's checkpoint and/or a torchvision
 /// ResNet-18 for the pose encoder.
 pub struct PretrainedPaths<'a> {
+    /// The depth encoder's ImageNet checkpoint (official, torchvision or timm).
     pub encoder: Option<&'a Path>,
+    /// A torchvision ResNet-18 for the pose encoder (its first filter doubled for two
+    /// frames, as Monodepth2).
     pub pose_encoder: Option<&'a Path>,
 }
 
 /// A pretrained import: the networks (only the parts named in `parts` hold imported
 /// weights), their configuration, and those parts' path prefixes.
 pub struct Pretrained {
+    /// The networks' configuration.
     pub config: NetConfig,
+    /// The networks: imported parts, the rest freshly initialised.
     pub nets: Networks,
+    /// The imported parts' path prefixes (`depth.encoder.`, `pose.encoder.`).
     pub parts: Vec<&'static str>,
 }
 
@@ -74,76 +80,12 @@ pub fn import_pretrained(
     let mut files = Vec::new();
     let mut parts = Vec::new();
     if let Some(path) = paths.encoder {
-        let f = match (format, &mut config.encoder) {
-            (PretrainedFormat::OfficialImagenet, EncoderConfig::Swin(swin)) => {
-                let mut f = open_state_dict(path, &["encoder", "state_dict"], "patch_embed.proj.weight")?;
-                let found = infer_swin(&f)?;
-                fn same(a: &crate::model::swin::SwinConfig) -> (usize, &[usize], &[usize], usize, f64) {
-                    (a.embed_dim, &a.depths, &a.num_heads, a.window_size, a.mlp_ratio)
-                }
-                ensure!(
-                    same(&found) == same(swin),
-                    "{}: an encoder with C = {}, depths {:?}, heads {:?}, window {}, where {} has C = {}, depths {:?}, \
-                     heads {:?}, window {}",
-                    path.display(),
-                    found.embed_dim,
-                    found.depths,
-                    found.num_heads,
-                    found.window_size,
-                    arch.name(),
-                    swin.embed_dim,
-                    swin.depths,
-                    swin.num_heads,
-                    swin.window_size
-                );
-                convert_swin(&mut f, swin, &mut out)?;
-                // A classifier's own head and final norm, if the archive kept them.
-                f.ignore(|k| k.starts_with("head.") || k.starts_with("norm.") || k.starts_with("fc."));
-                f
-            }
-            (PretrainedFormat::Torchvision, EncoderConfig::Resnet(depth) | EncoderConfig::DilatedResnet(depth)) => {
-                let mut f = Pth::open(path)?;
-                let found = infer_resnet(&f, "", 3)?;
-                ensure!(
-                    found == *depth,
-                    "{}: a ResNet-{} where {} needs a ResNet-{}",
-                    path.display(),
-                    layers(found),
-                    arch.name(),
-                    layers(*depth)
-                );
-                // Dilation changes no tensor: the same ImageNet weights, as DeepLabv3 uses them.
-                convert_resnet(&mut f, *depth, "", "depth.encoder.Resnet", &mut out)?;
-                f.ignore(|k| k.starts_with("fc."));
-                f
-            }
-            (PretrainedFormat::Timm, EncoderConfig::Vit(vit)) => {
-                let mut f = open_state_dict(path, &["model", "state_dict"], "patch_embed.proj.weight")?;
-                convert_vit(&mut f, vit, [height, width], &mut out)?;
-                f
-            }
-            (format, _) => bail!(
-                "{}: {format:?} weights do not fit {} (official-imagenet: swindepth*, swin-unet; torchvision: \
-                 monodepth2-r18/-r50, resnet101-dilated-unet; timm: vit-b16-unet, deit-b-unet)",
-                path.display(),
-                arch.name()
-            ),
-        };
-        files.push(f);
+        files.push(convert_depth_encoder(format, arch, &mut config.encoder, path, [height, width], &mut out)?);
         parts.push("depth.encoder.");
     }
     if let Some(path) = paths.pose_encoder {
         ensure!(config.pose, "{} has no pose network", arch.name());
-        let mut f = Pth::open(path)?;
-        let found = infer_resnet(&f, "", 3)?;
-        ensure!(
-            found == ResnetLayers::R18,
-            "{}: the pose encoder is a ResNet-18; this is a ResNet-{}",
-            path.display(),
-            layers(found)
-        );
-        convert_pose_resnet(&mut f, &mut out)?;
-        files.push(f);
+        files.push(convert_pose_encoder(path, &mut out)?);
         parts.push("pose.encoder.");
     }
     config.check().with_context(|| format!("the configuration of {}", arch.name()))?;
@@ -153,6 +95,87 @@ pub fn import_pretrained(
     }
     out.apply_parts(&mut nets, paths.encoder.or(paths.pose_encoder).expect("one path"), &parts)?;
     Ok(Pretrained { config, nets, parts })
+}
+
+/// The depth encoder's ImageNet checkpoint `path` in `format`, converted into `out` for
+/// `arch`'s `encoder` (whose configuration must be the file's) at `size` `[H, W]`.
+fn convert_depth_encoder(
+    format: PretrainedFormat,
+    arch: Architecture,
+    encoder: &mut EncoderConfig,
+    path: &Path,
+    size: [usize; 2],
+    out: &mut Converted,
+) -> Result<Pth> {
+    Ok(match (format, encoder) {
+        (PretrainedFormat::OfficialImagenet, EncoderConfig::Swin(swin)) => {
+            let mut f = open_state_dict(path, &["encoder", "state_dict"], "patch_embed.proj.weight")?;
+            let found = infer_swin(&f)?;
+            fn same(a: &crate::model::swin::SwinConfig) -> (usize, &[usize], &[usize], usize, f64) {
+                (a.embed_dim, &a.depths, &a.num_heads, a.window_size, a.mlp_ratio)
+            }
+            ensure!(
+                same(&found) == same(swin),
+                "{}: an encoder with C = {}, depths {:?}, heads {:?}, window {}, where {} has C = {}, depths {:?}, \
+                 heads {:?}, window {}",
+                path.display(),
+                found.embed_dim,
+                found.depths,
+                found.num_heads,
+                found.window_size,
+                arch.name(),
+                swin.embed_dim,
+                swin.depths,
+                swin.num_heads,
+                swin.window_size
+            );
+            convert_swin(&mut f, swin, out)?;
+            // A classifier's own head and final norm, if the archive kept them.
+            f.ignore(|k| k.starts_with("head.") || k.starts_with("norm.") || k.starts_with("fc."));
+            f
+        }
+        (PretrainedFormat::Torchvision, EncoderConfig::Resnet(depth) | EncoderConfig::DilatedResnet(depth)) => {
+            let mut f = Pth::open(path)?;
+            let found = infer_resnet(&f, "", 3)?;
+            ensure!(
+                found == *depth,
+                "{}: a ResNet-{} where {} needs a ResNet-{}",
+                path.display(),
+                layers(found),
+                arch.name(),
+                layers(*depth)
+            );
+            // Dilation changes no tensor: the same ImageNet weights, as DeepLabv3 uses them.
+            convert_resnet(&mut f, *depth, "", "depth.encoder.Resnet", out)?;
+            f.ignore(|k| k.starts_with("fc."));
+            f
+        }
+        (PretrainedFormat::Timm, EncoderConfig::Vit(vit)) => {
+            let mut f = open_state_dict(path, &["model", "state_dict"], "patch_embed.proj.weight")?;
+            convert_vit(&mut f, vit, size, out)?;
+            f
+        }
+        (format, _) => bail!(
+            "{}: {format:?} weights do not fit {} (official-imagenet: swindepth*, swin-unet; torchvision: \
+             monodepth2-r18/-r50, resnet101-dilated-unet; timm: vit-b16-unet, deit-b-unet)",
+            path.display(),
+            arch.name()
+        ),
+    })
+}
+
+/// A torchvision ResNet-18 at `path` as the two-frame pose encoder, converted into `out`.
+fn convert_pose_encoder(path: &Path, out: &mut Converted) -> Result<Pth> {
+    let mut f = Pth::open(path)?;
+    let found = infer_resnet(&f, "", 3)?;
+    ensure!(
+        found == ResnetLayers::R18,
+        "{}: the pose encoder is a ResNet-18; this is a ResNet-{}",
+        path.display(),
+        layers(found)
+    );
+    convert_pose_resnet(&mut f, out)?;
+    Ok(f)
 }
 
 fn layers(d: ResnetLayers) -> &'static str {
