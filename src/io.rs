@@ -170,7 +170,7 @@ pub fn open_rgb8(path: &Path) -> Result<image::RgbImage> {
 const TAIL: usize = 1024;
 
 /// Checks that a PNG or JPEG file is whole, reading only its head and its last KiB (see
-/// [`check_end_marker`]).
+/// `check_end_marker`).
 pub fn check_complete(path: &Path) -> Result<()> {
     use std::io::{Read, Seek, SeekFrom};
     let mut f = File::open(path).with_context(|| format!("cannot open {}", path.display()))?;

@@ -16,8 +16,11 @@ use crate::ops::resize::resize;
 
 /// A loaded checkpoint ready for inference (eval mode).
 pub struct Predictor {
+    /// The networks' configuration (architecture and input size).
     pub config: NetConfig,
+    /// The networks, in eval mode.
     pub nets: Networks,
+    /// Where they run.
     pub device: Device,
 }
 

@@ -10,14 +10,20 @@ use rand::seq::SliceRandom;
 /// tensors (results clamped to [0, 1]).
 #[derive(Clone, Debug)]
 pub struct ColorJitter {
+    /// The order of the four adjustments (0 brightness, 1 contrast, 2 saturation, 3 hue).
     pub order: [usize; 4],
+    /// Brightness factor, drawn from [0.8, 1.2].
     pub brightness: f32,
+    /// Contrast factor, drawn from [0.8, 1.2].
     pub contrast: f32,
+    /// Saturation factor, drawn from [0.8, 1.2].
     pub saturation: f32,
+    /// Hue shift, drawn from [-0.1, 0.1] (a fraction of the hue circle).
     pub hue: f32,
 }
 
 impl ColorJitter {
+    /// Draws the factors and the order as torchvision's `ColorJitter.get_params`.
     pub fn sample(rng: &mut impl Rng) -> Self {
         let mut order = [0, 1, 2, 3];
         order.shuffle(rng);
@@ -87,6 +93,7 @@ pub fn rgb_to_hsv(r: f32, g: f32, b: f32) -> (f32, f32, f32) {
     (h, s, max)
 }
 
+/// HSV (each in [0, 1]) to RGB, as torchvision's `_hsv2rgb`.
 pub fn hsv_to_rgb(h: f32, s: f32, v: f32) -> (f32, f32, f32) {
     let h6 = h * 6.0;
     let i = (h6.floor() as i32).rem_euclid(6);

@@ -25,9 +25,11 @@ use crate::map::Map;
 /// How a dataset is read.
 #[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
 pub struct DatasetOptions {
+    /// The data folder: KITTI raw, or the folder of sequences.
     pub root: PathBuf,
     /// Training size.
     pub height: usize,
+    /// Training width.
     pub width: usize,
     /// Frame offsets, the target (0) first: Monodepth2's `[0, -1, 1]` (`[0]` to read targets only).
     pub frame_ids: Vec<i32>,
@@ -49,7 +51,9 @@ impl DatasetOptions {
 
 /// One loaded sample (planar `[3, H, W]` images in [0, 1] at the training size).
 pub struct Sample {
+    /// Frame height at the training size.
     pub height: usize,
+    /// Frame width at the training size.
     pub width: usize,
     /// Frames in `frame_ids` order, not jittered (the loss's images).
     pub color: Vec<Vec<f32>>,
@@ -69,6 +73,7 @@ pub struct Sample {
     /// The index of the sample's camera among the learned intrinsics (`--intrinsics learn`;
     /// 0 with one camera) and whether the sample is mirrored.
     pub camera: usize,
+    /// Whether the sample is mirrored (left-right).
     pub flipped: bool,
     /// Per source frame, the distance in metres travelled from the target
     /// ([`Dataset::travelled`]), where the data set has poses or speeds.
@@ -85,8 +90,11 @@ impl Sample {
 
 /// A split file read against a data folder.
 pub struct Dataset {
+    /// How the data set is read.
     pub opts: DatasetOptions,
+    /// The split file the samples come from.
     pub split_file: PathBuf,
+    /// One line per sample: folder, frame and side.
     pub lines: Vec<SplitLine>,
     /// Normalised intrinsics per (date folder, camera).
     k_norm: HashMap<(String, u8), [f64; 4]>,
@@ -170,10 +178,12 @@ impl Dataset {
         crate::io::open_rgb8(&path)
     }
 
+    /// Samples in the data set.
     pub fn len(&self) -> usize {
         self.lines.len()
     }
 
+    /// Whether the data set has no sample.
     pub fn is_empty(&self) -> bool {
         self.lines.is_empty()
     }

@@ -20,14 +20,19 @@ pub const EXTENSIONS: [&str; 3] = ["jpg", "jpeg", "png"];
 /// every image with its label, in class then file-name order.
 #[derive(Clone, Debug)]
 pub struct ImageFolder {
+    /// The split's folder.
     pub dir: PathBuf,
+    /// Class names, the label's index.
     pub classes: Vec<String>,
+    /// Every image and its label.
     pub samples: Vec<(PathBuf, usize)>,
 }
 
 /// One transformed image: `[3, size, size]` ImageNet-normalised, and its label.
 pub struct LabeledImage {
+    /// `[3, size, size]`, planar.
     pub data: Vec<f32>,
+    /// The class index.
     pub label: usize,
 }
 
@@ -81,10 +86,12 @@ impl ImageFolder {
         Ok(Self { dir: dir.to_path_buf(), classes, samples })
     }
 
+    /// Images in the split.
     pub fn len(&self) -> usize {
         self.samples.len()
     }
 
+    /// Whether the split has no image.
     pub fn is_empty(&self) -> bool {
         self.samples.is_empty()
     }

@@ -18,15 +18,18 @@ use crate::geometry::{Mat4, mat4_from_rt, mat4_identity, mat4_mul, mat4_rigid_in
 /// and the camera of the synthetic world.
 pub const KITTI_DEFAULT_K: [f64; 4] = [0.58, 1.92, 0.5, 0.5];
 
-/// A KITTI calibration text file: `KEY: v1 v2 ...` lines. Non-numeric values (such as
-/// `calib_time`) are kept as text.
+/// A KITTI calibration text file: `KEY: v1 v2 ...` lines. Keys whose values are not
+/// numbers (such as `calib_time`) are left out.
 #[derive(Clone, Debug, Default)]
 pub struct CalibFile {
+    /// The file read.
     pub path: PathBuf,
+    /// The numbers of each key.
     pub values: BTreeMap<String, Vec<f64>>,
 }
 
 impl CalibFile {
+    /// Reads `path`; a line that is not `KEY: values` is an error naming the file and line.
     pub fn read(path: &Path) -> Result<Self> {
         let text = fs::read_to_string(path).with_context(|| format!("cannot read calibration {}", path.display()))?;
         let mut values = BTreeMap::new();
@@ -142,15 +145,22 @@ impl CameraCalib {
 /// One OXTS record's pose fields (the first six of 30 numbers).
 #[derive(Clone, Copy, Debug)]
 pub struct Oxts {
+    /// Latitude, degrees.
     pub lat: f64,
+    /// Longitude, degrees.
     pub lon: f64,
+    /// Altitude, metres.
     pub alt: f64,
+    /// Roll, radians.
     pub roll: f64,
+    /// Pitch, radians.
     pub pitch: f64,
+    /// Yaw (heading), radians.
     pub yaw: f64,
 }
 
 impl Oxts {
+    /// Reads one `oxts/data/*.txt` record (30 numbers; the first six must be finite).
     pub fn read(path: &Path) -> Result<Self> {
         let text = fs::read_to_string(path).with_context(|| format!("cannot read OXTS record {}", path.display()))?;
         let v: Result<Vec<f64>, _> = text.split_whitespace().map(str::parse::<f64>).collect();
@@ -201,17 +211,21 @@ pub fn camera_poses(imu_poses: &[Mat4], cam: &CameraCalib, imu_to_velo: &Mat4) -
 /// Left (`l`, image_02) or right (`r`, image_03) camera.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub enum Side {
+    /// The left colour camera, `image_02`.
     Left,
+    /// The right colour camera, `image_03`.
     Right,
 }
 
 impl Side {
+    /// KITTI's camera number (2 or 3).
     pub fn camera(self) -> u8 {
         match self {
             Side::Left => 2,
             Side::Right => 3,
         }
     }
+    /// The split files' letter (`l` or `r`).
     pub fn letter(self) -> char {
         match self {
             Side::Left => 'l',
@@ -223,12 +237,16 @@ impl Side {
 /// One line of a Monodepth2 split file: `2011_09_26/2011_09_26_drive_0002_sync 69 l`.
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct SplitLine {
+    /// The drive folder, `DATE/DATE_drive_NNNN_sync`.
     pub folder: String,
+    /// The frame index.
     pub frame: u32,
+    /// The camera.
     pub side: Side,
 }
 
 impl SplitLine {
+    /// Parses `FOLDER FRAME l|r`; anything else is an error saying what it expected.
     pub fn parse(line: &str) -> Result<Self> {
         let parts: Vec<&str> = line.split_whitespace().collect();
         if parts.len() != 3 {
@@ -255,6 +273,7 @@ pub fn image_path(root: &Path, folder: &str, side: Side, frame: u32, ext: &str) 
     root.join(folder).join(format!("image_0{}", side.camera())).join("data").join(format!("{frame:010}.{ext}"))
 }
 
+/// The projected-LiDAR ground truth of a frame (`proj_depth/groundtruth`, KITTI's depth benchmark).
 pub fn gt_depth_path(root: &Path, folder: &str, side: Side, frame: u32) -> PathBuf {
     root.join(folder)
         .join("proj_depth/groundtruth")
@@ -262,10 +281,12 @@ pub fn gt_depth_path(root: &Path, folder: &str, side: Side, frame: u32) -> PathB
         .join(format!("{frame:010}.png"))
 }
 
+/// A frame's Velodyne scan (`velodyne_points/data/*.bin`).
 pub fn velodyne_path(root: &Path, folder: &str, frame: u32) -> PathBuf {
     root.join(folder).join("velodyne_points/data").join(format!("{frame:010}.bin"))
 }
 
+/// A frame's OXTS record (`oxts/data/*.txt`).
 pub fn oxts_path(root: &Path, folder: &str, frame: u32) -> PathBuf {
     root.join(folder).join("oxts/data").join(format!("{frame:010}.txt"))
 }

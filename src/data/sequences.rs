@@ -38,17 +38,22 @@ pub enum GivenIntrinsics {
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum LearnIntrinsics {
+    /// One K for every sequence (`--intrinsics learn`): one camera.
     Shared,
+    /// One K per sequence (`--intrinsics learn-per-sequence`).
     PerSequence,
 }
 
 /// How sequences are read (part of a run's options).
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct SequenceOptions {
+    /// The folder of sequences (`--sequences`).
     pub dir: PathBuf,
     /// A folder of validation sequences; without it the last `val_fraction` of each
     /// sequence is held out.
     pub val_dir: Option<PathBuf>,
+    /// Without `val_dir`, the last fraction of each sequence held out for validation
+    /// (`--val-fraction`).
     pub val_fraction: f64,
     /// Intrinsics for every sequence (else each sequence's `cam.txt`).
     pub intrinsics: Option<GivenIntrinsics>,
@@ -65,6 +70,8 @@ pub struct SequenceOptions {
 }
 
 impl SequenceOptions {
+    /// Options reading `dir` with the defaults: validation on the last 0.1 of each sequence,
+    /// each sequence's own `cam.txt`, every frame, static frames below 0.01.
     pub fn new(dir: PathBuf) -> Self {
         Self {
             dir,
@@ -146,6 +153,7 @@ pub struct Sequence {
     stems: Vec<String>,
     /// `(fx, fy, cx, cy)` in pixels of the stored frames, and where it came from.
     pub k_stored: [f64; 4],
+    /// Where `k_stored` came from (`cam.txt`'s path, `--fov`, `--intrinsics`, learned).
     pub k_source: String,
     /// With learned intrinsics, the K found as usual (`cam.txt`) and where: what the learned
     /// one is scored against.
@@ -168,14 +176,17 @@ pub struct Sequence {
     depth_dir: Option<PathBuf>,
     /// Frames dropped as static, and by `--fps`.
     pub dropped_static: usize,
+    /// Frames dropped by `--fps`.
     pub dropped_fps: usize,
 }
 
 impl Sequence {
+    /// Kept frames.
     pub fn len(&self) -> usize {
         self.frames.len()
     }
 
+    /// Whether no frame was kept.
     pub fn is_empty(&self) -> bool {
         self.frames.is_empty()
     }
@@ -663,13 +674,16 @@ pub fn open_sequence(
 /// Which part of the sequences a data set reads.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Part {
+    /// The training part.
     Train,
+    /// The validation part (`--val-sequences`, or each sequence's end).
     Val,
 }
 
 /// The sequences of a run, opened, and the samples of one part: `(sequence, kept frame)`
 /// targets whose neighbours (`frame_ids`) lie in the same sequence and part.
 pub struct SequenceSet {
+    /// Every sequence opened, in name order.
     pub sequences: Vec<Sequence>,
     /// As split lines: folder = the sequence's name, frame = the kept frame.
     pub lines: Vec<SplitLine>,

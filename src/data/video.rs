@@ -27,10 +27,13 @@ pub fn is_video(path: &Path) -> bool {
 /// What a decoded video held.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct VideoInfo {
+    /// Frame width, pixels.
     pub width: usize,
+    /// Frame height, pixels.
     pub height: usize,
     /// Frames per second of the stream (its mean over the decoded frames).
     pub fps: f64,
+    /// Frames decoded.
     pub frames: usize,
 }
 

@@ -68,7 +68,9 @@ pub fn garg_crop(h: usize, w: usize) -> (std::ops::Range<usize>, std::ops::Range
 /// Options of an evaluation.
 #[derive(Clone, Copy, Debug)]
 pub struct EvalOptions {
+    /// Which ground truth and crop (Eigen with the Garg crop, or the improved ground truth).
     pub protocol: Protocol,
+    /// Per-image median scaling (Monodepth2's default for monocular models).
     pub median_scaling: bool,
     /// Multiplies every prediction first (`--pred-depth-scale`, e.g. 5.4 for stereo models).
     pub pred_depth_scale: f32,
@@ -77,10 +79,13 @@ pub struct EvalOptions {
 /// The table and the median-scaling statistics.
 #[derive(Clone, Debug, serde::Serialize)]
 pub struct EvalReport {
+    /// The seven metrics, averaged over the images.
     pub metrics: DepthMetrics,
+    /// Images evaluated.
     pub images: usize,
     /// Median of the scaling ratios and the std of ratios / median (Monodepth2's printout).
     pub ratio_median: f64,
+    /// The standard deviation of the ratios divided by their median.
     pub ratio_std: f64,
 }
 

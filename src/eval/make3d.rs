@@ -14,9 +14,13 @@ use crate::predict::Predictor;
 /// Make3D's metrics: abs_rel, sq_rel, rmse and the rmse of log10 depths.
 #[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Make3dMetrics {
+    /// Mean of `|gt - pred| / gt`.
     pub abs_rel: f64,
+    /// Mean of `(gt - pred)^2 / gt`.
     pub sq_rel: f64,
+    /// Root mean square error, metres.
     pub rmse: f64,
+    /// Root mean square of `log10 gt - log10 pred`.
     pub rmse_log10: f64,
 }
 
@@ -87,8 +91,11 @@ pub fn make3d_crop(img: image::RgbImage) -> Result<image::RgbImage> {
 #[derive(Clone, Debug, serde::Serialize)]
 pub struct Make3dReport {
     #[serde(flatten)]
+    /// The four metrics, averaged over the images.
     pub metrics: Make3dMetrics,
+    /// Images evaluated.
     pub images: usize,
+    /// Images whose ground truth could not be read, left out (`skip_bad`).
     pub skipped: usize,
 }
 

@@ -9,6 +9,7 @@
 /// `evaluate_depth.py`'s depth range: ground truth counts where `MIN_DEPTH < gt < MAX_DEPTH`,
 /// predictions are clamped to it.
 pub const MIN_DEPTH: f32 = 1e-3;
+/// The depth cap in metres (Monodepth2's `MAX_DEPTH`).
 pub const MAX_DEPTH: f32 = 80.0;
 
 /// Whether a ground-truth depth counts under a cap of `max_depth` (`MIN_DEPTH < gt < max`).
@@ -37,18 +38,27 @@ pub fn mean_std(values: &[f64]) -> (f64, f64) {
 /// The seven standard metrics (JSON keys as the field writes them).
 #[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct DepthMetrics {
+    /// Mean of `|gt - pred| / gt`.
     pub abs_rel: f64,
+    /// Mean of `(gt - pred)^2 / gt`.
     pub sq_rel: f64,
+    /// Root mean square error, metres.
     pub rmse: f64,
+    /// Root mean square of `ln gt - ln pred`.
     pub rmse_log: f64,
+    /// Share of pixels with `max(gt / pred, pred / gt) < 1.25`.
     pub a1: f64,
+    /// The same below `1.25^2`.
     pub a2: f64,
+    /// The same below `1.25^3`.
     pub a3: f64,
 }
 
 impl DepthMetrics {
+    /// The metrics' names in Monodepth2's table order.
     pub const NAMES: [&'static str; 7] = ["abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3"];
 
+    /// The values in [`Self::NAMES`]' order.
     pub fn values(&self) -> [f64; 7] {
         [self.abs_rel, self.sq_rel, self.rmse, self.rmse_log, self.a1, self.a2, self.a3]
     }
@@ -137,6 +147,7 @@ pub fn median(values: &[f32]) -> f32 {
 
 /// Evaluation of one image: masked ground truth and prediction (depth), median scaling, clamp.
 pub struct ImageEval {
+    /// This image's metrics.
     pub metrics: DepthMetrics,
     /// The median-scaling ratio used (1 without scaling).
     pub ratio: f32,

@@ -59,8 +59,11 @@ pub fn snippet_ate(gt_global: &[Mat4], pred: &[Mat4]) -> (f64, f64) {
 /// The result of an odometry evaluation.
 #[derive(Clone, Copy, Debug, serde::Serialize)]
 pub struct PoseReport {
+    /// Mean absolute trajectory error, metres (Monodepth2's `evaluate_pose.py`).
     pub ate_mean: f64,
+    /// Its standard deviation.
     pub ate_std: f64,
+    /// Frames of the sequence (ground-truth poses).
     pub frames: usize,
 }
 

@@ -138,8 +138,8 @@ pub struct WindowAttention {
     pub window_size: usize,
 }
 
-/// `PatchMerging`: 2x2 neighbourhoods concatenated (x[0::2,0::2], x[1::2,0::2], x[0::2,1::2],
-/// x[1::2,1::2]) -> LayerNorm(4C) -> Linear(4C, 2C, no bias).
+/// `PatchMerging`: 2x2 neighbourhoods concatenated (`x[0::2,0::2]`, `x[1::2,0::2]`, `x[0::2,1::2]`,
+/// `x[1::2,1::2]`) -> LayerNorm(4C) -> Linear(4C, 2C, no bias).
 #[derive(Module, Debug)]
 pub struct PatchMerging {
     pub norm: LayerNorm,

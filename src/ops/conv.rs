@@ -509,7 +509,7 @@ fn kernel_padding(conv: &Conv2d) -> Option<usize> {
 }
 
 /// `conv.forward(x)`, through the project kernel on Flex when the convolution has stride 1 (see
-/// [`kernel_padding`]), burn's otherwise.
+/// `kernel_padding`), burn's otherwise.
 pub fn conv2d(conv: &Conv2d, x: Tensor<4>) -> Tensor<4> {
     match kernel_padding(conv) {
         Some(pad) if kernel_runs(&x.device()) => {

@@ -6,7 +6,7 @@
 //! Forward and backward are computed in one pass per image plane over raw buffers; the
 //! gradient flows to `pred` only (`target` is always data: the target frame). On the `gpu`
 //! feature's devices the same passes run as CubeCL kernels (`cube`, the project's first);
-//! elsewhere [`photometric_error`] runs [`reference`], the same formula composed of burn ops.
+//! elsewhere [`photometric_error`] runs [`reference()`], the same formula composed of burn ops.
 
 use burn::backend::autodiff::checkpoint::base::Checkpointer;
 use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;
@@ -303,7 +303,7 @@ fn shape_of(pred: &[usize], target: &[usize]) -> PlaneShape {
 }
 
 /// The fused photometric error as a backend operation: the Flex kernel above, and on the
-/// `gpu` feature's devices the CubeCL kernels of [`cube`].
+/// `gpu` feature's devices the CubeCL kernels of `cube`.
 #[backend_extension(Flex, Autodiff, Cube: cfg(feature = "gpu"))]
 pub trait PhotometricBackend: burn::backend::Backend {
     /// `pred`, `target` `[N, C, H, W]` -> `[N, 1, H, W]`.
@@ -655,7 +655,7 @@ pub fn photometric_error(pred: Tensor<4>, target: Tensor<4>) -> Tensor<4> {
     }
 }
 
-/// Monodepth2's `SSIM` module composed from burn ops (part of [`reference`]):
+/// Monodepth2's `SSIM` module composed from burn ops (part of [`reference()`]):
 /// `[N, C, H, W]` x2 -> `clamp((1 - SSIM) / 2, 0, 1)` `[N, C, H, W]`.
 pub fn ssim(x: Tensor<4>, y: Tensor<4>) -> Tensor<4> {
     let x = x.pad([(1, 1), (1, 1)], PadMode::Reflect);

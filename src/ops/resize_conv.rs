@@ -516,7 +516,7 @@ impl<C: CheckpointStrategy> ResizeConvBackend for Autodiff<Flex, C> {
 /// `conv3x3(cat(resize(parts[i], h, w)), weight)` with zero padding 1 and no bias: `parts`
 /// `[N, C_i, *, *]`, `weight` `[Cout, Σ C_i, 3, 3]` -> `[N, Cout, h, w]`. On Flex (up to
 /// [`MAX_PARTS`] parts) one source-resolution kernel; elsewhere the same composition as
-/// [`reference`] with the device's resize ([`super::resize::resize`]: burn-cubecl's bilinear
+/// [`reference()`] with the device's resize ([`super::resize::resize`]: burn-cubecl's bilinear
 /// interpolation has no backward).
 pub fn conv3x3_of_resized(parts: &[Tensor<4>], weight: Tensor<4>, h: usize, w: usize) -> Tensor<4> {
     assert!(!parts.is_empty(), "conv3x3_of_resized: no input");

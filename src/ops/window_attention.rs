@@ -438,7 +438,7 @@ impl<C: CheckpointStrategy> WindowAttentionBackend for Autodiff<Flex, C> {
 
 /// Window attention of `qkv` `[B, H, W, 3C]` (see the module documentation) with `bias`
 /// `[heads, N, N]`, and for shifted windows `(mask [nW, N, N], shift)` -> `[B, H, W, C]`: the
-/// kernel on Flex for the compiled window sizes, [`reference`] elsewhere.
+/// kernel on Flex for the compiled window sizes, [`reference()`] elsewhere.
 pub fn window_attention(
     qkv: Tensor<4>,
     bias: Tensor<3>,

@@ -4,6 +4,7 @@
 //! and every file name in it) and `run_loop` (the epoch loop `train` and `pretrain` share).
 
 pub mod batch;
+#[warn(missing_docs)]
 pub mod options;
 pub mod run_dir;
 pub mod run_loop;

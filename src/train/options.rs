@@ -28,19 +28,31 @@ pub struct TrainOptions {
     /// dropped as static or by `--fps`, the stored size and K and where K came from.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub sequences_read: Option<serde_json::Value>,
+    /// The validation split file (`--val-split-file`), validated on at every epoch's end.
     pub val_split_file: Option<PathBuf>,
+    /// The networks: architecture and training size.
     pub net: NetConfig,
+    /// Frame offsets, the target first (Monodepth2's `frame_ids`: `[0, -1, 1]`).
     pub frame_ids: Vec<i32>,
+    /// Images are `.png` (else `.jpg`, as Monodepth2's KITTI conversion).
     pub png: bool,
+    /// Monodepth2's normalised KITTI intrinsics instead of the calibration files.
     pub kitti_default_k: bool,
+    /// Samples per step (the paper: 12).
     pub batch_size: usize,
+    /// Epochs in all (the paper: 40).
     pub epochs: usize,
+    /// The networks' Adam rate (the paper: 1e-4).
     pub learning_rate: f64,
     /// StepLR: the rate is multiplied by `scheduler_gamma` every `scheduler_step` epochs.
     pub scheduler_step: usize,
+    /// The factor of StepLR (the paper: 0.1).
     pub scheduler_gamma: f64,
+    /// What the loss is made of (reprojection, smoothness, masking, known motion).
     pub objective: ObjectiveOptions,
+    /// The seed of the weights drawn at the start, the batch order and the augmentation.
     pub seed: u64,
+    /// Threads decoding and augmenting images in the background.
     pub num_workers: usize,
     /// Log (and print) every N steps.
     pub log_every: usize,
@@ -52,6 +64,7 @@ pub struct TrainOptions {
     /// earlier one where both hold a tensor), and which part of them.
     #[serde(deserialize_with = "one_or_many")]
     pub weights_init: Vec<PathBuf>,
+    /// Which part of `weights_init` is taken (every network, or the depth encoder only).
     pub weights_init_part: InitPart,
     /// Validate on at most this many samples of the validation split.
     pub val_samples: Option<usize>,
@@ -311,34 +324,48 @@ impl Preset {
 /// The depth encoder a run may choose (`--encoder`).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum EncoderChoice {
+    /// The paper's Swin Transformer encoder.
     Swindepth,
+    /// ResNet-18 (Monodepth2's encoder).
     Resnet18,
+    /// ResNet-50.
     Resnet50,
     /// ResNet-101 with dilated layers 3 and 4 (the ablation's).
     Resnet101Dilated,
+    /// ViT-B/16 (timm's).
     VitB16,
+    /// DeiT-B (timm's).
     DeitB,
 }
 
 /// The depth decoder a run may choose (`--decoder`).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum DecoderChoice {
+    /// The paper's DCMNet.
     Dcmnet,
+    /// Monodepth2's U-Net decoder.
     Unet,
 }
 
 /// What may change when a run is resumed: where it stops and how fast it reads.
 #[derive(Clone, Debug, Default)]
 pub struct RunLimits {
+    /// Epochs in all (the run's own where not given).
     pub epochs: Option<usize>,
+    /// Stop after this many steps in all.
     pub steps: Option<usize>,
+    /// Stop after this many minutes of training.
     pub max_minutes: Option<f64>,
+    /// Threads decoding and augmenting images.
     pub num_workers: Option<usize>,
+    /// Also checkpoint every this many steps.
     pub checkpoint_every: Option<usize>,
+    /// Checkpoints kept in `checkpoints/`.
     pub keep_checkpoints: Option<usize>,
 }
 
 impl RunLimits {
+    /// Writes the limits given into `o`, keeping its own where none is given.
     pub fn apply(&self, o: &mut TrainOptions) {
         o.epochs = self.epochs.unwrap_or(o.epochs);
         o.steps = self.steps.or(o.steps);
@@ -352,48 +379,82 @@ impl RunLimits {
 /// The options a user gives for a new run; what is not given comes from the preset.
 #[derive(Clone, Debug, Default)]
 pub struct Overrides {
+    /// `--val-split-file`.
     pub val_split_file: Option<PathBuf>,
     /// Train on these sequences (with `apply_sequences`).
     pub sequences: Option<crate::data::sequences::SequenceOptions>,
     /// A named architecture: its encoder and decoder (with `--encoder`/`--decoder` and the
     /// DCMNet ablations, an error).
     pub model: Option<crate::model::architecture::Architecture>,
+    /// `--encoder`: the depth encoder.
     pub encoder: Option<EncoderChoice>,
+    /// `--decoder`: the depth decoder.
     pub decoder: Option<DecoderChoice>,
     /// DCMNet ablations: no pyramid pooling, no top-down addition, no dense concatenation.
     pub no_ppm: bool,
+    /// `--no-top-down`.
     pub no_top_down: bool,
+    /// `--no-dense`.
     pub no_dense: bool,
+    /// `--init`: how the convolutions start.
     pub init: Option<Init>,
+    /// `--pose-input-scale`: the pose network's frames pooled by this factor.
     pub pose_input_scale: Option<usize>,
+    /// `--translation-gain`: the pose translation's factor over Monodepth2's x0.01.
     pub translation_gain: Option<f32>,
+    /// `--initial-depth`: the disparity heads' start, metres.
     pub initial_depth: Option<f32>,
+    /// `--initial-motion`: the pose network's start, metres per frame forward.
     pub initial_motion: Option<f32>,
+    /// `--pose-learning-rate`: the pose network's own Adam rate.
     pub pose_learning_rate: Option<f64>,
+    /// `--intrinsics-learning-rate`: the learned intrinsics' Adam rate.
     pub intrinsics_learning_rate: Option<f64>,
+    /// `--height`: the training height (a multiple of 32).
     pub height: Option<usize>,
+    /// `--width`: the training width (a multiple of 32).
     pub width: Option<usize>,
+    /// `--frame-ids`: frame offsets, the target first.
     pub frame_ids: Option<Vec<i32>>,
+    /// `--png`: images are `.png`.
     pub png: bool,
     /// Images are JPEG even where the preset says PNG.
     pub jpg: bool,
+    /// `--kitti-default-k`: Monodepth2's normalised KITTI intrinsics.
     pub kitti_default_k: bool,
+    /// `--batch-size`.
     pub batch_size: Option<usize>,
+    /// `--learning-rate`.
     pub learning_rate: Option<f64>,
+    /// `--scheduler-step`: epochs between the rate's reductions.
     pub scheduler_step: Option<usize>,
+    /// `--scale-weighting`: how the four scales' losses are weighted.
     pub scale_weighting: Option<crate::loss::objective::ScaleWeighting>,
+    /// `--disparity-smoothness`: the smoothness weight (Monodepth2: 1e-3).
     pub disparity_smoothness: Option<f32>,
+    /// `--motion`: known motion (velocity or poses) for metric scale.
     pub motion: Option<crate::loss::velocity::Motion>,
+    /// `--velocity-weight`: the velocity loss's weight.
     pub velocity_weight: Option<f32>,
+    /// `--min-depth`: the near end of `disp_to_depth`, metres.
     pub min_depth: Option<f32>,
+    /// `--max-depth`: the far end of `disp_to_depth`, metres.
     pub max_depth: Option<f32>,
+    /// `--avg-reprojection`: the mean over sources instead of the per-pixel minimum.
     pub avg_reprojection: bool,
+    /// `--disable-automasking`.
     pub disable_automasking: bool,
+    /// `--seed`.
     pub seed: Option<u64>,
+    /// `--log-every`: steps between log lines.
     pub log_every: Option<usize>,
+    /// `--weights-init`: initial weights, loaded in order.
     pub weights_init: Vec<PathBuf>,
+    /// `--weights-init-part`: which part of them.
     pub weights_init_part: Option<InitPart>,
+    /// `--val-samples`: validate on at most this many samples.
     pub val_samples: Option<usize>,
+    /// Where the run stops and how fast it reads.
     pub limits: RunLimits,
 }
 

@@ -4,9 +4,9 @@
 //!
 //! Everything random is derived from the seed and the position (epoch order from (seed,
 //! epoch), augmentation from (seed, epoch, slot), loss noise and stochastic depth from (seed,
-//! step)), so `--resume` continues exactly. A run is: [`Trainer::start`] (a new run or the
-//! newest checkpoint), then per epoch [`Trainer::epoch`] (its steps, each [`Trainer::step`])
-//! and [`Trainer::end_epoch`] (validation, weights, checkpoint), until the epochs or the
+//! step)), so `--resume` continues exactly. A run is: `Trainer::start` (a new run or the
+//! newest checkpoint), then per epoch `Trainer::epoch` (its steps, each `Trainer::step`)
+//! and `Trainer::end_epoch` (validation, weights, checkpoint), until the epochs or the
 //! step/time budget are spent.
 
 use std::path::PathBuf;

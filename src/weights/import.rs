@@ -16,9 +16,13 @@ use crate::model::resnet::ResnetLayers;
 
 /// Which checkpoints an import reads.
 pub struct ImportPaths<'a> {
+    /// The depth encoder's checkpoint (the official `encoder.pth`, Monodepth2's `encoder.pth`).
     pub encoder: &'a Path,
+    /// The depth decoder's checkpoint (`depth.pth`).
     pub depth: &'a Path,
+    /// The pose encoder's checkpoint (`pose_encoder.pth`), if the pose network is imported.
     pub pose_encoder: Option<&'a Path>,
+    /// The pose decoder's checkpoint (`pose.pth`), with `pose_encoder`.
     pub pose: Option<&'a Path>,
 }
 

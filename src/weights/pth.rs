@@ -58,6 +58,7 @@ impl Stored {
 }
 
 impl Pth {
+    /// The state dict of a torch archive (`.pth`, at its root) or a `.safetensors` file.
     pub fn open(path: &Path) -> Result<Self> {
         Self::open_at(path, None)
     }
@@ -108,14 +109,17 @@ impl Pth {
         k
     }
 
+    /// The file's path, for messages.
     pub fn name(&self) -> String {
         self.path.display().to_string()
     }
 
+    /// Whether the file holds tensor `key`.
     pub fn has(&self, key: &str) -> bool {
         self.tensors.contains_key(key)
     }
 
+    /// The shape of tensor `key`; absent, an error naming the file and the key.
     pub fn shape(&self, key: &str) -> Result<Vec<usize>> {
         Ok(self.tensors.get(key).with_context(|| format!("{}: missing tensor '{key}'", self.name()))?.shape().to_vec())
     }
@@ -248,11 +252,13 @@ pub struct Converted {
 }
 
 impl Converted {
+    /// Adds a tensor at our path `ours`, from `file`'s tensor `key`.
     pub fn push(&mut self, ours: String, file: &Pth, key: &str, shape: Vec<usize>, values: Vec<f32>) {
         self.origin.insert(ours.clone(), (file.name(), key.to_string()));
         self.tensors.push(burn::store::bridge::from_data(TensorData::new(values, shape), ours, None));
     }
 
+    /// Takes `key` from `f` unchanged to our path `ours`.
     pub fn plain(&mut self, f: &mut Pth, key: &str, ours: &str) -> Result<()> {
         let (shape, v) = f.take(key)?;
         self.push(ours.to_string(), f, key, shape, v);
@@ -287,11 +293,13 @@ impl Converted {
         Ok(())
     }
 
+    /// LayerNorm: `weight`/`bias` to burn's `gamma`/`beta`.
     pub fn layer_norm(&mut self, f: &mut Pth, from: &str, to: &str) -> Result<()> {
         self.plain(f, &format!("{from}.weight"), &format!("{to}.gamma"))?;
         self.plain(f, &format!("{from}.bias"), &format!("{to}.beta"))
     }
 
+    /// BatchNorm2d: affine parameters and running statistics.
     pub fn batch_norm(&mut self, f: &mut Pth, from: &str, to: &str) -> Result<()> {
         self.plain(f, &format!("{from}.weight"), &format!("{to}.gamma"))?;
         self.plain(f, &format!("{from}.bias"), &format!("{to}.beta"))?;
@@ -299,6 +307,7 @@ impl Converted {
         self.plain(f, &format!("{from}.running_var"), &format!("{to}.running_var"))
     }
 
+    /// The official ConvModule (`conv` and `bn`): convolution then BatchNorm.
     pub fn conv_module(&mut self, f: &mut Pth, from: &str, to: &str) -> Result<()> {
         self.conv(f, &format!("{from}.conv"), &format!("{to}.conv"))?;
         self.batch_norm(f, &format!("{from}.bn"), &format!("{to}.bn"))
