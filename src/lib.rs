@@ -73,6 +73,7 @@ pub mod ops;
 pub mod predict;
 pub mod pretrain;
 pub mod synth;
+pub mod tensorboard;
 pub mod train;
 pub mod viz;
 #[warn(missing_docs)]

@@ -112,6 +112,16 @@ pub fn objective(
     ObjectiveOutput { total, per_scale }
 }
 
+/// Monodepth2's `identity_selection` (its `automask` images): 1 where the best warped source
+/// beats every un-warped one, the pixels the per-pixel minimum's auto-masking keeps, `[B, 1,
+/// H, W]`, for the target's `depth` `[B, 1, H, W]` (without the tie-breaking noise).
+pub fn automask(depth: &Tensor<4>, poses: &[Tensor<3>], frames: &Frames) -> Tensor<4> {
+    let min = |errors: Vec<Tensor<4>>| Tensor::cat(errors, 1).min_dim(1);
+    let warped = frames.sources.iter().zip(poses).map(|(source, pose)| warp_error(depth, source, pose, frames));
+    let identity = frames.sources.iter().map(|s| photometric_error(s.clone(), frames.target.clone()));
+    min(warped.collect()).lower(min(identity.collect())).float()
+}
+
 /// The photometric error `[B, 1, H, W]` of `source` warped into the target view by the target's
 /// `depth` `[B, 1, H, W]` and `pose` (target camera into the source's, `[B, 4, 4]`).
 pub fn warp_error(depth: &Tensor<4>, source: &Tensor<4>, pose: &Tensor<3>, frames: &Frames) -> Tensor<4> {

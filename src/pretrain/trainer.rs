@@ -24,7 +24,7 @@ use crate::loss::classification::{cross_entropy, top_k_hits};
 use crate::model::classifier::SwinClassifier;
 use crate::model::network::{Encoder, Networks};
 use crate::train::batch::{epoch_batches, mix, scalar};
-use crate::train::run_dir::{Input, Position, RunDir, log_line, truncate_log};
+use crate::train::run_dir::{Input, Position, RunDir, RunLog};
 use crate::train::run_loop::{
     EpochEnd, EpochLoop, Progress, advance, check_loss, lock_run, nothing_to_do, prepare_run, resumes_from_checkpoint,
     run_epochs,
@@ -73,7 +73,7 @@ pub struct RunState {
     net: SwinClassifier,
     optim: ModuleOptimizer,
     pos: Position,
-    log: std::fs::File,
+    log: RunLog,
     per_epoch: usize,
     total_steps: usize,
     start: Instant,
@@ -185,10 +185,6 @@ impl Pretrainer {
             let (p, dir, o) =
                 point.with_context(|| format!("{}: no checkpoint to resume from", self.run.0.display()))?;
             (pos, optim) = (p, o);
-            let dropped = truncate_log(&self.run.log(), &pos)?;
-            if dropped > 0 {
-                self.message(&format!("{}: dropped {dropped} unreadable lines", self.run.log().display()));
-            }
             self.message(&format!("resuming from {} (epoch {}, step {})", dir.display(), pos.epoch, pos.step));
         } else {
             if !resume {
@@ -196,13 +192,14 @@ impl Pretrainer {
                 crate::io::write_bytes_atomic(&self.run.options(), options.as_bytes())?;
             }
             crate::io::write_bytes_atomic(&self.run.classes(), classes.as_bytes())?;
-            let _ = std::fs::remove_file(self.run.log());
         }
-        let log = std::fs::OpenOptions::new()
-            .create(true)
-            .append(true)
-            .open(self.run.log())
-            .with_context(|| format!("cannot open {}", self.run.log().display()))?;
+        let (log, dropped) = RunLog::open(&self.run, from_checkpoint.then_some(&pos))?;
+        if dropped > 0 {
+            self.message(&format!(
+                "{}: dropped {dropped} unreadable log lines or torn event files",
+                self.run.0.display()
+            ));
+        }
         let per_epoch = train.len() / self.opts.batch_size;
         let all = per_epoch * self.opts.epochs;
         Ok(RunState {
@@ -269,7 +266,7 @@ impl Pretrainer {
         if (pos.step - 1).is_multiple_of(opts.log_every.max(1)) {
             let record = serde_json::json!({"kind": "train", "step": pos.step - 1, "epoch": pos.epoch,
                 "loss": value, "lr": lr, "grad_norm": grad_norm, "images_per_s": ips, "seconds": pos.seconds});
-            log_line(&mut state.log, &record)?;
+            state.log.record(&record)?;
         }
         if let Some(f) = self.on_step.as_mut() {
             f(&StepInfo { position: &state.pos, total_steps: state.total_steps, loss: value, images_per_s: ips });
@@ -285,7 +282,7 @@ impl Pretrainer {
         let r = validate(&state.net.valid(), val, &self.opts, &self.device.clone().without_autodiff())?;
         let record = serde_json::json!({"kind": "val", "step": step, "epoch": epoch, "loss": r.loss,
             "top1": r.top1, "top5": r.top5, "samples": r.samples});
-        log_line(&mut state.log, &record)?;
+        state.log.record(&record)?;
         self.message(&format!(
             "epoch {epoch} validation: top-1 {:.2}%, top-5 {:.2}%, loss {:.4} ({} images)",
             r.top1, r.top5, r.loss, r.samples

@@ -118,24 +118,8 @@ pub fn batch_loss(
     let disps = nets.depth.forward(batch.color_aug[0].clone());
     let known = || batch.motions.clone().expect("known motion: checked when the data set is opened");
     let poses = if opts.motion == Motion::Poses { known() } else { predicted_poses(nets, batch, frame_ids) };
-    let learned;
-    let frames = match &nets.intrinsics {
-        Some(cameras) => {
-            let f = &batch.frames;
-            let [_, _, h, w] = f.target.dims();
-            let (k, inv_k) = cameras.matrices(&batch.cameras, &batch.flipped, w, h);
-            learned = Frames {
-                target: f.target.clone(),
-                target_scaled: f.target_scaled.clone(),
-                sources: f.sources.clone(),
-                k,
-                inv_k,
-                learned_k: true,
-            };
-            &learned
-        }
-        None => &batch.frames,
-    };
+    let learned = learned_frames(nets, batch);
+    let frames = learned.as_ref().unwrap_or(&batch.frames);
     let out = objective(&disps, &poses, frames, opts, rng);
     let total = match opts.motion {
         Motion::Velocity => {
@@ -145,6 +129,23 @@ pub fn batch_loss(
         _ => out.total,
     };
     BatchLoss { total, per_scale: out.per_scale, disps, poses }
+}
+
+/// With learned intrinsics, the batch's frames with the learned K (mirrored where the
+/// sample is); `None` where the batch's own K holds.
+pub fn learned_frames(nets: &Networks, batch: &BatchTensors) -> Option<Frames> {
+    let cameras = nets.intrinsics.as_ref()?;
+    let f = &batch.frames;
+    let [_, _, h, w] = f.target.dims();
+    let (k, inv_k) = cameras.matrices(&batch.cameras, &batch.flipped, w, h);
+    Some(Frames {
+        target: f.target.clone(),
+        target_scaled: f.target_scaled.clone(),
+        sources: f.sources.clone(),
+        k,
+        inv_k,
+        learned_k: true,
+    })
 }
 
 /// The pose network's transform from the target into each source frame (frames in temporal

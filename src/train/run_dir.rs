@@ -35,10 +35,11 @@ pub struct RunDir(pub PathBuf);
 
 /// Every entry a run writes into its folder (besides `lock` and the temporary files of
 /// atomic writes): what `--overwrite` may remove, and nothing else.
-pub const RUN_ENTRIES: [&str; 9] = [
+pub const RUN_ENTRIES: [&str; 10] = [
     "options.json",
     "intrinsics.json",
     "log.jsonl",
+    "tensorboard",
     "weights.safetensors",
     "encoder.safetensors",
     "classes.txt",
@@ -69,6 +70,10 @@ impl RunDir {
     }
     pub fn log(&self) -> PathBuf {
         self.0.join("log.jsonl")
+    }
+    /// TensorBoard's event files (`tensorboard --logdir RUN/..`).
+    pub fn tensorboard(&self) -> PathBuf {
+        self.0.join("tensorboard")
     }
     /// The learned intrinsics (`--intrinsics learn`), rewritten at every validation.
     pub fn intrinsics(&self) -> PathBuf {
@@ -397,6 +402,57 @@ impl RunDir {
     pub fn plot_losses(&self) -> Result<()> {
         let (train, val) = read_log(&self.log())?;
         crate::viz::plot_losses(&train, &val, &self.plot())
+    }
+}
+
+/// A run's log: every record in `log.jsonl`, and its numbers as TensorBoard scalars
+/// (`KIND/key/subkey` at the record's `step`: `train/loss`, `train/loss_scales/0`,
+/// `val/depth/abs_rel`, `intrinsics/fx`, ...) beside the images of each validation.
+pub struct RunLog {
+    jsonl: std::fs::File,
+    events: crate::tensorboard::EventWriter,
+}
+
+impl RunLog {
+    /// Opens the log of `run`: a new one for a new run, or for a run resumed at `resume` the
+    /// records and events before it ([`truncate_log`]'s rule: training values of earlier
+    /// steps, epoch-end values up to its step), so that what the resume repeats is not shown
+    /// twice. Returns the count of unreadable lines and torn event files dropped.
+    pub fn open(run: &RunDir, resume: Option<&Position>) -> Result<(Self, usize)> {
+        let mut dropped = 0;
+        match resume {
+            Some(pos) => dropped += truncate_log(&run.log(), pos)?,
+            None => {
+                let _ = std::fs::remove_file(run.log());
+            }
+        }
+        let jsonl = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(run.log())
+            .with_context(|| format!("cannot open {}", run.log().display()))?;
+        let cut = resume.map(|p| p.step as i64);
+        let keep = |tag: &str, step: i64| {
+            let cut = cut.expect("a resume");
+            if tag.starts_with("train/") { step < cut } else { step <= cut }
+        };
+        let keep: Option<crate::tensorboard::Keep> = if cut.is_some() { Some(&keep) } else { None };
+        let (events, torn) = crate::tensorboard::EventWriter::open(&run.tensorboard(), keep)?;
+        Ok((Self { jsonl, events }, dropped + torn))
+    }
+
+    /// Appends `record` (with `kind` and `step`) to `log.jsonl` and its numbers to TensorBoard.
+    pub fn record(&mut self, record: &serde_json::Value) -> Result<()> {
+        log_line(&mut self.jsonl, record)?;
+        let kind = record["kind"].as_str().unwrap_or("log");
+        let step = record["step"].as_u64().unwrap_or(0) as usize;
+        let scalars = crate::tensorboard::json_scalars(kind, record, &["kind", "step", "epoch", "seconds"]);
+        self.events.scalars(step, &scalars)
+    }
+
+    /// Writes pictures of `step` to TensorBoard.
+    pub fn images(&mut self, step: usize, images: &[crate::tensorboard::Picture]) -> Result<()> {
+        self.events.images(step, images)
     }
 }
 

@@ -23,12 +23,12 @@ use rand_chacha::ChaCha8Rng;
 
 use super::batch::{BatchTensors, batch_loss, collate, epoch_batches, mix, scalar};
 use super::options::{TrainOptions, intrinsics_learning_rate, learning_rate, pose_learning_rate};
-use super::run_dir::{Input, Position, RunDir, log_line, truncate_log};
+use super::run_dir::{Input, Position, RunDir, RunLog};
 use super::run_loop::{
     EpochEnd, EpochLoop, Progress, advance, check_loss, lock_run, nothing_to_do, prepare_run, resumes_from_checkpoint,
     run_epochs,
 };
-use super::validation::{ValResult, validation_pass};
+use super::validation::{ValResult, validation_images, validation_pass};
 use crate::data::dataset::{Dataset, DatasetOptions, Sample};
 use crate::data::loader::Loader;
 use crate::data::sequences::Part;
@@ -78,7 +78,7 @@ pub struct RunState {
     nets: Networks,
     optim: ModuleOptimizer,
     pos: Position,
-    log: std::fs::File,
+    log: RunLog,
     total_steps: usize,
     /// Wall clock of this session and the training seconds before it.
     start: Instant,
@@ -286,10 +286,6 @@ impl Trainer {
         if from_checkpoint {
             let (p, dir, o) = self.newest_intact_checkpoint(&mut nets)?;
             (pos, optim) = (p, o);
-            let dropped = truncate_log(&self.run.log(), &pos)?;
-            if dropped > 0 {
-                self.message(&format!("{}: dropped {dropped} unreadable lines", self.run.log().display()));
-            }
             self.message(&format!("resuming from {} (epoch {}, step {})", dir.display(), pos.epoch, pos.step));
         } else {
             if let Some(depth) = self.opts.initial_depth {
@@ -307,13 +303,14 @@ impl Trainer {
                 let options = serde_json::to_string_pretty(&self.opts)?;
                 crate::io::write_bytes_atomic(&self.run.options(), options.as_bytes())?;
             }
-            let _ = std::fs::remove_file(self.run.log());
         }
-        let log = std::fs::OpenOptions::new()
-            .create(true)
-            .append(true)
-            .open(self.run.log())
-            .with_context(|| format!("cannot open {}", self.run.log().display()))?;
+        let (log, dropped) = RunLog::open(&self.run, from_checkpoint.then_some(&pos))?;
+        if dropped > 0 {
+            self.message(&format!(
+                "{}: dropped {dropped} unreadable log lines or torn event files",
+                self.run.0.display()
+            ));
+        }
         Ok(RunState {
             nets,
             optim,
@@ -411,7 +408,7 @@ impl Trainer {
             let scales: Vec<f64> = per_scale.into_iter().map(scalar).collect();
             let record = serde_json::json!({"kind": "train", "step": pos.step - 1, "epoch": pos.epoch,
                 "loss": value, "loss_scales": scales, "lr": lr, "images_per_s": ips, "seconds": pos.seconds});
-            log_line(&mut state.log, &record)?;
+            state.log.record(&record)?;
         }
         if let Some(f) = self.on_step.as_mut() {
             f(&StepInfo { position: &state.pos, total_steps: state.total_steps, loss: value, images_per_s: ips });
@@ -436,18 +433,18 @@ impl Trainer {
         state.pos.batch = 0;
         let (step, epoch) = (state.pos.step, state.pos.epoch - 1);
         if let Some(report) = self.write_intrinsics(state, train)? {
-            log_line(
-                &mut state.log,
-                &serde_json::json!({"kind": "intrinsics", "step": step, "epoch": epoch,
-                "intrinsics": report}),
-            )?;
+            state.log.record(&serde_json::json!({"kind": "intrinsics", "step": step, "epoch": epoch,
+                "intrinsics": report}))?;
             self.message(&format!("epoch {epoch} learned intrinsics: {}", describe_intrinsics(&report)));
         }
         if let Some(val) = val {
             let r = validation_pass(&state.nets.valid(), val, &self.opts, &self.device.clone().without_autodiff())?;
             let record = serde_json::json!({"kind": "val", "step": step, "epoch": epoch, "loss": r.loss,
                 "samples": r.samples, "depth": r.depth, "diagnostics": r.diagnostics});
-            log_line(&mut state.log, &record)?;
+            state.log.record(&record)?;
+            let images =
+                validation_images(&state.nets.valid(), val, &self.opts, &self.device.clone().without_autodiff())?;
+            state.log.images(step, &images)?;
             let depth = r.depth.map_or(String::new(), |d| format!(", abs_rel {:.4}, a1 {:.4}", d.abs_rel, d.a1));
             let diagnostics = r.diagnostics.summary();
             self.message(&format!("epoch {epoch} validation: loss {:.5}{depth}; {diagnostics}", r.loss));

@@ -20,6 +20,7 @@ use crate::loss::objective::ObjectiveOptions;
 use crate::map::Map;
 use crate::model::network::Networks;
 use crate::ops::resize::resize;
+use crate::tensorboard::Picture;
 
 /// A validation pass.
 #[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
@@ -241,4 +242,41 @@ pub fn evaluate_split(
         model_median_scaled: DepthMetrics::mean(&scaled),
         baseline: DepthMetrics::mean(&baseline),
     })
+}
+
+/// The pictures of a validation for TensorBoard, of the split's first sample as Monodepth2's
+/// trainer logs a batch's: the target frame (`val/target`), the sigmoid disparity of each
+/// scale in magma (`val/disp_S`, at the scale's size) and the auto-mask at full size
+/// (`val/automask`, white where a warped source beats every un-warped one); none for an
+/// empty split.
+pub fn validation_images(
+    nets: &Networks,
+    data: &Dataset,
+    opts: &TrainOptions,
+    device: &Device,
+) -> Result<Vec<Picture>> {
+    if data.is_empty() {
+        return Ok(Vec::new());
+    }
+    let (h, w) = (opts.net.height, opts.net.width);
+    let sample = data.load(0, None, false)?;
+    let batch = collate(std::slice::from_ref(&sample), h, w, device);
+    let mut rng = ChaCha8Rng::seed_from_u64(opts.seed);
+    let out = batch_loss(nets, &batch, &opts.frame_ids, &opts.objective, &mut rng);
+    let values = |t: Tensor<4>| t.into_data().try_to_vec::<f32>().expect("float32 map");
+    let picture = |tag: String, width, height, rgb| Picture { tag, width, height, rgb };
+    let mut images = vec![picture("val/target".into(), w, h, crate::viz::planar_to_rgb8(&sample.color[0], h * w))];
+    for (s, disp) in out.disps.iter().enumerate() {
+        let [_, _, hs, ws] = disp.dims();
+        let map = Map::new(hs, ws, values(disp.clone()));
+        images.push(picture(format!("val/disp_{s}"), ws, hs, crate::viz::colorize(&map)));
+    }
+    if !opts.objective.reprojection.disable_automasking {
+        let learned = super::batch::learned_frames(nets, &batch);
+        let frames = learned.as_ref().unwrap_or(&batch.frames);
+        let (_, depth) = disp_to_depth(out.disps[0].clone(), opts.objective.min_depth, opts.objective.max_depth);
+        let mask = values(crate::loss::objective::automask(&depth, &out.poses, frames));
+        images.push(picture("val/automask".into(), w, h, mask.iter().flat_map(|&m| [(m * 255.0) as u8; 3]).collect()));
+    }
+    Ok(images)
 }
