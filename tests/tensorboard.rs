@@ -20,9 +20,9 @@ use swindepth::train::TrainOptions;
 
 #[test]
 fn records_are_framed_with_tensorflow_masked_crc32c() {
-    // CRC-32C("123456789") = 0xE3069283 (RFC 3720's check value), masked as TensorFlow does.
-    let crc: u32 = 0xE306_9283;
-    assert_eq!(masked_crc(b"123456789"), ((crc >> 15) | (crc << 17)).wrapping_add(0xa282_ead8));
+    // CRC-32C("123456789") = 0xE3069283 (RFC 3720's check value), masked as TensorFlow's
+    // crc32c::Mask does, ((crc >> 15) | (crc << 17)) + 0xa282ead8, worked out by hand.
+    assert_eq!(masked_crc(b"123456789"), 0xC78A_B0E5);
     let rec = frame(b"event");
     assert_eq!(rec.len(), 8 + 4 + 5 + 4);
     assert_eq!(&rec[..8], &5u64.to_le_bytes());
