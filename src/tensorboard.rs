@@ -163,8 +163,8 @@ pub struct EventWriter {
 impl EventWriter {
     /// Opens the events file of the folder `dir` (created if needed). A new run (`keep`
     /// `None`) starts a file; a resumed run keeps, of the events files there, the values for
-    /// which `keep(tag, step)` holds, written as one new file that replaces them (a torn last
-    /// record is dropped; their count is returned with the writer).
+    /// which `keep(tag, step)` holds (once per tag and step), written as one new file that
+    /// replaces them (a torn last record is dropped; their count is returned with the writer).
     pub fn open(dir: &Path, keep: Option<Keep>) -> Result<(Self, usize)> {
         fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
         let mut old: Vec<PathBuf> = fs::read_dir(dir)
@@ -192,6 +192,15 @@ impl EventWriter {
                 }
             }
         }
+        // A value logged twice at one step (a rewrite cut short before the old files went)
+        // is kept once, as last written.
+        let mut seen = std::collections::HashSet::new();
+        for e in kept.iter_mut().rev() {
+            if let Some(event::What::Summary(s)) = &mut e.what {
+                s.value.retain(|v| seen.insert((v.tag.clone(), e.step)));
+            }
+        }
+        kept.retain(|e| matches!(&e.what, Some(event::What::Summary(s)) if !s.value.is_empty()));
         let path = dir.join(new_name(dir));
         let mut bytes = frame(
             &Event { wall_time: now(), step: 0, what: Some(event::What::FileVersion("brain.Event:2".into())) }

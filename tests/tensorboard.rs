@@ -168,3 +168,56 @@ fn a_resumed_run_shows_each_step_once_with_the_logs_values_and_its_images() {
         target.pixels().map(|p| p.0.iter().map(|&c| c as f64).sum::<f64>()).sum::<f64>() / (3.0 * (w * h) as f64);
     assert!(mean > 10.0 && mean < 245.0, "target mean {mean}");
 }
+
+/// `(tag, step, value)` of every scalar in the events files of `dir`.
+fn scalars_in(dir: &Path) -> Vec<(String, i64, f32)> {
+    use prost::Message;
+    use swindepth::tensorboard::{Event, event, value};
+    let mut out = Vec::new();
+    let mut files: Vec<_> = std::fs::read_dir(dir).unwrap().map(|e| e.unwrap().path()).collect();
+    files.sort();
+    for f in files {
+        let bytes = std::fs::read(&f).unwrap();
+        let (recs, torn) = records(&bytes);
+        assert!(!torn, "{}", f.display());
+        for r in recs {
+            let e = Event::decode(r).unwrap();
+            if let Some(event::What::Summary(s)) = e.what {
+                for v in s.value {
+                    if let Some(value::Kind::SimpleValue(x)) = v.kind {
+                        out.push((v.tag, e.step, x));
+                    }
+                }
+            }
+        }
+    }
+    out
+}
+
+#[test]
+fn a_rewrite_keeps_each_value_once_as_last_written_and_drops_a_torn_tail() {
+    use swindepth::tensorboard::EventWriter;
+    let dir = TempDir::new("tensorboard_rewrite");
+    let tb = dir.0.join("tb");
+    let (mut w, _) = EventWriter::open(&tb, None).unwrap();
+    w.scalars(1, &[("train/loss".into(), 1.0)]).unwrap();
+    w.scalars(2, &[("train/loss".into(), 2.0), ("train/lr".into(), 0.5)]).unwrap();
+    let old = std::fs::read(w.path()).unwrap();
+    drop(w);
+    // A new writer replaces the file; the old one put back under an earlier name with a torn
+    // record after it, as if a rewrite had stopped before removing it.
+    let (mut w, _) = EventWriter::open(&tb, None).unwrap();
+    w.scalars(2, &[("train/loss".into(), 5.0)]).unwrap();
+    drop(w);
+    let mut torn = old.clone();
+    torn.extend_from_slice(&frame(b"cut short")[..10]);
+    std::fs::write(tb.join("events.out.tfevents.0000000000.swindepth"), torn).unwrap();
+    let (w, dropped) = EventWriter::open(&tb, Some(&|_: &str, _: i64| true)).unwrap();
+    drop(w);
+    assert_eq!(dropped, 1, "the torn record");
+    assert_eq!(std::fs::read_dir(&tb).unwrap().count(), 1, "one file after the rewrite");
+    let mut got = scalars_in(&tb);
+    got.sort_by(|a, b| (&a.0, a.1).cmp(&(&b.0, b.1)));
+    let want = [("train/loss", 1, 1.0), ("train/loss", 2, 5.0), ("train/lr", 2, 0.5)];
+    assert_eq!(got, want.map(|(t, s, v)| (t.to_string(), s, v)).to_vec());
+}

@@ -193,12 +193,9 @@ impl Pretrainer {
             }
             crate::io::write_bytes_atomic(&self.run.classes(), classes.as_bytes())?;
         }
-        let (log, dropped) = RunLog::open(&self.run, from_checkpoint.then_some(&pos))?;
-        if dropped > 0 {
-            self.message(&format!(
-                "{}: dropped {dropped} unreadable log lines or torn event files",
-                self.run.0.display()
-            ));
+        let (log, notes) = RunLog::open(&self.run, from_checkpoint.then_some(&pos))?;
+        for note in notes {
+            self.message(&note);
         }
         let per_epoch = train.len() / self.opts.batch_size;
         let all = per_epoch * self.opts.epochs;

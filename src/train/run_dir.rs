@@ -417,11 +417,16 @@ impl RunLog {
     /// Opens the log of `run`: a new one for a new run, or for a run resumed at `resume` the
     /// records and events before it ([`truncate_log`]'s rule: training values of earlier
     /// steps, epoch-end values up to its step), so that what the resume repeats is not shown
-    /// twice. Returns the count of unreadable lines and torn event files dropped.
-    pub fn open(run: &RunDir, resume: Option<&Position>) -> Result<(Self, usize)> {
-        let mut dropped = 0;
+    /// twice. With it, a note for each file that had unreadable lines or a torn record.
+    pub fn open(run: &RunDir, resume: Option<&Position>) -> Result<(Self, Vec<String>)> {
+        let mut notes = Vec::new();
         match resume {
-            Some(pos) => dropped += truncate_log(&run.log(), pos)?,
+            Some(pos) => {
+                let dropped = truncate_log(&run.log(), pos)?;
+                if dropped > 0 {
+                    notes.push(format!("{}: dropped {dropped} unreadable lines", run.log().display()));
+                }
+            }
             None => {
                 let _ = std::fs::remove_file(run.log());
             }
@@ -438,7 +443,10 @@ impl RunLog {
         };
         let keep: Option<crate::tensorboard::Keep> = if cut.is_some() { Some(&keep) } else { None };
         let (events, torn) = crate::tensorboard::EventWriter::open(&run.tensorboard(), keep)?;
-        Ok((Self { jsonl, events }, dropped + torn))
+        if torn > 0 {
+            notes.push(format!("{}: dropped the torn end of {torn} event files", run.tensorboard().display()));
+        }
+        Ok((Self { jsonl, events }, notes))
     }
 
     /// Appends `record` (with `kind` and `step`) to `log.jsonl` and its numbers to TensorBoard.

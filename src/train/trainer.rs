@@ -304,12 +304,9 @@ impl Trainer {
                 crate::io::write_bytes_atomic(&self.run.options(), options.as_bytes())?;
             }
         }
-        let (log, dropped) = RunLog::open(&self.run, from_checkpoint.then_some(&pos))?;
-        if dropped > 0 {
-            self.message(&format!(
-                "{}: dropped {dropped} unreadable log lines or torn event files",
-                self.run.0.display()
-            ));
+        let (log, notes) = RunLog::open(&self.run, from_checkpoint.then_some(&pos))?;
+        for note in notes {
+            self.message(&note);
         }
         Ok(RunState {
             nets,
