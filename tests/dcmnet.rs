@@ -55,7 +55,12 @@ fn disparities_at_four_scales_for_every_variant() {
         assert_eq!(disps.len(), 4);
         for (s, d) in disps.iter().enumerate() {
             assert_eq!(d.dims(), [2, 1, h >> s, w >> s], "{cfg:?} scale {s}");
-            assert!(values(d.clone()).iter().all(|v| *v > 0.0 && *v < 1.0), "sigmoid range");
+            // A sigmoid's range in f32 is [0, 1]: a logit above 16.6 rounds to 1 (the randomly
+            // drawn decoder reaches one now and then).
+            let v = values(d.clone());
+            assert!(v.iter().all(|v| (0.0..=1.0).contains(v)), "sigmoid range");
+            let mean = v.iter().sum::<f32>() / v.len() as f32;
+            assert!(mean > 0.0 && mean < 1.0, "{cfg:?} scale {s}: all saturated ({mean})");
         }
     }
 }
