@@ -115,13 +115,24 @@ pub fn write_bytes_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     write_atomic(path, |w| w.write_all(bytes).with_context(|| format!("cannot write {}", path.display())))
 }
 
-fn encode_png(path: &Path, w: u32, h: u32, bytes: &[u8], color: image::ExtendedColorType) -> Result<()> {
+/// PNG-encodes `bytes` (`w x h` pixels of `color`) into `out`.
+fn png_into(out: impl Write, w: u32, h: u32, bytes: &[u8], color: image::ExtendedColorType) -> image::ImageResult<()> {
     use image::ImageEncoder;
+    image::codecs::png::PngEncoder::new(out).write_image(bytes, w, h, color)
+}
+
+fn encode_png(path: &Path, w: u32, h: u32, bytes: &[u8], color: image::ExtendedColorType) -> Result<()> {
     write_atomic(path, |out| {
-        image::codecs::png::PngEncoder::new(out)
-            .write_image(bytes, w, h, color)
-            .with_context(|| format!("cannot encode PNG {}", path.display()))
+        png_into(out, w, h, bytes, color).with_context(|| format!("cannot encode PNG {}", path.display()))
     })
+}
+
+/// Interleaved 8-bit RGB (`h * w * 3` bytes) as the bytes of a PNG file.
+pub fn rgb_png_bytes(w: usize, h: usize, rgb: &[u8]) -> Result<Vec<u8>> {
+    assert_eq!(rgb.len(), w * h * 3);
+    let mut png = Vec::new();
+    png_into(&mut png, w as u32, h as u32, rgb, image::ExtendedColorType::Rgb8).context("cannot encode a PNG")?;
+    Ok(png)
 }
 
 /// Saves interleaved 8-bit RGB (`h * w * 3` bytes) as PNG.

@@ -8,12 +8,11 @@
 //! log again ([`EventWriter::open`]'s `keep`), then appends, so no step is shown twice.
 
 use std::fs::{self, File};
-use std::io::{BufWriter, Write};
+use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::time::{SystemTime, UNIX_EPOCH};
 
 use anyhow::{Context, Result};
-use image::ImageEncoder;
 use prost::Message;
 
 /// `tensorflow.Event`.
@@ -143,6 +142,7 @@ fn is_events_file(name: &str) -> bool {
 pub type Keep<'a> = &'a dyn Fn(&str, i64) -> bool;
 
 /// An image to log: interleaved 8-bit RGB.
+#[derive(Clone, Debug)]
 pub struct Picture {
     /// Its TensorBoard tag (`val/disp_0`).
     pub tag: String,
@@ -156,7 +156,7 @@ pub struct Picture {
 
 /// Appends events to a run's events file.
 pub struct EventWriter {
-    file: BufWriter<File>,
+    file: File,
     path: PathBuf,
 }
 
@@ -185,15 +185,13 @@ impl EventWriter {
                         .with_context(|| format!("{}: a record that is not a TensorBoard event", path.display()))?;
                     if let Some(event::What::Summary(s)) = &mut event.what {
                         s.value.retain(|v| keep(&v.tag, event.step));
-                        if !s.value.is_empty() {
-                            kept.push(event);
-                        }
+                        kept.push(event);
                     }
                 }
             }
         }
         // A value logged twice at one step (a rewrite cut short before the old files went)
-        // is kept once, as last written.
+        // is kept once, as last written; events left empty go.
         let mut seen = std::collections::HashSet::new();
         for e in kept.iter_mut().rev() {
             if let Some(event::What::Summary(s)) = &mut e.what {
@@ -217,7 +215,7 @@ impl EventWriter {
             .append(true)
             .open(&path)
             .with_context(|| format!("cannot open {} for appending", path.display()))?;
-        Ok((Self { file: BufWriter::new(file), path }, torn))
+        Ok((Self { file, path }, torn))
     }
 
     /// The events file written.
@@ -225,7 +223,7 @@ impl EventWriter {
         &self.path
     }
 
-    /// Writes scalars of `step` (one event) and flushes, so that a live TensorBoard sees them.
+    /// Writes scalars of `step` (one event, unbuffered: a live TensorBoard sees it at once).
     pub fn scalars(&mut self, step: usize, values: &[(String, f32)]) -> Result<()> {
         let value = values
             .iter()
@@ -238,10 +236,7 @@ impl EventWriter {
     pub fn images(&mut self, step: usize, images: &[Picture]) -> Result<()> {
         let mut value = Vec::with_capacity(images.len());
         for Picture { tag, width: w, height: h, rgb } in images {
-            let mut png = Vec::new();
-            image::codecs::png::PngEncoder::new(&mut png)
-                .write_image(rgb, *w as u32, *h as u32, image::ExtendedColorType::Rgb8)
-                .with_context(|| format!("cannot encode the {tag} image"))?;
+            let png = crate::io::rgb_png_bytes(*w, *h, rgb).with_context(|| format!("the {tag} image"))?;
             let img = Image { height: *h as i32, width: *w as i32, colorspace: 3, encoded_image_string: png };
             value.push(Value { tag: tag.clone(), kind: Some(value::Kind::Image(img)) });
         }
@@ -253,11 +248,9 @@ impl EventWriter {
             return Ok(());
         }
         let event = Event { wall_time: now(), step: step as i64, what: Some(event::What::Summary(Summary { value })) };
-        let write = |f: &mut BufWriter<File>| -> std::io::Result<()> {
-            f.write_all(&frame(&event.encode_to_vec()))?;
-            f.flush()
-        };
-        write(&mut self.file).with_context(|| format!("cannot write {}", self.path.display()))
+        self.file
+            .write_all(&frame(&event.encode_to_vec()))
+            .with_context(|| format!("cannot write {}", self.path.display()))
     }
 }
 

@@ -28,7 +28,7 @@ use super::run_loop::{
     EpochEnd, EpochLoop, Progress, advance, check_loss, lock_run, nothing_to_do, prepare_run, resumes_from_checkpoint,
     run_epochs,
 };
-use super::validation::{ValResult, validation_images, validation_pass};
+use super::validation::{ValResult, validation_pass};
 use crate::data::dataset::{Dataset, DatasetOptions, Sample};
 use crate::data::loader::Loader;
 use crate::data::sequences::Part;
@@ -439,9 +439,7 @@ impl Trainer {
             let record = serde_json::json!({"kind": "val", "step": step, "epoch": epoch, "loss": r.loss,
                 "samples": r.samples, "depth": r.depth, "diagnostics": r.diagnostics});
             state.log.record(&record)?;
-            let images =
-                validation_images(&state.nets.valid(), val, &self.opts, &self.device.clone().without_autodiff())?;
-            state.log.images(step, &images)?;
+            state.log.images(step, &r.pictures)?;
             let depth = r.depth.map_or(String::new(), |d| format!(", abs_rel {:.4}, a1 {:.4}", d.abs_rel, d.a1));
             let diagnostics = r.diagnostics.summary();
             self.message(&format!("epoch {epoch} validation: loss {:.5}{depth}; {diagnostics}", r.loss));

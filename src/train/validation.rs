@@ -10,7 +10,7 @@ use burn::tensor::{Device, Tensor};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
-use super::batch::{batch_loss, collate, scalar};
+use super::batch::{BatchLoss, BatchTensors, batch_loss, collate, learned_frames, scalar};
 use super::options::TrainOptions;
 use crate::data::dataset::{Dataset, Sample};
 use crate::data::loader::Loader;
@@ -30,6 +30,9 @@ pub struct ValResult {
     pub depth: Option<DepthMetrics>,
     #[serde(default)]
     pub diagnostics: Diagnostics,
+    /// The first sample's pictures for TensorBoard ([`pictures`]); not part of the log.
+    #[serde(skip)]
+    pub pictures: Vec<Picture>,
 }
 
 /// Where a validation's predictions sit (what a failing self-supervision looks like).
@@ -78,6 +81,7 @@ struct Tally {
     ceiling: usize,
     cosines: Vec<f64>,
     magnitudes: Vec<f32>,
+    pictures: Vec<Picture>,
 }
 
 impl Tally {
@@ -114,6 +118,7 @@ impl Tally {
             samples: self.samples,
             depth: (!self.metrics.is_empty()).then(|| DepthMetrics::mean(&self.metrics)),
             diagnostics,
+            pictures: self.pictures,
         }
     }
 }
@@ -142,6 +147,9 @@ pub fn validation_pass(
     for (ids, samples) in batches.iter().zip(loader) {
         let (samples, batch) = samples?;
         let out = batch_loss(nets, &batch, &opts.frame_ids, &opts.objective, &mut rng);
+        if tally.samples == 0 {
+            tally.pictures = pictures(nets, &batch, &out, opts);
+        }
         tally.loss += scalar(out.total) * samples.len() as f64;
         tally.samples += samples.len();
         let disp0 = out.disps.into_iter().next().expect("scale 0");
@@ -247,36 +255,26 @@ pub fn evaluate_split(
 /// The pictures of a validation for TensorBoard, of the split's first sample as Monodepth2's
 /// trainer logs a batch's: the target frame (`val/target`), the sigmoid disparity of each
 /// scale in magma (`val/disp_S`, at the scale's size) and the auto-mask at full size
-/// (`val/automask`, white where a warped source beats every un-warped one); none for an
-/// empty split.
-pub fn validation_images(
-    nets: &Networks,
-    data: &Dataset,
-    opts: &TrainOptions,
-    device: &Device,
-) -> Result<Vec<Picture>> {
-    if data.is_empty() {
-        return Ok(Vec::new());
-    }
-    let (h, w) = (opts.net.height, opts.net.width);
-    let sample = data.load(0, None, false)?;
-    let batch = collate(std::slice::from_ref(&sample), h, w, device);
-    let mut rng = ChaCha8Rng::seed_from_u64(opts.seed);
-    let out = batch_loss(nets, &batch, &opts.frame_ids, &opts.objective, &mut rng);
-    let values = |t: Tensor<4>| t.into_data().try_to_vec::<f32>().expect("float32 map");
+/// (`val/automask`, white where a warped source beats every un-warped one), from the first
+/// batch's outputs `out`.
+fn pictures(nets: &Networks, batch: &BatchTensors, out: &BatchLoss, opts: &TrainOptions) -> Vec<Picture> {
+    let first = |t: &Tensor<4>| {
+        let [_, c, h, w] = t.dims();
+        (t.clone().slice([0..1, 0..c, 0..h, 0..w]).into_data().try_to_vec::<f32>().expect("float32 map"), h, w)
+    };
+    let (target, h, w) = first(&batch.frames.target);
     let picture = |tag: String, width, height, rgb| Picture { tag, width, height, rgb };
-    let mut images = vec![picture("val/target".into(), w, h, crate::viz::planar_to_rgb8(&sample.color[0], h * w))];
+    let mut images = vec![picture("val/target".into(), w, h, crate::viz::planar_to_rgb8(&target, h * w))];
     for (s, disp) in out.disps.iter().enumerate() {
-        let [_, _, hs, ws] = disp.dims();
-        let map = Map::new(hs, ws, values(disp.clone()));
-        images.push(picture(format!("val/disp_{s}"), ws, hs, crate::viz::colorize(&map)));
+        let (values, hs, ws) = first(disp);
+        images.push(picture(format!("val/disp_{s}"), ws, hs, crate::viz::colorize(&Map::new(hs, ws, values))));
     }
     if !opts.objective.reprojection.disable_automasking {
-        let learned = super::batch::learned_frames(nets, &batch);
+        let learned = learned_frames(nets, batch);
         let frames = learned.as_ref().unwrap_or(&batch.frames);
         let (_, depth) = disp_to_depth(out.disps[0].clone(), opts.objective.min_depth, opts.objective.max_depth);
-        let mask = values(crate::loss::objective::automask(&depth, &out.poses, frames));
+        let (mask, _, _) = first(&crate::loss::objective::automask(&depth, &out.poses, frames));
         images.push(picture("val/automask".into(), w, h, mask.iter().flat_map(|&m| [(m * 255.0) as u8; 3]).collect()));
     }
-    Ok(images)
+    images
 }
