@@ -30,7 +30,7 @@ pub struct ValResult {
     pub depth: Option<DepthMetrics>,
     #[serde(default)]
     pub diagnostics: Diagnostics,
-    /// The first sample's pictures for TensorBoard ([`pictures`]); not part of the log.
+    /// The first sample's pictures for TensorBoard (target, disparity per scale, auto-mask); not part of the log.
     #[serde(skip)]
     pub pictures: Vec<Picture>,
 }
