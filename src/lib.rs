@@ -16,6 +16,8 @@
 //!   ([`eval::metrics`]).
 //! - [`data`]: the data sets (KITTI's raw layout, a user's frame folders and videos) that
 //!   training and evaluation read.
+//! - [`cli`]: the whole command line as a function ([`cli::run_from`]: an argument list in, the
+//!   exit code out), as the Python package's `swindepth.main(argv)` runs it.
 //! - [`device`]: where the tensors live ([`device::DeviceKind`]: Flex on the CPU, or a GPU
 //!   through burn's wgpu backend with the `gpu` feature).
 //!
@@ -57,6 +59,7 @@
 // The modules a library user calls document every public item (CI's clippy denies warnings);
 // `train::options` too (marked in `train/mod.rs`).
 pub mod bench;
+pub mod cli;
 #[warn(missing_docs)]
 pub mod data;
 pub mod demo;

@@ -1,6 +1,4 @@
-//! The `swindepth` command line: parse, dispatch (everything else is in `cli/`).
-
-mod cli;
+//! The `swindepth` command line: parse, dispatch (everything is in the library's `cli/`).
 
 fn main() -> std::process::ExitCode {
     // burn puts the tensors it loads without being told a device (the optimiser state of a
@@ -11,5 +9,5 @@ fn main() -> std::process::ExitCode {
         // SAFETY: no other thread exists yet.
         unsafe { std::env::set_var("BURN_DEVICE", "flex") };
     }
-    cli::run()
+    swindepth::cli::run()
 }

@@ -3,10 +3,10 @@
 
 use std::path::PathBuf;
 
+use crate::bench::{Timing, depth_forward, train_step};
+use crate::model::network::NetConfig;
 use anyhow::Result;
 use clap::Args;
-use swindepth::bench::{Timing, depth_forward, train_step};
-use swindepth::model::network::NetConfig;
 
 /// The networks `bench` times.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
@@ -65,11 +65,11 @@ pub fn run(args: BenchArgs) -> Result<()> {
     let device = args.device.open()?;
     let mut net = match args.model {
         BenchModel::Swindepth => NetConfig::swindepth(),
-        BenchModel::Demo => swindepth::train::demo_net(),
+        BenchModel::Demo => crate::train::demo_net(),
     };
     (net.height, net.width) = (args.height, args.width);
     net.check()?;
-    println!("device: {} ({})", swindepth::device::describe(&device), args.device.kind());
+    println!("device: {} ({})", crate::device::describe(&device), args.device.kind());
     let mut timings = vec![depth_forward(&net, args.forward_batch, &device, args.warmup, args.iterations)?];
     print(&timings[0]);
     if args.batch > 0 {
@@ -77,7 +77,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
         print(&timings[1]);
     }
     if let Some(path) = &args.json {
-        let report = serde_json::json!({"device": swindepth::device::describe(&device),
+        let report = serde_json::json!({"device": crate::device::describe(&device),
             "backend": args.device.kind().name(), "timings": timings});
         super::write_json(path, &report)?;
     }

@@ -2,11 +2,11 @@
 
 use std::path::PathBuf;
 
+use crate::demo::{DemoHooks, DemoOptions};
+use crate::eval::metrics::DepthMetrics;
+use crate::train::RunDir;
 use anyhow::Result;
 use clap::Args;
-use swindepth::demo::{DemoHooks, DemoOptions};
-use swindepth::eval::metrics::DepthMetrics;
-use swindepth::train::RunDir;
 
 #[derive(Args)]
 pub struct DemoArgs {
@@ -42,7 +42,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
         seed: args.seed,
         motion: args.motion.motion(),
     };
-    let world = swindepth::synth::SynthOptions::default();
+    let world = crate::synth::SynthOptions::default();
     let render = super::bar((world.drives * world.frames) as u64, "rendering the synthetic world");
     let (on_step, on_message) = super::train::progress_hooks();
     let hooks = DemoHooks {
@@ -51,7 +51,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
         on_message: Some(on_message),
         stop: Some(super::stop_on_signals()?),
     };
-    let report = swindepth::demo::demo(&opts, hooks)?;
+    let report = crate::demo::demo(&opts, hooks)?;
     render.finish_and_clear();
     let scaling =
         if report.median_scaling { "median-scaled" } else { "metric (no median scaling; baseline median-scaled)" };

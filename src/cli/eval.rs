@@ -3,12 +3,12 @@
 
 use std::path::{Path, PathBuf};
 
+use crate::eval::kitti::{self, EvalOptions, Protocol};
+use crate::eval::{kitti_gt, make3d};
+use crate::map::Map;
+use crate::predict::Predictor;
 use anyhow::{Context, Result};
 use clap::Args;
-use swindepth::eval::kitti::{self, EvalOptions, Protocol};
-use swindepth::eval::{kitti_gt, make3d};
-use swindepth::map::Map;
-use swindepth::predict::Predictor;
 
 /// A KITTI ground-truth protocol ([`Protocol`]).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
@@ -103,7 +103,7 @@ fn run_make3d(args: &EvalArgs) -> Result<()> {
 fn predicted(args: &EvalArgs, weights: &Path, protocol: Protocol) -> Result<(Vec<Map>, Vec<Map>)> {
     let data = args.data_path.as_ref().context("--weights needs --data-path")?;
     let list = protocol.split_list(args.split_file.as_deref(), args.splits_dir.as_deref())?;
-    let lines = swindepth::data::kitti::read_split(&list)?;
+    let lines = crate::data::kitti::read_split(&list)?;
     let predictor = Predictor::load(weights, &args.device.open()?)?;
     let pb = super::bar(lines.len() as u64, "predicting");
     let disps = kitti::predict_split(&predictor, data, &lines, if args.png { "png" } else { "jpg" }, &|| pb.inc(1))?;

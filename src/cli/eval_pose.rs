@@ -2,9 +2,9 @@
 
 use std::path::PathBuf;
 
+use crate::predict::Predictor;
 use anyhow::Result;
 use clap::Args;
-use swindepth::predict::Predictor;
 
 #[derive(Args)]
 pub struct EvalPoseArgs {
@@ -30,7 +30,7 @@ pub fn run(args: EvalPoseArgs) -> Result<()> {
     anyhow::ensure!(predictor.nets.pose.is_some(), "{}: the checkpoint has no pose network", args.weights.display());
     let pb = super::bar(0, "poses");
     let ext = if args.png { "png" } else { "jpg" };
-    let report = swindepth::eval::pose::evaluate_odometry(&predictor, &args.data_path, args.sequence, ext, &|n| {
+    let report = crate::eval::pose::evaluate_odometry(&predictor, &args.data_path, args.sequence, ext, &|n| {
         pb.set_length(n as u64);
         pb.inc(1)
     })?;

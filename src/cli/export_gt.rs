@@ -30,12 +30,12 @@ pub struct ExportGtArgs {
 pub fn run(args: ExportGtArgs) -> Result<()> {
     let protocol = args.split.protocol();
     let list = protocol.split_list(args.split_file.as_deref(), args.splits_dir.as_deref())?;
-    let lines = swindepth::data::kitti::read_split(&list)?;
+    let lines = crate::data::kitti::read_split(&list)?;
     let pb = super::bar(lines.len() as u64, "exporting");
-    let maps = swindepth::eval::kitti_gt::ground_truths(&args.data_path, &lines, protocol, &|| pb.inc(1))
+    let maps = crate::eval::kitti_gt::ground_truths(&args.data_path, &lines, protocol, &|| pb.inc(1))
         .map_err(|e| e.context(list.display().to_string()))?;
     pb.finish_and_clear();
-    swindepth::eval::kitti_gt::write_gt_npz(&args.out, &maps)?;
+    crate::eval::kitti_gt::write_gt_npz(&args.out, &maps)?;
     println!("wrote {} ground-truth maps to {}", maps.len(), args.out.display());
     Ok(())
 }

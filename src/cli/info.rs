@@ -1,12 +1,12 @@
 //! `swindepth info`: parameter counts and configuration of an architecture, and every row of
 //! the paper's ablation tables with our count beside the paper's.
 
+use crate::model::architecture::Architecture;
+use crate::model::network::NetConfig;
+use crate::model::trainable_params;
 use anyhow::Result;
 use clap::Args;
 use serde_json::json;
-use swindepth::model::architecture::Architecture;
-use swindepth::model::network::NetConfig;
-use swindepth::model::trainable_params;
 
 #[derive(Args)]
 pub struct InfoArgs {
@@ -38,30 +38,42 @@ fn counts(config: &NetConfig, device: &burn::tensor::Device) -> Result<Counts> {
     Ok(Counts { encoder, depth_decoder, depth_total: encoder + depth_decoder, pose })
 }
 
-pub fn run(args: InfoArgs) -> Result<()> {
-    let device = args.device.open()?;
-    let config = args.model.config();
-    let own = counts(&config, &device)?;
+/// The architecture's counts and the depth network's count of every architecture.
+fn gather(model: Architecture, device: &burn::tensor::Device) -> Result<(Counts, Vec<(Architecture, usize)>)> {
+    let own = counts(&model.config(), device)?;
     let mut rows = Vec::new();
     for arch in Architecture::ALL {
-        let c = if arch == args.model { own.depth_total } else { counts(&arch.config(), &device)?.depth_total };
+        let c = if arch == model { own.depth_total } else { counts(&arch.config(), device)?.depth_total };
         rows.push((arch, c));
     }
+    Ok((own, rows))
+}
+
+/// What `info --json` prints (and the Python package's `swindepth.info` returns): keys model,
+/// encoder, depth_decoder, depth_total, pose, config, ablation.
+pub fn info_json(model: Architecture, device: &burn::tensor::Device) -> Result<serde_json::Value> {
+    let (own, rows) = gather(model, device)?;
+    let ablation: Vec<_> = rows
+        .iter()
+        .map(|&(a, n)| {
+            let paper = a.paper_row();
+            json!({"model": a.name(), "depth_total": n, "table": paper.map(|p| p.0),
+                "paper_label": paper.map(|p| p.1), "paper_millions": paper.map(|p| p.2),
+                "difference": a.difference()})
+        })
+        .collect();
+    Ok(json!({"model": model.name(), "encoder": own.encoder, "depth_decoder": own.depth_decoder,
+        "depth_total": own.depth_total, "pose": own.pose, "config": model.config(), "ablation": ablation}))
+}
+
+pub fn run(args: InfoArgs) -> Result<()> {
+    let device = args.device.open()?;
     if args.json {
-        let ablation: Vec<_> = rows
-            .iter()
-            .map(|&(a, n)| {
-                let paper = a.paper_row();
-                json!({"model": a.name(), "depth_total": n, "table": paper.map(|p| p.0),
-                    "paper_label": paper.map(|p| p.1), "paper_millions": paper.map(|p| p.2),
-                    "difference": a.difference()})
-            })
-            .collect();
-        let info = json!({"model": args.model.name(), "encoder": own.encoder, "depth_decoder": own.depth_decoder,
-            "depth_total": own.depth_total, "pose": own.pose, "config": config, "ablation": ablation});
-        println!("{}", serde_json::to_string_pretty(&info)?);
+        println!("{}", serde_json::to_string_pretty(&info_json(args.model, &device)?)?);
         return Ok(());
     }
+    let config = args.model.config();
+    let (own, rows) = gather(args.model, &device)?;
     println!("model          {}", args.model.name());
     println!("encoder        {:>12}", own.encoder);
     println!("depth decoder  {:>12}", own.depth_decoder);

@@ -1,18 +1,25 @@
 //! The command line: one file per subcommand (its arguments, its handler, its printing), and
 //! the pieces they share: the `--device` argument, the one progress-bar style, JSON output.
+//! The `swindepth` binary runs it, and so does the Python package's `swindepth.main(argv)`;
+//! no other library module uses it.
+
+// The flags' doc comments are their `--help` text (clap), not rustdoc: `discrete[:N]` is not
+// a link.
+#![allow(rustdoc::broken_intra_doc_links, rustdoc::private_intra_doc_links)]
 
 mod bench;
 mod demo;
 mod eval;
 mod eval_pose;
 mod export_gt;
-mod import;
-mod info;
+pub mod import;
+pub mod info;
 mod predict;
 mod pretrain;
 mod synth;
 mod train;
 
+use std::ffi::OsString;
 use std::path::Path;
 use std::process::ExitCode;
 
@@ -66,10 +73,29 @@ enum Command {
     Bench(bench::BenchArgs),
 }
 
-/// Parses the command line, runs the command, reports an error (exit code 1; usage errors
-/// exit with clap's 2).
+/// Parses the process's command line, runs the command, reports an error (exit code 1; usage
+/// errors exit with clap's 2).
 pub fn run() -> ExitCode {
-    let result = match Cli::parse().command {
+    ExitCode::from(run_from(std::env::args_os()))
+}
+
+/// Runs the command line `args` (the program name first, as `std::env::args_os` gives it) and
+/// returns its exit code: 0, 1 after an error (printed to stderr as `error: ...`), clap's 2 for
+/// a usage error. `--help` and `--version` print and return 0. Never exits the process.
+pub fn run_from<I, T>(args: I) -> u8
+where
+    I: IntoIterator<Item = T>,
+    T: Into<OsString> + Clone,
+{
+    let cli = match Cli::try_parse_from(args) {
+        Ok(cli) => cli,
+        Err(e) => {
+            // Help and version go to stdout with code 0, usage errors to stderr with 2.
+            let _ = e.print();
+            return e.exit_code().clamp(0, 255) as u8;
+        }
+    };
+    let result = match cli.command {
         Command::Synth(args) => synth::run(args),
         Command::Info(args) => info::run(args),
         Command::Import(args) => import::run(args),
@@ -83,15 +109,15 @@ pub fn run() -> ExitCode {
         Command::Bench(args) => bench::run(args),
     };
     match result {
-        Ok(()) => ExitCode::SUCCESS,
+        Ok(()) => 0,
         Err(e) => {
             eprintln!("error: {e:#}");
-            ExitCode::from(1)
+            1
         }
     }
 }
 
-/// `--device`: the compute backend ([`swindepth::device::DeviceKind`]).
+/// `--device`: the compute backend ([`crate::device::DeviceKind`]).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum DeviceArg {
     /// burn-flex on the CPU, with swindepth's own kernels.
@@ -111,12 +137,12 @@ pub struct DeviceArgs {
     /// The GPU adapter for `wgpu`/`vulkan`: default (a discrete GPU first), discrete[:N],
     /// integrated[:N], virtual[:N] or cpu (a software Vulkan device). Default: $SWINDEPTH_ADAPTER.
     #[arg(long)]
-    pub adapter: Option<swindepth::device::Adapter>,
+    pub adapter: Option<crate::device::Adapter>,
 }
 
 impl DeviceArgs {
-    pub fn kind(&self) -> swindepth::device::DeviceKind {
-        use swindepth::device::DeviceKind;
+    pub fn kind(&self) -> crate::device::DeviceKind {
+        use crate::device::DeviceKind;
         match self.device {
             DeviceArg::Flex => DeviceKind::Flex,
             DeviceArg::Wgpu => DeviceKind::Wgpu,
@@ -126,7 +152,7 @@ impl DeviceArgs {
 
     /// The inference device, opened (an error when the build or the machine lacks it).
     pub fn open(&self) -> Result<burn::tensor::Device> {
-        use swindepth::device::{Adapter, DeviceKind};
+        use crate::device::{Adapter, DeviceKind};
         let kind = self.kind();
         let adapter = match (kind, self.adapter) {
             (DeviceKind::Flex, Some(a)) => {
@@ -138,13 +164,13 @@ impl DeviceArgs {
         };
         let device = kind.open(adapter)?;
         if kind != DeviceKind::Flex {
-            eprintln!("device: {}", swindepth::device::describe(&device));
+            eprintln!("device: {}", crate::device::describe(&device));
         }
         Ok(device)
     }
 }
 
-/// `--motion`: known camera motion ([`swindepth::loss::velocity::Motion`]).
+/// `--motion`: known camera motion ([`crate::loss::velocity::Motion`]).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum MotionArg {
     /// Self-supervised only (the paper).
@@ -156,8 +182,8 @@ pub enum MotionArg {
 }
 
 impl MotionArg {
-    pub fn motion(self) -> swindepth::loss::velocity::Motion {
-        use swindepth::loss::velocity::Motion;
+    pub fn motion(self) -> crate::loss::velocity::Motion {
+        use crate::loss::velocity::Motion;
         match self {
             MotionArg::None => Motion::None,
             MotionArg::Velocity => Motion::Velocity,
@@ -196,14 +222,13 @@ pub fn stop_on_signals() -> Result<std::sync::Arc<std::sync::atomic::AtomicUsize
 
 /// Writes `value` as pretty JSON to `path` (atomically).
 pub fn write_json(path: &Path, value: &impl serde::Serialize) -> Result<()> {
-    swindepth::io::write_bytes_atomic(path, serde_json::to_string_pretty(value)?.as_bytes())
+    crate::io::write_bytes_atomic(path, serde_json::to_string_pretty(value)?.as_bytes())
 }
 
 /// `--model NAME`: one of the named architectures ([`Architecture::name`]), listed in `--help`.
-pub fn architecture_parser()
--> impl clap::builder::TypedValueParser<Value = swindepth::model::architecture::Architecture> {
+pub fn architecture_parser() -> impl clap::builder::TypedValueParser<Value = crate::model::architecture::Architecture> {
+    use crate::model::architecture::Architecture;
     use clap::builder::TypedValueParser;
-    use swindepth::model::architecture::Architecture;
     clap::builder::PossibleValuesParser::new(Architecture::ALL.map(Architecture::name))
         .map(|name: String| Architecture::from_name(&name).expect("a listed name"))
 }

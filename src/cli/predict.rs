@@ -4,9 +4,9 @@
 use std::ffi::{OsStr, OsString};
 use std::path::{Path, PathBuf};
 
+use crate::predict::Predictor;
 use anyhow::{Context, Result};
 use clap::Args;
-use swindepth::predict::Predictor;
 
 #[derive(Args)]
 pub struct PredictArgs {
@@ -136,11 +136,11 @@ fn camera(outputs: &Outputs, input: &Path, size: (usize, usize)) -> Result<[f64;
         if input.is_dir() { input.to_path_buf() } else { input.parent().map(PathBuf::from).unwrap_or_default() };
     for cam in [input.with_file_name(own), folder.join("cam.txt")] {
         if cam.is_file() {
-            return swindepth::data::sequences::read_cam_txt(&cam, size);
+            return crate::data::sequences::read_cam_txt(&cam, size);
         }
     }
     if let Some(learned) = &outputs.learned {
-        return swindepth::data::sequences::read_intrinsics_json(learned, size);
+        return crate::data::sequences::read_intrinsics_json(learned, size);
     }
     anyhow::bail!(
         "{}: --ply needs the camera: --intrinsics fx,fy,cx,cy, SC-Depth's 3x3 K in {} or {}, or weights from a run \
@@ -160,24 +160,24 @@ fn predict_image(
     stem: &OsStr,
     outputs: &Outputs,
     k: Option<[f64; 4]>,
-) -> Result<swindepth::map::Map> {
+) -> Result<crate::map::Map> {
     let disp = predictor.disparity(img.clone());
-    let rgb = swindepth::viz::colorize(&disp);
-    swindepth::io::save_rgb_png(&out.join(with_suffix(stem, "_disp.png")), disp.width, disp.height, &rgb)?;
+    let rgb = crate::viz::colorize(&disp);
+    crate::io::save_rgb_png(&out.join(with_suffix(stem, "_disp.png")), disp.width, disp.height, &rgb)?;
     if outputs.npy {
         let path = out.join(with_suffix(stem, "_disp.npy"));
-        swindepth::io::write_npy_f32(&path, &[disp.height, disp.width], &disp.data)?;
+        crate::io::write_npy_f32(&path, &[disp.height, disp.width], &disp.data)?;
     }
     if let Some(k) = k {
-        let (points, colours) = swindepth::predict::point_cloud(&img, &predictor.depth(&disp), k);
-        swindepth::io::write_ply(&out.join(with_suffix(stem, ".ply")), &points, &colours)?;
+        let (points, colours) = crate::predict::point_cloud(&img, &predictor.depth(&disp), k);
+        crate::io::write_ply(&out.join(with_suffix(stem, ".ply")), &points, &colours)?;
     }
     Ok(disp)
 }
 
 /// One image of a folder (or the one image given).
 fn predict_one(predictor: &Predictor, path: &Path, out: &Path, stem: &OsStr, outputs: &Outputs) -> Result<()> {
-    let img = swindepth::io::open_rgb8(path)?;
+    let img = crate::io::open_rgb8(path)?;
     let k =
         if outputs.ply { Some(camera(outputs, path, (img.width() as usize, img.height() as usize))?) } else { None };
     predict_image(predictor, img, out, stem, outputs, k).map(|_| ())
@@ -189,9 +189,9 @@ fn predict_video(predictor: &Predictor, path: &Path, out: &Path, outputs: &Outpu
     let stem = path.file_stem().unwrap_or_default().to_os_string();
     let video = out.join(with_suffix(&stem, "_depth.mp4"));
     let pb = super::bar(0, "predicting");
-    let mut writer: Option<swindepth::data::video::VideoWriter> = None;
+    let mut writer: Option<crate::data::video::VideoWriter> = None;
     let mut k = None;
-    swindepth::data::video::decode(path, &mut |i, t, img| {
+    crate::data::video::decode(path, &mut |i, t, img| {
         let (w, h) = (img.width() as usize, img.height() as usize);
         if outputs.ply && k.is_none() {
             k = Some(camera(outputs, path, (w, h))?);
@@ -201,9 +201,9 @@ fn predict_video(predictor: &Predictor, path: &Path, out: &Path, outputs: &Outpu
         // H.264 needs even sizes: the last odd row or column is left out of the video.
         let (ew, eh) = (w & !1, h & !1);
         if writer.is_none() {
-            writer = Some(swindepth::data::video::VideoWriter::create(&video, ew, 2 * eh, 30.0)?);
+            writer = Some(crate::data::video::VideoWriter::create(&video, ew, 2 * eh, 30.0)?);
         }
-        let magma = image::RgbImage::from_raw(w as u32, h as u32, swindepth::viz::colorize(&disp))
+        let magma = image::RgbImage::from_raw(w as u32, h as u32, crate::viz::colorize(&disp))
             .expect("a picture of the frame's size");
         let mut both = image::RgbImage::new(ew as u32, 2 * eh as u32);
         image::imageops::replace(
@@ -236,7 +236,7 @@ pub fn run(args: PredictArgs) -> Result<()> {
         intrinsics: args.intrinsics.as_ref().map(|k| [k[0], k[1], k[2], k[3]]),
         learned: Some(args.weights.with_file_name("intrinsics.json")).filter(|p| p.is_file()),
     };
-    if args.input.is_file() && swindepth::data::video::is_video(&args.input) {
+    if args.input.is_file() && crate::data::video::is_video(&args.input) {
         let out = args.out.clone().unwrap_or_else(|| args.input.parent().map(PathBuf::from).unwrap_or_default());
         std::fs::create_dir_all(&out).with_context(|| format!("cannot create {}", out.display()))?;
         let (frames, video) = predict_video(&predictor, &args.input, &out, &outputs)?;

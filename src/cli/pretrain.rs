@@ -3,12 +3,12 @@
 
 use std::path::PathBuf;
 
+use crate::model::swin::SwinConfig;
+use crate::pretrain::{PretrainOptions, Pretrainer};
+use crate::train::RunDir;
+use crate::train::trainer::{MessageHook, StepHook, StepInfo};
 use anyhow::{Context, Result};
 use clap::Args;
-use swindepth::model::swin::SwinConfig;
-use swindepth::pretrain::{PretrainOptions, Pretrainer};
-use swindepth::train::RunDir;
-use swindepth::train::trainer::{MessageHook, StepHook, StepInfo};
 
 #[derive(Args)]
 pub struct PretrainArgs {

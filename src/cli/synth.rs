@@ -3,9 +3,9 @@
 use std::path::PathBuf;
 use std::time::Instant;
 
+use crate::synth::{self, SynthOptions};
 use anyhow::Result;
 use clap::Args;
-use swindepth::synth::{self, SynthOptions};
 
 #[derive(Args)]
 pub struct SynthArgs {

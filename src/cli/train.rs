@@ -2,13 +2,13 @@
 
 use std::path::PathBuf;
 
+use crate::loss::objective::ScaleWeighting;
+use crate::train::options::{DecoderChoice, EncoderChoice, Overrides, RunLimits};
+use crate::train::trainer::MessageHook;
+use crate::train::{Preset, RunDir, StepHook, StepInfo, Trainer};
+use crate::weights::InitPart;
 use anyhow::{Context, Result};
 use clap::Args;
-use swindepth::loss::objective::ScaleWeighting;
-use swindepth::train::options::{DecoderChoice, EncoderChoice, Overrides, RunLimits};
-use swindepth::train::trainer::MessageHook;
-use swindepth::train::{Preset, RunDir, StepHook, StepInfo, Trainer};
-use swindepth::weights::InitPart;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 enum PresetArg {
@@ -63,11 +63,11 @@ enum InitPartArg {
 #[derive(Clone, Copy, Debug)]
 enum IntrinsicsArg {
     Pixels([f64; 4]),
-    Learn(swindepth::data::sequences::LearnIntrinsics),
+    Learn(crate::data::sequences::LearnIntrinsics),
 }
 
 fn parse_intrinsics(s: &str) -> Result<IntrinsicsArg, String> {
-    use swindepth::data::sequences::LearnIntrinsics;
+    use crate::data::sequences::LearnIntrinsics;
     match s {
         "learn" => return Ok(IntrinsicsArg::Learn(LearnIntrinsics::Shared)),
         "learn-per-sequence" => return Ok(IntrinsicsArg::Learn(LearnIntrinsics::PerSequence)),
@@ -124,7 +124,7 @@ pub struct TrainArgs {
     source_fps: Option<f64>,
     /// Frames whose mean absolute grey difference to the last kept one is below this are
     /// static and dropped.
-    #[arg(long, requires = "sequences", default_value_t = swindepth::data::sequences::DEFAULT_STATIC_THRESHOLD)]
+    #[arg(long, requires = "sequences", default_value_t = crate::data::sequences::DEFAULT_STATIC_THRESHOLD)]
     static_threshold: f64,
     /// Validation split file (validated on at the end of every epoch).
     #[arg(long, conflicts_with = "resume")]
@@ -144,7 +144,7 @@ pub struct TrainArgs {
     /// its encoder and decoder; the rest (input size, batch, ...) from the preset.
     #[arg(long, conflicts_with_all = ["resume", "encoder", "decoder", "no_ppm", "no_top_down", "no_dense"],
         value_parser = super::architecture_parser())]
-    model: Option<swindepth::model::architecture::Architecture>,
+    model: Option<crate::model::architecture::Architecture>,
     #[arg(long, conflicts_with = "resume", value_enum)]
     encoder: Option<EncoderArg>,
     #[arg(long, conflicts_with = "resume", value_enum)]
@@ -278,8 +278,8 @@ impl TrainArgs {
 
     /// The library's view of the flags of a new run.
     /// How `--sequences` is read.
-    fn sequence_options(&self) -> Result<Option<swindepth::data::sequences::SequenceOptions>> {
-        use swindepth::data::sequences::{GivenIntrinsics, LearnIntrinsics, SequenceOptions};
+    fn sequence_options(&self) -> Result<Option<crate::data::sequences::SequenceOptions>> {
+        use crate::data::sequences::{GivenIntrinsics, LearnIntrinsics, SequenceOptions};
         let Some(dir) = self.sequences.clone() else { return Ok(None) };
         let fov = self.fov.map(GivenIntrinsics::Fov);
         let (intrinsics, learn_intrinsics) = match self.intrinsics {
@@ -327,8 +327,8 @@ impl TrainArgs {
             no_top_down: self.no_top_down,
             no_dense: self.no_dense,
             init: self.init.map(|i| match i {
-                InitArg::Official => swindepth::model::init::Init::Official,
-                InitArg::Uniform => swindepth::model::init::Init::Uniform,
+                InitArg::Official => crate::model::init::Init::Official,
+                InitArg::Uniform => crate::model::init::Init::Uniform,
             }),
             pose_input_scale: self.pose_input_scale,
             initial_depth: self.initial_depth,
