@@ -62,8 +62,24 @@ impl Predictor {
 
     /// The scale-0 disparity of `img` at the image's own size.
     pub fn disparity(&self, img: image::RgbImage) -> Map {
-        let (w0, h0) = (img.width() as usize, img.height() as usize);
-        tensor_map(resize(self.nets.depth.disparity(self.input(img)), h0, w0))
+        self.disparities(vec![img]).pop().expect("one image, one map")
+    }
+
+    /// The scale-0 disparities of `images` (of any sizes), one batch `[B, 3, h, w]` through the
+    /// network, each resized back to its image's own size; one image gives exactly what
+    /// [`Predictor::disparity`] gives.
+    pub fn disparities(&self, images: Vec<image::RgbImage>) -> Vec<Map> {
+        if images.is_empty() {
+            return Vec::new();
+        }
+        let sizes: Vec<(usize, usize)> = images.iter().map(|i| (i.height() as usize, i.width() as usize)).collect();
+        let mut inputs: Vec<Tensor<4>> = images.into_iter().map(|i| self.input(i)).collect();
+        let x = if inputs.len() == 1 { inputs.pop().expect("one input") } else { Tensor::cat(inputs, 0) };
+        let disp = self.nets.depth.disparity(x);
+        if sizes.len() == 1 {
+            return vec![tensor_map(resize(disp, sizes[0].0, sizes[0].1))];
+        }
+        sizes.iter().enumerate().map(|(i, &(h, w))| tensor_map(resize(disp.clone().narrow(0, i, 1), h, w))).collect()
     }
 
     /// Depth from a disparity map (`disp_to_depth` with Monodepth2's range): metres where the
