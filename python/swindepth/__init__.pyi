@@ -1,0 +1,91 @@
+"""Type stubs for the swindepth package (the native module's functions and the Model class)."""
+
+import os
+from typing import Any, Dict, List, Optional, Sequence, Tuple, Union, overload
+
+import numpy as np
+import numpy.typing as npt
+
+__version__: str
+
+Image = npt.NDArray[np.uint8]
+"""An ``H x W x 3 uint8`` RGB image."""
+DepthMap = npt.NDArray[np.float32]
+"""An ``H x W float32`` map at the image's size."""
+StrPath = Union[str, "os.PathLike[str]"]
+
+class Model:
+    """A checkpoint loaded for inference (eval mode) on one device."""
+
+    @property
+    def config(self) -> Dict[str, Any]:
+        """The networks' configuration (architecture and input size), as in the checkpoint."""
+    @property
+    def input_size(self) -> Tuple[int, int]:
+        """The network's input ``(height, width)``; images of any size are resized to it."""
+    @property
+    def has_pose(self) -> bool:
+        """Whether the checkpoint holds a pose network (``pose`` needs one)."""
+    @overload
+    def disparity(self, image: Image) -> DepthMap: ...
+    @overload
+    def disparity(self, image: Sequence[Image]) -> List[DepthMap]: ...
+    def disparity(self, image: Union[Image, Sequence[Image]]) -> Union[DepthMap, List[DepthMap]]:
+        """The sigmoid disparity at the image's own size: exactly what
+        ``swindepth predict --save-npy`` writes. A list runs as one batch."""
+    @overload
+    def depth(self, image: Image) -> DepthMap: ...
+    @overload
+    def depth(self, image: Sequence[Image]) -> List[DepthMap]: ...
+    def depth(self, image: Union[Image, Sequence[Image]]) -> Union[DepthMap, List[DepthMap]]:
+        """Depth from the disparity as Monodepth2's ``disp_to_depth`` (0.1 to 100): metres where
+        the model was trained with known motion or depth supervision, relative otherwise."""
+    def pose(self, first: Image, second: Image) -> npt.NDArray[np.float64]:
+        """The pose network on a frame pair: the 4x4 transform of the first frame's slot
+        (as ``evaluate_pose.py`` takes it)."""
+    def forward(self, x: npt.NDArray[np.float32]) -> List[npt.NDArray[np.float32]]:
+        """The depth network on ``[B, 3, h, w]`` input in [0, 1] at ``input_size``: the sigmoid
+        disparities at scales 1/1, 1/2, 1/4, 1/8, each ``[B, 1, h/2^s, w/2^s]``."""
+
+def load(path: StrPath, device: str = "flex", adapter: Optional[str] = None) -> Model:
+    """Load one of our checkpoints (``swindepth train`` or ``import``) on ``flex`` (the CPU) or,
+    in a build with the GPU feature, ``wgpu``/``vulkan`` on ``adapter``."""
+
+def info(name: str = "swindepth") -> Dict[str, Any]:
+    """An architecture's parameter counts and configuration (``swindepth info --json``)."""
+
+def import_checkpoint(
+    out: StrPath,
+    format: str = "official",
+    encoder: Optional[StrPath] = None,
+    depth: Optional[StrPath] = None,
+    pose_encoder: Optional[StrPath] = None,
+    pose: Optional[StrPath] = None,
+    no_top_down: bool = False,
+    model: Optional[str] = None,
+    height: int = 192,
+    width: int = 640,
+) -> Dict[str, Any]:
+    """``swindepth import``: formats official, monodepth2 (trained models) and official-imagenet,
+    torchvision, timm (pretrained encoders, with ``model``). Returns the configuration, the
+    parameter counts and the parts written."""
+
+def evaluate(
+    gt: StrPath,
+    disparities: Union[StrPath, npt.NDArray[np.float32], Sequence[npt.NDArray[np.float32]]],
+    split: str = "eigen",
+    median_scaling: bool = True,
+    pred_depth_scale: float = 1.0,
+    kind: str = "scaled",
+) -> Dict[str, Any]:
+    """The KITTI evaluation (``swindepth eval --disps``) against a ground-truth npz
+    (``export-gt`` or Monodepth2's): disparities as an ``(N, h, w)`` .npy, a folder of ``.npy``
+    maps in name order, or arrays. ``kind="scaled"``: ``evaluate_depth.py``'s scaled
+    disparities; ``"sigmoid"``: the network's (``predict --save-npy``). Returns ``metrics``
+    (the seven), ``images``, ``ratio_median``, ``ratio_std``."""
+
+def main(argv: Optional[Sequence[StrPath]] = None) -> int:
+    """Run the command line and return its exit code."""
+
+def console() -> None:
+    """The ``swindepth`` console script."""
