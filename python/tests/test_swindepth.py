@@ -216,8 +216,25 @@ def test_main_is_the_command_line(tmp_path, capfd):
     # The console script pip installs beside the interpreter.
     script = Path(sys.executable).parent / "swindepth"
     if script.exists():
+        out = subprocess.run([str(script), "--help"], capture_output=True, text=True)
+        assert out.returncode == 0 and "Usage: swindepth" in out.stdout, out.stderr
         out = subprocess.run([str(script), "info", "--json"], capture_output=True, text=True)
         assert out.returncode == 0 and json.loads(out.stdout)["depth_total"] == 25_150_396
+
+
+def test_the_readme_example_runs(tiny, tmp_path, monkeypatch, capsys):
+    pytest.importorskip("PIL", reason="the README's example opens its image with Pillow")
+    readme = (ROOT / "README.md").read_text()
+    section = readme[readme.index("\n## Python\n"):]
+    code = section.split("```python\n", 1)[1].split("```", 1)[0]
+    assert len(code.strip().splitlines()) == 5
+    # The files it names: a checkpoint at runs/demo/ and an image.
+    (tmp_path / "runs" / "demo").mkdir(parents=True)
+    shutil.copy(tiny, tmp_path / "runs" / "demo" / "weights.safetensors")
+    write_png(tmp_path / "frame.png", test_image(90, 160, 10))
+    monkeypatch.chdir(tmp_path)
+    exec(compile(code, "README.md", "exec"), {})
+    assert capsys.readouterr().out.startswith("median depth ")
 
 
 def test_errors_are_python_exceptions_with_the_cli_messages(model, tmp_path):
