@@ -204,6 +204,61 @@ fn import_then_predict_writes_disparity_png_and_npy() {
 }
 
 #[test]
+fn predict_in_batches_writes_what_one_image_at_a_time_writes() {
+    let dir = TempDir::new("cli-predict-batch");
+    let t = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/official_tiny");
+    let w = dir.0.join("tiny.safetensors");
+    let out = swindepth(&[
+        "import",
+        "--encoder",
+        t.join("encoder.pth").to_str().unwrap(),
+        "--depth",
+        t.join("depth.pth").to_str().unwrap(),
+        "--out",
+        w.to_str().unwrap(),
+    ]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    // Five images of different sizes and an unreadable one among them.
+    let imgs = dir.0.join("imgs");
+    std::fs::create_dir_all(&imgs).unwrap();
+    for (i, (iw, ih)) in [(150, 50), (64, 96), (33, 20), (200, 120), (96, 64)].into_iter().enumerate() {
+        let img = image::RgbImage::from_fn(iw, ih, |x, y| image::Rgb([(x * 7 + i as u32) as u8, (y * 5) as u8, 90]));
+        img.save(imgs.join(format!("{i}.png"))).unwrap();
+    }
+    std::fs::write(imgs.join("2b.png"), b"\x89PNG but cut short").unwrap();
+    let run = |batch: &str, res: &std::path::Path| {
+        swindepth(&[
+            "predict",
+            "--weights",
+            w.to_str().unwrap(),
+            "--input",
+            imgs.to_str().unwrap(),
+            "--out",
+            res.to_str().unwrap(),
+            "--save-npy",
+            "--batch",
+            batch,
+        ])
+    };
+    let (one, three) = (dir.0.join("one"), dir.0.join("three"));
+    for (batch, res) in [("1", &one), ("3", &three)] {
+        let out = run(batch, res);
+        assert_eq!(out.status.code(), Some(1), "the unreadable image fails the run");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains("2b.png") && err.contains("1 of 6 images failed"), "{err}");
+        assert_eq!(std::fs::read_dir(res).unwrap().count(), 10, "the other five written");
+    }
+    for i in 0..5 {
+        for suffix in ["_disp.npy", "_disp.png"] {
+            let name = format!("{i}{suffix}");
+            assert!(std::fs::read(one.join(&name)).unwrap() == std::fs::read(three.join(&name)).unwrap(), "{name}");
+        }
+    }
+    let out = run("0", &dir.0.join("zero"));
+    assert_eq!(out.status.code(), Some(2), "--batch 0 is refused");
+}
+
+#[test]
 fn predict_on_the_shared_test_images() {
     let Some(images) = common::shared_data("test_images") else { return };
     let dir = TempDir::new("cli-predict-real");

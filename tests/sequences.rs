@@ -334,6 +334,26 @@ fn predict_on_a_video_writes_every_frame_a_playable_depth_video_and_point_clouds
             assert!(out.join(format!("clip_{i:06}{suffix}")).is_file(), "clip_{i:06}{suffix}");
         }
     }
+    // The default batch (4: batches of 4, 4 and 1) writes what one frame at a time writes,
+    // the depth video included, byte for byte.
+    let one = dir.0.join("one");
+    let o = std::process::Command::new(env!("CARGO_BIN_EXE_swindepth"))
+        .args(["predict", "--weights"])
+        .arg(&weights)
+        .arg("--input")
+        .arg(&clip)
+        .arg("--out")
+        .arg(&one)
+        .args(["--save-npy", "--ply", "--batch", "1"])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let mut names: Vec<_> = std::fs::read_dir(&one).unwrap().map(|e| e.unwrap().file_name()).collect();
+    names.sort();
+    assert_eq!(names.len(), 9 * 3 + 1);
+    for name in names {
+        assert!(std::fs::read(one.join(&name)).unwrap() == std::fs::read(out.join(&name)).unwrap(), "{name:?}");
+    }
     // The same values as predict on the frame alone (the decoded frame, saved as a PNG).
     let mut decoded = Vec::new();
     swindepth::data::video::decode(&clip, &mut |_, _, img| {

@@ -33,6 +33,11 @@ pub struct PredictArgs {
     /// intrinsics, `intrinsics.json` beside the weights).
     #[arg(long, requires = "ply", value_delimiter = ',', num_args = 4, allow_negative_numbers = true)]
     intrinsics: Option<Vec<f64>>,
+    /// Images or frames per batch through the network; reading and decoding run ahead on one
+    /// thread and writing the outputs (and encoding the depth video) behind on another, both
+    /// overlapped with the network.
+    #[arg(long, default_value_t = 4, value_parser = clap::value_parser!(u16).range(1..=256))]
+    batch: u16,
     #[command(flatten)]
     device: super::DeviceArgs,
 }
@@ -151,53 +156,122 @@ fn camera(outputs: &Outputs, input: &Path, size: (usize, usize)) -> Result<[f64;
     )
 }
 
-/// `<stem>_disp.png` and, as asked, `<stem>_disp.npy` and `<stem>.ply` of one image; the
+/// `<stem>_disp.png` and, as asked, `<stem>_disp.npy` and `<stem>.ply` of one image and its
 /// disparity.
-fn predict_image(
+fn write_outputs(
     predictor: &Predictor,
-    img: image::RgbImage,
+    img: &image::RgbImage,
+    disp: &crate::map::Map,
     out: &Path,
     stem: &OsStr,
     outputs: &Outputs,
     k: Option<[f64; 4]>,
-) -> Result<crate::map::Map> {
-    let disp = predictor.disparity(img.clone());
-    let rgb = crate::viz::colorize(&disp);
+) -> Result<()> {
+    let rgb = crate::viz::colorize(disp);
     crate::io::save_rgb_png(&out.join(with_suffix(stem, "_disp.png")), disp.width, disp.height, &rgb)?;
     if outputs.npy {
         let path = out.join(with_suffix(stem, "_disp.npy"));
         crate::io::write_npy_f32(&path, &[disp.height, disp.width], &disp.data)?;
     }
     if let Some(k) = k {
-        let (points, colours) = crate::predict::point_cloud(&img, &predictor.depth(&disp), k);
+        let (points, colours) = crate::predict::point_cloud(img, &predictor.depth(disp), k);
         crate::io::write_ply(&out.join(with_suffix(stem, ".ply")), &points, &colours)?;
     }
-    Ok(disp)
+    Ok(())
 }
 
-/// One image of a folder (or the one image given).
-fn predict_one(predictor: &Predictor, path: &Path, out: &Path, stem: &OsStr, outputs: &Outputs) -> Result<()> {
-    let img = crate::io::open_rgb8(path)?;
-    let k =
-        if outputs.ply { Some(camera(outputs, path, (img.width() as usize, img.height() as usize))?) } else { None };
-    predict_image(predictor, img, out, stem, outputs, k).map(|_| ())
+/// The three-stage pipeline of predict: `produce` reads (or decodes) on its own thread and
+/// hands each item with its image (or the error reading it) to the network, which runs them
+/// `batch` at a time ([`Predictor::disparities`]) on this thread; `consume` writes each
+/// result in input order on a third thread. The first error of `produce` or `consume` stops
+/// all three (the channels close) and is returned; an `Err` image is handed on to `consume`
+/// (a folder's unreadable image is its error, not the run's).
+fn pipeline<T: Send>(
+    predictor: &Predictor,
+    batch: usize,
+    produce: impl FnOnce(&mut dyn FnMut(T, Result<image::RgbImage>) -> Result<()>) -> Result<()> + Send,
+    mut consume: impl FnMut(T, Result<(image::RgbImage, crate::map::Map)>) -> Result<()> + Send,
+) -> Result<()> {
+    use std::sync::mpsc::{Receiver, SyncSender, sync_channel};
+    type Computed<T> = (T, Result<(image::RgbImage, crate::map::Map)>);
+    let (to_net, from_reader): (SyncSender<(T, Result<image::RgbImage>)>, Receiver<_>) = sync_channel(2 * batch);
+    let (to_writer, from_net): (SyncSender<Computed<T>>, Receiver<Computed<T>>) = sync_channel(2 * batch);
+    std::thread::scope(|scope| {
+        let reader = scope.spawn(move || {
+            produce(&mut |item, img| to_net.send((item, img)).map_err(|_| anyhow::anyhow!("predict stopped")))
+        });
+        let writer = scope.spawn(move || -> Result<()> {
+            for (item, result) in from_net {
+                consume(item, result)?;
+            }
+            Ok(())
+        });
+        // The network: gather up to `batch` images (waiting for the reader), run them, pass
+        // them on in order; an unreadable image goes on after the batch before it.
+        let network = || -> Result<()> {
+            let mut pending: Vec<(T, image::RgbImage)> = Vec::with_capacity(batch);
+            let flush = |pending: &mut Vec<(T, image::RgbImage)>| -> Result<()> {
+                if pending.is_empty() {
+                    return Ok(());
+                }
+                let (items, imgs): (Vec<T>, Vec<image::RgbImage>) = pending.drain(..).unzip();
+                let disps = predictor.disparities(imgs.clone());
+                for ((item, img), disp) in items.into_iter().zip(imgs).zip(disps) {
+                    to_writer.send((item, Ok((img, disp)))).map_err(|_| anyhow::anyhow!("predict stopped"))?;
+                }
+                Ok(())
+            };
+            for (item, img) in &from_reader {
+                match img {
+                    Ok(img) => {
+                        pending.push((item, img));
+                        if pending.len() == batch {
+                            flush(&mut pending)?;
+                        }
+                    }
+                    Err(e) => {
+                        flush(&mut pending)?;
+                        to_writer.send((item, Err(e))).map_err(|_| anyhow::anyhow!("predict stopped"))?;
+                    }
+                }
+            }
+            flush(&mut pending)
+        };
+        let net = network();
+        drop(from_reader);
+        drop(to_writer);
+        let read = reader.join().expect("the reader thread does not panic");
+        let written = writer.join().expect("the writer thread does not panic");
+        // The writer's error first (it is why the others stopped), then the reader's.
+        written.and(read).and(net)
+    })
 }
 
 /// Every frame of a video: `<stem>_<index>_disp.png` (and `.npy`, `.ply`), and
 /// `<stem>_depth.mp4`: each frame above its disparity in magma, at the frames' own times.
-fn predict_video(predictor: &Predictor, path: &Path, out: &Path, outputs: &Outputs) -> Result<(u64, PathBuf)> {
+fn predict_video(
+    predictor: &Predictor,
+    path: &Path,
+    out: &Path,
+    outputs: &Outputs,
+    batch: usize,
+) -> Result<(u64, PathBuf)> {
     let stem = path.file_stem().unwrap_or_default().to_os_string();
     let video = out.join(with_suffix(&stem, "_depth.mp4"));
     let pb = super::bar(0, "predicting");
     let mut writer: Option<crate::data::video::VideoWriter> = None;
     let mut k = None;
-    crate::data::video::decode(path, &mut |i, t, img| {
+    let produce = |send: &mut dyn FnMut((usize, f64), Result<image::RgbImage>) -> Result<()>| {
+        crate::data::video::decode(path, &mut |i, t, img| send((i, t), Ok(img))).map(|_| ())
+    };
+    let consume = |(i, t): (usize, f64), result: Result<(image::RgbImage, crate::map::Map)>| -> Result<()> {
+        let (img, disp) = result?;
         let (w, h) = (img.width() as usize, img.height() as usize);
         if outputs.ply && k.is_none() {
             k = Some(camera(outputs, path, (w, h))?);
         }
         let frame_stem = with_suffix(&stem, &format!("_{i:06}"));
-        let disp = predict_image(predictor, img.clone(), out, &frame_stem, outputs, k)?;
+        write_outputs(predictor, &img, &disp, out, &frame_stem, outputs, k)?;
         // H.264 needs even sizes: the last odd row or column is left out of the video.
         let (ew, eh) = (w & !1, h & !1);
         if writer.is_none() {
@@ -222,7 +296,8 @@ fn predict_video(predictor: &Predictor, path: &Path, out: &Path, outputs: &Outpu
         pb.set_length(i as u64 + 1);
         pb.set_position(i as u64 + 1);
         Ok(())
-    })?;
+    };
+    pipeline(predictor, batch, produce, consume)?;
     pb.finish_and_clear();
     let frames = writer.context("no frames")?.finish()?;
     Ok((frames, video))
@@ -230,6 +305,7 @@ fn predict_video(predictor: &Predictor, path: &Path, out: &Path, outputs: &Outpu
 
 pub fn run(args: PredictArgs) -> Result<()> {
     let predictor = Predictor::load(&args.weights, &args.device.open()?)?;
+    let batch = args.batch as usize;
     let outputs = Outputs {
         npy: args.save_npy,
         ply: args.ply,
@@ -239,7 +315,7 @@ pub fn run(args: PredictArgs) -> Result<()> {
     if args.input.is_file() && crate::data::video::is_video(&args.input) {
         let out = args.out.clone().unwrap_or_else(|| args.input.parent().map(PathBuf::from).unwrap_or_default());
         std::fs::create_dir_all(&out).with_context(|| format!("cannot create {}", out.display()))?;
-        let (frames, video) = predict_video(&predictor, &args.input, &out, &outputs)?;
+        let (frames, video) = predict_video(&predictor, &args.input, &out, &outputs, batch)?;
         println!("wrote {frames} frames' disparity maps to {} and the depth video {}", out.display(), video.display());
         return Ok(());
     }
@@ -251,13 +327,27 @@ pub fn run(args: PredictArgs) -> Result<()> {
         pb.set_draw_target(indicatif::ProgressDrawTarget::hidden());
     }
     let mut failed = 0;
-    for (path, stem) in images.iter().zip(output_stems(&images)) {
-        if let Err(e) = predict_one(&predictor, path, &out, &stem, &outputs) {
+    let stems = output_stems(&images);
+    let produce = |send: &mut dyn FnMut(usize, Result<image::RgbImage>) -> Result<()>| {
+        for (i, path) in images.iter().enumerate() {
+            send(i, crate::io::open_rgb8(path))?;
+        }
+        Ok(())
+    };
+    let consume = |i: usize, result: Result<(image::RgbImage, crate::map::Map)>| {
+        let written = result.and_then(|(img, disp)| {
+            let size = (img.width() as usize, img.height() as usize);
+            let k = if outputs.ply { Some(camera(&outputs, &images[i], size)?) } else { None };
+            write_outputs(&predictor, &img, &disp, &out, &stems[i], &outputs, k)
+        });
+        if let Err(e) = written {
             pb.suspend(|| eprintln!("error: {e:#}"));
             failed += 1;
         }
         pb.inc(1);
-    }
+        Ok(())
+    };
+    pipeline(&predictor, batch, produce, consume)?;
     pb.finish_and_clear();
     println!("wrote {} disparity maps to {}", images.len() - failed, out.display());
     anyhow::ensure!(failed == 0, "{failed} of {} images failed", images.len());
