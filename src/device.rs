@@ -20,6 +20,24 @@ pub fn host_memory() -> Option<u64> {
     (pages > 0 && page > 0).then(|| pages as u64 * page as u64)
 }
 
+/// Makes glibc's `malloc` keep freed memory for the next allocation instead of returning it to
+/// the system: blocks up to 32 MB (glibc's largest mmap threshold, fixed rather than adapting)
+/// come from the heap, the heap is never trimmed and grows 256 MB at a time. The networks
+/// allocate and free the same large buffers every pass; with glibc's defaults each one was a
+/// fresh `mmap`, page faults on first touch and a `munmap` with TLB shootdowns on the other
+/// core (a quarter of the 640x192 forward's profile; the forward went from 1.2–1.3 s to
+/// 0.82–0.84 s, peak memory unchanged). Call it once at start, before the work; elsewhere
+/// than glibc it does nothing.
+pub fn keep_freed_memory() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    // SAFETY: mallopt only sets allocator parameters; it takes the allocator's own locks.
+    unsafe {
+        libc::mallopt(libc::M_MMAP_THRESHOLD, 32 << 20);
+        libc::mallopt(libc::M_TRIM_THRESHOLD, i32::MAX);
+        libc::mallopt(libc::M_TOP_PAD, 256 << 20);
+    }
+}
+
 /// The environment variable that selects the adapter where no `--adapter` is given.
 pub const ADAPTER_ENV: &str = "SWINDEPTH_ADAPTER";
 

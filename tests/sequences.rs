@@ -325,7 +325,7 @@ fn predict_on_a_video_writes_every_frame_a_playable_depth_video_and_point_clouds
         .arg(&clip)
         .arg("--out")
         .arg(&out)
-        .args(["--save-npy", "--ply"])
+        .args(["--save-npy", "--ply", "--batch", "4"])
         .output()
         .unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
@@ -334,8 +334,8 @@ fn predict_on_a_video_writes_every_frame_a_playable_depth_video_and_point_clouds
             assert!(out.join(format!("clip_{i:06}{suffix}")).is_file(), "clip_{i:06}{suffix}");
         }
     }
-    // The default batch (4: batches of 4, 4 and 1) writes what one frame at a time writes,
-    // the depth video included, byte for byte.
+    // Batches of 4 (4, 4 and 1) write what one frame at a time writes, the depth video
+    // included, byte for byte.
     let one = dir.0.join("one");
     let o = std::process::Command::new(env!("CARGO_BIN_EXE_swindepth"))
         .args(["predict", "--weights"])

@@ -33,10 +33,11 @@ pub struct PredictArgs {
     /// intrinsics, `intrinsics.json` beside the weights).
     #[arg(long, requires = "ply", value_delimiter = ',', num_args = 4, allow_negative_numbers = true)]
     intrinsics: Option<Vec<f64>>,
-    /// Images or frames per batch through the network; reading and decoding run ahead on one
-    /// thread and writing the outputs (and encoding the depth video) behind on another, both
-    /// overlapped with the network.
-    #[arg(long, default_value_t = 4, value_parser = clap::value_parser!(u16).range(1..=256))]
+    /// Images or frames per batch through the network (on the CPU the forward's cost is linear
+    /// in the batch at 640x192; batches pay off on a GPU); reading and decoding run ahead on
+    /// one thread and writing the outputs (and encoding the depth video) behind on another,
+    /// both overlapped with the network.
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u16).range(1..=256))]
     batch: u16,
     #[command(flatten)]
     device: super::DeviceArgs,
