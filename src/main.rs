@@ -10,5 +10,6 @@ fn main() -> std::process::ExitCode {
         unsafe { std::env::set_var("BURN_DEVICE", "flex") };
     }
     swindepth::device::keep_freed_memory();
+    swindepth::device::start_threads();
     swindepth::cli::run()
 }

@@ -95,6 +95,11 @@ where
             return e.exit_code().clamp(0, 255) as u8;
         }
     };
+    crate::device::on_a_worker(|| dispatch(cli))
+}
+
+/// Runs the parsed command, reporting its error.
+fn dispatch(cli: Cli) -> u8 {
     let result = match cli.command {
         Command::Synth(args) => synth::run(args),
         Command::Info(args) => info::run(args),
