@@ -10,6 +10,24 @@ fn swindepth(args: &[&str]) -> std::process::Output {
     Command::new(env!("CARGO_BIN_EXE_swindepth")).args(args).output().expect("run swindepth")
 }
 
+/// The official parity fixture imported with `swindepth import` into `dir/tiny.safetensors`:
+/// (the fixture's folder, the checkpoint).
+fn import_tiny(dir: &TempDir) -> (std::path::PathBuf, std::path::PathBuf) {
+    let t = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/official_tiny");
+    let w = dir.0.join("tiny.safetensors");
+    let out = swindepth(&[
+        "import",
+        "--encoder",
+        t.join("encoder.pth").to_str().unwrap(),
+        "--depth",
+        t.join("depth.pth").to_str().unwrap(),
+        "--out",
+        w.to_str().unwrap(),
+    ]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    (t, w)
+}
+
 #[test]
 fn help_lists_the_options() {
     let out = swindepth(&["synth", "--help"]);
@@ -149,18 +167,7 @@ fn import_of_pretrained_encoders_from_the_command_line() {
 #[test]
 fn import_then_predict_writes_disparity_png_and_npy() {
     let dir = TempDir::new("cli-predict");
-    let t = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/official_tiny");
-    let w = dir.0.join("tiny.safetensors");
-    let out = swindepth(&[
-        "import",
-        "--encoder",
-        t.join("encoder.pth").to_str().unwrap(),
-        "--depth",
-        t.join("depth.pth").to_str().unwrap(),
-        "--out",
-        w.to_str().unwrap(),
-    ]);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let (t, w) = import_tiny(&dir);
     // Two images of other sizes than the network's 64x96 (one png, one jpg) and a non-image.
     let imgs = dir.0.join("imgs");
     std::fs::create_dir_all(&imgs).unwrap();
@@ -206,18 +213,7 @@ fn import_then_predict_writes_disparity_png_and_npy() {
 #[test]
 fn predict_in_batches_writes_what_one_image_at_a_time_writes() {
     let dir = TempDir::new("cli-predict-batch");
-    let t = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/official_tiny");
-    let w = dir.0.join("tiny.safetensors");
-    let out = swindepth(&[
-        "import",
-        "--encoder",
-        t.join("encoder.pth").to_str().unwrap(),
-        "--depth",
-        t.join("depth.pth").to_str().unwrap(),
-        "--out",
-        w.to_str().unwrap(),
-    ]);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let (_, w) = import_tiny(&dir);
     // Five images of different sizes and an unreadable one among them.
     let imgs = dir.0.join("imgs");
     std::fs::create_dir_all(&imgs).unwrap();
@@ -262,20 +258,7 @@ fn predict_in_batches_writes_what_one_image_at_a_time_writes() {
 fn predict_on_the_shared_test_images() {
     let Some(images) = common::shared_data("test_images") else { return };
     let dir = TempDir::new("cli-predict-real");
-    let t = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/official_tiny");
-    let w = dir.0.join("tiny.safetensors");
-    let e = t.join("encoder.pth");
-    let d = t.join("depth.pth");
-    let out = swindepth(&[
-        "import",
-        "--encoder",
-        e.to_str().unwrap(),
-        "--depth",
-        d.to_str().unwrap(),
-        "--out",
-        w.to_str().unwrap(),
-    ]);
-    assert!(out.status.success());
+    let (_, w) = import_tiny(&dir);
     let img = images.join("kitti_eigen_028.jpg");
     let out = swindepth(&[
         "predict",

@@ -317,18 +317,21 @@ fn predict_on_a_video_writes_every_frame_a_playable_depth_video_and_point_clouds
         let nets = config.init(&burn::tensor::Device::flex()).unwrap();
         swindepth::weights::save(&weights, &nets, &config).unwrap();
     }
+    let predict_clip = |out: &std::path::Path, batch: &str| {
+        let o = std::process::Command::new(env!("CARGO_BIN_EXE_swindepth"))
+            .args(["predict", "--weights"])
+            .arg(&weights)
+            .arg("--input")
+            .arg(&clip)
+            .arg("--out")
+            .arg(out)
+            .args(["--save-npy", "--ply", "--batch", batch])
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    };
     let out = dir.0.join("out");
-    let o = std::process::Command::new(env!("CARGO_BIN_EXE_swindepth"))
-        .args(["predict", "--weights"])
-        .arg(&weights)
-        .arg("--input")
-        .arg(&clip)
-        .arg("--out")
-        .arg(&out)
-        .args(["--save-npy", "--ply", "--batch", "4"])
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    predict_clip(&out, "4");
     for i in 0..9 {
         for suffix in ["_disp.png", "_disp.npy", ".ply"] {
             assert!(out.join(format!("clip_{i:06}{suffix}")).is_file(), "clip_{i:06}{suffix}");
@@ -337,17 +340,7 @@ fn predict_on_a_video_writes_every_frame_a_playable_depth_video_and_point_clouds
     // Batches of 4 (4, 4 and 1) write what one frame at a time writes, the depth video
     // included, byte for byte.
     let one = dir.0.join("one");
-    let o = std::process::Command::new(env!("CARGO_BIN_EXE_swindepth"))
-        .args(["predict", "--weights"])
-        .arg(&weights)
-        .arg("--input")
-        .arg(&clip)
-        .arg("--out")
-        .arg(&one)
-        .args(["--save-npy", "--ply", "--batch", "1"])
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    predict_clip(&one, "1");
     let mut names: Vec<_> = std::fs::read_dir(&one).unwrap().map(|e| e.unwrap().file_name()).collect();
     names.sort();
     assert_eq!(names.len(), 9 * 3 + 1);
