@@ -109,6 +109,27 @@ impl DeviceKind {
         }
     }
 
+    /// The backend called `name` (`flex`, `wgpu`, `vulkan`).
+    pub fn from_name(name: &str) -> Result<Self> {
+        [DeviceKind::Flex, DeviceKind::Wgpu, DeviceKind::Vulkan]
+            .into_iter()
+            .find(|k| k.name() == name)
+            .ok_or_else(|| anyhow::anyhow!("unknown device {name:?}; one of flex, wgpu, vulkan"))
+    }
+
+    /// The inference device on the adapter a user named (`--adapter`, Python's `adapter=`), if
+    /// any: none for Flex (naming one is an error), else `adapter`, `$SWINDEPTH_ADAPTER` or
+    /// the default.
+    pub fn open_named(self, adapter: Option<Adapter>) -> Result<Device> {
+        let adapter = match (self, adapter) {
+            (DeviceKind::Flex, Some(a)) => bail!("--adapter {a} applies to --device wgpu or vulkan, not flex"),
+            (_, Some(a)) => a,
+            (DeviceKind::Flex, None) => Adapter::Default,
+            (_, None) => Adapter::from_env()?,
+        };
+        self.open(adapter)
+    }
+
     /// The training device (with autodiff) on `adapter`.
     pub fn open_autodiff(self, adapter: Adapter) -> Result<Device> {
         Ok(self.open(adapter)?.autodiff())

@@ -53,21 +53,11 @@ fn to_python(py: Python<'_>, value: &impl serde::Serialize) -> PyResult<Py<PyAny
 
 /// The device called `name` (`flex`, `wgpu`, `vulkan`) on `adapter`, opened.
 fn open_device(name: &str, adapter: Option<&str>) -> PyResult<burn::tensor::Device> {
-    let kind = match name {
-        "flex" => DeviceKind::Flex,
-        "wgpu" => DeviceKind::Wgpu,
-        "vulkan" => DeviceKind::Vulkan,
-        other => return Err(PyValueError::new_err(format!("unknown device {other:?}; one of flex, wgpu, vulkan"))),
-    };
-    let adapter = match (kind, adapter) {
-        (DeviceKind::Flex, Some(a)) => {
-            return Err(PyValueError::new_err(format!("adapter {a:?} applies to device wgpu or vulkan, not flex")));
-        }
-        (_, Some(a)) => a.parse::<Adapter>().map_err(|e| PyValueError::new_err(format!("adapter {a:?}: {e}")))?,
-        (DeviceKind::Flex, None) => Adapter::Default,
-        (_, None) => Adapter::from_env().map_err(py_err)?,
-    };
-    kind.open(adapter).map_err(py_err)
+    let kind = DeviceKind::from_name(name).map_err(py_err)?;
+    let adapter = adapter
+        .map(|a| a.parse::<Adapter>().map_err(|e| PyValueError::new_err(format!("adapter {a:?}: {e}"))))
+        .transpose()?;
+    kind.open_named(adapter).map_err(py_err)
 }
 
 /// One `H x W x 3 uint8` array as an image; anything else is a `ValueError` saying what it is.
@@ -239,10 +229,7 @@ fn load(py: Python<'_>, path: PathBuf, device: &str, adapter: Option<&str>) -> P
 #[pyfunction]
 #[pyo3(signature = (name = "swindepth"))]
 fn info(py: Python<'_>, name: &str) -> PyResult<Py<PyAny>> {
-    let arch = Architecture::from_name(name).ok_or_else(|| {
-        let names: Vec<&str> = Architecture::ALL.iter().map(|a| a.name()).collect();
-        PyValueError::new_err(format!("unknown architecture {name:?}; one of {}", names.join(", ")))
-    })?;
+    let arch = Architecture::parse(name).map_err(py_err)?;
     let value = py.detach(|| swindepth::cli::info::info_json(arch, &burn::tensor::Device::flex())).map_err(py_err)?;
     to_python(py, &value)
 }
@@ -269,13 +256,7 @@ fn import_checkpoint(
     for p in [&encoder, &depth, &pose_encoder, &pose].into_iter().flatten() {
         must_exist(p, "checkpoint")?;
     }
-    let model = match model {
-        None => None,
-        Some(name) => Some(Architecture::from_name(name).ok_or_else(|| {
-            let names: Vec<&str> = Architecture::ALL.iter().map(|a| a.name()).collect();
-            PyValueError::new_err(format!("unknown architecture {name:?}; one of {}", names.join(", ")))
-        })?),
-    };
+    let model = model.map(Architecture::parse).transpose().map_err(py_err)?;
     let args = ImportArgs {
         format: FormatArg::from_name(format).map_err(py_err)?,
         encoder,

@@ -245,7 +245,7 @@ def test_errors_are_python_exceptions_with_the_cli_messages(model, tmp_path):
         swindepth.load(TINY / "encoder.pth")  # a PyTorch file, not one of our checkpoints
     with pytest.raises(ValueError, match="unknown device"):
         swindepth.load(TINY / "encoder.pth", device="tpu")
-    with pytest.raises(ValueError, match="applies to device wgpu or vulkan"):
+    with pytest.raises(ValueError, match="applies to --device wgpu or vulkan"):
         swindepth.load(TINY / "encoder.pth", adapter="cpu")
     if not os.environ.get("SWINDEPTH_PYTHON_GPU"):
         with pytest.raises(ValueError, match="--features gpu"):

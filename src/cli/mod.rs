@@ -157,18 +157,9 @@ impl DeviceArgs {
 
     /// The inference device, opened (an error when the build or the machine lacks it).
     pub fn open(&self) -> Result<burn::tensor::Device> {
-        use crate::device::{Adapter, DeviceKind};
         let kind = self.kind();
-        let adapter = match (kind, self.adapter) {
-            (DeviceKind::Flex, Some(a)) => {
-                anyhow::bail!("--adapter {a} applies to --device wgpu or vulkan, not flex")
-            }
-            (_, Some(a)) => a,
-            (DeviceKind::Flex, None) => Adapter::Default,
-            (_, None) => Adapter::from_env()?,
-        };
-        let device = kind.open(adapter)?;
-        if kind != DeviceKind::Flex {
+        let device = kind.open_named(self.adapter)?;
+        if kind != crate::device::DeviceKind::Flex {
             eprintln!("device: {}", crate::device::describe(&device));
         }
         Ok(device)

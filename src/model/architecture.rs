@@ -69,6 +69,14 @@ impl Architecture {
         Self::ALL.into_iter().find(|a| a.name() == name)
     }
 
+    /// [`Self::from_name`], or an error listing the names.
+    pub fn parse(name: &str) -> anyhow::Result<Self> {
+        Self::from_name(name).ok_or_else(|| {
+            let names: Vec<&str> = Self::ALL.iter().map(|a| a.name()).collect();
+            anyhow::anyhow!("unknown architecture {name:?}; one of {}", names.join(", "))
+        })
+    }
+
     /// The paper's row: the table, its label there and its parameter count in millions.
     pub fn paper_row(self) -> Option<(&'static str, &'static str, f64)> {
         Some(match self {
