@@ -103,6 +103,7 @@ fn full_loss(c: &mut Criterion) {
         k: mat4_tensor(&[k, k], &dev),
         inv_k: mat4_tensor(&[inv, inv], &dev),
         learned_k: false,
+        features: None,
     };
     // Realistic inputs: a smooth disparity (near at the bottom, far at the horizon, plus a
     // ripple) and a forward motion of about a metre with a small rotation.

@@ -45,6 +45,7 @@ fn main() -> Result<()> {
         device: burn::tensor::Device::flex(),
         seed: args[1].parse().context("SEED")?,
         motion,
+        supervision: swindepth::loss::supervision::Supervision::None,
     };
     let mut options = serde_json::to_value(demo_train_options(&opts))?;
     merge(&mut options, serde_json::from_str(&args[3]).context("the JSON patch")?);

@@ -35,9 +35,11 @@ pub fn random_batch(b: usize, h: usize, w: usize, device: &Device) -> BatchTenso
             k: crate::geometry::mat4_tensor(&vec![k; b], device),
             inv_k: crate::geometry::mat4_tensor(&vec![inv; b], device),
             learned_k: false,
+            features: None,
         },
         motions: None,
         travelled: None,
+        depth_gt: None,
         cameras: vec![0; b],
         flipped: vec![false; b],
     }

@@ -13,6 +13,7 @@ use crate::data::dataset::{Dataset, DatasetOptions};
 use crate::data::kitti::{Side, image_path};
 use crate::eval::metrics::{DepthMetrics, MIN_DEPTH, masked_pairs, median_ratio};
 use crate::geometry::{DEPTH_RANGE, disp_to_depth};
+use crate::loss::supervision::Supervision;
 use crate::loss::velocity::Motion;
 use crate::model::network::Networks;
 use crate::synth::SynthOptions;
@@ -29,7 +30,10 @@ pub struct DemoReport {
     pub minutes: f64,
     /// The known motion the run used (`none`: the paper's monocular self-supervision).
     pub motion: Motion,
-    /// Whether the model's depth was median-scaled (not with known motion: metric depth).
+    /// The depth supervision the run used (`none`: self-supervised).
+    pub supervision: Supervision,
+    /// Whether the model's depth was median-scaled (not with known motion or depth
+    /// supervision: metric depth).
     pub median_scaling: bool,
 }
 
@@ -47,6 +51,8 @@ pub struct DemoOptions {
     pub seed: u64,
     /// Known motion from the world's poses (beyond the paper).
     pub motion: Motion,
+    /// The world's exact depth in the loss (beyond the paper: the supervised ceiling).
+    pub supervision: Supervision,
 }
 
 /// What the demo reports while it runs: a rendered frame, a training step, a status line.
@@ -79,6 +85,7 @@ pub fn demo_train_options(opts: &DemoOptions) -> crate::train::TrainOptions {
     t.val_split_file = Some(splits.join("val_files.txt"));
     t.seed = opts.seed;
     t.objective.motion = opts.motion;
+    t.set_supervision(opts.supervision);
     t
 }
 
@@ -125,7 +132,8 @@ pub fn demo_with(opts: &DemoOptions, mut t: crate::train::TrainOptions, hooks: D
         baseline: split.baseline,
         minutes,
         motion: objective.motion,
-        median_scaling: !objective.motion.is_metric(),
+        supervision: objective.supervision,
+        median_scaling: !objective.is_metric(),
     })
 }
 

@@ -44,6 +44,32 @@ impl Map {
         Self { height, width, data }
     }
 
+    /// Ground truth with holes (0 = none) at the training size, for a loss: where the map is
+    /// at least that size, each cell takes the nearest (smallest positive) depth among the
+    /// pixels whose index `floor(src * out / in)` falls in it, so that a sparse LiDAR map keeps
+    /// its points and an occluding edge stays the occluder's; a smaller map is enlarged by
+    /// [`Self::resize_nearest`].
+    pub fn pool_nearest(&self, height: usize, width: usize) -> Self {
+        if (self.height, self.width) == (height, width) {
+            return self.clone();
+        }
+        if self.height < height || self.width < width {
+            return self.resize_nearest(height, width);
+        }
+        let mut data = vec![0f32; height * width];
+        for y in 0..self.height {
+            let ty = y * height / self.height;
+            for x in 0..self.width {
+                let v = self.data[y * self.width + x];
+                let cell = &mut data[ty * width + x * width / self.width];
+                if v > 0.0 && (*cell == 0.0 || v < *cell) {
+                    *cell = v;
+                }
+            }
+        }
+        Self { height, width, data }
+    }
+
     /// OpenCV's `INTER_NEAREST`: source index `floor(dst * in / out)`.
     pub fn resize_nearest(&self, height: usize, width: usize) -> Self {
         let (sy, sx) = (self.height as f64 / height as f64, self.width as f64 / width as f64);

@@ -62,6 +62,7 @@ fn error_and_gradient(s: &Scene, k: [f64; 4]) -> (f32, Vec<f32>) {
         k: km,
         inv_k,
         learned_k: true,
+        features: None,
     };
     let loss = s
         .sources

@@ -38,6 +38,7 @@ fn exact_geometry_scores_far_better_than_constant_depth() {
         k: mat4_tensor(&[k], &dev),
         inv_k: mat4_tensor(&[inv_k], &dev),
         learned_k: false,
+        features: None,
     };
     // Sigmoid disparity whose depth is the exact depth (sky: the far end of the range).
     let oo = ObjectiveOptions::default();

@@ -22,13 +22,17 @@ pub struct DemoArgs {
     #[arg(long, default_value_t = 0)]
     seed: u64,
     /// Also write the report as JSON to this file: `model`, `model_median_scaled` and
-    /// `baseline` (the seven metrics each), `minutes`, `motion`, `median_scaling`.
+    /// `baseline` (the seven metrics each), `minutes`, `motion`, `supervision`, `median_scaling`.
     #[arg(long)]
     json: Option<PathBuf>,
     /// Known motion from the world's poses (beyond the paper): the velocity loss, or the
     /// poses in place of the pose network. The depth is then metric (no median scaling).
     #[arg(long, value_enum, default_value = "none")]
     motion: super::MotionArg,
+    /// The world's exact depth in the loss (beyond the paper; the supervised ceiling):
+    /// `depth` alone (no pose network), `both` with the view-synthesis loss. Metric depth.
+    #[arg(long, value_enum, default_value = "none")]
+    supervision: super::SupervisionArg,
     #[command(flatten)]
     device: super::DeviceArgs,
 }
@@ -41,6 +45,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
         device: args.device.open()?,
         seed: args.seed,
         motion: args.motion.motion(),
+        supervision: args.supervision.supervision(),
     };
     let world = crate::synth::SynthOptions::default();
     let render = super::bar((world.drives * world.frames) as u64, "rendering the synthetic world");

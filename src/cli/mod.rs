@@ -188,6 +188,28 @@ impl MotionArg {
     }
 }
 
+/// `--supervision` ([`crate::loss::supervision::Supervision`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum SupervisionArg {
+    /// Self-supervised only (the paper).
+    None,
+    /// The depth loss on ground truth alone (no pose network; the target frame only).
+    Depth,
+    /// The self-supervised objective plus the depth loss (semi-supervised).
+    Both,
+}
+
+impl SupervisionArg {
+    pub fn supervision(self) -> crate::loss::supervision::Supervision {
+        use crate::loss::supervision::Supervision;
+        match self {
+            SupervisionArg::None => Supervision::None,
+            SupervisionArg::Depth => Supervision::Depth,
+            SupervisionArg::Both => Supervision::Both,
+        }
+    }
+}
+
 /// The one progress-bar style: `{what} [=====>    ] pos/len (rate, ETA)`.
 pub fn bar(len: u64, what: &str) -> ProgressBar {
     let pb = ProgressBar::new(len);

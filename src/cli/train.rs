@@ -3,6 +3,7 @@
 use std::path::PathBuf;
 
 use crate::loss::objective::ScaleWeighting;
+use crate::loss::supervision::DepthLoss;
 use crate::train::options::{DecoderChoice, EncoderChoice, Overrides, RunLimits};
 use crate::train::trainer::MessageHook;
 use crate::train::{Preset, RunDir, StepHook, StepInfo, Trainer};
@@ -43,6 +44,15 @@ enum ScaleWeightingArg {
     Official,
     /// Monodepth2: the mean over scales.
     Monodepth2,
+}
+
+/// `--supervision-loss` ([`crate::loss::supervision::DepthLoss`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+enum SupervisionLossArg {
+    /// Eigen et al.'s scale-invariant log error, lambda 0.85 (BTS's square-root form).
+    Silog,
+    /// The reverse Huber of Laina et al. on metres.
+    Berhu,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
@@ -222,6 +232,24 @@ pub struct TrainArgs {
     /// Weight of the velocity loss (PackNet-SfM: 0.1).
     #[arg(long, conflicts_with = "resume")]
     velocity_weight: Option<f32>,
+    /// Ground-truth depth in the loss, where every training (and validation) sample has it:
+    /// the synthetic world's exact depth, KITTI's proj_depth/groundtruth PNGs, projected LiDAR
+    /// (proj_depth/velodyne npz, or velodyne_points bins through the calibration), a
+    /// sequence's depth/. The depth is then metric (scored without median scaling).
+    #[arg(long, conflicts_with = "resume", value_enum)]
+    supervision: Option<super::SupervisionArg>,
+    /// The depth loss (default silog).
+    #[arg(long, conflicts_with = "resume", value_enum)]
+    supervision_loss: Option<SupervisionLossArg>,
+    /// Weight of the depth loss (default 1; with --supervision both, against the
+    /// view-synthesis loss).
+    #[arg(long, conflicts_with = "resume")]
+    supervision_weight: Option<f32>,
+    /// Weight of FeatDepth's feature-metric error beside the photometric error (default 0:
+    /// off): a small feature network, trained with the run and kept in its checkpoints,
+    /// whose features vary across textureless regions.
+    #[arg(long, conflicts_with = "resume")]
+    feature_metric: Option<f32>,
     /// Average the reprojection errors over sources instead of the per-pixel minimum.
     #[arg(long, conflicts_with = "resume")]
     avg_reprojection: bool,
@@ -352,6 +380,13 @@ impl TrainArgs {
             disparity_smoothness: self.disparity_smoothness,
             motion: self.motion.map(super::MotionArg::motion),
             velocity_weight: self.velocity_weight,
+            supervision: self.supervision.map(super::SupervisionArg::supervision),
+            supervision_loss: self.supervision_loss.map(|l| match l {
+                SupervisionLossArg::Silog => DepthLoss::Silog,
+                SupervisionLossArg::Berhu => DepthLoss::Berhu,
+            }),
+            supervision_weight: self.supervision_weight,
+            feature_metric: self.feature_metric,
             min_depth: self.min_depth,
             max_depth: self.max_depth,
             avg_reprojection: self.avg_reprojection,

@@ -17,7 +17,10 @@ use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 
 use super::augment::ColorJitter;
-use super::kitti::{CameraCalib, KITTI_DEFAULT_K, Side, SplitLine, gt_depth_path, image_path};
+use super::kitti::{
+    CameraCalib, KITTI_DEFAULT_K, Side, SplitLine, gt_depth_path, image_path, lidar_depth_map, read_velodyne,
+    velodyne_path,
+};
 use super::sequences::{Part, SequenceOptions, SequenceSet};
 use crate::geometry::{Mat4, mat4_mul, mat4_rigid_inverse, mirror_x};
 use crate::map::Map;
@@ -317,8 +320,11 @@ impl Dataset {
         Ok(())
     }
 
-    /// Whether line `index` has ground-truth depth (`proj_depth/groundtruth/*.png`, or
-    /// KITTI's projected LiDAR `proj_depth/velodyne/*.npz`).
+    /// Whether line `index` has ground-truth depth, and where: the first of
+    /// `proj_depth/groundtruth/*.png` (KITTI's depth benchmark, the synthetic world's exact
+    /// depth), KITTI's LiDAR projected into the camera `proj_depth/velodyne/*.npz`
+    /// (packnet-sfm's layout) and the raw scan `velodyne_points/data/*.bin` (projected when
+    /// loaded, as Monodepth2's `get_depth`).
     pub fn depth_gt_path(&self, index: usize) -> Option<PathBuf> {
         let l = &self.lines[index];
         if let Some(set) = &self.sequences {
@@ -329,7 +335,26 @@ impl Dataset {
             return Some(png);
         }
         let npz = velodyne_npz_path(&self.opts.root, &l.folder, l.side, l.frame);
-        npz.is_file().then_some(npz)
+        if npz.is_file() {
+            return Some(npz);
+        }
+        let bin = velodyne_path(&self.opts.root, &l.folder, l.frame);
+        bin.is_file().then_some(bin)
+    }
+
+    /// The ground truth of line `index` from `path` ([`Self::depth_gt_path`]), mirrored with
+    /// `flip`: a LiDAR scan is projected into the line's camera through its date's calibration.
+    fn load_depth_gt(&self, index: usize, path: &Path, flip: bool) -> Result<Map> {
+        if path.extension().is_none_or(|e| e != "bin") {
+            return load_depth_gt(path, flip);
+        }
+        let l = &self.lines[index];
+        let calib = CameraCalib::read(&self.opts.root.join(date_of(&l.folder)), l.side.camera())?;
+        let mut map = lidar_depth_map(&read_velodyne(path)?, &calib);
+        if flip {
+            map.flip_horizontal();
+        }
+        Ok(map)
     }
 
     /// `(fx, fy, cx, cy)` of `line`'s camera at the training size.
@@ -344,6 +369,43 @@ impl Dataset {
         };
         let (w, h) = (self.opts.width as f64, self.opts.height as f64);
         [n[0] * w, n[1] * h, n[2] * w, n[3] * h]
+    }
+
+    /// Checks that every line has ground-truth depth (what depth supervision needs): the
+    /// first line without is named, with how many lack it.
+    pub fn check_depth_present(&self) -> Result<()> {
+        let missing: Vec<usize> = (0..self.lines.len()).filter(|&i| self.depth_gt_path(i).is_none()).collect();
+        if let Some(&i) = missing.first() {
+            bail!(
+                "{}:{}: '{}': no ground-truth depth ({} of {} lines have none; {}), which --supervision needs",
+                self.split_file.display(),
+                i + 1,
+                self.lines[i],
+                missing.len(),
+                self.lines.len(),
+                if self.sequences.is_some() {
+                    "a sequence's depth/%06d.png beside its frames"
+                } else {
+                    "proj_depth/groundtruth/image_0N/*.png, proj_depth/velodyne/image_0N/*.npz or \
+                     velodyne_points/data/*.bin in the drive folder"
+                }
+            );
+        }
+        Ok(())
+    }
+
+    /// [`Self::load`] with ground truth, which the sample must have (depth supervision: a
+    /// file gone since [`Self::check_depth_present`] is an error naming the line).
+    pub fn load_with_depth(&self, index: usize, augment: Option<u64>) -> Result<Sample> {
+        let s = self.load(index, augment, true)?;
+        ensure!(
+            s.depth_gt.is_some(),
+            "{}:{}: '{}': its ground-truth depth is gone (the run was started with it)",
+            self.split_file.display(),
+            index + 1,
+            self.lines[index]
+        );
+        Ok(s)
     }
 
     /// Loads line `index`; `augment` is the sample's own seed (training) or `None`.
@@ -383,7 +445,7 @@ impl Dataset {
                 }
                 m
             }),
-            (None, true) => self.depth_gt_path(index).map(|p| load_depth_gt(&p, flip)).transpose()?,
+            (None, true) => self.depth_gt_path(index).map(|p| self.load_depth_gt(index, &p, flip)).transpose()?,
         };
         let motion = self.opts.frame_ids[1..]
             .iter()
@@ -427,8 +489,18 @@ pub fn velodyne_npz_path(root: &Path, folder: &str, side: Side, frame: u32) -> P
 }
 
 /// Checks a ground-truth file without decoding it all: a KITTI depth PNG must be a whole
-/// 16-bit grayscale PNG, an npz must hold a `velodyne_depth` array.
+/// 16-bit grayscale PNG, an npz must hold a `velodyne_depth` array, a LiDAR scan whole
+/// points.
 pub fn check_depth_gt(path: &Path) -> Result<()> {
+    if path.extension().is_some_and(|e| e == "bin") {
+        let len = std::fs::metadata(path).with_context(|| format!("cannot read LiDAR scan {}", path.display()))?.len();
+        ensure!(
+            len > 0 && len.is_multiple_of(16),
+            "{}: {len} bytes is not a whole number of (x, y, z, r) float32 points",
+            path.display()
+        );
+        return Ok(());
+    }
     if path.extension().is_some_and(|e| e == "npz") {
         let mut npz =
             npyz::npz::NpzArchive::open(path).with_context(|| format!("cannot open npz {}", path.display()))?;

@@ -3,9 +3,10 @@
 //!
 //! Layout: `DATE/calib_cam_to_cam.txt`, `DATE/calib_velo_to_cam.txt`,
 //! `DATE/calib_imu_to_velo.txt`, `DATE/DATE_drive_XXXX_sync/image_0{2,3}/data/%010d.png`,
-//! `.../oxts/data/%010d.txt`, `.../velodyne_points/data/%010d.bin`.
+//! `.../oxts/data/%010d.txt`, `.../velodyne_points/data/%010d.bin` (the LiDAR scans, projected
+//! into a camera as Monodepth2's `generate_depth_map`).
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, HashMap};
 use std::fmt;
 use std::fs;
 use std::path::{Path, PathBuf};
@@ -140,6 +141,75 @@ impl CameraCalib {
         shift[0][3] = self.p_rect[0][3] / self.p_rect[0][0];
         mat4_mul(&shift, &mat4_mul(&self.r_rect, &self.velo_to_cam))
     }
+}
+
+/// Monodepth2's `sub2ind`: `row * (W - 1) + col - 1` (sic: pixels (r, W-1) and (r+1, 0) share
+/// an index, and the reference code treats them as duplicates).
+fn sub2ind(width: usize, row: i64, col: i64) -> i64 {
+    row * (width as i64 - 1) + col - 1
+}
+
+/// `generate_depth_map(calib_dir, velo_filename, cam=2, vel_depth=True)`: LiDAR points
+/// `[N, 4]` (x, y, z, reflectance; reflectance ignored) projected into the rectified camera
+/// with `P_rect x R_rect x velo_to_cam` in float64, forward-facing points only (x >= 0),
+/// pixels `round(u / w) - 1` (half to even), depth = the LiDAR's x; where several points
+/// share a linear index the first of them (file order) gets their minimum.
+pub fn lidar_depth_map(points: &[[f32; 4]], calib: &CameraCalib) -> crate::map::Map {
+    let (w, h) = calib.size;
+    let mut p = [[0f64; 4]; 3];
+    let rv = crate::geometry::mat4_mul(&calib.r_rect, &calib.velo_to_cam);
+    for i in 0..3 {
+        for j in 0..4 {
+            p[i][j] = (0..4).map(|k| calib.p_rect[i][k] * rv[k][j]).sum();
+        }
+    }
+    // (col, row, depth) of the points that land in the image, in file order.
+    let mut hits: Vec<(i64, i64, f64)> = Vec::new();
+    for pt in points.iter().filter(|pt| pt[0] >= 0.0) {
+        let v = [pt[0] as f64, pt[1] as f64, pt[2] as f64, 1.0];
+        let proj: [f64; 3] = std::array::from_fn(|i| (0..4).map(|k| p[i][k] * v[k]).sum());
+        let u = (proj[0] / proj[2]).round_ties_even() - 1.0;
+        let r = (proj[1] / proj[2]).round_ties_even() - 1.0;
+        if u >= 0.0 && r >= 0.0 && u < w as f64 && r < h as f64 {
+            hits.push((u as i64, r as i64, pt[0] as f64));
+        }
+    }
+    let mut depth = vec![0f64; w * h];
+    for &(u, r, d) in &hits {
+        depth[r as usize * w + u as usize] = d; // the last point per pixel, as numpy assigns
+    }
+    let mut groups: HashMap<i64, (usize, f64, usize)> = HashMap::new(); // index -> (first, min, count)
+    for (i, &(u, r, d)) in hits.iter().enumerate() {
+        let e = groups.entry(sub2ind(w, r, u)).or_insert((i, d, 0));
+        e.1 = e.1.min(d);
+        e.2 += 1;
+    }
+    for &(first, min, count) in groups.values() {
+        if count > 1 {
+            let (u, r, _) = hits[first];
+            depth[r as usize * w + u as usize] = min;
+        }
+    }
+    crate::map::Map {
+        height: h,
+        width: w,
+        data: depth.into_iter().map(|d| if d < 0.0 { 0.0 } else { d as f32 }).collect(),
+    }
+}
+
+/// KITTI velodyne points (`float32` x, y, z, reflectance).
+pub fn read_velodyne(path: &Path) -> Result<Vec<[f32; 4]>> {
+    let bytes = std::fs::read(path).with_context(|| format!("cannot read LiDAR scan {}", path.display()))?;
+    ensure!(
+        bytes.len() % 16 == 0,
+        "{}: {} bytes is not a whole number of (x, y, z, r) float32 points",
+        path.display(),
+        bytes.len()
+    );
+    Ok(bytes
+        .chunks_exact(16)
+        .map(|c| std::array::from_fn(|i| f32::from_le_bytes(c[4 * i..4 * i + 4].try_into().expect("4 bytes"))))
+        .collect())
 }
 
 /// One OXTS record's pose fields (the first six of 30 numbers).

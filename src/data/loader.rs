@@ -16,17 +16,33 @@ pub struct Loader<T> {
     _thread: std::thread::JoinHandle<()>,
 }
 
+/// What the samples' ground-truth depth is read for.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum GroundTruth {
+    /// Not read.
+    Skip,
+    /// Read where the line has it (the validation's metrics).
+    WherePresent,
+    /// Every sample must have it (depth supervision): a line without is an error.
+    Required,
+}
+
 impl<T: Send + 'static> Loader<T> {
     /// `batches[i]` lists the (line index, augmentation seed) of batch `i`'s samples.
     pub fn spawn(
         dataset: std::sync::Arc<Dataset>,
         batches: Vec<Vec<(usize, Option<u64>)>>,
-        with_depth: bool,
+        depth: GroundTruth,
         workers: usize,
         prefetch: usize,
         prepare: impl Fn(Vec<Sample>) -> T + Send + 'static,
     ) -> Result<Self> {
-        Self::spawn_with(move |i, seed| dataset.load(i, seed, with_depth), batches, workers, prefetch, prepare)
+        let load = move |i, seed| match depth {
+            GroundTruth::Skip => dataset.load(i, seed, false),
+            GroundTruth::WherePresent => dataset.load(i, seed, true),
+            GroundTruth::Required => dataset.load_with_depth(i, seed),
+        };
+        Self::spawn_with(load, batches, workers, prefetch, prepare)
     }
 
     /// [`Self::spawn`] for any data set: `load(index, augmentation seed)` reads one sample

@@ -2,14 +2,18 @@
 //! error `0.85 SSIM + 0.15 L1` (the fused kernel and its composed reference live in
 //! [`crate::ops::photometric`]), per-pixel minimum reprojection with auto-masking
 //! (`reprojection`), edge-aware smoothness (`smoothness`), the multi-scale view-synthesis
-//! objective that combines them (`objective`), and known motion as supervision (`velocity`).
+//! objective that combines them (`objective`), known motion as supervision (`velocity`) and
+//! ground-truth depth as supervision (`supervision`), FeatDepth's feature-metric loss
+//! (`feature_metric`).
 //! For ImageNet pretraining of the encoder: label-smoothed cross-entropy and top-k hits
 //! (`classification`).
 
 pub mod classification;
+pub mod feature_metric;
 pub mod objective;
 pub mod reprojection;
 pub mod smoothness;
+pub mod supervision;
 pub mod velocity;
 
 pub use crate::ops::photometric::{C1, C2, SSIM_WEIGHT, photometric_error, ssim};

@@ -7,6 +7,7 @@
 use burn::tensor::Tensor;
 use rand::Rng;
 
+use super::feature_metric::feature_error;
 use super::{ReprojectionOptions, min_reprojection, normalised_smooth_loss, photometric_error};
 use crate::geometry::{DEPTH_RANGE, disp_to_depth};
 use crate::ops::grid_sample::grid_sample_border;
@@ -39,6 +40,30 @@ pub struct ObjectiveOptions {
     /// Weight of the velocity loss with `Motion::Velocity`.
     #[serde(default = "velocity_weight")]
     pub velocity_weight: f32,
+    /// Ground-truth depth in the loss (beyond the paper; off by default).
+    #[serde(default)]
+    pub supervision: super::supervision::Supervision,
+    /// Which depth loss with `supervision`.
+    #[serde(default)]
+    pub supervision_loss: super::supervision::DepthLoss,
+    /// Weight of the depth loss (with `Supervision::Both`, against the objective's).
+    #[serde(default = "supervision_weight")]
+    pub supervision_weight: f32,
+    /// Weight of FeatDepth's feature-metric error beside the photometric one (0: off).
+    #[serde(default)]
+    pub feature_metric: f32,
+}
+
+fn supervision_weight() -> f32 {
+    super::supervision::SUPERVISION_WEIGHT
+}
+
+impl ObjectiveOptions {
+    /// Whether the depth is metric (known motion or ground truth in the loss) rather than up
+    /// to scale: metric depth is scored without median scaling.
+    pub fn is_metric(&self) -> bool {
+        self.motion.is_metric() || self.supervision.supervised()
+    }
 }
 
 fn velocity_weight() -> f32 {
@@ -55,11 +80,16 @@ impl Default for ObjectiveOptions {
             scale_weighting: ScaleWeighting::Official,
             motion: super::velocity::Motion::None,
             velocity_weight: super::velocity::VELOCITY_WEIGHT,
+            supervision: super::supervision::Supervision::None,
+            supervision_loss: super::supervision::DepthLoss::Silog,
+            supervision_weight: super::supervision::SUPERVISION_WEIGHT,
+            feature_metric: 0.0,
         }
     }
 }
 
 /// The images and cameras of one batch.
+#[derive(Clone)]
 pub struct Frames {
     /// Target frame `[B, 3, H, W]` (un-augmented).
     pub target: Tensor<4>,
@@ -73,6 +103,16 @@ pub struct Frames {
     /// `k` and `inv_k` are learned ([`crate::model::intrinsics`]): the warp differentiates
     /// through both.
     pub learned_k: bool,
+    /// With the feature-metric loss, the feature network's maps of the target and of each
+    /// source, `[B, C, H, W]` (not differentiated).
+    pub features: Option<FrameFeatures>,
+}
+
+/// The feature maps of a batch's frames ([`crate::model::feature::FeatureNet`]).
+#[derive(Clone)]
+pub struct FrameFeatures {
+    pub target: Tensor<4>,
+    pub sources: Vec<Tensor<4>>,
 }
 
 /// The loss and the per-scale terms.
@@ -96,14 +136,39 @@ pub fn objective(
     let [_, _, h, w] = frames.target.dims();
     // The un-warped sources compete in the minimum (auto-masking); they do not depend on the
     // networks, so they are computed once for all scales.
-    let identity: Option<Vec<Tensor<4>>> = (!opts.reprojection.disable_automasking)
-        .then(|| frames.sources.iter().map(|s| photometric_error(s.clone(), frames.target.clone())).collect());
+    let identity: Option<Vec<Tensor<4>>> = (!opts.reprojection.disable_automasking).then(|| {
+        (0..frames.sources.len())
+            .map(|i| {
+                let e = photometric_error(frames.sources[i].clone(), frames.target.clone());
+                match &frames.features {
+                    Some(f) => {
+                        e + feature_error(f.sources[i].clone(), f.target.clone()).mul_scalar(opts.feature_metric)
+                    }
+                    None => e,
+                }
+            })
+            .collect()
+    });
     let mut per_scale = Vec::with_capacity(disps.len());
     for (scale, disp) in disps.iter().enumerate() {
         let full = resize(disp.clone(), h, w);
         let (_, depth) = disp_to_depth(full, opts.min_depth, opts.max_depth);
-        let reprojection: Vec<Tensor<4>> =
-            frames.sources.iter().zip(poses).map(|(source, pose)| warp_error(&depth, source, pose, frames)).collect();
+        let reprojection: Vec<Tensor<4>> = (0..poses.len())
+            .map(|i| {
+                let grid = warp_grid(&depth, &poses[i], frames);
+                let e = photometric_error(
+                    grid_sample_border(frames.sources[i].clone(), grid.clone()),
+                    frames.target.clone(),
+                );
+                match &frames.features {
+                    Some(f) => {
+                        let warped = grid_sample_border(f.sources[i].clone(), grid);
+                        e + feature_error(warped, f.target.clone()).mul_scalar(opts.feature_metric)
+                    }
+                    None => e,
+                }
+            })
+            .collect();
         let (reproj_loss, _) = min_reprojection(reprojection, identity.clone(), opts.reprojection, rng);
         let smooth = normalised_smooth_loss(disp.clone(), frames.target_scaled[scale].clone());
         per_scale.push(reproj_loss + smooth.mul_scalar(opts.smoothness / (1u32 << scale) as f32));
@@ -125,6 +190,13 @@ pub fn automask(depth: &Tensor<4>, poses: &[Tensor<3>], frames: &Frames) -> Tens
 /// The photometric error `[B, 1, H, W]` of `source` warped into the target view by the target's
 /// `depth` `[B, 1, H, W]` and `pose` (target camera into the source's, `[B, 4, 4]`).
 pub fn warp_error(depth: &Tensor<4>, source: &Tensor<4>, pose: &Tensor<3>, frames: &Frames) -> Tensor<4> {
+    photometric_error(grid_sample_border(source.clone(), warp_grid(depth, pose, frames)), frames.target.clone())
+}
+
+/// Where each target pixel lands in a source view, `[B, H, W, 2]` in grid_sample's [-1, 1]
+/// coordinates, for the target's `depth` `[B, 1, H, W]` and `pose` (target camera into the
+/// source's, `[B, 4, 4]`).
+pub fn warp_grid(depth: &Tensor<4>, pose: &Tensor<3>, frames: &Frames) -> Tensor<4> {
     let b = depth.dims()[0];
     // Monodepth2's Project3D matrix P = (K T)[:3, :], then the fused projection. The fused
     // projection treats its inverse intrinsics as calibration (no gradient): learned ones
@@ -136,8 +208,7 @@ pub fn warp_error(depth: &Tensor<4>, source: &Tensor<4>, pose: &Tensor<3>, frame
     } else {
         (frames.inv_k.clone(), frames.k.clone().matmul(pose.clone()))
     };
-    let grid = project_depth(depth.clone(), inv_k, p.slice([0..b, 0..3, 0..4]));
-    photometric_error(grid_sample_border(source.clone(), grid), frames.target.clone())
+    project_depth(depth.clone(), inv_k, p.slice([0..b, 0..3, 0..4]))
 }
 
 /// Sums per-scale losses with the chosen weighting.

@@ -7,6 +7,7 @@
 pub mod architecture;
 pub mod classifier;
 pub mod dcmnet;
+pub mod feature;
 pub mod init;
 pub mod intrinsics;
 pub mod network;

@@ -292,7 +292,7 @@ impl NetConfig {
             input_scale: self.pose_input_scale,
             translation_gain: self.translation_gain,
         });
-        Ok(Networks { depth: DepthNet { encoder, decoder }, pose, intrinsics: None })
+        Ok(Networks { depth: DepthNet { encoder, decoder }, pose, intrinsics: None, features: None })
     }
 }
 
@@ -441,6 +441,8 @@ pub struct Networks {
     /// The cameras' learned intrinsics (`train --intrinsics learn`); a training-time part,
     /// not written to the weights a model predicts with.
     pub intrinsics: Option<super::intrinsics::LearnedIntrinsics>,
+    /// FeatDepth's feature network (`train --feature-metric`); a training-time part too.
+    pub features: Option<super::feature::FeatureNet>,
 }
 
 impl Networks {

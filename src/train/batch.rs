@@ -9,8 +9,11 @@ use rand_chacha::ChaCha8Rng;
 
 use crate::data::dataset::Sample;
 use crate::geometry::{Mat4, intrinsics, mat4_tensor};
-use crate::loss::objective::{Frames, ObjectiveOptions, objective};
+use crate::loss::feature_metric::feature_net_loss;
+use crate::loss::objective::{FrameFeatures, Frames, ObjectiveOptions, combine_scales, objective};
+use crate::loss::supervision::supervised_loss;
 use crate::loss::velocity::{Motion, velocity_loss_to};
+use crate::model::feature::FeatureNet;
 use crate::model::network::Networks;
 
 /// splitmix64 of the pair: independent random streams per (seed, position).
@@ -48,6 +51,9 @@ pub struct BatchTensors {
     /// Per source frame the distance travelled from the target `[B]`, when every sample has
     /// it (poses or speeds).
     pub travelled: Option<Vec<Tensor<1>>>,
+    /// Ground-truth depth at the training size `[B, 1, H, W]` (0 = none;
+    /// [`crate::map::Map::pool_nearest`]), when every sample has it.
+    pub depth_gt: Option<Tensor<4>>,
     /// Per sample, its camera (the index of its learned intrinsics) and whether it is
     /// mirrored.
     pub cameras: Vec<usize>,
@@ -88,12 +94,17 @@ pub fn collate(samples: &[Sample], h: usize, w: usize, device: &Device) -> Batch
             Some(Tensor::<1>::from_data(TensorData::new(d, [b]), device))
         })
         .collect::<Option<Vec<_>>>();
+    let depth_gt = samples
+        .iter()
+        .map(|s| s.depth_gt.as_ref().map(|m| m.pool_nearest(h, w).data))
+        .collect::<Option<Vec<Vec<f32>>>>()
+        .map(|maps| Tensor::<4>::from_data(TensorData::new(maps.concat(), [b, 1, h, w]), device));
     let mut color = color.into_iter();
     let target = color.next().expect("target frame");
-    let frames = Frames { target, target_scaled, sources: color.collect(), k, inv_k, learned_k: false };
+    let frames = Frames { target, target_scaled, sources: color.collect(), k, inv_k, learned_k: false, features: None };
     let cameras = samples.iter().map(|s| s.camera).collect();
     let flipped = samples.iter().map(|s| s.flipped).collect();
-    BatchTensors { color_aug, frames, motions, travelled, cameras, flipped }
+    BatchTensors { color_aug, frames, motions, travelled, depth_gt, cameras, flipped }
 }
 
 /// The objective of one batch and what it was computed from.
@@ -107,7 +118,8 @@ pub struct BatchLoss {
 }
 
 /// The objective of one batch: depth on the jittered target, the poses from the pose network
-/// (or, with `Motion::Poses`, the known ones), plus the velocity loss with `Motion::Velocity`.
+/// (or, with `Motion::Poses`, the known ones), plus the velocity loss with `Motion::Velocity`,
+/// plus the weighted depth loss with supervision (alone with `Supervision::Depth`: no poses).
 pub fn batch_loss(
     nets: &Networks,
     batch: &BatchTensors,
@@ -116,11 +128,35 @@ pub fn batch_loss(
     rng: &mut ChaCha8Rng,
 ) -> BatchLoss {
     let disps = nets.depth.forward(batch.color_aug[0].clone());
+    let supervised = opts.supervision.supervised().then(|| {
+        let gt = batch.depth_gt.as_ref().expect("ground truth: checked when each sample is read");
+        let range = (opts.min_depth, opts.max_depth);
+        let (_, per_scale) = supervised_loss(&disps, gt, range, opts.supervision_loss, opts.scale_weighting);
+        per_scale.into_iter().map(|l| l.mul_scalar(opts.supervision_weight)).collect::<Vec<_>>()
+    });
+    if !opts.supervision.self_supervised() {
+        let per_scale = supervised.expect("supervised");
+        let total = combine_scales(&per_scale, opts.scale_weighting);
+        return BatchLoss { total, per_scale, disps, poses: Vec::new() };
+    }
     let known = || batch.motions.clone().expect("known motion: checked when the data set is opened");
     let poses = if opts.motion == Motion::Poses { known() } else { predicted_poses(nets, batch, frame_ids) };
-    let learned = learned_frames(nets, batch);
-    let frames = learned.as_ref().unwrap_or(&batch.frames);
-    let out = objective(&disps, &poses, frames, opts, rng);
+    let mut frames = learned_frames(nets, batch).unwrap_or_else(|| batch.frames.clone());
+    let feature_loss = nets.features.as_ref().map(|net| {
+        let (features, loss) = frame_features(net, &frames);
+        frames.features = Some(features);
+        loss
+    });
+    let mut out = objective(&disps, &poses, &frames, opts, rng);
+    if let Some(l) = feature_loss {
+        // Only the feature network depends on it (its maps enter the objective detached).
+        out.total = out.total + l;
+    }
+    if let Some(terms) = supervised {
+        // The scales combine linearly: the total is the combination of the summed terms.
+        out.total = out.total + combine_scales(&terms, opts.scale_weighting);
+        out.per_scale = out.per_scale.into_iter().zip(terms).map(|(a, b)| a + b).collect();
+    }
     let total = match opts.motion {
         Motion::Velocity => {
             let travelled = batch.travelled.as_ref().expect("distances: checked when the data set is opened");
@@ -129,6 +165,21 @@ pub fn batch_loss(
         _ => out.total,
     };
     BatchLoss { total, per_scale: out.per_scale, disps, poses }
+}
+
+/// The feature network's maps of the target and the sources (detached, for the
+/// feature-metric error) and its own loss on those frames (reconstruction, discriminative,
+/// convergent), from one pass over all of them.
+fn frame_features(net: &FeatureNet, frames: &Frames) -> (FrameFeatures, Tensor<1>) {
+    let b = frames.target.dims()[0];
+    let images: Vec<Tensor<4>> = std::iter::once(&frames.target).chain(&frames.sources).cloned().collect();
+    let all = Tensor::cat(images, 0);
+    let (features, recon) = net.forward(all.clone());
+    let loss = feature_net_loss(features.clone(), recon, all);
+    let mut maps = features.detach().chunk(frames.sources.len() + 1, 0).into_iter();
+    let target = maps.next().expect("the target's features");
+    debug_assert_eq!(target.dims()[0], b);
+    (FrameFeatures { target, sources: maps.collect() }, loss)
 }
 
 /// With learned intrinsics, the batch's frames with the learned K (mirrored where the
@@ -145,6 +196,7 @@ pub fn learned_frames(nets: &Networks, batch: &BatchTensors) -> Option<Frames> {
         k,
         inv_k,
         learned_k: true,
+        features: None,
     })
 }
 

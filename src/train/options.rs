@@ -170,7 +170,18 @@ impl TrainOptions {
             self.initial_motion.is_none_or(f32::is_finite),
             "--initial-motion must be a number of metres per frame"
         );
-        ensure!(self.net.pose, "training needs the pose network");
+        let supervision = self.objective.supervision;
+        ensure!(
+            self.objective.supervision_weight.is_finite() && self.objective.supervision_weight > 0.0,
+            "--supervision-weight must be a positive number"
+        );
+        ensure!(self.net.pose || !supervision.self_supervised(), "training needs the pose network");
+        let fm = self.objective.feature_metric;
+        ensure!(fm.is_finite() && fm >= 0.0, "--feature-metric must be a non-negative weight");
+        ensure!(
+            fm == 0.0 || supervision.self_supervised(),
+            "--feature-metric goes with the view-synthesis loss: --supervision both, not depth"
+        );
         if let Some(seq) = &self.sequences {
             seq.check()?;
             ensure!(
@@ -183,6 +194,19 @@ impl TrainOptions {
             );
         }
         let ids = &self.frame_ids;
+        if !supervision.self_supervised() {
+            ensure!(
+                self.objective.motion == crate::loss::velocity::Motion::None,
+                "--motion goes with the view-synthesis loss: --supervision both, not depth"
+            );
+            ensure!(
+                self.sequences.as_ref().is_none_or(|s| s.learn_intrinsics.is_none()),
+                "--intrinsics learn needs the view-synthesis loss: --supervision both, not depth"
+            );
+            ensure!(ids == &[0], "--supervision depth reads the target frame alone (frame ids [0])");
+            self.net.check()?;
+            return self.net.check_memory(self.batch_size, Some(1), "--height/--width/--batch-size");
+        }
         let distinct = ids.iter().enumerate().all(|(i, a)| !ids[..i].contains(a));
         ensure!(
             ids.len() >= 2 && ids[0] == 0 && distinct,
@@ -195,6 +219,16 @@ impl TrainOptions {
         );
         self.net.check()?;
         self.net.check_memory(self.batch_size, Some(ids.len()), "--height/--width/--batch-size")
+    }
+
+    /// Sets the objective's depth supervision; the depth loss alone (`Supervision::Depth`)
+    /// reads the target frame only and trains no pose network.
+    pub fn set_supervision(&mut self, supervision: crate::loss::supervision::Supervision) {
+        self.objective.supervision = supervision;
+        if !supervision.self_supervised() {
+            self.frame_ids = vec![0];
+            self.net.pose = false;
+        }
     }
 
     /// The image file extension of the data set.
@@ -436,6 +470,15 @@ pub struct Overrides {
     pub motion: Option<crate::loss::velocity::Motion>,
     /// `--velocity-weight`: the velocity loss's weight.
     pub velocity_weight: Option<f32>,
+    /// `--supervision`: ground-truth depth in the loss. `depth` takes the pose network and
+    /// the source frames away (the target only).
+    pub supervision: Option<crate::loss::supervision::Supervision>,
+    /// `--supervision-loss`: SILog or BerHu.
+    pub supervision_loss: Option<crate::loss::supervision::DepthLoss>,
+    /// `--supervision-weight`: the depth loss's weight.
+    pub supervision_weight: Option<f32>,
+    /// `--feature-metric`: the weight of FeatDepth's feature-metric error (0: off).
+    pub feature_metric: Option<f32>,
     /// `--min-depth`: the near end of `disp_to_depth`, metres.
     pub min_depth: Option<f32>,
     /// `--max-depth`: the far end of `disp_to_depth`, metres.
@@ -481,10 +524,27 @@ impl Overrides {
         obj.smoothness = self.disparity_smoothness.unwrap_or(obj.smoothness);
         obj.motion = self.motion.unwrap_or(obj.motion);
         obj.velocity_weight = self.velocity_weight.unwrap_or(obj.velocity_weight);
+        obj.supervision_loss = self.supervision_loss.unwrap_or(obj.supervision_loss);
+        obj.supervision_weight = self.supervision_weight.unwrap_or(obj.supervision_weight);
+        obj.feature_metric = self.feature_metric.unwrap_or(obj.feature_metric);
         obj.min_depth = self.min_depth.unwrap_or(obj.min_depth);
         obj.max_depth = self.max_depth.unwrap_or(obj.max_depth);
         obj.reprojection.avg_reprojection |= self.avg_reprojection;
         obj.reprojection.disable_automasking |= self.disable_automasking;
+        if let Some(supervision) = self.supervision {
+            if !supervision.self_supervised() {
+                // The depth loss alone: no pose network to train, the target frame only.
+                ensure!(
+                    self.frame_ids.is_none(),
+                    "--frame-ids has no use with --supervision depth (the target frame alone is read)"
+                );
+                ensure!(
+                    self.motion.is_none_or(|m| m == crate::loss::velocity::Motion::None),
+                    "--motion goes with the view-synthesis loss: --supervision both, not depth"
+                );
+            }
+            o.set_supervision(supervision);
+        }
         o.seed = self.seed.unwrap_or(o.seed);
         self.limits.apply(&mut o);
         o.log_every = self.log_every.unwrap_or(o.log_every);

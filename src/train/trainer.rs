@@ -30,8 +30,9 @@ use super::run_loop::{
 };
 use super::validation::{ValResult, validation_pass};
 use crate::data::dataset::{Dataset, DatasetOptions, Sample};
-use crate::data::loader::Loader;
+use crate::data::loader::{GroundTruth, Loader};
 use crate::data::sequences::Part;
+use crate::model::feature::FeatureNet;
 use crate::model::intrinsics::LearnedIntrinsics;
 use crate::model::network::Networks;
 
@@ -132,10 +133,14 @@ impl Trainer {
         let opts = &self.opts;
         let known_motion = opts.objective.motion.is_metric();
         let poses = opts.objective.motion == crate::loss::velocity::Motion::Poses;
+        let supervised = opts.objective.supervision.supervised();
         let train = self.dataset(&opts.split_file, Part::Train)?;
-        train.check_files(false)?;
+        train.check_files(supervised)?;
         if known_motion {
             train.check_motion(poses)?;
+        }
+        if supervised {
+            train.check_depth_present()?;
         }
         anyhow::ensure!(
             train.len() >= opts.batch_size,
@@ -158,6 +163,9 @@ impl Trainer {
                 d.check_files(true)?;
                 if known_motion {
                     d.check_motion(poses)?;
+                }
+                if supervised {
+                    d.check_depth_present()?;
                 }
                 Some(Arc::new(d))
             }
@@ -273,6 +281,7 @@ impl Trainer {
         }
         let mut nets = self.opts.net.init(&cpu)?;
         nets.intrinsics = cameras.map(|c| LearnedIntrinsics::new(&c, self.opts.net.width, self.opts.net.height, &cpu));
+        nets.features = (self.opts.objective.feature_metric > 0.0).then(|| FeatureNet::new(&cpu));
         if !from_checkpoint {
             // Drawn here, not at the first step's forward pass (which would draw them from
             // the training device's generator, after stochastic depth's reseeding).
@@ -340,7 +349,8 @@ impl Trainer {
         // step runs.
         let (h, w, device) = (opts.net.height, opts.net.width, self.device.clone());
         let collated = move |s: Vec<Sample>| (s.len(), collate(&s, h, w, &device));
-        let loader = Loader::spawn(train.clone(), remaining, false, opts.num_workers, 2, collated)?;
+        let depth = if opts.objective.supervision.supervised() { GroundTruth::Required } else { GroundTruth::Skip };
+        let loader = Loader::spawn(train.clone(), remaining, depth, opts.num_workers, 2, collated)?;
         for samples in loader {
             if let Some(signal) = self.stop.as_ref().map(|s| s.load(Ordering::SeqCst)).filter(|&s| s != 0) {
                 return Ok(EpochEnd::Interrupted(format!("stop requested by {}", signal_name(signal))));
@@ -391,6 +401,9 @@ impl Trainer {
                 groups.push((k_lr, GradientsParams::from_module(&mut grads, cameras)));
             }
             groups.push((lr, GradientsParams::from_module(&mut grads, &state.nets.depth)));
+            if let Some(features) = &state.nets.features {
+                groups.push((lr, GradientsParams::from_module(&mut grads, features)));
+            }
             for (rate, g) in groups {
                 state.nets = state.optim.step(rate, state.nets.clone(), g);
             }

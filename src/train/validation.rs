@@ -13,7 +13,7 @@ use rand_chacha::ChaCha8Rng;
 use super::batch::{BatchLoss, BatchTensors, batch_loss, collate, learned_frames, scalar};
 use super::options::TrainOptions;
 use crate::data::dataset::{Dataset, Sample};
-use crate::data::loader::Loader;
+use crate::data::loader::{GroundTruth, Loader};
 use crate::eval::metrics::{DepthMetrics, evaluate_image, masked_pairs, median, median_ratio, valid_depth};
 use crate::geometry::disp_to_depth;
 use crate::loss::objective::ObjectiveOptions;
@@ -141,7 +141,8 @@ pub fn validation_pass(
         let b = collate(&s, h, w, &dev);
         (s, b)
     };
-    let loader = Loader::spawn(data.clone(), batches.clone(), true, opts.num_workers, 2, collated)?;
+    let depth = if opts.objective.supervision.supervised() { GroundTruth::Required } else { GroundTruth::WherePresent };
+    let loader = Loader::spawn(data.clone(), batches.clone(), depth, opts.num_workers, 2, collated)?;
     let mut rng = ChaCha8Rng::seed_from_u64(opts.seed);
     let mut tally = Tally::default();
     for (ids, samples) in batches.iter().zip(loader) {
@@ -186,7 +187,7 @@ pub fn depth_metrics_for(
     objective: &ObjectiveOptions,
     max_depth: f32,
 ) -> Option<(DepthMetrics, f32)> {
-    let scaling = !objective.motion.is_metric();
+    let scaling = !objective.is_metric();
     metrics_with(disp, gt, objective, max_depth)(scaling)
 }
 
@@ -228,7 +229,7 @@ pub fn evaluate_split(
     max_depth: f32,
     device: &Device,
 ) -> Result<SplitMetrics> {
-    let scaling = !objective.motion.is_metric();
+    let scaling = !objective.is_metric();
     let (mut model, mut scaled, mut baseline) = (Vec::new(), Vec::new(), Vec::new());
     for i in 0..data.len() {
         let s = data.load(i, None, true)?;
@@ -269,7 +270,7 @@ fn pictures(nets: &Networks, batch: &BatchTensors, out: &BatchLoss, opts: &Train
         let (values, hs, ws) = first(disp);
         images.push(picture(format!("val/disp_{s}"), ws, hs, crate::viz::colorize(&Map::new(hs, ws, values))));
     }
-    if !opts.objective.reprojection.disable_automasking {
+    if !opts.objective.reprojection.disable_automasking && !out.poses.is_empty() {
         let learned = learned_frames(nets, batch);
         let frames = learned.as_ref().unwrap_or(&batch.frames);
         let (_, depth) = disp_to_depth(out.disps[0].clone(), opts.objective.min_depth, opts.objective.max_depth);

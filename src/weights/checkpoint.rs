@@ -22,10 +22,11 @@ pub const META_KEY: &str = "swindepth";
 pub const PARTS_KEY: &str = "swindepth_parts";
 
 /// Writes `nets` and `config` to `path` (temporary file + rename): the model, without the
-/// training-time learned intrinsics (the run's `intrinsics.json` holds them).
+/// training-time parts: the learned intrinsics (the run's `intrinsics.json` holds them) and
+/// the feature network of the feature-metric loss.
 pub fn save(path: &Path, nets: &Networks, config: &NetConfig) -> Result<()> {
     let store = SafetensorsStore::from_bytes(None).metadata(META_KEY, serde_json::to_string(config)?);
-    let model = Networks { intrinsics: None, ..nets.clone() };
+    let model = Networks { intrinsics: None, features: None, ..nets.clone() };
     write_store(path, &model, store)
 }
 
