@@ -2,7 +2,7 @@
 //! encoder-decoder without skip connections that reconstructs its input image; its last
 //! hidden map at the input's resolution is the feature map the feature-metric loss compares
 //! (`train --feature-metric W`). Trained by its own loss (reconstruction with FeatDepth's
-//! discriminative and convergent terms, [`crate::loss::feature_metric`]), so that its features
+//! discriminative and convergent terms, `loss::feature_metric`), so that its features
 //! vary smoothly across textureless regions, where the photometric error is flat: the warped
 //! feature error has wide basins. A training-time part, as the learned intrinsics: in the
 //! checkpoints, not in the weights a model predicts with.
