@@ -533,14 +533,11 @@ impl Overrides {
         obj.reprojection.disable_automasking |= self.disable_automasking;
         if let Some(supervision) = self.supervision {
             if !supervision.self_supervised() {
-                // The depth loss alone: no pose network to train, the target frame only.
+                // The depth loss alone: no pose network to train, the target frame only (what
+                // else does not go with it, `check` refuses).
                 ensure!(
                     self.frame_ids.is_none(),
                     "--frame-ids has no use with --supervision depth (the target frame alone is read)"
-                );
-                ensure!(
-                    self.motion.is_none_or(|m| m == crate::loss::velocity::Motion::None),
-                    "--motion goes with the view-synthesis loss: --supervision both, not depth"
                 );
             }
             o.set_supervision(supervision);
