@@ -26,8 +26,11 @@ use crate::ops::resize::resize;
 /// Channels of the feature map.
 pub const FEATURE_CHANNELS: usize = 16;
 
-/// Channels of the encoder's levels (1, 1/2, 1/4, 1/8).
+/// Channels of the encoder's levels (1, 1/2, 1/4, 1/8 of its input).
 const LEVELS: [usize; 4] = [16, 32, 64, 64];
+
+/// Channels of the decoder's levels (1/4, 1/2, 1).
+const DECODER: [usize; 3] = [32, 16, FEATURE_CHANNELS];
 
 /// The feature network.
 #[derive(Module, Debug)]
@@ -47,23 +50,13 @@ fn conv3x3(cin: usize, cout: usize, device: &Device) -> Conv2d {
 
 impl FeatureNet {
     pub fn new(device: &Device) -> Self {
-        let mut cin = 3;
-        let encoder = LEVELS
-            .iter()
-            .map(|&c| {
-                let conv = conv3x3(cin, c, device);
-                cin = c;
-                conv
-            })
-            .collect();
-        let decoder = [32, 16, FEATURE_CHANNELS]
-            .iter()
-            .map(|&c| {
-                let conv = conv3x3(cin, c, device);
-                cin = c;
-                conv
-            })
-            .collect();
+        // A chain of 3x3 convolutions from `cin` through `channels`.
+        let chain = |cin: usize, channels: &[usize]| -> Vec<Conv2d> {
+            let inputs = std::iter::once(cin).chain(channels.iter().copied());
+            inputs.zip(channels).map(|(i, &o)| conv3x3(i, o, device)).collect()
+        };
+        let encoder = chain(3, &LEVELS);
+        let decoder = chain(LEVELS[3], &DECODER);
         Self {
             encoder,
             decoder,
