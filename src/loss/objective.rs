@@ -138,20 +138,20 @@ pub fn objective(
     // networks, so they are computed once for all scales.
     let identity: Option<Vec<Tensor<4>>> = (!opts.reprojection.disable_automasking)
         .then(|| frames.sources.iter().map(|s| photometric_error(s.clone(), frames.target.clone())).collect());
-    // The feature-metric error enters at the finest scale only: the official weighting gives
-    // the others a tenth, a hundredth and a thousandth of its weight, and each costs a warp of
-    // every feature map.
-    let identity_features: Option<Vec<Tensor<4>>> = frames.features.as_ref().zip(identity.as_ref()).map(|(f, id)| {
-        id.iter()
-            .zip(&f.sources)
-            .map(|(e, s)| e.clone() + feature_error(s.clone(), f.target.clone()).mul_scalar(opts.feature_metric))
-            .collect()
-    });
+    // With the feature-metric loss, the un-warped sources' errors carry its term too.
+    let identity = match (&frames.features, identity) {
+        (Some(f), Some(id)) => Some(
+            id.into_iter()
+                .zip(&f.sources)
+                .map(|(e, s)| e + feature_error(s.clone(), f.target.clone()).mul_scalar(opts.feature_metric))
+                .collect(),
+        ),
+        (_, id) => id,
+    };
     let mut per_scale = Vec::with_capacity(disps.len());
     for (scale, disp) in disps.iter().enumerate() {
         let full = resize(disp.clone(), h, w);
         let (_, depth) = disp_to_depth(full, opts.min_depth, opts.max_depth);
-        let features = frames.features.as_ref().filter(|_| scale == 0);
         let reprojection: Vec<Tensor<4>> = (0..poses.len())
             .map(|i| {
                 let grid = warp_grid(&depth, &poses[i], frames);
@@ -159,7 +159,7 @@ pub fn objective(
                     grid_sample_border(frames.sources[i].clone(), grid.clone()),
                     frames.target.clone(),
                 );
-                match features {
+                match &frames.features {
                     Some(f) => {
                         let warped = grid_sample_border(f.sources[i].clone(), grid);
                         e + feature_error(warped, f.target.clone()).mul_scalar(opts.feature_metric)
@@ -168,8 +168,7 @@ pub fn objective(
                 }
             })
             .collect();
-        let identity = if features.is_some() { identity_features.clone() } else { identity.clone() };
-        let (reproj_loss, _) = min_reprojection(reprojection, identity, opts.reprojection, rng);
+        let (reproj_loss, _) = min_reprojection(reprojection, identity.clone(), opts.reprojection, rng);
         let smooth = normalised_smooth_loss(disp.clone(), frames.target_scaled[scale].clone());
         per_scale.push(reproj_loss + smooth.mul_scalar(opts.smoothness / (1u32 << scale) as f32));
     }

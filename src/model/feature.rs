@@ -7,8 +7,7 @@
 //! feature error has wide basins. A training-time part, as the learned intrinsics: in the
 //! checkpoints, not in the weights a model predicts with.
 //!
-//! Ours is sized for the CPU (and the trainer runs it at half the frames' resolution,
-//! upsampling its features): 3 -> 16 -> 32 -> 64 -> 64 channels at 1, 1/2, 1/4, 1/8 (3x3
+//! Ours is sized for the CPU: 3 -> 16 -> 32 -> 64 -> 64 channels at 1, 1/2, 1/4, 1/8 (3x3
 //! convolutions, ReLU, 2x2 average pooling), back up by bilinear upsampling and 3x3
 //! convolutions to 16 channels, features `tanh` (bounded, so the discriminative term cannot
 //! grow them without end), the image `sigmoid` of a 3x3 convolution of the features (so the

@@ -15,7 +15,6 @@ use crate::loss::supervision::supervised_loss;
 use crate::loss::velocity::{Motion, velocity_loss_to};
 use crate::model::feature::FeatureNet;
 use crate::model::network::Networks;
-use crate::ops::resize::resize;
 
 /// splitmix64 of the pair: independent random streams per (seed, position).
 pub fn mix(a: u64, b: u64) -> u64 {
@@ -169,20 +168,19 @@ pub fn batch_loss(
 }
 
 /// The feature network's maps of the target and the sources (detached, for the
-/// feature-metric error) and its own loss on the target (reconstruction, discriminative,
-/// convergent, as FeatDepth's on its target frame); the sources in one pass that backward
-/// never visits. The network runs at half the frames' resolution (a quarter of the cost; its
-/// features are smooth by design), the maps are upsampled bilinearly to the frames' size.
+/// feature-metric error) and its own loss on all of them (reconstruction, discriminative,
+/// convergent), from one pass at the frames' resolution. (At half resolution, with the loss on
+/// the target alone and the error at the finest scale only, the step cost 1.1-1.3x the
+/// photometric one instead of 2.4-2.6x, but the near band no longer improved: README, "The
+/// demo".)
 fn frame_features(net: &FeatureNet, frames: &Frames) -> (FrameFeatures, Tensor<1>) {
-    let [_, _, h, w] = frames.target.dims();
-    let half = |t: Tensor<4>| resize(t, h / 2, w / 2);
-    let target_half = half(frames.target.clone());
-    let (target, recon) = net.forward(target_half.clone());
-    let loss = feature_net_loss(target.clone(), recon, target_half);
-    let (sources, _) = net.forward(half(Tensor::cat(frames.sources.clone(), 0)));
-    let full = |t: Tensor<4>| resize(t.detach(), h, w);
-    let sources = full(sources).chunk(frames.sources.len(), 0);
-    (FrameFeatures { target: full(target), sources }, loss)
+    let images: Vec<Tensor<4>> = std::iter::once(&frames.target).chain(&frames.sources).cloned().collect();
+    let all = Tensor::cat(images, 0);
+    let (features, recon) = net.forward(all.clone());
+    let loss = feature_net_loss(features.clone(), recon, all);
+    let mut maps = features.detach().chunk(frames.sources.len() + 1, 0).into_iter();
+    let target = maps.next().expect("the target's features");
+    (FrameFeatures { target, sources: maps.collect() }, loss)
 }
 
 /// With learned intrinsics, the batch's frames with the learned K (mirrored where the
