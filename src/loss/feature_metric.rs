@@ -8,6 +8,8 @@
 
 use burn::tensor::Tensor;
 
+use super::smoothness::gradients;
+
 /// FeatDepth's weights of the discriminative and convergent terms.
 pub const DISCRIMINATIVE_WEIGHT: f32 = 1e-3;
 pub const CONVERGENT_WEIGHT: f32 = 1e-3;
@@ -16,14 +18,6 @@ pub const CONVERGENT_WEIGHT: f32 = 1e-3;
 /// `|a - b|` for feature maps `[B, C, H, W]`.
 pub fn feature_error(a: Tensor<4>, b: Tensor<4>) -> Tensor<4> {
     (a - b).abs().mean_dim(1)
-}
-
-/// First differences along x and y of `t` `[B, C, H, W]`: `[B, C, H, W-1]`, `[B, C, H-1, W]`.
-fn gradients(t: Tensor<4>) -> (Tensor<4>, Tensor<4>) {
-    let [b, c, h, w] = t.dims();
-    let dx = t.clone().slice([0..b, 0..c, 0..h, 0..w - 1]) - t.clone().slice([0..b, 0..c, 0..h, 1..w]);
-    let dy = t.clone().slice([0..b, 0..c, 0..h - 1, 0..w]) - t.slice([0..b, 0..c, 1..h, 0..w]);
-    (dx, dy)
 }
 
 /// The discriminative term `-mean(exp(-|d I|) |d phi|)` over x and y (`|.|` averaged over

@@ -5,18 +5,20 @@ use burn::tensor::Tensor;
 /// Monodepth2's `get_smooth_loss`: edge-aware first-order smoothness of `disp`
 /// `[B, 1, H, W]` weighted by `exp(-|grad img|)` of `img` `[B, 3, H, W]`.
 pub fn smooth_loss(disp: Tensor<4>, img: Tensor<4>) -> Tensor<1> {
-    let [b, _, h, w] = disp.dims();
-    let c = img.dims()[1];
-    let dx = |t: Tensor<4>, ch: usize| {
-        (t.clone().slice([0..b, 0..ch, 0..h, 0..w - 1]) - t.slice([0..b, 0..ch, 0..h, 1..w])).abs()
-    };
-    let dy = |t: Tensor<4>, ch: usize| {
-        (t.clone().slice([0..b, 0..ch, 0..h - 1, 0..w]) - t.slice([0..b, 0..ch, 1..h, 0..w])).abs()
-    };
-    let img = img.detach();
-    let wx = dx(img.clone(), c).mean_dim(1).neg().exp();
-    let wy = dy(img, c).mean_dim(1).neg().exp();
-    (dx(disp.clone(), 1) * wx).mean() + (dy(disp, 1) * wy).mean()
+    let (ix, iy) = gradients(img.detach());
+    let wx = ix.abs().mean_dim(1).neg().exp();
+    let wy = iy.abs().mean_dim(1).neg().exp();
+    let (dx, dy) = gradients(disp);
+    (dx.abs() * wx).mean() + (dy.abs() * wy).mean()
+}
+
+/// First differences along x and y of `t` `[B, C, H, W]` (`t[x] - t[x + 1]`): `[B, C, H, W-1]`
+/// and `[B, C, H-1, W]` (the smoothness's and the feature-metric terms' gradients).
+pub fn gradients(t: Tensor<4>) -> (Tensor<4>, Tensor<4>) {
+    let [b, c, h, w] = t.dims();
+    let dx = t.clone().slice([0..b, 0..c, 0..h, 0..w - 1]) - t.clone().slice([0..b, 0..c, 0..h, 1..w]);
+    let dy = t.clone().slice([0..b, 0..c, 0..h - 1, 0..w]) - t.slice([0..b, 0..c, 1..h, 0..w]);
+    (dx, dy)
 }
 
 /// Smoothness as Monodepth2's trainer applies it: on the disparity divided by its per-image
