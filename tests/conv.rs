@@ -68,6 +68,16 @@ fn edge_shapes_of_the_shifted_products() {
 }
 
 #[test]
+fn planes_smaller_than_the_channels_go_through_the_unfolded_input() {
+    // Output pixels per image <= output channels (the pose ResNet's deep layers): im2col.
+    check(3, 6, 40, 2, 3, 3, 1, true, 14);
+    check(2, 4, 20, 4, 1, 3, 1, false, 15);
+    check(2, 3, 16, 5, 4, 3, 0, true, 16);
+    check(1, 2, 30, 3, 4, 5, 2, false, 17);
+    check(4, 8, 8, 1, 4, 3, 1, true, 18);
+}
+
+#[test]
 fn gradients_match_finite_differences() {
     let mut r = rng(8);
     let s = ConvShape { n: 1, cin: 2, h: 5, w: 6, cout: 3, k: 3, pad: 1 };

@@ -29,7 +29,7 @@ use burn::tensor::Tensor;
 use gemm::Parallelism;
 use rayon::prelude::*;
 
-use super::{dims, flex_from_vec, flex_to_vec, kernel_runs, transpose};
+use super::{dims, flex_from_vec, flex_to_vec, kernel_runs, par_transpose};
 
 /// Shapes of one convolution.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -57,6 +57,14 @@ impl ConvShape {
     /// Whether the input itself is the matrix (1x1, no padding).
     fn direct(&self) -> bool {
         self.k == 1 && self.pad == 0
+    }
+    /// Whether the products go through the unfolded input (im2col) instead of the per-tap
+    /// shifts: when an image has no more output pixels than there are output channels, the
+    /// weights outweigh the pixels (the pose ResNet's deep layers: 512 channels on 1x4
+    /// pixels), and the shifted path's regrouping of the weights and its per-image products
+    /// that each read all of them cost more than unfolding the few pixels once.
+    fn unfolded(&self) -> bool {
+        !self.direct() && self.ho() * self.wo() <= self.cout
     }
     /// Padded plane `(rows, cols)`; `cols` is also the row stride of the wide output.
     fn padded(&self) -> (usize, usize) {
@@ -148,14 +156,14 @@ fn wide_copy(wide: &mut [f32], plane: usize, stride: usize, out: &mut [f32], ho:
 /// `[(Cout, Cin), k*k]`.
 fn weights_per_tap(weight: &[f32], s: &ConvShape) -> Vec<f32> {
     let mut taps = vec![0f32; weight.len()];
-    transpose(weight, s.cout * s.cin, s.k * s.k, &mut taps);
+    par_transpose(weight, s.cout * s.cin, s.k * s.k, &mut taps);
     taps
 }
 
 /// The inverse of [`weights_per_tap`]: `[k*k, Cout, Cin]` -> `[Cout, Cin, k, k]`.
 fn weights_from_taps(taps: &[f32], s: &ConvShape) -> Vec<f32> {
     let mut weight = vec![0f32; taps.len()];
-    transpose(taps, s.k * s.k, s.cout * s.cin, &mut weight);
+    par_transpose(taps, s.k * s.k, s.cout * s.cin, &mut weight);
     weight
 }
 
@@ -195,6 +203,9 @@ pub fn forward(x: &[f32], weight: &[f32], bias: Option<&[f32]>, s: ConvShape) ->
         }
         return out;
     }
+    if s.unfolded() {
+        return forward_unfolded(x, weight, bias, &s);
+    }
     let (hp, wp) = s.padded();
     let taps = weights_per_tap(weight, &s);
     let mut xpad = vec![0f32; s.cin * hp * wp];
@@ -227,6 +238,120 @@ pub fn forward(x: &[f32], weight: &[f32], bias: Option<&[f32]>, s: ConvShape) ->
     out
 }
 
+/// The unfolded input of all images: `[Cin*k*k, N*Ho*Wo]`, row `(ci*k + ky)*k + kx` (the
+/// weight's own column order), column `i*Ho*Wo + y*Wo + x`, zero where the tap reads padding.
+fn unfold(x: &[f32], s: &ConvShape) -> Vec<f32> {
+    let (ho, wo, k) = (s.ho(), s.wo(), s.k);
+    let (hw, cols) = (ho * wo, s.n * s.ho() * s.wo());
+    let mut xcol = vec![0f32; s.kk() * cols];
+    xcol.par_chunks_mut(cols).enumerate().for_each(|(r, row)| {
+        let (ci, ky, kx) = (r / (k * k), r / k % k, r % k);
+        for i in 0..s.n {
+            let plane = &x[(i * s.cin + ci) * s.h * s.w..][..s.h * s.w];
+            for y in 0..ho {
+                let Some(yy) = (y + ky).checked_sub(s.pad).filter(|&v| v < s.h) else { continue };
+                for xo in 0..wo {
+                    if let Some(xx) = (xo + kx).checked_sub(s.pad).filter(|&v| v < s.w) {
+                        row[i * hw + y * wo + xo] = plane[yy * s.w + xx];
+                    }
+                }
+            }
+        }
+    });
+    xcol
+}
+
+/// The forward through the unfolded input: one product `W [Cout, Cin*k*k] · Xcol` for all
+/// images, on the weight as it is stored.
+fn forward_unfolded(x: &[f32], weight: &[f32], bias: Option<&[f32]>, s: &ConvShape) -> Vec<f32> {
+    let (hw, cols, kk) = (s.ho() * s.wo(), s.n * s.ho() * s.wo(), s.kk());
+    let xcol = unfold(x, s);
+    let mut y = vec![0f32; s.cout * cols];
+    if let Some(b) = bias {
+        y.chunks_mut(cols).zip(b).for_each(|(row, &b)| row.fill(b));
+    }
+    // SAFETY: W is cout x kk, Xcol kk x cols, the destination cout x cols.
+    unsafe {
+        matmul(
+            s.cout,
+            cols,
+            kk,
+            y.as_mut_ptr(),
+            cols,
+            bias.is_some(),
+            weight.as_ptr(),
+            kk,
+            false,
+            xcol.as_ptr(),
+            cols,
+            false,
+        )
+    };
+    let mut out = vec![0f32; s.n * s.cout * hw];
+    out.par_chunks_mut(hw).enumerate().for_each(|(j, o)| {
+        let (i, c) = (j / s.cout, j % s.cout);
+        o.copy_from_slice(&y[c * cols + i * hw..][..hw]);
+    });
+    out
+}
+
+/// [`backward`] through the unfolded input: `dW = dY · Xcolᵀ` in the weight's layout, and
+/// `dXcol = Wᵀ · dY` folded back (each tap's contributions added into the input's pixels).
+/// Returns dW and writes dX where given.
+fn backward_unfolded(x: &[f32], weight: &[f32], grad: &[f32], s: &ConvShape, dx: Option<&mut Vec<f32>>) -> Vec<f32> {
+    let (ho, wo, k) = (s.ho(), s.wo(), s.k);
+    let (hw, cols, kk) = (ho * wo, s.n * ho * wo, s.kk());
+    let xcol = unfold(x, s);
+    // dY as [Cout, N*Ho*Wo], the unfolded columns' order.
+    let mut gy = vec![0f32; s.cout * cols];
+    gy.par_chunks_mut(cols).enumerate().for_each(|(c, row)| {
+        for i in 0..s.n {
+            row[i * hw..][..hw].copy_from_slice(&grad[(i * s.cout + c) * hw..][..hw]);
+        }
+    });
+    let mut dw = vec![0f32; s.cout * kk];
+    // SAFETY: dY is cout x cols, Xcolᵀ reads Xcol's kk rows as columns; dW is cout x kk.
+    unsafe {
+        matmul(s.cout, kk, cols, dw.as_mut_ptr(), kk, false, gy.as_ptr(), cols, false, xcol.as_ptr(), cols, true)
+    };
+    if let Some(dx) = dx {
+        let mut dcol = vec![0f32; kk * cols];
+        // SAFETY: Wᵀ reads W's cout rows as columns (kk x cout), dY is cout x cols.
+        unsafe {
+            matmul(
+                kk,
+                cols,
+                s.cout,
+                dcol.as_mut_ptr(),
+                cols,
+                false,
+                weight.as_ptr(),
+                kk,
+                true,
+                gy.as_ptr(),
+                cols,
+                false,
+            )
+        };
+        dx.par_chunks_mut(s.h * s.w).enumerate().for_each(|(j, plane)| {
+            let (i, ci) = (j / s.cin, j % s.cin);
+            for t in 0..k * k {
+                let (ky, kx) = (t / k, t % k);
+                let row = &dcol[(ci * k * k + t) * cols + i * hw..][..hw];
+                for y in 0..ho {
+                    let Some(yy) = (y + ky).checked_sub(s.pad).filter(|&v| v < s.h) else { continue };
+                    for xo in 0..wo {
+                        if let Some(xx) = (xo + kx).checked_sub(s.pad).filter(|&v| v < s.w) {
+                            plane[yy * s.w + xx] += row[y * wo + xo];
+                        }
+                    }
+                }
+            }
+        });
+    }
+    dw
+}
+
 /// Backward: gradients to the input (when `want_x`), the weight and the bias.
 pub fn backward(
     x: &[f32],
@@ -239,6 +364,8 @@ pub fn backward(
     let mut dx = want_x.then(|| vec![0f32; s.n * s.cin * s.h * s.w]);
     let dw = if s.direct() {
         backward_direct(x, weight, grad, s, dx.as_mut())
+    } else if s.unfolded() {
+        backward_unfolded(x, weight, grad, &s, dx.as_mut())
     } else {
         backward_taps(x, weight, grad, s, dx.as_mut())
     };

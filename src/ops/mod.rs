@@ -116,6 +116,44 @@ pub(crate) fn flex_from_vec(data: Vec<f32>, shape: Vec<usize>) -> FlexTensor {
     FlexTensor::from_data(TensorData::new(data, shape))
 }
 
+/// [`transpose`] over the pool's threads, for the large and narrow matrices of the weight
+/// regrouping (`[Cout*Cin, k*k]` and back: the pose ResNet's 11 M weights are regrouped on
+/// every pass). The long side is cut into bands; a band reads its part of `src` (a few KB,
+/// in L1) once per short-side index and writes one contiguous run of `dst` each time.
+pub(crate) fn par_transpose(src: &[f32], rows: usize, cols: usize, dst: &mut [f32]) {
+    use rayon::prelude::*;
+    const BAND: usize = 512;
+    let (src, dst) = (&src[..rows * cols], &mut dst[..rows * cols]);
+    if rows * cols < 1 << 15 {
+        return transpose(src, rows, cols, dst);
+    }
+    if cols >= rows {
+        // Bands of src columns: dst rows c0..c1, contiguous, each gathered from `rows` streams.
+        dst.par_chunks_mut(BAND * rows).enumerate().for_each(|(b, d)| {
+            for (i, out) in d.chunks_exact_mut(rows).enumerate() {
+                let c = b * BAND + i;
+                for (r, v) in out.iter_mut().enumerate() {
+                    *v = src[r * cols + c];
+                }
+            }
+        });
+        return;
+    }
+    // Bands of src rows: band b writes dst[c * rows + r0..r1] for every c, disjoint across bands.
+    let ptr = SendPtr(dst.as_mut_ptr());
+    (0..rows.div_ceil(BAND)).into_par_iter().for_each(|b| {
+        let (r0, r1) = (b * BAND, ((b + 1) * BAND).min(rows));
+        let part = &src[r0 * cols..r1 * cols];
+        for c in 0..cols {
+            // SAFETY: inside dst (c < cols, r1 <= rows), and no other band writes these.
+            let out = unsafe { std::slice::from_raw_parts_mut(ptr.get().add(c * rows + r0), r1 - r0) };
+            for (v, x) in out.iter_mut().zip(part.iter().skip(c).step_by(cols)) {
+                *v = *x;
+            }
+        }
+    });
+}
+
 /// `dst` `[cols, rows]` = `src` `[rows, cols]` transposed, in 8x8 blocks (weight regrouping
 /// and plane transposes of the kernels).
 #[inline(always)]
@@ -128,6 +166,25 @@ pub(crate) fn transpose(src: &[f32], rows: usize, cols: usize, dst: &mut [f32]) 
                     dst[c * rows + r] = src[r * cols + c];
                 }
             }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::{par_transpose, transpose};
+
+    #[test]
+    fn par_transpose_equals_transpose() {
+        // Narrow (weight regrouping), wide (back), bands not dividing the long side, and a
+        // small one through the serial path.
+        for (rows, cols) in [(64 * 64, 9), (9, 64 * 64), (3 * 1000 + 17, 49), (49, 3017), (40000, 1), (7, 5)] {
+            let src: Vec<f32> = (0..rows * cols).map(|i| i as f32).collect();
+            let (mut a, mut b) = (vec![0f32; rows * cols], vec![-1f32; rows * cols]);
+            transpose(&src, rows, cols, &mut a);
+            par_transpose(&src, rows, cols, &mut b);
+            assert_eq!(a, b, "{rows}x{cols}");
+            assert_eq!(b[rows * cols - 1], src[rows * cols - 1]);
         }
     }
 }
