@@ -219,6 +219,15 @@ pub fn memory_reserved(device: &Device) -> Option<u64> {
     device.clone().without_autodiff().memory_pool_usage().map(|u| u.bytes_reserved)
 }
 
+/// The process's peak resident memory in bytes (Linux's `VmHWM`): on the CPU, what a
+/// forward or a step needed at most, the program itself included. `None` where `/proc` has none.
+pub fn peak_resident_bytes() -> Option<u64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let kb: u64 = line.trim_start_matches("VmHWM:").trim().trim_end_matches("kB").trim().parse().ok()?;
+    Some(kb * 1024)
+}
+
 /// Seeds `device`'s random generator and Flex's. What training draws at random on a device
 /// (stochastic depth's masks) is drawn by Flex and uploaded, so that a seeded run draws the
 /// same numbers on every device; the device's own generator is seeded too for anything else.

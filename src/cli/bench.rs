@@ -76,9 +76,14 @@ pub fn run(args: BenchArgs) -> Result<()> {
         timings.push(train_step(&net, args.batch, &device.clone().autodiff(), args.warmup, args.iterations)?);
         print(&timings[1]);
     }
+    // The process's peak (both timings when both run: `--batch 0` for the forward's alone).
+    let peak = crate::device::peak_resident_bytes();
+    if let Some(b) = peak {
+        println!("process peak resident memory {:.0} MB", b as f64 / 1048576.0);
+    }
     if let Some(path) = &args.json {
         let report = serde_json::json!({"device": crate::device::describe(&device),
-            "backend": args.device.kind().name(), "timings": timings});
+            "backend": args.device.kind().name(), "timings": timings, "peak_resident_bytes": peak});
         super::write_json(path, &report)?;
     }
     Ok(())
