@@ -139,11 +139,18 @@ fn a_run_with_the_feature_metric_resumes_exactly_and_its_weights_hold_no_feature
     assert!(tensors.keys().any(|k| k.starts_with("depth.")));
     let (_, nets) = load_weights(&part.join("weights.safetensors"));
     assert!(nets.features.is_none());
+    // The demo preset trains with it (weight 1), the paper's does not.
+    let preset = |p: swindepth::train::Preset| p.options(world.clone(), world.clone()).objective.feature_metric;
+    assert_eq!((preset(swindepth::train::Preset::Demo), preset(swindepth::train::Preset::Paper)), (1.0, 0.0));
     // Not with the depth loss alone, and not negative.
     let mut bad = opts.clone();
     bad.objective.feature_metric = -1.0;
     assert!(format!("{:#}", bad.check().unwrap_err()).contains("--feature-metric"));
     bad.objective.feature_metric = 1.0;
     bad.set_supervision(swindepth::loss::supervision::Supervision::Depth);
+    // The preset's term goes with the view-synthesis loss; set again, it is refused.
+    assert_eq!(bad.objective.feature_metric, 0.0);
+    bad.check().unwrap();
+    bad.objective.feature_metric = 1.0;
     assert!(format!("{:#}", bad.check().unwrap_err()).contains("--feature-metric goes with"));
 }

@@ -312,9 +312,11 @@ fn p(path: &Path) -> String {
     path.to_str().unwrap().to_string()
 }
 
-/// `swindepth train` on the tiny world with the demo preset at 64x96 (no batch size given).
+/// `swindepth train` on the tiny world with the demo preset at 64x96 (no batch size given),
+/// without its feature-metric term (2.5x the step; its own tests resume runs with it).
 fn train_args(w: &Path, run: &Path) -> Vec<String> {
-    let v = ["train", "--preset", "demo", "--height", "64", "--width", "96", "--num-workers", "1"];
+    let v =
+        ["train", "--preset", "demo", "--height", "64", "--width", "96", "--num-workers", "1", "--feature-metric", "0"];
     let mut v: Vec<String> = v.iter().map(|s| s.to_string()).collect();
     v.extend(["--data-path".into(), p(w), "--split-file".into(), p(&w.join("splits/train_files.txt"))]);
     v.extend(["--out".into(), p(run)]);

@@ -469,6 +469,8 @@ fn kitti_tiny_through_sequences_beats_a_constant_depth() {
     // 0, 1, 2 give abs_rel 0.458, 0.360, 0.269 here and 0.266, 0.384, 0.292 through the
     // KITTI layout (constant depth 0.454). Seed 2 is the one where both pass the bar.
     opts.seed = 2;
+    // The recipe those seeds were measured with: the preset before its feature-metric term.
+    opts.objective.feature_metric = 0.0;
     let run = dir.0.join("run");
     let s = train(&opts, &run, false).unwrap();
     assert_eq!(s.position.step, 30, "five targets, one batch an epoch");

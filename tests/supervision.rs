@@ -269,6 +269,10 @@ fn supervision_refuses_data_without_ground_truth_and_flags_that_do_not_apply() {
     for (extra, want) in [
         (&["--supervision", "depth", "--frame-ids", "0,-1,1"][..], "--frame-ids has no use"),
         (&["--supervision", "depth", "--motion", "poses"][..], "--motion goes with the view-synthesis loss"),
+        (
+            &["--supervision", "depth", "--feature-metric", "1"][..],
+            "--feature-metric goes with the view-synthesis loss",
+        ),
         (&["--supervision", "both", "--supervision-weight", "0"][..], "--supervision-weight must be a positive"),
     ] {
         let out = std::process::Command::new(bin)

@@ -245,9 +245,9 @@ pub struct TrainArgs {
     /// view-synthesis loss).
     #[arg(long, conflicts_with = "resume")]
     supervision_weight: Option<f32>,
-    /// Weight of FeatDepth's feature-metric error beside the photometric error (default 0:
-    /// off): a small feature network, trained with the run and kept in its checkpoints,
-    /// whose features vary across textureless regions.
+    /// Weight of FeatDepth's feature-metric error beside the photometric error (default: the
+    /// preset's, 1 for demo, 0 (off) for paper): a small feature network, trained with the
+    /// run and kept in its checkpoints, whose features vary across textureless regions.
     #[arg(long, conflicts_with = "resume")]
     feature_metric: Option<f32>,
     /// Average the reprojection errors over sources instead of the per-pixel minimum.

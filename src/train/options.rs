@@ -222,12 +222,14 @@ impl TrainOptions {
     }
 
     /// Sets the objective's depth supervision; the depth loss alone (`Supervision::Depth`)
-    /// reads the target frame only and trains no pose network.
+    /// reads the target frame only and trains no pose network, and the view-synthesis loss's
+    /// feature-metric term (the demo preset's) goes with it.
     pub fn set_supervision(&mut self, supervision: crate::loss::supervision::Supervision) {
         self.objective.supervision = supervision;
         if !supervision.self_supervised() {
             self.frame_ids = vec![0];
             self.net.pose = false;
+            self.objective.feature_metric = 0.0;
         }
     }
 
@@ -339,8 +341,12 @@ impl Preset {
             // forward per frame (KITTI: about 1 m at 10 Hz). From the official start (0.2 m,
             // no motion) the pose network settled on a lateral motion and abs_rel stayed
             // near 0.46; from these it finds the forward motion in the first epoch (0.24).
+            // FeatDepth's feature-metric term (weight 1): on the demo world it moved every
+            // comparison measured (monocular seeds 0 and 1, velocity, exact poses; README,
+            // "The supervised ceiling"), the near band most, at 2.4-2.6x the step.
             Preset::Demo => TrainOptions {
                 net: demo_net(),
+                objective: ObjectiveOptions { feature_metric: 1.0, ..paper.objective },
                 initial_depth: Some(10.0),
                 initial_motion: Some(1.0),
                 png: true,
@@ -538,6 +544,10 @@ impl Overrides {
                 ensure!(
                     self.frame_ids.is_none(),
                     "--frame-ids has no use with --supervision depth (the target frame alone is read)"
+                );
+                ensure!(
+                    self.feature_metric.is_none_or(|w| w == 0.0),
+                    "--feature-metric goes with the view-synthesis loss: --supervision both, not depth"
                 );
             }
             o.set_supervision(supervision);

@@ -42,6 +42,9 @@ pub fn tiny_options(world: &Path) -> TrainOptions {
     o.batch_size = 2;
     o.epochs = 2;
     o.num_workers = 2;
+    // The demo preset's feature-metric term off: these runs test the machinery (its own
+    // tests train with it), and it makes every step 2.5x the cost.
+    o.objective.feature_metric = 0.0;
     o
 }
 
