@@ -238,24 +238,31 @@ pub fn forward(x: &[f32], weight: &[f32], bias: Option<&[f32]>, s: ConvShape) ->
     out
 }
 
+/// Calls `f(output pixel, input pixel)` for every output pixel of tap `(ky, kx)` that reads
+/// inside the input plane (not its padding): the index map of [`unfold`] and of its fold.
+#[inline(always)]
+fn tap_pixels(s: &ConvShape, ky: usize, kx: usize, mut f: impl FnMut(usize, usize)) {
+    let wo = s.wo();
+    for y in 0..s.ho() {
+        let Some(yy) = (y + ky).checked_sub(s.pad).filter(|&v| v < s.h) else { continue };
+        for xo in 0..wo {
+            if let Some(xx) = (xo + kx).checked_sub(s.pad).filter(|&v| v < s.w) {
+                f(y * wo + xo, yy * s.w + xx);
+            }
+        }
+    }
+}
+
 /// The unfolded input of all images: `[Cin*k*k, N*Ho*Wo]`, row `(ci*k + ky)*k + kx` (the
 /// weight's own column order), column `i*Ho*Wo + y*Wo + x`, zero where the tap reads padding.
 fn unfold(x: &[f32], s: &ConvShape) -> Vec<f32> {
-    let (ho, wo, k) = (s.ho(), s.wo(), s.k);
-    let (hw, cols) = (ho * wo, s.n * s.ho() * s.wo());
+    let (hw, cols, k) = (s.ho() * s.wo(), s.n * s.ho() * s.wo(), s.k);
     let mut xcol = vec![0f32; s.kk() * cols];
     xcol.par_chunks_mut(cols).enumerate().for_each(|(r, row)| {
         let (ci, ky, kx) = (r / (k * k), r / k % k, r % k);
-        for i in 0..s.n {
+        for (i, out) in row.chunks_exact_mut(hw).enumerate() {
             let plane = &x[(i * s.cin + ci) * s.h * s.w..][..s.h * s.w];
-            for y in 0..ho {
-                let Some(yy) = (y + ky).checked_sub(s.pad).filter(|&v| v < s.h) else { continue };
-                for xo in 0..wo {
-                    if let Some(xx) = (xo + kx).checked_sub(s.pad).filter(|&v| v < s.w) {
-                        row[i * hw + y * wo + xo] = plane[yy * s.w + xx];
-                    }
-                }
-            }
+            tap_pixels(s, ky, kx, |o, p| out[o] = plane[p]);
         }
     });
     xcol
@@ -336,16 +343,8 @@ fn backward_unfolded(x: &[f32], weight: &[f32], grad: &[f32], s: &ConvShape, dx:
         dx.par_chunks_mut(s.h * s.w).enumerate().for_each(|(j, plane)| {
             let (i, ci) = (j / s.cin, j % s.cin);
             for t in 0..k * k {
-                let (ky, kx) = (t / k, t % k);
                 let row = &dcol[(ci * k * k + t) * cols + i * hw..][..hw];
-                for y in 0..ho {
-                    let Some(yy) = (y + ky).checked_sub(s.pad).filter(|&v| v < s.h) else { continue };
-                    for xo in 0..wo {
-                        if let Some(xx) = (xo + kx).checked_sub(s.pad).filter(|&v| v < s.w) {
-                            plane[yy * s.w + xx] += row[y * wo + xo];
-                        }
-                    }
-                }
+                tap_pixels(s, t / k, t % k, |o, p| plane[p] += row[o]);
             }
         });
     }

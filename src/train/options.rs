@@ -532,7 +532,6 @@ impl Overrides {
         obj.velocity_weight = self.velocity_weight.unwrap_or(obj.velocity_weight);
         obj.supervision_loss = self.supervision_loss.unwrap_or(obj.supervision_loss);
         obj.supervision_weight = self.supervision_weight.unwrap_or(obj.supervision_weight);
-        obj.feature_metric = self.feature_metric.unwrap_or(obj.feature_metric);
         obj.min_depth = self.min_depth.unwrap_or(obj.min_depth);
         obj.max_depth = self.max_depth.unwrap_or(obj.max_depth);
         obj.reprojection.avg_reprojection |= self.avg_reprojection;
@@ -545,13 +544,11 @@ impl Overrides {
                     self.frame_ids.is_none(),
                     "--frame-ids has no use with --supervision depth (the target frame alone is read)"
                 );
-                ensure!(
-                    self.feature_metric.is_none_or(|w| w == 0.0),
-                    "--feature-metric goes with the view-synthesis loss: --supervision both, not depth"
-                );
             }
             o.set_supervision(supervision);
         }
+        // After the supervision, which drops the preset's term: a given one stays, for `check`.
+        o.objective.feature_metric = self.feature_metric.unwrap_or(o.objective.feature_metric);
         o.seed = self.seed.unwrap_or(o.seed);
         self.limits.apply(&mut o);
         o.log_every = self.log_every.unwrap_or(o.log_every);
