@@ -12,11 +12,11 @@ use burn::nn::conv::{Conv2d, Conv2dConfig};
 
 use super::init::Init;
 use burn::nn::{BatchNorm, BatchNormConfig, PaddingConfig2d};
-use burn::tensor::activation::{relu, sigmoid};
+use burn::tensor::activation::sigmoid;
 use burn::tensor::module::adaptive_avg_pool2d;
 use burn::tensor::{Device, Tensor};
 
-use super::norm::batch_norm;
+use super::norm::batch_norm_relu;
 
 /// Decoder configuration, with the paper's ablation switches.
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -104,13 +104,13 @@ impl ConvModule {
     }
 
     pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
-        relu(batch_norm(&self.bn, conv2d(&self.conv, x)))
+        batch_norm_relu(&self.bn, conv2d(&self.conv, x))
     }
 
     /// `forward(cat(resize(parts[i], h, w)))` for a 3x3 module, with the convolution computed
     /// at each part's own resolution (see [`conv3x3_of_resized`]).
     pub fn forward_resized(&self, parts: &[Tensor<4>], h: usize, w: usize) -> Tensor<4> {
-        relu(batch_norm(&self.bn, conv3x3_of_resized(parts, self.conv.weight.val(), h, w)))
+        batch_norm_relu(&self.bn, conv3x3_of_resized(parts, self.conv.weight.val(), h, w))
     }
 }
 

@@ -11,11 +11,10 @@ use burn::module::Module;
 use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::nn::pool::{MaxPool2d, MaxPool2dConfig};
 use burn::nn::{BatchNorm, BatchNormConfig, PaddingConfig2d};
-use burn::tensor::activation::relu;
 use burn::tensor::{Device, Tensor};
 
 use super::init::Init;
-use super::norm::batch_norm;
+use super::norm::{batch_norm, batch_norm_add_relu, batch_norm_relu};
 
 /// The number of layers of a ResNet (18, 50 or 101; serialised as `"18"`, `"50"`, `"101"`).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -178,13 +177,10 @@ impl ResBlock {
         };
         let last = self.convs.len() - 1;
         let mut y = x;
-        for (i, (c, bn)) in self.convs.iter().zip(&self.bns).enumerate() {
-            y = batch_norm(bn, conv2d(c, y));
-            if i < last {
-                y = relu(y);
-            }
+        for (c, bn) in self.convs[..last].iter().zip(&self.bns) {
+            y = batch_norm_relu(bn, conv2d(c, y));
         }
-        relu(y + shortcut)
+        batch_norm_add_relu(&self.bns[last], conv2d(&self.convs[last], y), shortcut)
     }
 }
 
@@ -202,7 +198,7 @@ impl ResnetEncoder {
     /// `img` `[B, 3 * in_images, H, W]` in [0, 1] -> five feature maps, 1/2 .. 1/32.
     pub fn forward(&self, img: Tensor<4>) -> Vec<Tensor<4>> {
         let x = img.sub_scalar(0.45).div_scalar(0.225);
-        let mut feats = vec![relu(batch_norm(&self.bn1, self.conv1.forward(x)))];
+        let mut feats = vec![batch_norm_relu(&self.bn1, self.conv1.forward(x))];
         let mut x = self.maxpool.forward(feats[0].clone());
         for layer in &self.layers {
             for block in layer {

@@ -37,6 +37,7 @@ macro_rules! avx2_variant {
     };
 }
 
+pub mod batch_norm;
 pub mod conv;
 pub mod gelu;
 pub mod grid_sample;
