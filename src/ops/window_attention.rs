@@ -82,6 +82,19 @@ fn gather(src: &[f32], width: usize, s: &AttnShape, win: usize, dst: &mut [f32],
     }
 }
 
+/// `a[0] ∘ a[1] ∘ ... ∘ a[N-1]` for an associative `f` (max, +), over eight lanes and then a
+/// tree: a serial fold is a chain of `N` dependent operations (for a row of 16 scores, longer
+/// than the products that computed them), this one `N / 8 + 3` independent ones per lane.
+#[inline(always)]
+fn reduce<const N: usize>(a: &[f32; N], init: f32, f: impl Fn(f32, f32) -> f32) -> f32 {
+    let mut l = [init; 8];
+    for (j, &v) in a.iter().enumerate() {
+        l[j % 8] = f(l[j % 8], v);
+    }
+    let l = [f(l[0], l[4]), f(l[1], l[5]), f(l[2], l[6]), f(l[3], l[7])];
+    f(f(l[0], l[2]), f(l[1], l[3]))
+}
+
 /// Window sizes the kernel is compiled for (tokens per window `N` is a constant there, so a
 /// row of scores lives in registers).
 pub const WINDOWS: [usize; 4] = [2, 4, 7, 8];
@@ -126,11 +139,11 @@ fn window_forward<const N: usize>(
                     acc[j] = a.mul_add(k[j], acc[j]);
                 }
             }
-            let max = acc.iter().fold(f32::NEG_INFINITY, |a, &b| a.max(b));
+            let max = reduce(&acc, f32::NEG_INFINITY, f32::max);
             for a in acc.iter_mut() {
                 *a = super::math::exp_neg(*a - max);
             }
-            let inv = 1.0 / acc.iter().sum::<f32>();
+            let inv = 1.0 / reduce(&acc, 0.0, |a, b| a + b);
             for a in acc.iter_mut() {
                 *a *= inv;
             }
@@ -201,7 +214,11 @@ fn window_backward<const N: usize>(
                     acc[j] = g.mul_add(v[j], acc[j]);
                 }
             }
-            let dot: f32 = pi.iter().zip(&acc).map(|(a, b)| a * b).sum();
+            let mut prod = [0f32; N];
+            for ((o, a), b) in prod.iter_mut().zip(pi).zip(&acc) {
+                *o = a * b;
+            }
+            let dot = reduce(&prod, 0.0, |a, b| a + b);
             for j in 0..N {
                 dsi[j] = pi[j] * (acc[j] - dot);
                 ds_t[j][i] = dsi[j];
