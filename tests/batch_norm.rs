@@ -39,7 +39,7 @@ fn training_matches_burn_forward_statistics_and_gradients() {
                     }
                 };
                 let grads = (out.output.clone() * tensor(gv.clone(), shape, &dev)).sum().backward();
-                let dr = with_residual.then(|| values(res.grad(&grads).unwrap())).unwrap_or_default();
+                let dr = if with_residual { values(res.grad(&grads).unwrap()) } else { Vec::new() };
                 (
                     [values(out.output), values(out.mean), values(out.variance)],
                     [

@@ -188,7 +188,8 @@ fn non_finite_loss_stops_naming_the_step() {
     // after it, and the loss or its gradients overflow within the next steps.
     opts.learning_rate = 1e30;
     let err = format!("{:#}", train(&opts, &dir.0.join("run"), false).unwrap_err());
-    let step: Option<usize> = err.split("at step ").nth(1).and_then(|r| r.split(' ').next()).and_then(|n| n.parse().ok());
+    let step: Option<usize> =
+        err.split("at step ").nth(1).and_then(|r| r.split(' ').next()).and_then(|n| n.parse().ok());
     assert!(err.contains("non-finite loss") && step.is_some_and(|s| (1..=3).contains(&s)), "{err}");
     assert!(err.contains("(epoch 0)") && err.contains("Last good checkpoint: none"), "{err}");
     assert!(!dir.0.join("run/weights.safetensors").exists(), "no weights from a diverged run");

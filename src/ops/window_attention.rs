@@ -95,13 +95,43 @@ fn reduce<const N: usize>(a: &[f32; N], init: f32, f: impl Fn(f32, f32) -> f32) 
     f(f(l[0], l[2]), f(l[1], l[3]))
 }
 
+/// `acc += a x` over a row of `N`: eight-wide FMAs in the AVX2 copy of the kernels (`SIMD`)
+/// where `N` is a multiple of eight, the plain loop otherwise. LLVM compiled the plain loop
+/// over a row of 16 to scalar FMAs with spills (`perf annotate`), a third of the kernel.
+#[inline(always)]
+fn fma_row<const N: usize, const SIMD: bool>(acc: &mut [f32; N], a: f32, x: &[f32; N]) {
+    #[cfg(target_arch = "x86_64")]
+    if SIMD && N.is_multiple_of(8) {
+        use std::arch::x86_64::{_mm256_fmadd_ps, _mm256_loadu_ps, _mm256_set1_ps, _mm256_storeu_ps};
+        // SAFETY: SIMD is set only in the kernels' AVX2+FMA copies, which run only where the
+        // CPU has both; every 8-float load and store lies inside `acc` or `x` (N % 8 == 0).
+        unsafe {
+            let av = _mm256_set1_ps(a);
+            for k in (0..N).step_by(8) {
+                let p = acc.as_mut_ptr().add(k);
+                _mm256_storeu_ps(p, _mm256_fmadd_ps(av, _mm256_loadu_ps(x.as_ptr().add(k)), _mm256_loadu_ps(p)));
+            }
+        }
+        return;
+    }
+    for j in 0..N {
+        acc[j] = a.mul_add(x[j], acc[j]);
+    }
+}
+
+/// A row of `N` of a slice, as an array.
+#[inline(always)]
+fn row<const N: usize>(x: &[f32], i: usize) -> &[f32; N] {
+    x[i * N..(i + 1) * N].try_into().expect("a row of N")
+}
+
 /// Window sizes the kernel is compiled for (tokens per window `N` is a constant there, so a
 /// row of scores lives in registers).
 pub const WINDOWS: [usize; 4] = [2, 4, 7, 8];
 
 /// One window, all heads: `probs` `[heads, N, N]` and the output rows of its tokens.
 #[inline(always)]
-fn window_forward<const N: usize>(
+fn window_forward<const N: usize, const SIMD: bool>(
     qkv: &[f32],
     bias: &[f32],
     mask: Option<&[f32]>,
@@ -135,9 +165,7 @@ fn window_forward<const N: usize>(
             let qi = &rows[i * 3 * c + head * hd..][..hd];
             for (q, k) in qi.iter().zip(&kt) {
                 let a = q * scale;
-                for j in 0..N {
-                    acc[j] = a.mul_add(k[j], acc[j]);
-                }
+                fma_row::<N, SIMD>(&mut acc, a, k);
             }
             let max = reduce(&acc, f32::NEG_INFINITY, f32::max);
             for a in acc.iter_mut() {
@@ -157,9 +185,7 @@ fn window_forward<const N: usize>(
             let mut acc = [0f32; N];
             for (j, p) in pt.iter().enumerate() {
                 let v = rows[j * 3 * c + 2 * c + head * hd + d];
-                for i in 0..N {
-                    acc[i] = v.mul_add(p[i], acc[i]);
-                }
+                fma_row::<N, SIMD>(&mut acc, v, p);
             }
             for (i, a) in acc.iter().enumerate() {
                 o[i * c + head * hd + d] = *a;
@@ -176,7 +202,7 @@ fn window_forward<const N: usize>(
 /// The backward of one window: writes its tokens' rows of `dqkv`, adds its `dS` to `dbias`.
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
-fn window_backward<const N: usize>(
+fn window_backward<const N: usize, const SIMD: bool>(
     qkv: &[f32],
     probs: &[f32],
     dout: &[f32],
@@ -210,9 +236,7 @@ fn window_backward<const N: usize>(
             // dP_i = dO_i vᵀ; dS_i = P_i ⊙ (dP_i - P_i · dP_i).
             let mut acc = [0f32; N];
             for (g, v) in dyi.iter().zip(&vt) {
-                for j in 0..N {
-                    acc[j] = g.mul_add(v[j], acc[j]);
-                }
+                fma_row::<N, SIMD>(&mut acc, *g, v);
             }
             let mut prod = [0f32; N];
             for ((o, a), b) in prod.iter_mut().zip(pi).zip(&acc) {
@@ -229,22 +253,15 @@ fn window_backward<const N: usize>(
             let (mut av, mut ak, mut aq) = ([0f32; N], [0f32; N], [0f32; N]);
             for i in 0..N {
                 let g = dy[i * c + head * hd + d];
-                let pi = &p[i * N..(i + 1) * N];
-                for j in 0..N {
-                    av[j] = g.mul_add(pi[j], av[j]);
-                }
+                fma_row::<N, SIMD>(&mut av, g, row(p, i));
             }
             for (i, dsi) in ds.iter().enumerate() {
                 let q = rows[i * 3 * c + qo + d];
-                for j in 0..N {
-                    ak[j] = q.mul_add(dsi[j], ak[j]);
-                }
+                fma_row::<N, SIMD>(&mut ak, q, dsi);
             }
             for (i, dsti) in ds_t.iter().enumerate() {
                 let k = rows[i * 3 * c + ko + d];
-                for j in 0..N {
-                    aq[j] = k.mul_add(dsti[j], aq[j]);
-                }
+                fma_row::<N, SIMD>(&mut aq, k, dsti);
             }
             for j in 0..N {
                 drows[j * 3 * c + vo + d] = av[j];
@@ -265,12 +282,34 @@ fn window_backward<const N: usize>(
     }
 }
 
-avx2_variant!(window_forward_avx2<const N: usize> => window_forward(
-    qkv: &[f32], bias: &[f32], mask: Option<&[f32]>, s: &AttnShape, win: usize, probs: &mut [f32], out: SendPtr
-));
-avx2_variant!(window_backward_avx2<const N: usize> => window_backward(
-    qkv: &[f32], probs: &[f32], dout: &[f32], s: &AttnShape, win: usize, dqkv: SendPtr, dbias: &mut [f32]
-));
+/// The kernels compiled with AVX2 and FMA (and their explicit 8-wide rows).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn window_forward_avx2<const N: usize>(
+    qkv: &[f32],
+    bias: &[f32],
+    mask: Option<&[f32]>,
+    s: &AttnShape,
+    win: usize,
+    probs: &mut [f32],
+    out: SendPtr,
+) {
+    window_forward::<N, true>(qkv, bias, mask, s, win, probs, out)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn window_backward_avx2<const N: usize>(
+    qkv: &[f32],
+    probs: &[f32],
+    dout: &[f32],
+    s: &AttnShape,
+    win: usize,
+    dqkv: SendPtr,
+    dbias: &mut [f32],
+) {
+    window_backward::<N, true>(qkv, probs, dout, s, win, dqkv, dbias)
+}
 
 type ForwardFn = fn(&[f32], &[f32], Option<&[f32]>, &AttnShape, usize, &mut [f32], SendPtr);
 type BackwardFn = fn(&[f32], &[f32], &[f32], &AttnShape, usize, SendPtr, &mut [f32]);
@@ -285,7 +324,7 @@ fn kernels<const N: usize>() -> (ForwardFn, BackwardFn) {
             |q, p, g, s, w, d, b| unsafe { window_backward_avx2::<N>(q, p, g, s, w, d, b) },
         );
     }
-    (window_forward::<N>, window_backward::<N>)
+    (window_forward::<N, false>, window_backward::<N, false>)
 }
 
 fn kernels_for(s: &AttnShape) -> (ForwardFn, BackwardFn) {
