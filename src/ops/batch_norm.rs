@@ -512,9 +512,48 @@ impl Backward<Flex, 4> for TrainAddBackward {
 
 type Ad<C> = Autodiff<Flex, C>;
 
+/// The training operation's output and statistics on the autodiff backend.
+type Outputs<C> = (FloatTensor<Ad<C>>, FloatTensor<Ad<C>>, FloatTensor<Ad<C>>);
+
 /// The statistics as untracked tensors of the autodiff backend.
 fn untracked<C: CheckpointStrategy>(t: FlexTensor) -> FloatTensor<Ad<C>> {
     <Ad<C> as AutodiffBackend>::from_inner(t)
+}
+
+/// The training operation on the autodiff backend: the kernel's forward, recorded with
+/// `backward` over the parents `x`, `γ`, `β` (and the residual: `P` is 3 or 4).
+fn train_tracked<C: CheckpointStrategy, const P: usize, Bw: Backward<Flex, P, State = TrainState>>(
+    backward: Bw,
+    x: FloatTensor<Ad<C>>,
+    gamma: FloatTensor<Ad<C>>,
+    beta: FloatTensor<Ad<C>>,
+    residual: Option<FloatTensor<Ad<C>>>,
+    eps: f64,
+    tail: Tail,
+) -> Outputs<C> {
+    let r = residual.as_ref().map(|r| r.primitive());
+    let (y, mean, var) = flex_train(x.primitive(), gamma.primitive(), beta.primitive(), r, eps, tail);
+    let stats = (untracked::<C>(mean.clone()), untracked::<C>(var.clone()));
+    let mut parents = vec![x.node(), gamma.node(), beta.node()];
+    parents.extend(residual.as_ref().map(|r| r.node()));
+    let Ok(parents) = <[_; P]>::try_from(parents) else { unreachable!("a residual exactly when P is 4") };
+    let y = match backward.prepare::<C>(parents).compute_bound().stateful() {
+        OpsKind::Tracked(prep) => {
+            let state = TrainState {
+                x: x.into_primitive(),
+                gamma: gamma.into_primitive(),
+                beta: beta.into_primitive(),
+                residual: residual.map(|r| r.into_primitive()),
+                mean,
+                var,
+                eps,
+                tail,
+            };
+            prep.finish(state, y)
+        }
+        OpsKind::UnTracked(prep) => prep.finish(y),
+    };
+    (y, stats.0, stats.1)
 }
 
 impl<C: CheckpointStrategy> BatchNormBackend for Autodiff<Flex, C> {
@@ -525,26 +564,7 @@ impl<C: CheckpointStrategy> BatchNormBackend for Autodiff<Flex, C> {
         eps: f64,
         relu: bool,
     ) -> (FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>) {
-        let tail = tail_of(relu);
-        let (y, mean, var) = flex_train(x.primitive(), gamma.primitive(), beta.primitive(), None, eps, tail);
-        let stats = (untracked::<C>(mean.clone()), untracked::<C>(var.clone()));
-        let y = match TrainBackward.prepare::<C>([x.node(), gamma.node(), beta.node()]).compute_bound().stateful() {
-            OpsKind::Tracked(prep) => {
-                let state = TrainState {
-                    x: x.into_primitive(),
-                    gamma: gamma.into_primitive(),
-                    beta: beta.into_primitive(),
-                    residual: None,
-                    mean,
-                    var,
-                    eps,
-                    tail,
-                };
-                prep.finish(state, y)
-            }
-            OpsKind::UnTracked(prep) => prep.finish(y),
-        };
-        (y, stats.0, stats.1)
+        train_tracked::<C, 3, _>(TrainBackward, x, gamma, beta, None, eps, tail_of(relu))
     }
 
     fn batch_norm_train_add_relu(
@@ -554,27 +574,7 @@ impl<C: CheckpointStrategy> BatchNormBackend for Autodiff<Flex, C> {
         residual: FloatTensor<Self>,
         eps: f64,
     ) -> (FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>) {
-        let (y, mean, var) =
-            flex_train(x.primitive(), gamma.primitive(), beta.primitive(), Some(residual.primitive()), eps, Tail::Relu);
-        let stats = (untracked::<C>(mean.clone()), untracked::<C>(var.clone()));
-        let parents = [x.node(), gamma.node(), beta.node(), residual.node()];
-        let y = match TrainAddBackward.prepare::<C>(parents).compute_bound().stateful() {
-            OpsKind::Tracked(prep) => {
-                let state = TrainState {
-                    x: x.into_primitive(),
-                    gamma: gamma.into_primitive(),
-                    beta: beta.into_primitive(),
-                    residual: Some(residual.into_primitive()),
-                    mean,
-                    var,
-                    eps,
-                    tail: Tail::Relu,
-                };
-                prep.finish(state, y)
-            }
-            OpsKind::UnTracked(prep) => prep.finish(y),
-        };
-        (y, stats.0, stats.1)
+        train_tracked::<C, 4, _>(TrainAddBackward, x, gamma, beta, Some(residual), eps, Tail::Relu)
     }
 
     /// With autodiff, burn's composed (tracked) inference BatchNorm: `γ` and `β` keep their
