@@ -103,14 +103,14 @@ fn rstd(var: f32, eps: f64) -> f32 {
     (1.0 / (var as f64 + eps).sqrt()) as f32
 }
 
-/// `out` = (Σ p, then with `out[0]` divided into the mean `m`, Σ (p - m)²): one plane's share
-/// of a channel's statistics, in two calls (`second` false, then true).
+/// One plane's share of a channel's statistics: `out += Σ p` (`second` false), then, given
+/// the channel's mean `m`, `out += Σ (p - m)²` (`second` true).
 #[inline(always)]
 fn plane_sums(p: &[f32], m: f32, second: bool, out: &mut f64) {
     *out += if second { block_sum(p, p, |x, _| (x - m) * (x - m)) } else { block_sum(p, p, |x, _| x) };
 }
 
-/// The per-channel constants of [`apply_run`] and the backward: mean, `γ rstd`, `β`, `rstd`.
+/// The per-channel constants of [`apply_plane`] and the backward: mean, `γ rstd`, `β`, `rstd`.
 #[derive(Clone, Copy)]
 struct Channel {
     mean: f32,
@@ -473,37 +473,18 @@ impl TrainState {
     }
 }
 
+/// The backward over the parents `x`, `γ`, `β` (`P` = 3) and the residual (`P` = 4).
 #[derive(Debug)]
-struct TrainBackward;
+struct TrainBackward<const P: usize>;
 
-impl Backward<Flex, 3> for TrainBackward {
+impl<const P: usize> Backward<Flex, P> for TrainBackward<P> {
     type State = TrainState;
 
-    fn backward(self, ops: Ops<Self::State, 3>, grads: &mut Gradients, _: &mut Checkpointer) {
-        let [node_x, node_g, node_b] = ops.parents;
-        let grad = grads.consume::<Flex>(&ops.node);
-        let (dx, dg, db, _) = ops.state.gradients(&grad);
-        for (node, g) in [(node_x, dx), (node_g, dg), (node_b, db)] {
-            if let Some(node) = node {
-                grads.register::<Flex>(node.id, g);
-            }
-        }
-    }
-}
-
-#[derive(Debug)]
-struct TrainAddBackward;
-
-impl Backward<Flex, 4> for TrainAddBackward {
-    type State = TrainState;
-
-    fn backward(self, ops: Ops<Self::State, 4>, grads: &mut Gradients, _: &mut Checkpointer) {
-        let [node_x, node_g, node_b, node_r] = ops.parents;
+    fn backward(self, ops: Ops<Self::State, P>, grads: &mut Gradients, _: &mut Checkpointer) {
         let grad = grads.consume::<Flex>(&ops.node);
         let (dx, dg, db, dr) = ops.state.gradients(&grad);
-        let dr = dr.expect("the residual's gradient");
-        for (node, g) in [(node_x, dx), (node_g, dg), (node_b, db), (node_r, dr)] {
-            if let Some(node) = node {
+        for (node, g) in ops.parents.into_iter().zip([Some(dx), Some(dg), Some(db), dr]) {
+            if let (Some(node), Some(g)) = (node, g) {
                 grads.register::<Flex>(node.id, g);
             }
         }
@@ -521,9 +502,8 @@ fn untracked<C: CheckpointStrategy>(t: FlexTensor) -> FloatTensor<Ad<C>> {
 }
 
 /// The training operation on the autodiff backend: the kernel's forward, recorded with
-/// `backward` over the parents `x`, `γ`, `β` (and the residual: `P` is 3 or 4).
-fn train_tracked<C: CheckpointStrategy, const P: usize, Bw: Backward<Flex, P, State = TrainState>>(
-    backward: Bw,
+/// [`TrainBackward`] over the parents `x`, `γ`, `β` (and the residual: `P` is 3 or 4).
+fn train_tracked<C: CheckpointStrategy, const P: usize>(
     x: FloatTensor<Ad<C>>,
     gamma: FloatTensor<Ad<C>>,
     beta: FloatTensor<Ad<C>>,
@@ -537,7 +517,7 @@ fn train_tracked<C: CheckpointStrategy, const P: usize, Bw: Backward<Flex, P, St
     let mut parents = vec![x.node(), gamma.node(), beta.node()];
     parents.extend(residual.as_ref().map(|r| r.node()));
     let Ok(parents) = <[_; P]>::try_from(parents) else { unreachable!("a residual exactly when P is 4") };
-    let y = match backward.prepare::<C>(parents).compute_bound().stateful() {
+    let y = match TrainBackward::<P>.prepare::<C>(parents).compute_bound().stateful() {
         OpsKind::Tracked(prep) => {
             let state = TrainState {
                 x: x.into_primitive(),
@@ -564,7 +544,7 @@ impl<C: CheckpointStrategy> BatchNormBackend for Autodiff<Flex, C> {
         eps: f64,
         relu: bool,
     ) -> (FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>) {
-        train_tracked::<C, 3, _>(TrainBackward, x, gamma, beta, None, eps, tail_of(relu))
+        train_tracked::<C, 3>(x, gamma, beta, None, eps, tail_of(relu))
     }
 
     fn batch_norm_train_add_relu(
@@ -574,7 +554,7 @@ impl<C: CheckpointStrategy> BatchNormBackend for Autodiff<Flex, C> {
         residual: FloatTensor<Self>,
         eps: f64,
     ) -> (FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>) {
-        train_tracked::<C, 4, _>(TrainAddBackward, x, gamma, beta, Some(residual), eps, Tail::Relu)
+        train_tracked::<C, 4>(x, gamma, beta, Some(residual), eps, Tail::Relu)
     }
 
     /// With autodiff, burn's composed (tracked) inference BatchNorm: `γ` and `β` keep their

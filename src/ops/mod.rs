@@ -25,14 +25,15 @@ macro_rules! avx2_variant {
             unsafe { $inner($($arg),*) }
         }
     };
-    // The same for a kernel generic over a constant `N`: defines `$name::<N>`.
-    ($name:ident<const N: usize> => $inner:ident($($arg:ident: $ty:ty),* $(,)?)) => {
+    // The same for a kernel generic over a constant `N` (and constant arguments after it, such
+    // as a flag that the AVX2 copy may use intrinsics): defines `$name::<N>`.
+    ($name:ident<const N: usize> => $inner:ident::<N $(, $extra:literal)*>($($arg:ident: $ty:ty),* $(,)?)) => {
         #[cfg(target_arch = "x86_64")]
         #[target_feature(enable = "avx2,fma")]
         unsafe fn $name<const N: usize>($($arg: $ty),*) {
             // SAFETY: the caller upholds `$inner`'s contract.
             #[allow(unused_unsafe)]
-            unsafe { $inner::<N>($($arg),*) }
+            unsafe { $inner::<N $(, $extra)*>($($arg),*) }
         }
     };
 }

@@ -282,34 +282,13 @@ fn window_backward<const N: usize, const SIMD: bool>(
     }
 }
 
-/// The kernels compiled with AVX2 and FMA (and their explicit 8-wide rows).
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-unsafe fn window_forward_avx2<const N: usize>(
-    qkv: &[f32],
-    bias: &[f32],
-    mask: Option<&[f32]>,
-    s: &AttnShape,
-    win: usize,
-    probs: &mut [f32],
-    out: SendPtr,
-) {
-    window_forward::<N, true>(qkv, bias, mask, s, win, probs, out)
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-unsafe fn window_backward_avx2<const N: usize>(
-    qkv: &[f32],
-    probs: &[f32],
-    dout: &[f32],
-    s: &AttnShape,
-    win: usize,
-    dqkv: SendPtr,
-    dbias: &mut [f32],
-) {
-    window_backward::<N, true>(qkv, probs, dout, s, win, dqkv, dbias)
-}
+// The AVX2 copies use the explicit 8-wide rows (`SIMD`).
+avx2_variant!(window_forward_avx2<const N: usize> => window_forward::<N, true>(
+    qkv: &[f32], bias: &[f32], mask: Option<&[f32]>, s: &AttnShape, win: usize, probs: &mut [f32], out: SendPtr
+));
+avx2_variant!(window_backward_avx2<const N: usize> => window_backward::<N, true>(
+    qkv: &[f32], probs: &[f32], dout: &[f32], s: &AttnShape, win: usize, dqkv: SendPtr, dbias: &mut [f32]
+));
 
 type ForwardFn = fn(&[f32], &[f32], Option<&[f32]>, &AttnShape, usize, &mut [f32], SendPtr);
 type BackwardFn = fn(&[f32], &[f32], &[f32], &AttnShape, usize, SendPtr, &mut [f32]);
