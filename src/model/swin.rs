@@ -14,6 +14,7 @@ use burn::tensor::{Device, Distribution, Int, Tensor, TensorData};
 
 use crate::ops::gelu::gelu;
 use crate::ops::layer_norm::layer_norm;
+use crate::ops::linear::linear;
 use crate::ops::window_attention::window_attention;
 
 /// Epsilon of every LayerNorm of the encoder (the official value).
@@ -156,7 +157,7 @@ impl PatchMerging {
 
     /// `[B, H, W, C]` -> `[B, ceil(H/2), ceil(W/2), 2C]`.
     pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
-        self.reduction.forward(layer_norm(&self.norm, merge_patches(x), LN_EPS))
+        linear(&self.reduction, layer_norm(&self.norm, merge_patches(x), LN_EPS))
     }
 }
 
@@ -297,10 +298,10 @@ impl Block {
             y
         };
         let shifted = self.shifted.then(|| (mask.expect("shifted blocks need the stage's mask"), win / 2));
-        let y = window_attention(self.attn.qkv.forward(y), self.attn.bias(), shifted, self.attn.num_heads);
+        let y = window_attention(linear(&self.attn.qkv, y), self.attn.bias(), shifted, self.attn.num_heads);
         let y = if padded { y.slice([0..b, 0..h, 0..w, 0..c]) } else { y };
-        let x = shortcut + self.drop_path(self.attn.proj.forward(y));
-        let mlp = self.fc2.forward(gelu(self.fc1.forward(layer_norm(&self.norm2, x.clone(), LN_EPS))));
+        let x = shortcut + self.drop_path(linear(&self.attn.proj, y));
+        let mlp = linear(&self.fc2, gelu(linear(&self.fc1, layer_norm(&self.norm2, x.clone(), LN_EPS))));
         x + self.drop_path(mlp)
     }
 }

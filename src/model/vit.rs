@@ -16,6 +16,7 @@ use burn::tensor::{Device, Distribution, Tensor, TensorData};
 
 use crate::ops::gelu::gelu;
 use crate::ops::layer_norm::layer_norm;
+use crate::ops::linear::linear;
 
 /// Epsilon of every LayerNorm of timm's ViT (`partial(nn.LayerNorm, eps=1e-6)`).
 pub const VIT_LN_EPS: f64 = 1e-6;
@@ -139,14 +140,14 @@ impl VitBlock {
         let heads = self.num_heads;
         let d = c / heads;
         // timm's Attention: qkv reshaped to [3, B, heads, N, d], softmax(q k^T * d^-1/2) v.
-        let qkv = self.qkv.forward(layer_norm(&self.norm1, x.clone(), VIT_LN_EPS));
+        let qkv = linear(&self.qkv, layer_norm(&self.norm1, x.clone(), VIT_LN_EPS));
         let qkv = qkv.reshape([b, n, 3, heads, d]).permute([2, 0, 3, 1, 4]);
         let part = |i: usize| qkv.clone().narrow(0, i, 1).reshape([b, heads, n, d]);
         let (q, k, v) = (part(0), part(1), part(2));
         let attn = softmax(q.mul_scalar((d as f64).powf(-0.5)).matmul(k.swap_dims(2, 3)), 3);
         let y = attn.matmul(v).swap_dims(1, 2).reshape([b, n, c]);
-        let x = x + self.proj.forward(y);
-        let mlp = self.fc2.forward(gelu(self.fc1.forward(layer_norm(&self.norm2, x.clone(), VIT_LN_EPS))));
+        let x = x + linear(&self.proj, y);
+        let mlp = linear(&self.fc2, gelu(linear(&self.fc1, layer_norm(&self.norm2, x.clone(), VIT_LN_EPS))));
         x + mlp
     }
 }

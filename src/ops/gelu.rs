@@ -12,15 +12,17 @@ use burn::backend::flex::FlexTensor;
 use burn::backend::tensor::FloatTensor;
 use burn::backend::{Autodiff, Dispatch, Flex, backend_extension};
 use burn::tensor::Tensor;
+use std::mem::MaybeUninit;
+
 use rayon::prelude::*;
 
 use super::math::{erf, exp_neg};
 use super::{dims, flex_from_vec, flex_to_vec, kernel_runs};
 
 #[inline(always)]
-fn forward_chunk(x: &[f32], y: &mut [f32]) {
+fn forward_chunk(x: &[f32], y: &mut [MaybeUninit<f32>]) {
     for (o, &v) in y.iter_mut().zip(x) {
-        *o = 0.5 * v * (1.0 + erf(v * std::f32::consts::FRAC_1_SQRT_2));
+        o.write(0.5 * v * (1.0 + erf(v * std::f32::consts::FRAC_1_SQRT_2)));
     }
 }
 
@@ -34,14 +36,14 @@ fn backward_chunk(x: &[f32], g: &mut [f32]) {
     }
 }
 
-avx2_variant!(forward_chunk_avx2 => forward_chunk(x: &[f32], y: &mut [f32]));
+avx2_variant!(forward_chunk_avx2 => forward_chunk(x: &[f32], y: &mut [MaybeUninit<f32>]));
 avx2_variant!(backward_chunk_avx2 => backward_chunk(x: &[f32], g: &mut [f32]));
 
 const CHUNK: usize = 1 << 14;
 
 /// `kernel` (or its AVX2+FMA copy `simd`, where the CPU has them) over matching chunks of
 /// `x` and `out`, in parallel.
-fn per_chunk(x: &[f32], out: &mut [f32], kernel: fn(&[f32], &mut [f32]), simd: unsafe fn(&[f32], &mut [f32])) {
+fn per_chunk<T: Send>(x: &[f32], out: &mut [T], kernel: fn(&[f32], &mut [T]), simd: unsafe fn(&[f32], &mut [T])) {
     let has_simd = super::has_avx2_fma();
     out.par_chunks_mut(CHUNK).zip(x.par_chunks(CHUNK)).for_each(|(o, x)| {
         #[cfg(target_arch = "x86_64")]
@@ -56,8 +58,11 @@ fn per_chunk(x: &[f32], out: &mut [f32], kernel: fn(&[f32], &mut [f32]), simd: u
 
 /// GELU of every element.
 pub fn forward(x: &[f32]) -> Vec<f32> {
-    let mut y = vec![0f32; x.len()];
-    per_chunk(x, &mut y, forward_chunk, forward_chunk_avx2);
+    // Written once, not zero-filled first (a pass over fresh memory of its own).
+    let mut y = Vec::with_capacity(x.len());
+    per_chunk(x, &mut y.spare_capacity_mut()[..x.len()], forward_chunk, forward_chunk_avx2);
+    // SAFETY: every element was written by the chunks above.
+    unsafe { y.set_len(x.len()) };
     y
 }
 

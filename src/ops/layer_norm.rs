@@ -17,6 +17,8 @@ use burn::backend::tensor::FloatTensor;
 use burn::backend::{Autodiff, Dispatch, Flex, backend_extension};
 use burn::nn::LayerNorm;
 use burn::tensor::Tensor;
+use std::mem::MaybeUninit;
+
 use rayon::prelude::*;
 
 use super::{dims, flex_from_vec, flex_to_vec, kernel_runs};
@@ -24,64 +26,149 @@ use super::{dims, flex_from_vec, flex_to_vec, kernel_runs};
 /// Rows per parallel task (and per partial sum of the parameter gradients).
 const RUN: usize = 64;
 
-/// Mean and reciprocal standard deviation of one row (accumulated in f64).
+/// The sum of sixteen lanes as a tree.
+#[inline(always)]
+fn fold_lanes(mut l: [f32; 16]) -> f32 {
+    let mut w = 8;
+    while w > 0 {
+        for j in 0..w {
+            l[j] += l[j + w];
+        }
+        w /= 2;
+    }
+    l[0]
+}
+
+/// `Σ_i f(x_i)` over sixteen lanes and then a tree (a serial sum is a chain of `C` dependent
+/// additions and does not vectorise); in f32, as PyTorch's kernel, within one row.
+#[inline(always)]
+fn lane_sum(x: &[f32], f: impl Fn(f32) -> f32) -> f32 {
+    let mut l = [0f32; 16];
+    let mut chunks = x.chunks_exact(16);
+    for c in &mut chunks {
+        for j in 0..16 {
+            l[j] += f(c[j]);
+        }
+    }
+    fold_lanes(l) + chunks.remainder().iter().map(|&v| f(v)).sum::<f32>()
+}
+
+/// `Σ_i a_i b_i`, as [`lane_sum`].
+#[inline(always)]
+fn lane_dot(a: &[f32], b: &[f32]) -> f32 {
+    let mut l = [0f32; 16];
+    let (mut ca, mut cb) = (a.chunks_exact(16), b.chunks_exact(16));
+    for (x, y) in (&mut ca).zip(&mut cb) {
+        for j in 0..16 {
+            l[j] += x[j] * y[j];
+        }
+    }
+    fold_lanes(l) + ca.remainder().iter().zip(cb.remainder()).map(|(x, y)| x * y).sum::<f32>()
+}
+
+/// Mean and reciprocal standard deviation of one row (two passes: the mean, then the squared
+/// deviations from it).
 #[inline(always)]
 fn stats(x: &[f32], eps: f64) -> (f32, f32) {
-    let n = x.len() as f64;
-    let mean = x.iter().map(|&v| v as f64).sum::<f64>() / n;
-    let var = x.iter().map(|&v| (v as f64 - mean) * (v as f64 - mean)).sum::<f64>() / n;
-    (mean as f32, (1.0 / (var + eps).sqrt()) as f32)
+    let n = x.len() as f32;
+    let mean = lane_sum(x, |v| v) / n;
+    let var = lane_sum(x, |v| (v - mean) * (v - mean)) / n;
+    (mean, (1.0 / (var as f64 + eps).sqrt()) as f32)
 }
+
+/// One run of rows of `C = gamma.len()`: `y` (uninitialised) gets the normalised rows of `x`.
+#[inline(always)]
+fn forward_run(x: &[f32], y: &mut [MaybeUninit<f32>], gamma: &[f32], beta: &[f32], eps: f64) {
+    let c = gamma.len();
+    for (yo, xi) in y.chunks_mut(c).zip(x.chunks(c)) {
+        let (mean, rstd) = stats(xi, eps);
+        for (((o, &v), &g), &b) in yo.iter_mut().zip(xi).zip(gamma).zip(beta) {
+            o.write((v - mean) * rstd * g + b);
+        }
+    }
+}
+
+/// One run of rows of the backward: writes `dx`, adds to the run's `dγ`, `dβ` partial sums.
+#[inline(always)]
+fn backward_run(x: &[f32], dy: &[f32], dx: &mut [f32], gamma: &[f32], eps: f64, sums: &mut Sums) {
+    let c = gamma.len();
+    let Sums { dg, db, xhat, g } = sums;
+    for ((dxo, xi), gi) in dx.chunks_mut(c).zip(x.chunks(c)).zip(dy.chunks(c)) {
+        let (mean, rstd) = stats(xi, eps);
+        for k in 0..c {
+            xhat[k] = (xi[k] - mean) * rstd;
+            g[k] = gi[k] * gamma[k];
+            dg[k] += gi[k] * xhat[k];
+            db[k] += gi[k];
+        }
+        let mg = lane_sum(g, |v| v) / c as f32;
+        let mgx = lane_dot(xhat, g) / c as f32;
+        for k in 0..c {
+            dxo[k] = rstd * (g[k] - mg - xhat[k] * mgx);
+        }
+    }
+}
+
+/// A run's partial parameter gradients and its scratch rows.
+struct Sums {
+    dg: Vec<f32>,
+    db: Vec<f32>,
+    xhat: Vec<f32>,
+    g: Vec<f32>,
+}
+
+avx2_variant!(forward_run_avx2 => forward_run(
+    x: &[f32], y: &mut [MaybeUninit<f32>], gamma: &[f32], beta: &[f32], eps: f64
+));
+avx2_variant!(backward_run_avx2 => backward_run(
+    x: &[f32], dy: &[f32], dx: &mut [f32], gamma: &[f32], eps: f64, sums: &mut Sums
+));
 
 /// Forward: `x` rows of `gamma.len()` values -> normalised, scaled and shifted rows.
 pub fn forward(x: &[f32], gamma: &[f32], beta: &[f32], eps: f64) -> Vec<f32> {
     let c = gamma.len();
     assert!(c > 0 && x.len().is_multiple_of(c), "layer norm: {} values are not rows of {c}", x.len());
-    let mut y = vec![0f32; x.len()];
-    y.par_chunks_mut(RUN * c).zip(x.par_chunks(RUN * c)).for_each(|(yr, xr)| {
-        for (yo, xi) in yr.chunks_mut(c).zip(xr.chunks(c)) {
-            let (mean, rstd) = stats(xi, eps);
-            for (((o, &v), &g), &b) in yo.iter_mut().zip(xi).zip(gamma).zip(beta) {
-                *o = (v - mean) * rstd * g + b;
-            }
+    let simd = super::has_avx2_fma();
+    let mut y = Vec::with_capacity(x.len());
+    y.spare_capacity_mut()[..x.len()].par_chunks_mut(RUN * c).zip(x.par_chunks(RUN * c)).for_each(|(yr, xr)| {
+        #[cfg(target_arch = "x86_64")]
+        if simd {
+            // SAFETY: the CPU supports AVX2 and FMA (checked at run time).
+            return unsafe { forward_run_avx2(xr, yr, gamma, beta, eps) };
         }
+        let _ = simd;
+        forward_run(xr, yr, gamma, beta, eps)
     });
+    // SAFETY: every row was written above.
+    unsafe { y.set_len(x.len()) };
     y
 }
 
 /// Backward: (`dx`, `dγ`, `dβ`) given the output gradient `dy`.
 pub fn backward(x: &[f32], gamma: &[f32], dy: &[f32], eps: f64) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
     let c = gamma.len();
+    let simd = super::has_avx2_fma();
     let mut dx = vec![0f32; x.len()];
-    let partials: Vec<(Vec<f32>, Vec<f32>)> = dx
+    let partials: Vec<Sums> = dx
         .par_chunks_mut(RUN * c)
         .zip(x.par_chunks(RUN * c).zip(dy.par_chunks(RUN * c)))
         .map(|(dxr, (xr, gr))| {
-            let (mut dg, mut db) = (vec![0f32; c], vec![0f32; c]);
-            let mut xhat = vec![0f32; c];
-            for ((dxo, xi), gi) in dxr.chunks_mut(c).zip(xr.chunks(c)).zip(gr.chunks(c)) {
-                let (mean, rstd) = stats(xi, eps);
-                let (mut mg, mut mgx) = (0f32, 0f32);
-                for k in 0..c {
-                    xhat[k] = (xi[k] - mean) * rstd;
-                    let g = gi[k] * gamma[k];
-                    mg += g;
-                    mgx += g * xhat[k];
-                    dg[k] += gi[k] * xhat[k];
-                    db[k] += gi[k];
-                }
-                let (mg, mgx) = (mg / c as f32, mgx / c as f32);
-                for k in 0..c {
-                    dxo[k] = rstd * (gi[k] * gamma[k] - mg - xhat[k] * mgx);
-                }
+            let mut sums = Sums { dg: vec![0f32; c], db: vec![0f32; c], xhat: vec![0f32; c], g: vec![0f32; c] };
+            #[cfg(target_arch = "x86_64")]
+            if simd {
+                // SAFETY: the CPU supports AVX2 and FMA (checked at run time).
+                unsafe { backward_run_avx2(xr, gr, dxr, gamma, eps, &mut sums) };
+                return sums;
             }
-            (dg, db)
+            let _ = simd;
+            backward_run(xr, gr, dxr, gamma, eps, &mut sums);
+            sums
         })
         .collect();
     let (mut dgamma, mut dbeta) = (vec![0f32; c], vec![0f32; c]);
-    for (dg, db) in &partials {
-        dgamma.iter_mut().zip(dg).for_each(|(a, b)| *a += b);
-        dbeta.iter_mut().zip(db).for_each(|(a, b)| *a += b);
+    for s in &partials {
+        dgamma.iter_mut().zip(&s.dg).for_each(|(a, b)| *a += b);
+        dbeta.iter_mut().zip(&s.db).for_each(|(a, b)| *a += b);
     }
     (dx, dgamma, dbeta)
 }

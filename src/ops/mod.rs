@@ -43,6 +43,7 @@ pub mod conv;
 pub mod gelu;
 pub mod grid_sample;
 pub mod layer_norm;
+pub mod linear;
 pub mod math;
 pub mod photometric;
 pub mod projection;
