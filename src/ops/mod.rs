@@ -25,6 +25,17 @@ macro_rules! avx2_variant {
             unsafe { $inner($($arg),*) }
         }
     };
+    // The same for a kernel whose constant arguments (such as a flag that the AVX2 copy may use
+    // intrinsics) are given: defines `$name` calling `$inner::<..>`.
+    ($name:ident => $inner:ident::<$($extra:literal),+>($($arg:ident: $ty:ty),* $(,)?)) => {
+        #[cfg(target_arch = "x86_64")]
+        #[target_feature(enable = "avx2,fma")]
+        unsafe fn $name($($arg: $ty),*) {
+            // SAFETY: the caller upholds `$inner`'s contract.
+            #[allow(unused_unsafe)]
+            unsafe { $inner::<$($extra),+>($($arg),*) }
+        }
+    };
     // The same for a kernel generic over a constant `N` (and constant arguments after it, such
     // as a flag that the AVX2 copy may use intrinsics): defines `$name::<N>`.
     ($name:ident<const N: usize> => $inner:ident::<N $(, $extra:literal)*>($($arg:ident: $ty:ty),* $(,)?)) => {
@@ -173,9 +184,89 @@ pub(crate) fn transpose(src: &[f32], rows: usize, cols: usize, dst: &mut [f32]) 
     }
 }
 
+/// [`transpose`], in the AVX2 copies of the kernels (`SIMD`) with full 8x8 blocks as eight
+/// 8-wide loads, 24 shuffles and eight stores instead of 64 scalar strided stores (the scalar
+/// blocks were a quarter of the resized convolution's passes).
+#[inline(always)]
+pub(crate) fn transpose_simd<const SIMD: bool>(src: &[f32], rows: usize, cols: usize, dst: &mut [f32]) {
+    #[cfg(target_arch = "x86_64")]
+    if SIMD {
+        use std::arch::x86_64::*;
+        assert!(src.len() >= rows * cols && dst.len() >= rows * cols, "transpose: buffers too small");
+        let (fr, fc) = (rows - rows % 8, cols - cols % 8);
+        for r0 in (0..fr).step_by(8) {
+            for c0 in (0..fc).step_by(8) {
+                // SAFETY: SIMD is set only in the AVX2 copies, which run only where the CPU has
+                // AVX2; rows r0..r0+8 and columns c0..c0+8 lie inside both matrices (checked
+                // sizes, full blocks only).
+                unsafe {
+                    let s = src.as_ptr().add(r0 * cols + c0);
+                    let r: [__m256; 8] = std::array::from_fn(|i| _mm256_loadu_ps(s.add(i * cols)));
+                    let t = [
+                        _mm256_unpacklo_ps(r[0], r[1]),
+                        _mm256_unpackhi_ps(r[0], r[1]),
+                        _mm256_unpacklo_ps(r[2], r[3]),
+                        _mm256_unpackhi_ps(r[2], r[3]),
+                        _mm256_unpacklo_ps(r[4], r[5]),
+                        _mm256_unpackhi_ps(r[4], r[5]),
+                        _mm256_unpacklo_ps(r[6], r[7]),
+                        _mm256_unpackhi_ps(r[6], r[7]),
+                    ];
+                    let u = [
+                        _mm256_shuffle_ps::<0x44>(t[0], t[2]),
+                        _mm256_shuffle_ps::<0xEE>(t[0], t[2]),
+                        _mm256_shuffle_ps::<0x44>(t[1], t[3]),
+                        _mm256_shuffle_ps::<0xEE>(t[1], t[3]),
+                        _mm256_shuffle_ps::<0x44>(t[4], t[6]),
+                        _mm256_shuffle_ps::<0xEE>(t[4], t[6]),
+                        _mm256_shuffle_ps::<0x44>(t[5], t[7]),
+                        _mm256_shuffle_ps::<0xEE>(t[5], t[7]),
+                    ];
+                    let d = dst.as_mut_ptr().add(c0 * rows + r0);
+                    for i in 0..4 {
+                        _mm256_storeu_ps(d.add(i * rows), _mm256_permute2f128_ps::<0x20>(u[i], u[i + 4]));
+                        _mm256_storeu_ps(d.add((i + 4) * rows), _mm256_permute2f128_ps::<0x31>(u[i], u[i + 4]));
+                    }
+                }
+            }
+        }
+        // The edges: the last rows % 8 rows, and the last cols % 8 columns of the others.
+        for r in fr..rows {
+            for c in 0..cols {
+                dst[c * rows + r] = src[r * cols + c];
+            }
+        }
+        for r in 0..fr {
+            for c in fc..cols {
+                dst[c * rows + r] = src[r * cols + c];
+            }
+        }
+        return;
+    }
+    transpose(src, rows, cols, dst)
+}
+
 #[cfg(test)]
 mod tests {
-    use super::{par_transpose, transpose};
+    use super::{par_transpose, transpose, transpose_simd};
+
+    avx2_variant!(transpose_avx2 => transpose_simd::<true>(src: &[f32], rows: usize, cols: usize, dst: &mut [f32]));
+
+    #[test]
+    fn simd_transpose_equals_transpose() {
+        if !super::has_avx2_fma() {
+            eprintln!("skipped: no AVX2 on this CPU");
+            return;
+        }
+        for (rows, cols) in [(8, 8), (16, 24), (96, 640), (13, 21), (7, 5), (9, 8), (8, 17), (1, 40)] {
+            let src: Vec<f32> = (0..rows * cols).map(|i| i as f32).collect();
+            let (mut a, mut b) = (vec![0f32; rows * cols], vec![-1f32; rows * cols]);
+            transpose(&src, rows, cols, &mut a);
+            // SAFETY: the CPU has AVX2 and FMA (checked above).
+            unsafe { transpose_avx2(&src, rows, cols, &mut b) };
+            assert_eq!(a, b, "{rows}x{cols}");
+        }
+    }
 
     #[test]
     fn par_transpose_equals_transpose() {

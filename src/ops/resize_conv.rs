@@ -32,7 +32,7 @@ use rayon::prelude::*;
 
 use super::conv::matmul;
 use super::resize::taps;
-use super::{dims, flex_from_vec, flex_to_vec, kernel_runs, transpose};
+use super::{dims, flex_from_vec, flex_to_vec, kernel_runs, transpose, transpose_simd};
 
 /// Shapes of one resized convolution: parts `[n, cin_i, h_i, w_i]`, output `[n, cout, oh, ow]`.
 #[derive(Clone, Debug, PartialEq, Eq)]
@@ -130,6 +130,64 @@ fn axpy(acc: &mut [f32], a: f32, src: &[f32]) {
     }
 }
 
+/// `dst (+)= Σ_k w[k] src[k]` in one pass over `dst` (where `ADD`; overwritten otherwise): the
+/// up to six taps of a resized row or column, instead of six read-modify-write passes.
+#[inline(always)]
+fn combine_k<const K: usize, const ADD: bool>(dst: &mut [f32], w: &[f32], src: &[&[f32]]) {
+    let n = dst.len();
+    let w: [f32; K] = w.try_into().expect("K weights");
+    let src: [&[f32]; K] = std::array::from_fn(|k| &src[k][..n]);
+    for i in 0..n {
+        let mut a = if ADD { dst[i] } else { 0.0 };
+        for k in 0..K {
+            a += w[k] * src[k][i];
+        }
+        dst[i] = a;
+    }
+}
+
+/// [`combine_k`] for the terms given (at most six).
+#[inline(always)]
+fn combine<const ADD: bool>(dst: &mut [f32], w: &[f32], src: &[&[f32]]) {
+    match w.len() {
+        0 if !ADD => dst.fill(0.0),
+        0 => {}
+        1 => combine_k::<1, ADD>(dst, w, src),
+        2 => combine_k::<2, ADD>(dst, w, src),
+        3 => combine_k::<3, ADD>(dst, w, src),
+        4 => combine_k::<4, ADD>(dst, w, src),
+        5 => combine_k::<5, ADD>(dst, w, src),
+        6 => combine_k::<6, ADD>(dst, w, src),
+        k => unreachable!("{k} taps: a 3-tap kernel over a 2-tap resize has at most six"),
+    }
+}
+
+/// Up to six `(weight, source)` terms, the zero weights left out.
+struct Terms<'a> {
+    w: [f32; 6],
+    src: [&'a [f32]; 6],
+    k: usize,
+}
+
+impl<'a> Terms<'a> {
+    #[inline(always)]
+    fn new() -> Self {
+        Self { w: [0.0; 6], src: [&[]; 6], k: 0 }
+    }
+    #[inline(always)]
+    fn push(&mut self, w: f32, src: &'a [f32]) {
+        if w != 0.0 {
+            self.w[self.k] = w;
+            self.src[self.k] = src;
+            self.k += 1;
+        }
+    }
+    #[inline(always)]
+    fn write<const ADD: bool>(&self, dst: &mut [f32]) {
+        combine::<ADD>(dst, &self.w[..self.k], &self.src[..self.k]);
+    }
+}
+
 /// `x` `[C, h, w]` -> `[C, w, h]` (each plane transposed), planes in parallel.
 fn transpose_planes(x: &[f32], h: usize, w: usize) -> Vec<f32> {
     let mut t = vec![0f32; x.len()];
@@ -142,42 +200,41 @@ fn transpose_planes(x: &[f32], h: usize, w: usize) -> Vec<f32> {
 /// of `3 * h * ow`. Horizontal pass on columns (contiguous in `z`): `gt[ky]` `[ow, h]`;
 /// transposed to `g[ky]` `[h, ow]`; vertical pass on rows into `out`.
 #[inline(always)]
-fn channel_forward(z: &[f32], gt: &mut [f32], g: &mut [f32], l: &Level, ow: usize, out: &mut [f32]) {
+fn channel_forward<const SIMD: bool>(z: &[f32], gt: &mut [f32], g: &mut [f32], l: &Level, ow: usize, out: &mut [f32]) {
     let (h, hw) = (l.h, l.h * l.w);
     let (tx, ty) = (&l.tx, &l.ty);
-    gt.fill(0.0);
     for ky in 0..3 {
         for x in 0..ow {
-            let col = &mut gt[(ky * ow + x) * h..][..h];
+            let mut t = Terms::new();
             for kx in 0..3 {
                 let zt = &z[(ky * 3 + kx) * hw..][..hw];
-                let (w0, w1) = (tx.w0[kx][x], tx.w1[kx][x]);
-                if w0 != 0.0 {
-                    axpy(col, w0, &zt[tx.i0[kx][x] * h..][..h]);
-                }
-                if w1 != 0.0 {
-                    axpy(col, w1, &zt[tx.i1[kx][x] * h..][..h]);
-                }
+                t.push(tx.w0[kx][x], &zt[tx.i0[kx][x] * h..][..h]);
+                t.push(tx.w1[kx][x], &zt[tx.i1[kx][x] * h..][..h]);
             }
+            t.write::<false>(&mut gt[(ky * ow + x) * h..][..h]);
         }
-        transpose(&gt[ky * ow * h..][..ow * h], ow, h, &mut g[ky * h * ow..][..h * ow]);
+        transpose_simd::<SIMD>(&gt[ky * ow * h..][..ow * h], ow, h, &mut g[ky * h * ow..][..h * ow]);
     }
     for (y, row) in out.chunks_mut(ow).enumerate() {
+        let mut t = Terms::new();
         for ky in 0..3 {
-            let (w0, w1) = (ty.w0[ky][y], ty.w1[ky][y]);
-            if w0 != 0.0 {
-                axpy(row, w0, &g[(ky * h + ty.i0[ky][y]) * ow..][..ow]);
-            }
-            if w1 != 0.0 {
-                axpy(row, w1, &g[(ky * h + ty.i1[ky][y]) * ow..][..ow]);
-            }
+            t.push(ty.w0[ky][y], &g[(ky * h + ty.i0[ky][y]) * ow..][..ow]);
+            t.push(ty.w1[ky][y], &g[(ky * h + ty.i1[ky][y]) * ow..][..ow]);
         }
+        t.write::<true>(row);
     }
 }
 
 /// [`channel_forward`] transposed: `dout` `[oh, ow]` -> `dz` `[9, w, h]` (overwritten).
 #[inline(always)]
-fn channel_backward(dout: &[f32], g: &mut [f32], gt: &mut [f32], l: &Level, ow: usize, dz: &mut [f32]) {
+fn channel_backward<const SIMD: bool>(
+    dout: &[f32],
+    g: &mut [f32],
+    gt: &mut [f32],
+    l: &Level,
+    ow: usize,
+    dz: &mut [f32],
+) {
     let (h, hw) = (l.h, l.h * l.w);
     let (tx, ty) = (&l.tx, &l.ty);
     g.fill(0.0);
@@ -194,7 +251,7 @@ fn channel_backward(dout: &[f32], g: &mut [f32], gt: &mut [f32], l: &Level, ow: 
     }
     dz.fill(0.0);
     for ky in 0..3 {
-        transpose(&g[ky * h * ow..][..h * ow], h, ow, &mut gt[ky * ow * h..][..ow * h]);
+        transpose_simd::<SIMD>(&g[ky * h * ow..][..h * ow], h, ow, &mut gt[ky * ow * h..][..ow * h]);
         for x in 0..ow {
             let col = &gt[(ky * ow + x) * h..][..h];
             for kx in 0..3 {
@@ -211,10 +268,10 @@ fn channel_backward(dout: &[f32], g: &mut [f32], gt: &mut [f32], l: &Level, ow: 
     }
 }
 
-avx2_variant!(channel_forward_avx2 => channel_forward(
+avx2_variant!(channel_forward_avx2 => channel_forward::<true>(
     z: &[f32], gt: &mut [f32], g: &mut [f32], l: &Level, ow: usize, out: &mut [f32]
 ));
-avx2_variant!(channel_backward_avx2 => channel_backward(
+avx2_variant!(channel_backward_avx2 => channel_backward::<true>(
     dout: &[f32], g: &mut [f32], gt: &mut [f32], l: &Level, ow: usize, dz: &mut [f32]
 ));
 
@@ -249,7 +306,7 @@ pub fn forward(parts: &[&[f32]], weight: &[f32], s: &ResizeConvShape) -> Vec<f32
                     continue;
                 }
                 let _ = simd;
-                channel_forward(zc, &mut gt[..m], &mut g[..m], l, s.ow, o);
+                channel_forward::<false>(zc, &mut gt[..m], &mut g[..m], l, s.ow, o);
             }
         });
     }
@@ -288,7 +345,7 @@ pub fn backward(
                     return;
                 }
                 let _ = simd;
-                channel_backward(go, &mut g, &mut gt, l, s.ow, dzc);
+                channel_backward::<false>(go, &mut g, &mut gt, l, s.ow, dzc);
             });
             let xt = transpose_planes(&xl[n * l.cin * hw..(n + 1) * l.cin * hw], l.h, l.w);
             // dW (Cout*9 x Cin) += dZ (Cout*9 x hw) · Xᵗᵀ (hw x Cin).
