@@ -97,10 +97,13 @@ fn gradients_match_finite_differences() {
     let mask = shift_mask(s.h, s.w, s.window, s.shift);
     let g = uniform(&mut r, s.b * s.h * s.w * c, -1.0, 1.0);
     let loss = |qkv: &[f32], bias: &[f32]| -> f64 {
-        let (out, _) = window_attention::forward(qkv, bias, Some(&mask), &s);
+        let (out, _) = window_attention::forward(qkv, bias, Some(&mask), &s, false);
         out.iter().zip(&g).map(|(a, b)| (*a as f64) * (*b as f64)).sum()
     };
-    let (_, probs) = window_attention::forward(&qkv, &bias, Some(&mask), &s);
+    let (out, probs) = window_attention::forward(&qkv, &bias, Some(&mask), &s, true);
+    // Keeping the probabilities for the backward does not change the output.
+    assert_eq!(out, window_attention::forward(&qkv, &bias, Some(&mask), &s, false).0);
+    let probs = probs.expect("kept when asked for");
     let (dqkv, dbias) = window_attention::backward(&qkv, &probs, &g, &s);
     for k in (0..qkv.len()).step_by(7) {
         let fd = central_diff(|v| loss(v, &bias), &qkv, k, 1e-2);

@@ -38,7 +38,7 @@ macro_rules! avx2_variant {
     };
     // The same for a kernel generic over a constant `N` (and constant arguments after it, such
     // as a flag that the AVX2 copy may use intrinsics): defines `$name::<N>`.
-    ($name:ident<const N: usize> => $inner:ident::<N $(, $extra:literal)*>($($arg:ident: $ty:ty),* $(,)?)) => {
+    ($name:ident<const N: usize> => $inner:ident::<N $(, $extra:tt)*>($($arg:ident: $ty:ty),* $(,)?)) => {
         #[cfg(target_arch = "x86_64")]
         #[target_feature(enable = "avx2,fma")]
         unsafe fn $name<const N: usize>($($arg: $ty),*) {
@@ -48,6 +48,27 @@ macro_rules! avx2_variant {
         }
     };
 }
+
+/// Defines `$name::<N>` as a copy of `$inner::<N, AVX512>` compiled with AVX-512 (F and VL)
+/// as well as AVX2 and FMA, as the const arm of [`avx2_variant`]. Call it only where
+/// [`has_avx512`] holds.
+macro_rules! avx512_variant {
+    ($name:ident<const N: usize> => $inner:ident::<N $(, $extra:tt)*>($($arg:ident: $ty:ty),* $(,)?)) => {
+        #[cfg(target_arch = "x86_64")]
+        #[target_feature(enable = "avx512f,avx512vl,avx2,fma")]
+        unsafe fn $name<const N: usize>($($arg: $ty),*) {
+            // SAFETY: the caller upholds `$inner`'s contract.
+            #[allow(unused_unsafe)]
+            unsafe { $inner::<N $(, $extra)*>($($arg),*) }
+        }
+    };
+}
+
+/// Instruction-set levels for kernels generic over the one they are compiled for (a constant
+/// argument): the portable body, the AVX2+FMA copy, the AVX-512 copy.
+pub(crate) const PORTABLE: u8 = 0;
+pub(crate) const AVX2: u8 = 1;
+pub(crate) const AVX512: u8 = 2;
 
 pub mod batch_norm;
 pub mod conv;
@@ -96,6 +117,20 @@ pub(crate) fn has_avx2_fma() -> bool {
     {
         static SIMD: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
         *SIMD.get_or_init(|| is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma"))
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    false
+}
+
+/// Whether the CPU has AVX-512 F and VL (as well as AVX2 and FMA): the kernels that have an
+/// AVX-512 copy run it.
+pub(crate) fn has_avx512() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        static SIMD: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+        *SIMD.get_or_init(|| {
+            has_avx2_fma() && is_x86_feature_detected!("avx512f") && is_x86_feature_detected!("avx512vl")
+        })
     }
     #[cfg(not(target_arch = "x86_64"))]
     false

@@ -25,7 +25,7 @@ use burn::tensor::Tensor;
 use burn::tensor::activation::softmax;
 use rayon::prelude::*;
 
-use super::{SendPtr, dims, flex_from_vec, flex_to_vec, kernel_runs};
+use super::{AVX2, AVX512, PORTABLE, SendPtr, dims, flex_from_vec, flex_to_vec, kernel_runs};
 
 /// Shapes of one attention: token map `[b, h, w, 3 * heads * head_dim]`, window `window`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -95,16 +95,33 @@ fn reduce<const N: usize>(a: &[f32; N], init: f32, f: impl Fn(f32, f32) -> f32) 
     f(f(l[0], l[2]), f(l[1], l[3]))
 }
 
-/// `acc += a x` over a row of `N`: eight-wide FMAs in the AVX2 copy of the kernels (`SIMD`)
-/// where `N` is a multiple of eight, the plain loop otherwise. LLVM compiled the plain loop
-/// over a row of 16 to scalar FMAs with spills (`perf annotate`), a third of the kernel.
+/// `acc += a x` over a row of `N`: sixteen-wide FMAs in the AVX-512 copy of the kernels
+/// (`ISA`) where `N` is a multiple of sixteen (a window of 4x4: one register per row),
+/// eight-wide in the AVX2 copy where it is a multiple of eight, the plain loop otherwise.
+/// LLVM compiled the plain loop over a row of 16 to scalar FMAs with spills (`perf
+/// annotate`), a third of the kernel.
 #[inline(always)]
-fn fma_row<const N: usize, const SIMD: bool>(acc: &mut [f32; N], a: f32, x: &[f32; N]) {
+fn fma_row<const N: usize, const ISA: u8>(acc: &mut [f32; N], a: f32, x: &[f32; N]) {
     #[cfg(target_arch = "x86_64")]
-    if SIMD && N.is_multiple_of(8) {
+    if ISA == AVX512 && N.is_multiple_of(16) {
+        use std::arch::x86_64::{_mm512_fmadd_ps, _mm512_loadu_ps, _mm512_set1_ps, _mm512_storeu_ps};
+        // SAFETY: ISA is AVX512 only in the kernels' AVX-512 copies, which run only where the
+        // CPU has it; every 16-float load and store lies inside `acc` or `x` (N % 16 == 0).
+        unsafe {
+            let av = _mm512_set1_ps(a);
+            for k in (0..N).step_by(16) {
+                let p = acc.as_mut_ptr().add(k);
+                _mm512_storeu_ps(p, _mm512_fmadd_ps(av, _mm512_loadu_ps(x.as_ptr().add(k)), _mm512_loadu_ps(p)));
+            }
+        }
+        return;
+    }
+    #[cfg(target_arch = "x86_64")]
+    if ISA >= AVX2 && N.is_multiple_of(8) {
         use std::arch::x86_64::{_mm256_fmadd_ps, _mm256_loadu_ps, _mm256_set1_ps, _mm256_storeu_ps};
-        // SAFETY: SIMD is set only in the kernels' AVX2+FMA copies, which run only where the
-        // CPU has both; every 8-float load and store lies inside `acc` or `x` (N % 8 == 0).
+        // SAFETY: ISA is AVX2 or above only in the kernels' AVX2 and AVX-512 copies, which run
+        // only where the CPU has AVX2 and FMA; every 8-float load and store lies inside `acc`
+        // or `x` (N % 8 == 0).
         unsafe {
             let av = _mm256_set1_ps(a);
             for k in (0..N).step_by(8) {
@@ -129,15 +146,16 @@ fn row<const N: usize>(x: &[f32], i: usize) -> &[f32; N] {
 /// row of scores lives in registers).
 pub const WINDOWS: [usize; 4] = [2, 4, 7, 8];
 
-/// One window, all heads: `probs` `[heads, N, N]` and the output rows of its tokens.
+/// One window, all heads: the output rows of its tokens, and `probs` `[heads, N, N]` where
+/// the backward will need them.
 #[inline(always)]
-fn window_forward<const N: usize, const SIMD: bool>(
+fn window_forward<const N: usize, const ISA: u8>(
     qkv: &[f32],
     bias: &[f32],
     mask: Option<&[f32]>,
     s: &AttnShape,
     win: usize,
-    probs: &mut [f32],
+    mut probs: Option<&mut [f32]>,
     out: SendPtr,
 ) {
     let (hd, c) = (s.head_dim, s.c());
@@ -165,7 +183,7 @@ fn window_forward<const N: usize, const SIMD: bool>(
             let qi = &rows[i * 3 * c + head * hd..][..hd];
             for (q, k) in qi.iter().zip(&kt) {
                 let a = q * scale;
-                fma_row::<N, SIMD>(&mut acc, a, k);
+                fma_row::<N, ISA>(&mut acc, a, k);
             }
             let max = reduce(&acc, f32::NEG_INFINITY, f32::max);
             for a in acc.iter_mut() {
@@ -175,7 +193,9 @@ fn window_forward<const N: usize, const SIMD: bool>(
             for a in acc.iter_mut() {
                 *a *= inv;
             }
-            probs[(head * N + i) * N..][..N].copy_from_slice(&acc);
+            if let Some(p) = probs.as_deref_mut() {
+                p[(head * N + i) * N..][..N].copy_from_slice(&acc);
+            }
             for (j, &a) in acc.iter().enumerate() {
                 pt[j][i] = a;
             }
@@ -185,7 +205,7 @@ fn window_forward<const N: usize, const SIMD: bool>(
             let mut acc = [0f32; N];
             for (j, p) in pt.iter().enumerate() {
                 let v = rows[j * 3 * c + 2 * c + head * hd + d];
-                fma_row::<N, SIMD>(&mut acc, v, p);
+                fma_row::<N, ISA>(&mut acc, v, p);
             }
             for (i, a) in acc.iter().enumerate() {
                 o[i * c + head * hd + d] = *a;
@@ -202,7 +222,7 @@ fn window_forward<const N: usize, const SIMD: bool>(
 /// The backward of one window: writes its tokens' rows of `dqkv`, adds its `dS` to `dbias`.
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
-fn window_backward<const N: usize, const SIMD: bool>(
+fn window_backward<const N: usize, const ISA: u8>(
     qkv: &[f32],
     probs: &[f32],
     dout: &[f32],
@@ -236,7 +256,7 @@ fn window_backward<const N: usize, const SIMD: bool>(
             // dP_i = dO_i vᵀ; dS_i = P_i ⊙ (dP_i - P_i · dP_i).
             let mut acc = [0f32; N];
             for (g, v) in dyi.iter().zip(&vt) {
-                fma_row::<N, SIMD>(&mut acc, *g, v);
+                fma_row::<N, ISA>(&mut acc, *g, v);
             }
             let mut prod = [0f32; N];
             for ((o, a), b) in prod.iter_mut().zip(pi).zip(&acc) {
@@ -253,15 +273,15 @@ fn window_backward<const N: usize, const SIMD: bool>(
             let (mut av, mut ak, mut aq) = ([0f32; N], [0f32; N], [0f32; N]);
             for i in 0..N {
                 let g = dy[i * c + head * hd + d];
-                fma_row::<N, SIMD>(&mut av, g, row(p, i));
+                fma_row::<N, ISA>(&mut av, g, row(p, i));
             }
             for (i, dsi) in ds.iter().enumerate() {
                 let q = rows[i * 3 * c + qo + d];
-                fma_row::<N, SIMD>(&mut ak, q, dsi);
+                fma_row::<N, ISA>(&mut ak, q, dsi);
             }
             for (i, dsti) in ds_t.iter().enumerate() {
                 let k = rows[i * 3 * c + ko + d];
-                fma_row::<N, SIMD>(&mut aq, k, dsti);
+                fma_row::<N, ISA>(&mut aq, k, dsti);
             }
             for j in 0..N {
                 drows[j * 3 * c + vo + d] = av[j];
@@ -282,19 +302,34 @@ fn window_backward<const N: usize, const SIMD: bool>(
     }
 }
 
-// The AVX2 copies use the explicit 8-wide rows (`SIMD`).
-avx2_variant!(window_forward_avx2<const N: usize> => window_forward::<N, true>(
-    qkv: &[f32], bias: &[f32], mask: Option<&[f32]>, s: &AttnShape, win: usize, probs: &mut [f32], out: SendPtr
+// The AVX2 and AVX-512 copies use the explicit 8- and 16-wide rows (`ISA`).
+avx2_variant!(window_forward_avx2<const N: usize> => window_forward::<N, AVX2>(
+    qkv: &[f32], bias: &[f32], mask: Option<&[f32]>, s: &AttnShape, win: usize, probs: Option<&mut [f32]>, out: SendPtr
 ));
-avx2_variant!(window_backward_avx2<const N: usize> => window_backward::<N, true>(
+avx2_variant!(window_backward_avx2<const N: usize> => window_backward::<N, AVX2>(
+    qkv: &[f32], probs: &[f32], dout: &[f32], s: &AttnShape, win: usize, dqkv: SendPtr, dbias: &mut [f32]
+));
+avx512_variant!(window_forward_avx512<const N: usize> => window_forward::<N, AVX512>(
+    qkv: &[f32], bias: &[f32], mask: Option<&[f32]>, s: &AttnShape, win: usize, probs: Option<&mut [f32]>, out: SendPtr
+));
+avx512_variant!(window_backward_avx512<const N: usize> => window_backward::<N, AVX512>(
     qkv: &[f32], probs: &[f32], dout: &[f32], s: &AttnShape, win: usize, dqkv: SendPtr, dbias: &mut [f32]
 ));
 
-type ForwardFn = fn(&[f32], &[f32], Option<&[f32]>, &AttnShape, usize, &mut [f32], SendPtr);
+type ForwardFn = fn(&[f32], &[f32], Option<&[f32]>, &AttnShape, usize, Option<&mut [f32]>, SendPtr);
 type BackwardFn = fn(&[f32], &[f32], &[f32], &AttnShape, usize, SendPtr, &mut [f32]);
 
-/// The compiled forward and backward for `N` tokens per window, AVX2/FMA where the CPU has it.
+/// The compiled forward and backward for `N` tokens per window, for the best instruction set
+/// the CPU has.
 fn kernels<const N: usize>() -> (ForwardFn, BackwardFn) {
+    #[cfg(target_arch = "x86_64")]
+    if super::has_avx512() {
+        // SAFETY (both): the CPU supports AVX-512 F and VL, AVX2 and FMA (checked just above).
+        return (
+            |q, b, m, s, w, p, o| unsafe { window_forward_avx512::<N>(q, b, m, s, w, p, o) },
+            |q, p, g, s, w, d, b| unsafe { window_backward_avx512::<N>(q, p, g, s, w, d, b) },
+        );
+    }
     #[cfg(target_arch = "x86_64")]
     if super::has_avx2_fma() {
         // SAFETY (both): the CPU supports AVX2 and FMA (checked just above).
@@ -303,7 +338,7 @@ fn kernels<const N: usize>() -> (ForwardFn, BackwardFn) {
             |q, p, g, s, w, d, b| unsafe { window_backward_avx2::<N>(q, p, g, s, w, d, b) },
         );
     }
-    (window_forward::<N, false>, window_backward::<N, false>)
+    (window_forward::<N, PORTABLE>, window_backward::<N, PORTABLE>)
 }
 
 fn kernels_for(s: &AttnShape) -> (ForwardFn, BackwardFn) {
@@ -317,8 +352,15 @@ fn kernels_for(s: &AttnShape) -> (ForwardFn, BackwardFn) {
 }
 
 /// Forward: `qkv` `[B, H, W, 3C]`, `bias` `[heads, N, N]`, `mask` `[nW, N, N]` (per image's
-/// windows, shifted blocks) -> (`out` `[B, H, W, C]`, `probs` `[B * nW, heads, N, N]`).
-pub fn forward(qkv: &[f32], bias: &[f32], mask: Option<&[f32]>, s: &AttnShape) -> (Vec<f32>, Vec<f32>) {
+/// windows, shifted blocks) -> (`out` `[B, H, W, C]`, `probs` `[B * nW, heads, N, N]` where
+/// `keep_probs`: the backward's input, not written in inference).
+pub fn forward(
+    qkv: &[f32],
+    bias: &[f32],
+    mask: Option<&[f32]>,
+    s: &AttnShape,
+    keep_probs: bool,
+) -> (Vec<f32>, Option<Vec<f32>>) {
     s.check();
     let (n, c) = (s.n(), s.c());
     let windows = s.b * s.windows_per_image();
@@ -328,14 +370,19 @@ pub fn forward(qkv: &[f32], bias: &[f32], mask: Option<&[f32]>, s: &AttnShape) -
         assert_eq!(m.len(), s.windows_per_image() * n * n, "window attention: mask size");
     }
     let mut out = vec![0f32; s.b * s.h * s.w * c];
-    let mut probs = vec![0f32; windows * s.heads * n * n];
     let ptr = SendPtr(out.as_mut_ptr());
     let (kernel, _) = kernels_for(s);
-    probs.par_chunks_mut(s.heads * n * n).enumerate().for_each(|(win, p)| {
-        let m = mask.map(|m| &m[(win % s.windows_per_image()) * n * n..][..n * n]);
-        kernel(qkv, bias, m, s, win, p, ptr)
-    });
-    (out, probs)
+    let m = |win: usize| mask.map(|m| &m[(win % s.windows_per_image()) * n * n..][..n * n]);
+    if !keep_probs {
+        (0..windows).into_par_iter().for_each(|win| kernel(qkv, bias, m(win), s, win, None, ptr));
+        return (out, None);
+    }
+    let mut probs = vec![0f32; windows * s.heads * n * n];
+    probs
+        .par_chunks_mut(s.heads * n * n)
+        .enumerate()
+        .for_each(|(win, p)| kernel(qkv, bias, m(win), s, win, Some(p), ptr));
+    (out, Some(probs))
 }
 
 /// Backward: (`dqkv` `[B, H, W, 3C]`, `dbias` `[heads, N, N]`) given `dout` `[B, H, W, C]`.
@@ -396,17 +443,19 @@ fn flex_forward(
     mask: Option<&FlexTensor>,
     heads: usize,
     shift: usize,
-) -> (FlexTensor, FlexTensor, AttnShape) {
+    keep_probs: bool,
+) -> (FlexTensor, Option<FlexTensor>, AttnShape) {
     let s = shape_of(qkv, bias, heads, shift);
     let m = mask.map(flex_to_vec);
-    let (out, probs) = forward(&flex_to_vec(qkv), &flex_to_vec(bias), m.as_deref(), &s);
+    let (out, probs) = forward(&flex_to_vec(qkv), &flex_to_vec(bias), m.as_deref(), &s, keep_probs);
     let windows = s.b * s.windows_per_image();
-    (flex_from_vec(out, vec![s.b, s.h, s.w, s.c()]), flex_from_vec(probs, vec![windows, s.heads, s.n(), s.n()]), s)
+    let probs = probs.map(|p| flex_from_vec(p, vec![windows, s.heads, s.n(), s.n()]));
+    (flex_from_vec(out, vec![s.b, s.h, s.w, s.c()]), probs, s)
 }
 
 impl WindowAttentionBackend for Flex {
     fn window_attention(qkv: FlexTensor, bias: FlexTensor, heads: usize) -> FlexTensor {
-        flex_forward(&qkv, &bias, None, heads, 0).0
+        flex_forward(&qkv, &bias, None, heads, 0, false).0
     }
     fn shifted_window_attention(
         qkv: FlexTensor,
@@ -415,7 +464,7 @@ impl WindowAttentionBackend for Flex {
         heads: usize,
         shift: usize,
     ) -> FlexTensor {
-        flex_forward(&qkv, &bias, Some(&mask), heads, shift).0
+        flex_forward(&qkv, &bias, Some(&mask), heads, shift, false).0
     }
 }
 
@@ -449,10 +498,13 @@ fn tracked<C: CheckpointStrategy>(
 ) -> FloatTensor<Autodiff<Flex, C>> {
     match AttnBackward.prepare::<C>([qkv.node(), bias.node()]).compute_bound().stateful() {
         OpsKind::Tracked(prep) => {
-            let (out, probs, s) = flex_forward(qkv.primitive(), bias.primitive(), mask, heads, shift);
+            let (out, probs, s) = flex_forward(qkv.primitive(), bias.primitive(), mask, heads, shift, true);
+            let probs = probs.expect("kept for the backward");
             prep.finish((qkv.into_primitive(), probs, s), out)
         }
-        OpsKind::UnTracked(prep) => prep.finish(flex_forward(qkv.primitive(), bias.primitive(), mask, heads, shift).0),
+        OpsKind::UnTracked(prep) => {
+            prep.finish(flex_forward(qkv.primitive(), bias.primitive(), mask, heads, shift, false).0)
+        }
     }
 }
 
