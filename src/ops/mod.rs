@@ -5,17 +5,28 @@
 //! operation chooses its path one way: the kernel where [`kernel_runs`] (and the shape is
 //! one it handles), `reference` otherwise; the tests compare the two.
 
-/// Defines `$name` as a copy of `$inner` compiled with AVX2 and FMA enabled (`$inner` must be
-/// `#[inline(always)]` so that its body is compiled for those features). Call it only where
-/// [`has_avx2_fma`] holds.
+/// Defines `$name` as a copy of `$inner` compiled with AVX2 and FMA enabled, which runs a
+/// second copy compiled with AVX-512 (F and VL) as well where the CPU has it (LLVM then
+/// vectorises 16 wide). `$inner` must be `#[inline(always)]` so that its body is compiled
+/// for those features. Call it only where [`has_avx2_fma`] holds.
 macro_rules! avx2_variant {
     ($name:ident => $inner:ident($($arg:ident: $ty:ty),* $(,)?)) => {
         #[cfg(target_arch = "x86_64")]
-        #[target_feature(enable = "avx2,fma")]
         unsafe fn $name($($arg: $ty),*) {
-            // SAFETY: the caller upholds `$inner`'s contract.
-            #[allow(unused_unsafe)]
-            unsafe { $inner($($arg),*) }
+            #[target_feature(enable = "avx2,fma")]
+            unsafe fn avx2($($arg: $ty),*) {
+                // SAFETY: the caller upholds `$inner`'s contract.
+                #[allow(unused_unsafe)]
+                unsafe { $inner($($arg),*) }
+            }
+            #[target_feature(enable = "avx512f,avx512vl,avx2,fma")]
+            unsafe fn avx512($($arg: $ty),*) {
+                // SAFETY: the caller upholds `$inner`'s contract.
+                #[allow(unused_unsafe)]
+                unsafe { $inner($($arg),*) }
+            }
+            // SAFETY: the caller checked AVX2 and FMA; AVX-512 is checked here.
+            unsafe { if $crate::ops::has_avx512() { avx512($($arg),*) } else { avx2($($arg),*) } }
         }
         // Elsewhere the same name runs the portable body (never called: no AVX2 there).
         #[cfg(not(target_arch = "x86_64"))]
@@ -110,13 +121,29 @@ pub fn cube_kernel_runs(device: &Device) -> bool {
     }
 }
 
+/// The highest instruction-set level the kernels may use: all the CPU has, unless the
+/// environment variable `SWINDEPTH_SIMD` (`portable`, `avx2` or `avx512`) caps it, so that the
+/// tests run every copy of the kernels on a CPU that has AVX-512 (`.ci/run` does).
+fn simd_cap() -> u8 {
+    static CAP: std::sync::OnceLock<u8> = std::sync::OnceLock::new();
+    *CAP.get_or_init(|| match std::env::var("SWINDEPTH_SIMD").as_deref() {
+        Err(_) | Ok("avx512") => AVX512,
+        Ok("avx2") => AVX2,
+        Ok("portable") => PORTABLE,
+        Ok(other) => {
+            eprintln!("warning: SWINDEPTH_SIMD={other:?} is not portable, avx2 or avx512; using what the CPU has");
+            AVX512
+        }
+    })
+}
+
 /// Whether the CPU has AVX2 and FMA: kernels then run a copy compiled for them (the
 /// default binary stays portable to any x86-64).
 pub(crate) fn has_avx2_fma() -> bool {
     #[cfg(target_arch = "x86_64")]
     {
         static SIMD: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
-        *SIMD.get_or_init(|| is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma"))
+        *SIMD.get_or_init(|| simd_cap() >= AVX2 && is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma"))
     }
     #[cfg(not(target_arch = "x86_64"))]
     false
@@ -129,7 +156,10 @@ pub(crate) fn has_avx512() -> bool {
     {
         static SIMD: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
         *SIMD.get_or_init(|| {
-            has_avx2_fma() && is_x86_feature_detected!("avx512f") && is_x86_feature_detected!("avx512vl")
+            simd_cap() >= AVX512
+                && has_avx2_fma()
+                && is_x86_feature_detected!("avx512f")
+                && is_x86_feature_detected!("avx512vl")
         })
     }
     #[cfg(not(target_arch = "x86_64"))]
@@ -224,19 +254,27 @@ pub(crate) fn transpose(src: &[f32], rows: usize, cols: usize, dst: &mut [f32]) 
 /// blocks were a quarter of the resized convolution's passes).
 #[inline(always)]
 pub(crate) fn transpose_simd<const SIMD: bool>(src: &[f32], rows: usize, cols: usize, dst: &mut [f32]) {
+    if SIMD { transpose_strided::<AVX2>(src, rows, cols, cols, dst) } else { transpose(src, rows, cols, dst) }
+}
+
+/// [`transpose_simd`] of the `rows x cols` matrix whose rows start `src_rs` apart in `src`,
+/// with intrinsics in the kernels' copies for AVX2 and above (`ISA`).
+#[inline(always)]
+pub(crate) fn transpose_strided<const ISA: u8>(src: &[f32], rows: usize, cols: usize, src_rs: usize, dst: &mut [f32]) {
+    assert!(rows == 0 || (src_rs >= cols && src.len() >= (rows - 1) * src_rs + cols), "transpose: source too small");
+    assert!(dst.len() >= rows * cols, "transpose: destination too small");
     #[cfg(target_arch = "x86_64")]
-    if SIMD {
+    if ISA >= AVX2 {
         use std::arch::x86_64::*;
-        assert!(src.len() >= rows * cols && dst.len() >= rows * cols, "transpose: buffers too small");
         let (fr, fc) = (rows - rows % 8, cols - cols % 8);
         for r0 in (0..fr).step_by(8) {
             for c0 in (0..fc).step_by(8) {
-                // SAFETY: SIMD is set only in the AVX2 copies, which run only where the CPU has
-                // AVX2; rows r0..r0+8 and columns c0..c0+8 lie inside both matrices (checked
+                // SAFETY: ISA is AVX2 or above only in the AVX2 and AVX-512 copies, which run
+                // only where the CPU has AVX2; rows r0..r0+8 and columns c0..c0+8 lie inside both matrices (checked
                 // sizes, full blocks only).
                 unsafe {
-                    let s = src.as_ptr().add(r0 * cols + c0);
-                    let r: [__m256; 8] = std::array::from_fn(|i| _mm256_loadu_ps(s.add(i * cols)));
+                    let s = src.as_ptr().add(r0 * src_rs + c0);
+                    let r: [__m256; 8] = std::array::from_fn(|i| _mm256_loadu_ps(s.add(i * src_rs)));
                     let t = [
                         _mm256_unpacklo_ps(r[0], r[1]),
                         _mm256_unpackhi_ps(r[0], r[1]),
@@ -268,17 +306,21 @@ pub(crate) fn transpose_simd<const SIMD: bool>(src: &[f32], rows: usize, cols: u
         // The edges: the last rows % 8 rows, and the last cols % 8 columns of the others.
         for r in fr..rows {
             for c in 0..cols {
-                dst[c * rows + r] = src[r * cols + c];
+                dst[c * rows + r] = src[r * src_rs + c];
             }
         }
         for r in 0..fr {
             for c in fc..cols {
-                dst[c * rows + r] = src[r * cols + c];
+                dst[c * rows + r] = src[r * src_rs + c];
             }
         }
         return;
     }
-    transpose(src, rows, cols, dst)
+    for r in 0..rows {
+        for c in 0..cols {
+            dst[c * rows + r] = src[r * src_rs + c];
+        }
+    }
 }
 
 #[cfg(test)]

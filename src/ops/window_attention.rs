@@ -25,7 +25,7 @@ use burn::tensor::Tensor;
 use burn::tensor::activation::softmax;
 use rayon::prelude::*;
 
-use super::{AVX2, AVX512, PORTABLE, SendPtr, dims, flex_from_vec, flex_to_vec, kernel_runs};
+use super::{AVX2, AVX512, PORTABLE, SendPtr, dims, flex_from_vec, flex_to_vec, kernel_runs, transpose_strided};
 
 /// Shapes of one attention: token map `[b, h, w, 3 * heads * head_dim]`, window `window`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -136,6 +136,99 @@ fn fma_row<const N: usize, const ISA: u8>(acc: &mut [f32; N], a: f32, x: &[f32; 
     }
 }
 
+/// `acc += Σ_d (a[d] scale) x[d]` over rows of `N` (a row of scores from a query and the
+/// keys' columns), each 8 or 16 lanes of `acc` one register over all `d` in the AVX2 and
+/// AVX-512 copies (`ISA`), as [`weighted_rows`].
+#[inline(always)]
+fn fma_rows<const N: usize, const ISA: u8>(acc: &mut [f32; N], a: &[f32], scale: f32, x: &[[f32; N]]) {
+    #[cfg(target_arch = "x86_64")]
+    if ISA == AVX512 && N.is_multiple_of(16) {
+        use std::arch::x86_64::{_mm512_fmadd_ps, _mm512_loadu_ps, _mm512_set1_ps, _mm512_storeu_ps};
+        // SAFETY: ISA is AVX512 only in the AVX-512 copies, which run only where the CPU has
+        // it; every 16-float load and store lies inside a row of N (N % 16 == 0).
+        unsafe {
+            for k in (0..N).step_by(16) {
+                let mut r = _mm512_loadu_ps(acc.as_ptr().add(k));
+                for (&ad, xd) in a.iter().zip(x) {
+                    r = _mm512_fmadd_ps(_mm512_set1_ps(ad * scale), _mm512_loadu_ps(xd.as_ptr().add(k)), r);
+                }
+                _mm512_storeu_ps(acc.as_mut_ptr().add(k), r);
+            }
+        }
+        return;
+    }
+    #[cfg(target_arch = "x86_64")]
+    if ISA >= AVX2 && N.is_multiple_of(8) {
+        use std::arch::x86_64::{_mm256_fmadd_ps, _mm256_loadu_ps, _mm256_set1_ps, _mm256_storeu_ps};
+        // SAFETY: as above, for the AVX2 and AVX-512 copies (AVX2 and FMA; N % 8 == 0).
+        unsafe {
+            for k in (0..N).step_by(8) {
+                let mut r = _mm256_loadu_ps(acc.as_ptr().add(k));
+                for (&ad, xd) in a.iter().zip(x) {
+                    r = _mm256_fmadd_ps(_mm256_set1_ps(ad * scale), _mm256_loadu_ps(xd.as_ptr().add(k)), r);
+                }
+                _mm256_storeu_ps(acc.as_mut_ptr().add(k), r);
+            }
+        }
+        return;
+    }
+    for (&ad, xd) in a.iter().zip(x) {
+        fma_row::<N, ISA>(acc, ad * scale, xd);
+    }
+}
+
+/// `o = Σ_j p[j] x_j` for the rows `x_j = src[j * stride..][..o.len()]` (a head's value rows,
+/// weighted by a row of probabilities). In the AVX2 and AVX-512 copies (`ISA`) each 8 or 16
+/// channels of `o` are one register summed over all `j` and stored once (accumulating in `o`
+/// itself was a chain of store-to-load forwarding, half of the kernel).
+#[inline(always)]
+fn weighted_rows<const N: usize, const ISA: u8>(o: &mut [f32], p: &[f32; N], src: &[f32], stride: usize) {
+    let n = o.len();
+    assert!(N == 0 || src.len() >= (N - 1) * stride + n, "window attention: value rows out of bounds");
+    #[cfg(target_arch = "x86_64")]
+    if ISA == AVX512 && n.is_multiple_of(16) {
+        use std::arch::x86_64::{
+            _mm512_fmadd_ps, _mm512_loadu_ps, _mm512_set1_ps, _mm512_setzero_ps, _mm512_storeu_ps,
+        };
+        // SAFETY: ISA is AVX512 only in the AVX-512 copies, which run only where the CPU has
+        // it; every load lies inside src (checked above) and every store inside o.
+        unsafe {
+            for k in (0..n).step_by(16) {
+                let mut acc = _mm512_setzero_ps();
+                for (j, &pj) in p.iter().enumerate() {
+                    acc = _mm512_fmadd_ps(_mm512_set1_ps(pj), _mm512_loadu_ps(src.as_ptr().add(j * stride + k)), acc);
+                }
+                _mm512_storeu_ps(o.as_mut_ptr().add(k), acc);
+            }
+        }
+        return;
+    }
+    #[cfg(target_arch = "x86_64")]
+    if ISA >= AVX2 && n.is_multiple_of(8) {
+        use std::arch::x86_64::{
+            _mm256_fmadd_ps, _mm256_loadu_ps, _mm256_set1_ps, _mm256_setzero_ps, _mm256_storeu_ps,
+        };
+        // SAFETY: as above, for the AVX2 and AVX-512 copies (AVX2 and FMA).
+        unsafe {
+            for k in (0..n).step_by(8) {
+                let mut acc = _mm256_setzero_ps();
+                for (j, &pj) in p.iter().enumerate() {
+                    acc = _mm256_fmadd_ps(_mm256_set1_ps(pj), _mm256_loadu_ps(src.as_ptr().add(j * stride + k)), acc);
+                }
+                _mm256_storeu_ps(o.as_mut_ptr().add(k), acc);
+            }
+        }
+        return;
+    }
+    for (k, ok) in o.iter_mut().enumerate() {
+        let mut acc = 0f32;
+        for (j, &pj) in p.iter().enumerate() {
+            acc = pj.mul_add(src[j * stride + k], acc);
+        }
+        *ok = acc;
+    }
+}
+
 /// A row of `N` of a slice, as an array.
 #[inline(always)]
 fn row<const N: usize>(x: &[f32], i: usize) -> &[f32; N] {
@@ -164,14 +257,10 @@ fn window_forward<const N: usize, const ISA: u8>(
     let mut rows = vec![0f32; N * 3 * c];
     gather(qkv, 3 * c, s, win, &mut rows, &mut tokens);
     let mut kt = vec![[0f32; N]; hd];
-    let mut pt = vec![[0f32; N]; N];
     let mut o = vec![0f32; N * c];
     for head in 0..s.heads {
-        for t in 0..N {
-            for (d, k) in kt.iter_mut().enumerate() {
-                k[t] = rows[t * 3 * c + c + head * hd + d];
-            }
-        }
+        // Kᵀ [hd, N]: the head's key columns of the window's rows.
+        transpose_strided::<ISA>(&rows[c + head * hd..], N, hd, 3 * c, kt.as_flattened_mut());
         for i in 0..N {
             let mut acc = [0f32; N];
             acc.copy_from_slice(&bias[(head * N + i) * N..][..N]);
@@ -180,12 +269,8 @@ fn window_forward<const N: usize, const ISA: u8>(
                     *a += v;
                 }
             }
-            let qi = &rows[i * 3 * c + head * hd..][..hd];
-            for (q, k) in qi.iter().zip(&kt) {
-                let a = q * scale;
-                fma_row::<N, ISA>(&mut acc, a, k);
-            }
-            let max = reduce(&acc, f32::NEG_INFINITY, f32::max);
+            fma_rows::<N, ISA>(&mut acc, &rows[i * 3 * c + head * hd..][..hd], scale, &kt);
+            let max = reduce(&acc, f32::NEG_INFINITY, |a, b| if a > b { a } else { b });
             for a in acc.iter_mut() {
                 *a = super::math::exp_neg(*a - max);
             }
@@ -196,20 +281,8 @@ fn window_forward<const N: usize, const ISA: u8>(
             if let Some(p) = probs.as_deref_mut() {
                 p[(head * N + i) * N..][..N].copy_from_slice(&acc);
             }
-            for (j, &a) in acc.iter().enumerate() {
-                pt[j][i] = a;
-            }
-        }
-        // Oᵀ[d] = Σ_j v_j[d] Pᵀ[j]: a register row of N per output channel.
-        for d in 0..hd {
-            let mut acc = [0f32; N];
-            for (j, p) in pt.iter().enumerate() {
-                let v = rows[j * 3 * c + 2 * c + head * hd + d];
-                fma_row::<N, ISA>(&mut acc, v, p);
-            }
-            for (i, a) in acc.iter().enumerate() {
-                o[i * c + head * hd + d] = *a;
-            }
+            // O_i = Σ_j P_ij v_j: the head's value rows are contiguous.
+            weighted_rows::<N, ISA>(&mut o[i * c + head * hd..][..hd], &acc, &rows[2 * c + head * hd..], 3 * c);
         }
     }
     for (t, &tok) in tokens.iter().enumerate() {
