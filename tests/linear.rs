@@ -104,3 +104,38 @@ fn gradients_match_finite_differences() {
     let (none_x, none_w, _) = linear::backward(&x, &w, &g, d_in, d_out, false, false);
     assert!(none_x.is_none() && none_w.is_none(), "gradients computed that nobody asked for");
 }
+
+#[test]
+fn patch_embedding_matches_the_strided_convolution() {
+    use burn::nn::conv::Conv2dConfig;
+    use swindepth::ops::linear::patch_embedding;
+    let dev = ad();
+    let mut r = rng(74);
+    // (batch, channels in, height, width, patch, channels out): Swin's 2x2 and ViT's 16x16.
+    for (b, cin, h, w, p, cout) in [(2, 3, 6, 10, 2, 8), (1, 3, 32, 48, 16, 5), (1, 4, 5, 7, 2, 3)] {
+        let mut conv = Conv2dConfig::new([cin, cout], [p, p]).with_stride([p, p]).init(&dev);
+        conv.weight =
+            Param::from_tensor(tensor(uniform(&mut r, cout * cin * p * p, -0.5, 0.5), [cout, cin, p, p], &dev));
+        conv.bias = Some(Param::from_tensor(tensor(uniform(&mut r, cout, -1.0, 1.0), [cout], &dev)));
+        let xv = uniform(&mut r, b * cin * h * w, 0.0, 1.0);
+        let (gh, gw) = (h / p, w / p);
+        let gv = uniform(&mut r, b * gh * gw * cout, -1.0, 1.0);
+        let run = |ours: bool| -> Vec<Vec<f32>> {
+            let x = tensor(xv.clone(), [b, cin, h, w], &dev).require_grad();
+            let y =
+                if ours { patch_embedding(&conv, x.clone()) } else { conv.forward(x.clone()).permute([0, 2, 3, 1]) };
+            assert_eq!(y.dims(), [b, gh, gw, cout]);
+            let grads = (y.clone() * tensor(gv.clone(), [b, gh, gw, cout], &dev)).sum().backward();
+            vec![
+                values(y),
+                values(x.grad(&grads).unwrap()),
+                values(conv.weight.val().grad(&grads).unwrap()),
+                values(conv.bias.as_ref().unwrap().val().grad(&grads).unwrap()),
+            ]
+        };
+        let (theirs, ours) = (run(false), run(true));
+        for (i, what) in ["output", "input gradient", "weight gradient", "bias gradient"].iter().enumerate() {
+            assert_close(&ours[i], &theirs[i], 1e-4, 1e-4, &format!("{b}x{cin}x{h}x{w} patch {p}: {what}"));
+        }
+    }
+}

@@ -14,7 +14,7 @@ use burn::tensor::{Device, Distribution, Int, Tensor, TensorData};
 
 use crate::ops::gelu::gelu;
 use crate::ops::layer_norm::layer_norm;
-use crate::ops::linear::linear;
+use crate::ops::linear::{linear, patch_embedding};
 use crate::ops::window_attention::window_attention;
 
 /// Epsilon of every LayerNorm of the encoder (the official value).
@@ -319,7 +319,7 @@ impl SwinEncoder {
     pub fn forward_normalized(&self, x: Tensor<4>) -> Vec<Tensor<4>> {
         let [_, _, h, w] = x.dims();
         let x = x.pad([(0, h % 2), (0, w % 2)], burn::tensor::ops::PadMode::Constant(0.0));
-        let x = self.patch_embed.forward(x).permute([0, 2, 3, 1]); // [B, H/2, W/2, C]
+        let x = patch_embedding(&self.patch_embed, x); // [B, H/2, W/2, C]
         let mut x = layer_norm(&self.patch_norm, x, LN_EPS);
         let win = self.window_size;
         let mut outs = Vec::with_capacity(self.stages.len());

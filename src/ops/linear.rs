@@ -13,7 +13,8 @@ use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
 use burn::backend::flex::FlexTensor;
 use burn::backend::tensor::FloatTensor;
 use burn::backend::{Autodiff, Dispatch, Flex, backend_extension};
-use burn::nn::Linear;
+use burn::nn::conv::Conv2d;
+use burn::nn::{Linear, PaddingConfig2d};
 use burn::tensor::Tensor;
 use rayon::prelude::*;
 
@@ -200,11 +201,42 @@ pub fn linear<const D: usize>(layer: &Linear, x: Tensor<D>) -> Tensor<D> {
     if !kernel_runs(&x.device()) {
         return reference(layer, x);
     }
-    let (x, w) = (x.into_dispatch(), layer.weight.val().into_dispatch());
-    Tensor::from_dispatch(match &layer.bias {
-        Some(b) => <Dispatch as LinearBackend>::linear_bias(x, w, b.val().into_dispatch()),
+    affine(x, layer.weight.val(), layer.bias.as_ref().map(|b| b.val()))
+}
+
+/// `x W + b` for `x` `[.., d_in]`, `weight` `[d_in, d_out]` on Flex (the kernel).
+fn affine<const D: usize>(x: Tensor<D>, weight: Tensor<2>, bias: Option<Tensor<1>>) -> Tensor<D> {
+    let (x, w) = (x.into_dispatch(), weight.into_dispatch());
+    Tensor::from_dispatch(match bias {
+        Some(b) => <Dispatch as LinearBackend>::linear_bias(x, w, b.into_dispatch()),
         None => <Dispatch as LinearBackend>::linear_no_bias(x, w),
     })
+}
+
+/// A patch embedding, `conv` a convolution whose kernel is its stride `p` (Swin's
+/// `Conv2d(3, C, 2, stride 2)`), on `x` `[B, C_in, H, W]` -> `[B, H/p, W/p, C]`, channels last
+/// (the layout the transformer blocks take). On Flex, with `H`, `W` multiples of `p`, it is
+/// this layer over the `C_in p²` values of each patch (burn-flex's direct convolution of 3
+/// channels was 2% of the 640x192 forward); elsewhere `conv.forward(x)` permuted.
+pub fn patch_embedding(conv: &Conv2d, x: Tensor<4>) -> Tensor<4> {
+    let [b, c, h, w] = x.dims();
+    let [cout, cin, kh, kw] = conv.weight.dims();
+    let p = kh;
+    let plain = conv.stride == [p, p]
+        && conv.kernel_size == [p, p]
+        && kw == p
+        && conv.dilation == [1, 1]
+        && conv.groups == 1
+        && cin == c
+        && matches!(conv.padding, PaddingConfig2d::Valid);
+    if !kernel_runs(&x.device()) || !plain || !h.is_multiple_of(p) || !w.is_multiple_of(p) {
+        return conv.forward(x).permute([0, 2, 3, 1]);
+    }
+    let (gh, gw) = (h / p, w / p);
+    // [B, C, gh, p, gw, p] -> [B, gh, gw, (C, p, p)]: the weight's own (C_in, ky, kx) order.
+    let patches = x.reshape([b, c, gh, p, gw, p]).permute([0, 2, 4, 1, 3, 5]).reshape([b, gh, gw, c * p * p]);
+    let weight = conv.weight.val().reshape([cout, cin * p * p]).transpose();
+    affine(patches, weight, conv.bias.as_ref().map(|b| b.val()))
 }
 
 /// burn's `Linear` module (the kernel's reference).
