@@ -95,137 +95,126 @@ fn reduce<const N: usize>(a: &[f32; N], init: f32, f: impl Fn(f32, f32) -> f32) 
     f(f(l[0], l[2]), f(l[1], l[3]))
 }
 
-/// `acc += a x` over a row of `N`: sixteen-wide FMAs in the AVX-512 copy of the kernels
-/// (`ISA`) where `N` is a multiple of sixteen (a window of 4x4: one register per row),
-/// eight-wide in the AVX2 copy where it is a multiple of eight, the plain loop otherwise.
-/// LLVM compiled the plain loop over a row of 16 to scalar FMAs with spills (`perf
-/// annotate`), a third of the kernel.
-#[inline(always)]
-fn fma_row<const N: usize, const ISA: u8>(acc: &mut [f32; N], a: f32, x: &[f32; N]) {
-    #[cfg(target_arch = "x86_64")]
-    if ISA == AVX512 && N.is_multiple_of(16) {
-        use std::arch::x86_64::{_mm512_fmadd_ps, _mm512_loadu_ps, _mm512_set1_ps, _mm512_storeu_ps};
-        // SAFETY: ISA is AVX512 only in the kernels' AVX-512 copies, which run only where the
-        // CPU has it; every 16-float load and store lies inside `acc` or `x` (N % 16 == 0).
-        unsafe {
-            let av = _mm512_set1_ps(a);
-            for k in (0..N).step_by(16) {
-                let p = acc.as_mut_ptr().add(k);
-                _mm512_storeu_ps(p, _mm512_fmadd_ps(av, _mm512_loadu_ps(x.as_ptr().add(k)), _mm512_loadu_ps(p)));
-            }
-        }
-        return;
+/// A register of `W` f32 lanes with what [`sum_rows`] needs: the AVX2 copies' `__m256` and
+/// the AVX-512 copies' `__m512`. Unsafe throughout: the CPU must have the register's
+/// instruction set, and each pointer must hold `W` floats.
+#[cfg(target_arch = "x86_64")]
+trait Lanes: Copy {
+    const W: usize;
+    unsafe fn load(p: *const f32) -> Self;
+    unsafe fn store(self, p: *mut f32);
+    unsafe fn splat(a: f32) -> Self;
+    unsafe fn zero() -> Self;
+    /// `self + a b`, rounded once.
+    unsafe fn fma(self, a: Self, b: Self) -> Self;
+}
+
+#[cfg(target_arch = "x86_64")]
+impl Lanes for std::arch::x86_64::__m256 {
+    const W: usize = 8;
+    #[inline(always)]
+    unsafe fn load(p: *const f32) -> Self {
+        unsafe { std::arch::x86_64::_mm256_loadu_ps(p) }
     }
-    #[cfg(target_arch = "x86_64")]
-    if ISA >= AVX2 && N.is_multiple_of(8) {
-        use std::arch::x86_64::{_mm256_fmadd_ps, _mm256_loadu_ps, _mm256_set1_ps, _mm256_storeu_ps};
-        // SAFETY: ISA is AVX2 or above only in the kernels' AVX2 and AVX-512 copies, which run
-        // only where the CPU has AVX2 and FMA; every 8-float load and store lies inside `acc`
-        // or `x` (N % 8 == 0).
-        unsafe {
-            let av = _mm256_set1_ps(a);
-            for k in (0..N).step_by(8) {
-                let p = acc.as_mut_ptr().add(k);
-                _mm256_storeu_ps(p, _mm256_fmadd_ps(av, _mm256_loadu_ps(x.as_ptr().add(k)), _mm256_loadu_ps(p)));
-            }
-        }
-        return;
+    #[inline(always)]
+    unsafe fn store(self, p: *mut f32) {
+        unsafe { std::arch::x86_64::_mm256_storeu_ps(p, self) }
     }
-    for j in 0..N {
-        acc[j] = a.mul_add(x[j], acc[j]);
+    #[inline(always)]
+    unsafe fn splat(a: f32) -> Self {
+        unsafe { std::arch::x86_64::_mm256_set1_ps(a) }
+    }
+    #[inline(always)]
+    unsafe fn zero() -> Self {
+        unsafe { std::arch::x86_64::_mm256_setzero_ps() }
+    }
+    #[inline(always)]
+    unsafe fn fma(self, a: Self, b: Self) -> Self {
+        unsafe { std::arch::x86_64::_mm256_fmadd_ps(a, b, self) }
     }
 }
 
-/// `acc += Σ_d (a[d] scale) x[d]` over rows of `N` (a row of scores from a query and the
-/// keys' columns), each 8 or 16 lanes of `acc` one register over all `d` in the AVX2 and
-/// AVX-512 copies (`ISA`), as [`weighted_rows`].
-#[inline(always)]
-fn fma_rows<const N: usize, const ISA: u8>(acc: &mut [f32; N], a: &[f32], scale: f32, x: &[[f32; N]]) {
-    #[cfg(target_arch = "x86_64")]
-    if ISA == AVX512 && N.is_multiple_of(16) {
-        use std::arch::x86_64::{_mm512_fmadd_ps, _mm512_loadu_ps, _mm512_set1_ps, _mm512_storeu_ps};
-        // SAFETY: ISA is AVX512 only in the AVX-512 copies, which run only where the CPU has
-        // it; every 16-float load and store lies inside a row of N (N % 16 == 0).
-        unsafe {
-            for k in (0..N).step_by(16) {
-                let mut r = _mm512_loadu_ps(acc.as_ptr().add(k));
-                for (&ad, xd) in a.iter().zip(x) {
-                    r = _mm512_fmadd_ps(_mm512_set1_ps(ad * scale), _mm512_loadu_ps(xd.as_ptr().add(k)), r);
-                }
-                _mm512_storeu_ps(acc.as_mut_ptr().add(k), r);
-            }
-        }
-        return;
+#[cfg(target_arch = "x86_64")]
+impl Lanes for std::arch::x86_64::__m512 {
+    const W: usize = 16;
+    #[inline(always)]
+    unsafe fn load(p: *const f32) -> Self {
+        unsafe { std::arch::x86_64::_mm512_loadu_ps(p) }
     }
-    #[cfg(target_arch = "x86_64")]
-    if ISA >= AVX2 && N.is_multiple_of(8) {
-        use std::arch::x86_64::{_mm256_fmadd_ps, _mm256_loadu_ps, _mm256_set1_ps, _mm256_storeu_ps};
-        // SAFETY: as above, for the AVX2 and AVX-512 copies (AVX2 and FMA; N % 8 == 0).
-        unsafe {
-            for k in (0..N).step_by(8) {
-                let mut r = _mm256_loadu_ps(acc.as_ptr().add(k));
-                for (&ad, xd) in a.iter().zip(x) {
-                    r = _mm256_fmadd_ps(_mm256_set1_ps(ad * scale), _mm256_loadu_ps(xd.as_ptr().add(k)), r);
-                }
-                _mm256_storeu_ps(acc.as_mut_ptr().add(k), r);
-            }
-        }
-        return;
+    #[inline(always)]
+    unsafe fn store(self, p: *mut f32) {
+        unsafe { std::arch::x86_64::_mm512_storeu_ps(p, self) }
     }
-    for (&ad, xd) in a.iter().zip(x) {
-        fma_row::<N, ISA>(acc, ad * scale, xd);
+    #[inline(always)]
+    unsafe fn splat(a: f32) -> Self {
+        unsafe { std::arch::x86_64::_mm512_set1_ps(a) }
+    }
+    #[inline(always)]
+    unsafe fn zero() -> Self {
+        unsafe { std::arch::x86_64::_mm512_setzero_ps() }
+    }
+    #[inline(always)]
+    unsafe fn fma(self, a: Self, b: Self) -> Self {
+        unsafe { std::arch::x86_64::_mm512_fmadd_ps(a, b, self) }
     }
 }
 
-/// `o = Σ_j p[j] x_j` for the rows `x_j = src[j * stride..][..o.len()]` (a head's value rows,
-/// weighted by a row of probabilities). In the AVX2 and AVX-512 copies (`ISA`) each 8 or 16
-/// channels of `o` are one register summed over all `j` and stored once (accumulating in `o`
-/// itself was a chain of store-to-load forwarding, half of the kernel).
+/// `out (+)= Σ_t c_t x_t` over rows of `out.len()` floats (`out` overwritten unless
+/// `accumulate`; every `x_t` at least as long): the rows of scores, of `P·V` and of the
+/// backward's products. In the AVX2 and AVX-512 copies (`ISA`), where the row is whole
+/// registers, each register of `out` is summed over all the terms and stored once: LLVM had
+/// compiled the plain loop over a row of 16 to scalar FMAs with spills, and summing in
+/// memory is a chain of store-to-load forwarding. The terms are added in their order, one
+/// FMA each, in every copy.
 #[inline(always)]
-fn weighted_rows<const N: usize, const ISA: u8>(o: &mut [f32], p: &[f32; N], src: &[f32], stride: usize) {
-    let n = o.len();
-    assert!(N == 0 || src.len() >= (N - 1) * stride + n, "window attention: value rows out of bounds");
+fn sum_rows<'a, const ISA: u8>(
+    out: &mut [f32],
+    accumulate: bool,
+    terms: impl Iterator<Item = (f32, &'a [f32])> + Clone,
+) {
+    let n = out.len();
     #[cfg(target_arch = "x86_64")]
-    if ISA == AVX512 && n.is_multiple_of(16) {
-        use std::arch::x86_64::{
-            _mm512_fmadd_ps, _mm512_loadu_ps, _mm512_set1_ps, _mm512_setzero_ps, _mm512_storeu_ps,
-        };
-        // SAFETY: ISA is AVX512 only in the AVX-512 copies, which run only where the CPU has
-        // it; every load lies inside src (checked above) and every store inside o.
-        unsafe {
-            for k in (0..n).step_by(16) {
-                let mut acc = _mm512_setzero_ps();
-                for (j, &pj) in p.iter().enumerate() {
-                    acc = _mm512_fmadd_ps(_mm512_set1_ps(pj), _mm512_loadu_ps(src.as_ptr().add(j * stride + k)), acc);
-                }
-                _mm512_storeu_ps(o.as_mut_ptr().add(k), acc);
-            }
+    {
+        use std::arch::x86_64::{__m256, __m512};
+        // SAFETY: ISA is AVX512 only in the AVX-512 copies and AVX2 or above only in the AVX2
+        // and AVX-512 copies, which run only where the CPU has those instruction sets.
+        if ISA == AVX512 && n.is_multiple_of(16) {
+            return unsafe { lanes_sum::<__m512>(out, accumulate, terms) };
         }
-        return;
+        if ISA >= AVX2 && n.is_multiple_of(8) {
+            return unsafe { lanes_sum::<__m256>(out, accumulate, terms) };
+        }
     }
-    #[cfg(target_arch = "x86_64")]
-    if ISA >= AVX2 && n.is_multiple_of(8) {
-        use std::arch::x86_64::{
-            _mm256_fmadd_ps, _mm256_loadu_ps, _mm256_set1_ps, _mm256_setzero_ps, _mm256_storeu_ps,
-        };
-        // SAFETY: as above, for the AVX2 and AVX-512 copies (AVX2 and FMA).
-        unsafe {
-            for k in (0..n).step_by(8) {
-                let mut acc = _mm256_setzero_ps();
-                for (j, &pj) in p.iter().enumerate() {
-                    acc = _mm256_fmadd_ps(_mm256_set1_ps(pj), _mm256_loadu_ps(src.as_ptr().add(j * stride + k)), acc);
-                }
-                _mm256_storeu_ps(o.as_mut_ptr().add(k), acc);
-            }
+    for (k, o) in out.iter_mut().enumerate() {
+        let mut acc = if accumulate { *o } else { 0.0 };
+        for (c, x) in terms.clone() {
+            acc = c.mul_add(x[k], acc);
         }
-        return;
+        *o = acc;
     }
-    for (k, ok) in o.iter_mut().enumerate() {
-        let mut acc = 0f32;
-        for (j, &pj) in p.iter().enumerate() {
-            acc = pj.mul_add(src[j * stride + k], acc);
+}
+
+/// [`sum_rows`] in registers of `L`; `out.len()` is a multiple of `L::W`.
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+unsafe fn lanes_sum<'a, L: Lanes>(
+    out: &mut [f32],
+    accumulate: bool,
+    terms: impl Iterator<Item = (f32, &'a [f32])> + Clone,
+) {
+    let n = out.len();
+    for (_, x) in terms.clone() {
+        assert!(x.len() >= n, "window attention: a row of {} for {n} outputs", x.len());
+    }
+    for k in (0..n).step_by(L::W) {
+        // SAFETY: the caller's instruction set; k + W <= n, and every row holds n floats.
+        unsafe {
+            let mut r = if accumulate { L::load(out.as_ptr().add(k)) } else { L::zero() };
+            for (c, x) in terms.clone() {
+                r = r.fma(L::splat(c), L::load(x.as_ptr().add(k)));
+            }
+            r.store(out.as_mut_ptr().add(k));
         }
-        *ok = acc;
     }
 }
 
@@ -269,7 +258,8 @@ fn window_forward<const N: usize, const ISA: u8>(
                     *a += v;
                 }
             }
-            fma_rows::<N, ISA>(&mut acc, &rows[i * 3 * c + head * hd..][..hd], scale, &kt);
+            let qi = &rows[i * 3 * c + head * hd..][..hd];
+            sum_rows::<ISA>(&mut acc, true, qi.iter().zip(&kt).map(|(&q, k)| (q * scale, &k[..])));
             let max = reduce(&acc, f32::NEG_INFINITY, |a, b| if a > b { a } else { b });
             for a in acc.iter_mut() {
                 *a = super::math::exp_neg(*a - max);
@@ -282,7 +272,8 @@ fn window_forward<const N: usize, const ISA: u8>(
                 p[(head * N + i) * N..][..N].copy_from_slice(&acc);
             }
             // O_i = Σ_j P_ij v_j: the head's value rows are contiguous.
-            weighted_rows::<N, ISA>(&mut o[i * c + head * hd..][..hd], &acc, &rows[2 * c + head * hd..], 3 * c);
+            let v = |j: usize| &rows[j * 3 * c + 2 * c + head * hd..][..hd];
+            sum_rows::<ISA>(&mut o[i * c + head * hd..][..hd], false, acc.iter().enumerate().map(|(j, &p)| (p, v(j))));
         }
     }
     for (t, &tok) in tokens.iter().enumerate() {
@@ -328,9 +319,7 @@ fn window_backward<const N: usize, const ISA: u8>(
             let dyi = &dy[i * c + head * hd..][..hd];
             // dP_i = dO_i vᵀ; dS_i = P_i ⊙ (dP_i - P_i · dP_i).
             let mut acc = [0f32; N];
-            for (g, v) in dyi.iter().zip(&vt) {
-                fma_row::<N, ISA>(&mut acc, *g, v);
-            }
+            sum_rows::<ISA>(&mut acc, false, dyi.iter().zip(&vt).map(|(&g, v)| (g, &v[..])));
             let mut prod = [0f32; N];
             for ((o, a), b) in prod.iter_mut().zip(pi).zip(&acc) {
                 *o = a * b;
@@ -344,18 +333,14 @@ fn window_backward<const N: usize, const ISA: u8>(
         for d in 0..hd {
             // dVᵀ[d] = Σ_i dO_i[d] P_i;  dKᵀ[d] = scale Σ_i q_i[d] dS_i;  dQᵀ[d] = scale Σ_j k_j[d] dSᵀ_j.
             let (mut av, mut ak, mut aq) = ([0f32; N], [0f32; N], [0f32; N]);
-            for i in 0..N {
-                let g = dy[i * c + head * hd + d];
-                fma_row::<N, ISA>(&mut av, g, row(p, i));
-            }
-            for (i, dsi) in ds.iter().enumerate() {
-                let q = rows[i * 3 * c + qo + d];
-                fma_row::<N, ISA>(&mut ak, q, dsi);
-            }
-            for (i, dsti) in ds_t.iter().enumerate() {
-                let k = rows[i * 3 * c + ko + d];
-                fma_row::<N, ISA>(&mut aq, k, dsti);
-            }
+            let (g, q, k) = (
+                |i: usize| dy[i * c + head * hd + d],
+                |i: usize| rows[i * 3 * c + qo + d],
+                |i: usize| rows[i * 3 * c + ko + d],
+            );
+            sum_rows::<ISA>(&mut av, false, (0..N).map(|i| (g(i), &row::<N>(p, i)[..])));
+            sum_rows::<ISA>(&mut ak, false, ds.iter().enumerate().map(|(i, dsi)| (q(i), &dsi[..])));
+            sum_rows::<ISA>(&mut aq, false, ds_t.iter().enumerate().map(|(i, dsti)| (k(i), &dsti[..])));
             for j in 0..N {
                 drows[j * 3 * c + vo + d] = av[j];
                 drows[j * 3 * c + ko + d] = ak[j] * scale;
