@@ -33,8 +33,9 @@ pub struct PredictArgs {
     /// intrinsics, `intrinsics.json` beside the weights).
     #[arg(long, requires = "ply", value_delimiter = ',', num_args = 4, allow_negative_numbers = true)]
     intrinsics: Option<Vec<f64>>,
-    /// Images or frames per batch through the network (on the CPU the forward's cost is linear
-    /// in the batch at 640x192; batches pay off on a GPU); reading and decoding run ahead on
+    /// Images or frames per batch through the network (on the CPU a batch is no faster per
+    /// image: 0.52 / 0.62 / 0.68 s per image at batch 1 / 2 / 4 at 640x192; batches pay off on
+    /// a GPU); reading and decoding run ahead on
     /// one thread and writing the outputs (and encoding the depth video) behind on another,
     /// both overlapped with the network.
     #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u16).range(1..=256))]
