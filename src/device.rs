@@ -26,16 +26,30 @@ pub fn host_memory() -> Option<u64> {
 /// allocate and free the same large buffers every pass; with glibc's defaults each one was a
 /// fresh `mmap`, page faults on first touch and a `munmap` with TLB shootdowns on the other
 /// core (a quarter of the 640x192 forward's profile; the forward went from 1.2–1.3 s to
-/// 0.82–0.84 s, peak memory unchanged). Call it once at start, before the work; elsewhere
-/// than glibc it does nothing.
-pub fn keep_freed_memory() {
+/// 0.82–0.84 s, peak memory unchanged).
+///
+/// With `one_arena` (inference: `predict`, `eval`, the Python module) every thread allocates
+/// from the one main heap: the work runs on rayon's workers ([`on_a_worker`]), and a worker's
+/// own arena grows in 64 MB heaps that are unmapped once free, so the forward's large maps
+/// were fresh pages every pass, 34,000 page faults per 640x192 forward; in the main heap they
+/// are reused (the forward 0.49–0.51 s -> 0.45–0.47 s, peak memory 530 -> 480–488 MB). A
+/// training step's many small allocations from both workers contend for its lock instead
+/// (the demo step 3–8% slower with it), so training keeps glibc's per-thread arenas. Call
+/// it once at start, before the worker threads allocate; elsewhere than glibc it does
+/// nothing.
+pub fn keep_freed_memory(one_arena: bool) {
     #[cfg(all(target_os = "linux", target_env = "gnu"))]
     // SAFETY: mallopt only sets allocator parameters; it takes the allocator's own locks.
     unsafe {
+        if one_arena {
+            libc::mallopt(libc::M_ARENA_MAX, 1);
+        }
         libc::mallopt(libc::M_MMAP_THRESHOLD, 32 << 20);
         libc::mallopt(libc::M_TRIM_THRESHOLD, i32::MAX);
         libc::mallopt(libc::M_TOP_PAD, 256 << 20);
     }
+    #[cfg(not(all(target_os = "linux", target_env = "gnu")))]
+    let _ = one_arena;
 }
 
 /// Starts rayon's global pool (the Flex kernels' and burn-flex's threads: `RAYON_NUM_THREADS`,

@@ -9,7 +9,5 @@ fn main() -> std::process::ExitCode {
         // SAFETY: no other thread exists yet.
         unsafe { std::env::set_var("BURN_DEVICE", "flex") };
     }
-    swindepth::device::keep_freed_memory();
-    swindepth::device::start_threads();
     swindepth::cli::run()
 }

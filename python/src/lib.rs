@@ -379,7 +379,7 @@ fn main(py: Python<'_>, argv: Vec<String>) -> u8 {
 
 #[pymodule]
 fn _swindepth(m: &Bound<'_, PyModule>) -> PyResult<()> {
-    swindepth::device::keep_freed_memory();
+    swindepth::device::keep_freed_memory(true);
     swindepth::device::start_threads();
     m.add_class::<Model>()?;
     m.add_function(wrap_pyfunction!(load, m)?)?;

@@ -46,6 +46,13 @@ pub struct BenchArgs {
     device: super::DeviceArgs,
 }
 
+impl BenchArgs {
+    /// Whether it times a training step (not only the forward).
+    pub(super) fn trains(&self) -> bool {
+        self.batch > 0
+    }
+}
+
 fn print(t: &Timing) {
     let memory =
         t.memory_bytes.map_or(String::new(), |b| format!(", device memory held {:.2} GiB", b as f64 / 1073741824.0));

@@ -95,7 +95,22 @@ where
             return e.exit_code().clamp(0, 255) as u8;
         }
     };
+    // The allocator's policy, then the worker threads (where the command runs); a second
+    // call (the Python module set them at import) changes nothing.
+    crate::device::keep_freed_memory(!cli.command.trains());
+    crate::device::start_threads();
     crate::device::on_a_worker(|| dispatch(cli))
+}
+
+impl Command {
+    /// Whether the command runs training steps (the allocator's policy differs).
+    fn trains(&self) -> bool {
+        match self {
+            Command::Train(_) | Command::Pretrain(_) | Command::Demo(_) => true,
+            Command::Bench(args) => args.trains(),
+            _ => false,
+        }
+    }
 }
 
 /// Runs the parsed command, reporting its error.
