@@ -32,7 +32,7 @@ pub fn host_memory() -> Option<u64> {
 /// from the one main heap: the work runs on rayon's workers ([`on_a_worker`]), and a worker's
 /// own arena grows in 64 MB heaps that are unmapped once free, so the forward's large maps
 /// were fresh pages every pass, 34,000 page faults per 640x192 forward; in the main heap they
-/// are reused (the forward 0.49–0.51 s -> 0.45–0.47 s, peak memory 530 -> 480–488 MB). A
+/// are reused (the forward 481–527 -> 454–471 ms, peak memory 530 -> 483 MB). A
 /// training step's many small allocations from both workers contend for its lock instead
 /// (the demo step 3–8% slower with it), so training keeps glibc's per-thread arenas. Call
 /// it once at start, before the worker threads allocate; elsewhere than glibc it does
