@@ -58,12 +58,8 @@ fn per_chunk<T: Send>(x: &[f32], out: &mut [T], kernel: fn(&[f32], &mut [T]), si
 
 /// GELU of every element.
 pub fn forward(x: &[f32]) -> Vec<f32> {
-    // Written once, not zero-filled first (a pass over fresh memory of its own).
-    let mut y = Vec::with_capacity(x.len());
-    per_chunk(x, &mut y.spare_capacity_mut()[..x.len()], forward_chunk, forward_chunk_avx2);
-    // SAFETY: every element was written by the chunks above.
-    unsafe { y.set_len(x.len()) };
-    y
+    // SAFETY: the chunks cover every element, and forward_chunk writes each one.
+    unsafe { super::written(x.len(), |y| per_chunk(x, y, forward_chunk, forward_chunk_avx2)) }
 }
 
 /// The input gradient given the output gradient `g` (consumed).

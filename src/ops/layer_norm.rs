@@ -129,19 +129,20 @@ pub fn forward(x: &[f32], gamma: &[f32], beta: &[f32], eps: f64) -> Vec<f32> {
     let c = gamma.len();
     assert!(c > 0 && x.len().is_multiple_of(c), "layer norm: {} values are not rows of {c}", x.len());
     let simd = super::has_avx2_fma();
-    let mut y = Vec::with_capacity(x.len());
-    y.spare_capacity_mut()[..x.len()].par_chunks_mut(RUN * c).zip(x.par_chunks(RUN * c)).for_each(|(yr, xr)| {
-        #[cfg(target_arch = "x86_64")]
-        if simd {
-            // SAFETY: the CPU supports AVX2 and FMA (checked at run time).
-            return unsafe { forward_run_avx2(xr, yr, gamma, beta, eps) };
-        }
-        let _ = simd;
-        forward_run(xr, yr, gamma, beta, eps)
-    });
-    // SAFETY: every row was written above.
-    unsafe { y.set_len(x.len()) };
-    y
+    // SAFETY: the runs cover every row, and forward_run writes each row it is given.
+    unsafe {
+        super::written(x.len(), |y| {
+            y.par_chunks_mut(RUN * c).zip(x.par_chunks(RUN * c)).for_each(|(yr, xr)| {
+                #[cfg(target_arch = "x86_64")]
+                if simd {
+                    // SAFETY: the CPU supports AVX2 and FMA (checked at run time).
+                    return forward_run_avx2(xr, yr, gamma, beta, eps);
+                }
+                let _ = simd;
+                forward_run(xr, yr, gamma, beta, eps)
+            })
+        })
+    }
 }
 
 /// Backward: (`dx`, `dγ`, `dβ`) given the output gradient `dy`.

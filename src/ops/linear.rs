@@ -19,20 +19,10 @@ use burn::tensor::Tensor;
 use rayon::prelude::*;
 
 use super::conv::matmul;
-use super::{dims, flex_from_vec, flex_to_vec, kernel_runs};
+use super::{dims, flex_from_vec, flex_to_vec, kernel_runs, written};
 
 /// Rows per partial sum of the bias gradient.
 const RUN: usize = 256;
-
-/// A vector of `len` values written in full by `write` (which must write every element:
-/// the product's output is never zero-filled first).
-fn written(len: usize, write: impl FnOnce(*mut f32)) -> Vec<f32> {
-    let mut v = Vec::with_capacity(len);
-    write(v.as_mut_ptr());
-    // SAFETY: `write` initialised all `len` elements (the contract above).
-    unsafe { v.set_len(len) };
-    v
-}
 
 /// Forward: `x` `[rows, d_in]`, `w` `[d_in, d_out]`, `b` `[d_out]` -> `[rows, d_out]`.
 pub fn forward(x: &[f32], w: &[f32], b: Option<&[f32]>, d_in: usize, d_out: usize) -> Vec<f32> {
@@ -40,31 +30,23 @@ pub fn forward(x: &[f32], w: &[f32], b: Option<&[f32]>, d_in: usize, d_out: usiz
     assert!(x.len().is_multiple_of(d_in), "linear: {} inputs are not rows of {d_in}", x.len());
     assert_eq!(w.len(), d_in * d_out, "linear: weight size");
     let rows = x.len() / d_in;
-    let mut y = match b {
-        Some(b) => {
-            assert_eq!(b.len(), d_out, "linear: bias size");
-            let mut y = Vec::with_capacity(rows * d_out);
-            let spare = &mut y.spare_capacity_mut()[..rows * d_out];
-            spare.par_chunks_mut(d_out).for_each(|r| r.iter_mut().zip(b).for_each(|(o, &v)| _ = o.write(v)));
-            // SAFETY: every row was just written with the bias.
-            unsafe { y.set_len(rows * d_out) };
-            y
-        }
-        None => Vec::new(),
-    };
-    if rows == 0 {
-        return y;
+    if let Some(b) = b {
+        assert_eq!(b.len(), d_out, "linear: bias size");
     }
-    let product = |dst: *mut f32, accumulate: bool| {
-        // SAFETY: dst is rows x d_out, x rows x d_in, w d_in x d_out, all row-major; without
-        // `accumulate` the product writes every element of dst and reads none.
-        unsafe { matmul(rows, d_out, d_in, dst, d_out, accumulate, x.as_ptr(), d_in, false, w.as_ptr(), d_out, false) }
-    };
-    match b {
-        Some(_) => product(y.as_mut_ptr(), true),
-        None => y = written(rows * d_out, |dst| product(dst, false)),
+    // SAFETY: the product writes every element of the rows x d_out output: onto the bias rows
+    // written first, or (without a bias) without reading it; x is rows x d_in, w d_in x d_out,
+    // all row-major.
+    unsafe {
+        written(rows * d_out, |y| {
+            if let Some(b) = b {
+                y.par_chunks_mut(d_out).for_each(|r| r.iter_mut().zip(b).for_each(|(o, &v)| _ = o.write(v)));
+            }
+            if rows > 0 {
+                let dst = y.as_mut_ptr().cast::<f32>();
+                matmul(rows, d_out, d_in, dst, d_out, b.is_some(), x.as_ptr(), d_in, false, w.as_ptr(), d_out, false)
+            }
+        })
     }
-    y
 }
 
 /// Backward: (`dx` where `want_x`, `dW` where `want_w`, `db`) given `dy` `[rows, d_out]`.
@@ -84,17 +66,25 @@ pub fn backward(
     }
     // dx (rows x d_in) = dy (rows x d_out) · Wᵀ (d_out x d_in).
     let dx = want_x.then(|| {
-        written(rows * d_in, |dst| unsafe {
-            // SAFETY: extents as stated; Wᵀ is W's rows read as columns.
-            matmul(rows, d_in, d_out, dst, d_in, false, dy.as_ptr(), d_out, false, w.as_ptr(), d_out, true)
-        })
+        // SAFETY: the product writes every element; extents as stated; Wᵀ is W's rows read
+        // as columns.
+        unsafe {
+            written(rows * d_in, |dst| {
+                let dst = dst.as_mut_ptr().cast::<f32>();
+                matmul(rows, d_in, d_out, dst, d_in, false, dy.as_ptr(), d_out, false, w.as_ptr(), d_out, true)
+            })
+        }
     });
     // dW (d_in x d_out) = xᵀ (d_in x rows) · dy (rows x d_out).
     let dw = want_w.then(|| {
-        written(d_in * d_out, |dst| unsafe {
-            // SAFETY: extents as stated; xᵀ is x's rows read as columns.
-            matmul(d_in, d_out, rows, dst, d_out, false, x.as_ptr(), d_in, true, dy.as_ptr(), d_out, false)
-        })
+        // SAFETY: the product writes every element; extents as stated; xᵀ is x's rows read
+        // as columns.
+        unsafe {
+            written(d_in * d_out, |dst| {
+                let dst = dst.as_mut_ptr().cast::<f32>();
+                matmul(d_in, d_out, rows, dst, d_out, false, x.as_ptr(), d_in, true, dy.as_ptr(), d_out, false)
+            })
+        }
     });
     let partials: Vec<Vec<f32>> = dy
         .par_chunks(RUN * d_out)

@@ -38,7 +38,7 @@ macro_rules! avx2_variant {
     };
     // The same for a kernel whose constant arguments (such as a flag that the AVX2 copy may use
     // intrinsics) are given: defines `$name` calling `$inner::<..>`.
-    ($name:ident => $inner:ident::<$($extra:literal),+>($($arg:ident: $ty:ty),* $(,)?)) => {
+    ($name:ident => $inner:ident::<$($extra:tt),+>($($arg:ident: $ty:ty),* $(,)?)) => {
         #[cfg(target_arch = "x86_64")]
         #[target_feature(enable = "avx2,fma")]
         unsafe fn $name($($arg: $ty),*) {
@@ -48,10 +48,15 @@ macro_rules! avx2_variant {
         }
     };
     // The same for a kernel generic over a constant `N` (and constant arguments after it, such
-    // as a flag that the AVX2 copy may use intrinsics): defines `$name::<N>`.
-    ($name:ident<const N: usize> => $inner:ident::<N $(, $extra:tt)*>($($arg:ident: $ty:ty),* $(,)?)) => {
+    // as the instruction-set level its copies use intrinsics for): defines `$name::<N>`.
+    ($name:ident<const N: usize> => $($rest:tt)*) => {
+        avx2_variant!(@features "avx2,fma", $name<const N: usize> => $($rest)*);
+    };
+    (@features $features:literal, $name:ident<const N: usize> => $inner:ident::<N $(, $extra:tt)*>(
+        $($arg:ident: $ty:ty),* $(,)?
+    )) => {
         #[cfg(target_arch = "x86_64")]
-        #[target_feature(enable = "avx2,fma")]
+        #[target_feature(enable = $features)]
         unsafe fn $name<const N: usize>($($arg: $ty),*) {
             // SAFETY: the caller upholds `$inner`'s contract.
             #[allow(unused_unsafe)]
@@ -64,14 +69,8 @@ macro_rules! avx2_variant {
 /// as well as AVX2 and FMA, as the const arm of [`avx2_variant`]. Call it only where
 /// [`has_avx512`] holds.
 macro_rules! avx512_variant {
-    ($name:ident<const N: usize> => $inner:ident::<N $(, $extra:tt)*>($($arg:ident: $ty:ty),* $(,)?)) => {
-        #[cfg(target_arch = "x86_64")]
-        #[target_feature(enable = "avx512f,avx512vl,avx2,fma")]
-        unsafe fn $name<const N: usize>($($arg: $ty),*) {
-            // SAFETY: the caller upholds `$inner`'s contract.
-            #[allow(unused_unsafe)]
-            unsafe { $inner::<N $(, $extra)*>($($arg),*) }
-        }
+    ($name:ident<const N: usize> => $($rest:tt)*) => {
+        avx2_variant!(@features "avx512f,avx512vl,avx2,fma", $name<const N: usize> => $($rest)*);
     };
 }
 
@@ -95,6 +94,7 @@ pub mod resize_conv;
 pub mod window_attention;
 
 use std::borrow::Cow;
+use std::mem::MaybeUninit;
 
 use burn::backend::DispatchDevice;
 use burn::backend::flex::FlexTensor;
@@ -233,6 +233,147 @@ pub(crate) fn par_transpose(src: &[f32], rows: usize, cols: usize, dst: &mut [f3
     });
 }
 
+/// A vector of `len` values written by `fill` (no zero-fill first: on fresh pages that is a
+/// pass over memory of its own).
+///
+/// # Safety
+/// `fill` must initialise every element.
+pub(crate) unsafe fn written(len: usize, fill: impl FnOnce(&mut [MaybeUninit<f32>])) -> Vec<f32> {
+    let mut v = Vec::with_capacity(len);
+    fill(&mut v.spare_capacity_mut()[..len]);
+    // SAFETY: `fill` initialised all `len` elements (the caller's contract).
+    unsafe { v.set_len(len) };
+    v
+}
+
+/// A register of `W` f32 lanes with what [`sum_rows`] needs: the AVX2 copies' `__m256` and
+/// the AVX-512 copies' `__m512`. Unsafe throughout: the CPU must have the register's
+/// instruction set, and each pointer must hold `W` floats.
+#[cfg(target_arch = "x86_64")]
+trait Lanes: Copy {
+    const W: usize;
+    unsafe fn load(p: *const f32) -> Self;
+    unsafe fn store(self, p: *mut f32);
+    unsafe fn splat(a: f32) -> Self;
+    unsafe fn zero() -> Self;
+    /// `self + a b`, rounded once.
+    unsafe fn fma(self, a: Self, b: Self) -> Self;
+}
+
+/// [`Lanes`] for one register type through its intrinsics.
+#[cfg(target_arch = "x86_64")]
+macro_rules! lanes {
+    ($t:ty, $w:literal, $load:ident, $store:ident, $splat:ident, $zero:ident, $fma:ident) => {
+        impl Lanes for $t {
+            const W: usize = $w;
+            #[inline(always)]
+            unsafe fn load(p: *const f32) -> Self {
+                unsafe { std::arch::x86_64::$load(p) }
+            }
+            #[inline(always)]
+            unsafe fn store(self, p: *mut f32) {
+                unsafe { std::arch::x86_64::$store(p, self) }
+            }
+            #[inline(always)]
+            unsafe fn splat(a: f32) -> Self {
+                unsafe { std::arch::x86_64::$splat(a) }
+            }
+            #[inline(always)]
+            unsafe fn zero() -> Self {
+                unsafe { std::arch::x86_64::$zero() }
+            }
+            #[inline(always)]
+            unsafe fn fma(self, a: Self, b: Self) -> Self {
+                unsafe { std::arch::x86_64::$fma(a, b, self) }
+            }
+        }
+    };
+}
+#[cfg(target_arch = "x86_64")]
+lanes!(
+    std::arch::x86_64::__m256,
+    8,
+    _mm256_loadu_ps,
+    _mm256_storeu_ps,
+    _mm256_set1_ps,
+    _mm256_setzero_ps,
+    _mm256_fmadd_ps
+);
+#[cfg(target_arch = "x86_64")]
+lanes!(
+    std::arch::x86_64::__m512,
+    16,
+    _mm512_loadu_ps,
+    _mm512_storeu_ps,
+    _mm512_set1_ps,
+    _mm512_setzero_ps,
+    _mm512_fmadd_ps
+);
+
+/// `out (+)= Σ_t c_t x_t` over rows of `out.len()` floats (`out` overwritten unless
+/// `accumulate`; every `x_t` at least as long): window attention's rows of scores, `P·V` and
+/// the backward's products (the resized convolution keeps its own sum over a constant number
+/// of taps, faster on its short columns: `resize_conv::combine`). In the AVX2 and
+/// AVX-512 copies (`ISA`) each register of `out` is summed over all the terms and stored once
+/// (summing in memory is a chain of store-to-load forwarding, and LLVM had compiled a plain
+/// loop over a row of 16 to scalar FMAs with spills), one FMA per term in the terms' order;
+/// the rest of a row that is not whole registers, and the portable copy, add in the same
+/// order (FMAs where the copy has them).
+#[inline(always)]
+pub(crate) fn sum_rows<'a, const ISA: u8>(
+    out: &mut [f32],
+    accumulate: bool,
+    terms: impl Iterator<Item = (f32, &'a [f32])> + Clone,
+) {
+    let n = out.len();
+    for (_, x) in terms.clone() {
+        assert!(x.len() >= n, "sum_rows: a row of {} for {n} outputs", x.len());
+    }
+    let mut done = 0;
+    #[cfg(target_arch = "x86_64")]
+    {
+        use std::arch::x86_64::{__m256, __m512};
+        // SAFETY: ISA is AVX512 only in the AVX-512 copies and AVX2 or above only in the AVX2
+        // and AVX-512 copies, which run only where the CPU has those instruction sets; every
+        // row holds n floats (checked above).
+        if ISA == AVX512 {
+            done = unsafe { lanes_sum::<__m512>(out, accumulate, terms.clone()) };
+        } else if ISA >= AVX2 {
+            done = unsafe { lanes_sum::<__m256>(out, accumulate, terms.clone()) };
+        }
+    }
+    for k in done..n {
+        let mut acc = if accumulate { out[k] } else { 0.0 };
+        for (c, x) in terms.clone() {
+            acc = if ISA >= AVX2 { c.mul_add(x[k], acc) } else { acc + c * x[k] };
+        }
+        out[k] = acc;
+    }
+}
+
+/// [`sum_rows`] in registers of `L` over the whole registers of `out`: returns how many
+/// floats it wrote. The caller checked that every row holds `out.len()` floats.
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+unsafe fn lanes_sum<'a, L: Lanes>(
+    out: &mut [f32],
+    accumulate: bool,
+    terms: impl Iterator<Item = (f32, &'a [f32])> + Clone,
+) -> usize {
+    let whole = out.len() - out.len() % L::W;
+    for k in (0..whole).step_by(L::W) {
+        // SAFETY: the caller's instruction set; k + W <= n, and every row holds n floats.
+        unsafe {
+            let mut r = if accumulate { L::load(out.as_ptr().add(k)) } else { L::zero() };
+            for (c, x) in terms.clone() {
+                r = r.fma(L::splat(c), L::load(x.as_ptr().add(k)));
+            }
+            r.store(out.as_mut_ptr().add(k));
+        }
+    }
+    whole
+}
+
 /// `dst` `[cols, rows]` = `src` `[rows, cols]` transposed, in 8x8 blocks (weight regrouping
 /// and plane transposes of the kernels).
 #[inline(always)]
@@ -249,16 +390,10 @@ pub(crate) fn transpose(src: &[f32], rows: usize, cols: usize, dst: &mut [f32]) 
     }
 }
 
-/// [`transpose`], in the AVX2 copies of the kernels (`SIMD`) with full 8x8 blocks as eight
-/// 8-wide loads, 24 shuffles and eight stores instead of 64 scalar strided stores (the scalar
-/// blocks were a quarter of the resized convolution's passes).
-#[inline(always)]
-pub(crate) fn transpose_simd<const SIMD: bool>(src: &[f32], rows: usize, cols: usize, dst: &mut [f32]) {
-    if SIMD { transpose_strided::<AVX2>(src, rows, cols, cols, dst) } else { transpose(src, rows, cols, dst) }
-}
-
-/// [`transpose_simd`] of the `rows x cols` matrix whose rows start `src_rs` apart in `src`,
-/// with intrinsics in the kernels' copies for AVX2 and above (`ISA`).
+/// [`transpose`] of the `rows x cols` matrix whose rows start `src_rs` apart in `src`. In the
+/// kernels' copies for AVX2 and above (`ISA`) full 8x8 blocks are eight 8-wide loads, 24
+/// shuffles and eight stores instead of 64 scalar strided stores (the scalar blocks were a
+/// quarter of the resized convolution's passes).
 #[inline(always)]
 pub(crate) fn transpose_strided<const ISA: u8>(src: &[f32], rows: usize, cols: usize, src_rs: usize, dst: &mut [f32]) {
     assert!(rows == 0 || (src_rs >= cols && src.len() >= (rows - 1) * src_rs + cols), "transpose: source too small");
@@ -316,6 +451,9 @@ pub(crate) fn transpose_strided<const ISA: u8>(src: &[f32], rows: usize, cols: u
         }
         return;
     }
+    if src_rs == cols {
+        return transpose(src, rows, cols, dst);
+    }
     for r in 0..rows {
         for c in 0..cols {
             dst[c * rows + r] = src[r * src_rs + c];
@@ -325,9 +463,11 @@ pub(crate) fn transpose_strided<const ISA: u8>(src: &[f32], rows: usize, cols: u
 
 #[cfg(test)]
 mod tests {
-    use super::{par_transpose, transpose, transpose_simd};
+    use super::{AVX2, par_transpose, transpose, transpose_strided};
 
-    avx2_variant!(transpose_avx2 => transpose_simd::<true>(src: &[f32], rows: usize, cols: usize, dst: &mut [f32]));
+    avx2_variant!(transpose_avx2 => transpose_strided::<AVX2>(
+        src: &[f32], rows: usize, cols: usize, src_rs: usize, dst: &mut [f32]
+    ));
 
     #[test]
     fn simd_transpose_equals_transpose() {
@@ -340,8 +480,21 @@ mod tests {
             let (mut a, mut b) = (vec![0f32; rows * cols], vec![-1f32; rows * cols]);
             transpose(&src, rows, cols, &mut a);
             // SAFETY: the CPU has AVX2 and FMA (checked above).
-            unsafe { transpose_avx2(&src, rows, cols, &mut b) };
+            unsafe { transpose_avx2(&src, rows, cols, cols, &mut b) };
             assert_eq!(a, b, "{rows}x{cols}");
+            // The same matrix as the first `cols` columns of a wider one.
+            let wide: Vec<f32> = (0..rows * (cols + 3))
+                .map(|i| {
+                    src.get(i / (cols + 3) * cols + i % (cols + 3))
+                        .copied()
+                        .filter(|_| i % (cols + 3) < cols)
+                        .unwrap_or(-9.0)
+                })
+                .collect();
+            let mut c = vec![-1f32; rows * cols];
+            // SAFETY: as above.
+            unsafe { transpose_avx2(&wide, rows, cols, cols + 3, &mut c) };
+            assert_eq!(a, c, "{rows}x{cols} of rows {}", cols + 3);
         }
     }
 

@@ -32,7 +32,7 @@ use rayon::prelude::*;
 
 use super::conv::matmul;
 use super::resize::taps;
-use super::{dims, flex_from_vec, flex_to_vec, kernel_runs, transpose, transpose_simd};
+use super::{AVX2, PORTABLE, dims, flex_from_vec, flex_to_vec, kernel_runs, transpose, transpose_strided};
 
 /// Shapes of one resized convolution: parts `[n, cin_i, h_i, w_i]`, output `[n, cout, oh, ow]`.
 #[derive(Clone, Debug, PartialEq, Eq)]
@@ -131,7 +131,10 @@ fn axpy(acc: &mut [f32], a: f32, src: &[f32]) {
 }
 
 /// `dst (+)= Σ_k w[k] src[k]` in one pass over `dst` (where `ADD`; overwritten otherwise): the
-/// up to six taps of a resized row or column, instead of six read-modify-write passes.
+/// up to six taps of a resized row or column, instead of six read-modify-write passes. The
+/// number of terms is a constant here, so they stay in registers: [`super::sum_rows`], whose
+/// terms are read per register, made the resized convolution's share of the forward 6.9% ->
+/// 8.9% on its short columns.
 #[inline(always)]
 fn combine_k<const K: usize, const ADD: bool>(dst: &mut [f32], w: &[f32], src: &[&[f32]]) {
     let n = dst.len();
@@ -200,7 +203,7 @@ fn transpose_planes(x: &[f32], h: usize, w: usize) -> Vec<f32> {
 /// of `3 * h * ow`. Horizontal pass on columns (contiguous in `z`): `gt[ky]` `[ow, h]`;
 /// transposed to `g[ky]` `[h, ow]`; vertical pass on rows into `out`.
 #[inline(always)]
-fn channel_forward<const SIMD: bool>(z: &[f32], gt: &mut [f32], g: &mut [f32], l: &Level, ow: usize, out: &mut [f32]) {
+fn channel_forward<const ISA: u8>(z: &[f32], gt: &mut [f32], g: &mut [f32], l: &Level, ow: usize, out: &mut [f32]) {
     let (h, hw) = (l.h, l.h * l.w);
     let (tx, ty) = (&l.tx, &l.ty);
     for ky in 0..3 {
@@ -213,7 +216,7 @@ fn channel_forward<const SIMD: bool>(z: &[f32], gt: &mut [f32], g: &mut [f32], l
             }
             t.write::<false>(&mut gt[(ky * ow + x) * h..][..h]);
         }
-        transpose_simd::<SIMD>(&gt[ky * ow * h..][..ow * h], ow, h, &mut g[ky * h * ow..][..h * ow]);
+        transpose_strided::<ISA>(&gt[ky * ow * h..][..ow * h], ow, h, h, &mut g[ky * h * ow..][..h * ow]);
     }
     for (y, row) in out.chunks_mut(ow).enumerate() {
         let mut t = Terms::new();
@@ -227,14 +230,7 @@ fn channel_forward<const SIMD: bool>(z: &[f32], gt: &mut [f32], g: &mut [f32], l
 
 /// [`channel_forward`] transposed: `dout` `[oh, ow]` -> `dz` `[9, w, h]` (overwritten).
 #[inline(always)]
-fn channel_backward<const SIMD: bool>(
-    dout: &[f32],
-    g: &mut [f32],
-    gt: &mut [f32],
-    l: &Level,
-    ow: usize,
-    dz: &mut [f32],
-) {
+fn channel_backward<const ISA: u8>(dout: &[f32], g: &mut [f32], gt: &mut [f32], l: &Level, ow: usize, dz: &mut [f32]) {
     let (h, hw) = (l.h, l.h * l.w);
     let (tx, ty) = (&l.tx, &l.ty);
     g.fill(0.0);
@@ -251,7 +247,7 @@ fn channel_backward<const SIMD: bool>(
     }
     dz.fill(0.0);
     for ky in 0..3 {
-        transpose_simd::<SIMD>(&g[ky * h * ow..][..h * ow], h, ow, &mut gt[ky * ow * h..][..ow * h]);
+        transpose_strided::<ISA>(&g[ky * h * ow..][..h * ow], h, ow, ow, &mut gt[ky * ow * h..][..ow * h]);
         for x in 0..ow {
             let col = &gt[(ky * ow + x) * h..][..h];
             for kx in 0..3 {
@@ -268,10 +264,10 @@ fn channel_backward<const SIMD: bool>(
     }
 }
 
-avx2_variant!(channel_forward_avx2 => channel_forward::<true>(
+avx2_variant!(channel_forward_avx2 => channel_forward::<AVX2>(
     z: &[f32], gt: &mut [f32], g: &mut [f32], l: &Level, ow: usize, out: &mut [f32]
 ));
-avx2_variant!(channel_backward_avx2 => channel_backward::<true>(
+avx2_variant!(channel_backward_avx2 => channel_backward::<AVX2>(
     dout: &[f32], g: &mut [f32], gt: &mut [f32], l: &Level, ow: usize, dz: &mut [f32]
 ));
 
@@ -306,7 +302,7 @@ pub fn forward(parts: &[&[f32]], weight: &[f32], s: &ResizeConvShape) -> Vec<f32
                     continue;
                 }
                 let _ = simd;
-                channel_forward::<false>(zc, &mut gt[..m], &mut g[..m], l, s.ow, o);
+                channel_forward::<PORTABLE>(zc, &mut gt[..m], &mut g[..m], l, s.ow, o);
             }
         });
     }
@@ -345,7 +341,7 @@ pub fn backward(
                     return;
                 }
                 let _ = simd;
-                channel_backward::<false>(go, &mut g, &mut gt, l, s.ow, dzc);
+                channel_backward::<PORTABLE>(go, &mut g, &mut gt, l, s.ow, dzc);
             });
             let xt = transpose_planes(&xl[n * l.cin * hw..(n + 1) * l.cin * hw], l.h, l.w);
             // dW (Cout*9 x Cin) += dZ (Cout*9 x hw) · Xᵗᵀ (hw x Cin).

@@ -25,7 +25,9 @@ use burn::tensor::Tensor;
 use burn::tensor::activation::softmax;
 use rayon::prelude::*;
 
-use super::{AVX2, AVX512, PORTABLE, SendPtr, dims, flex_from_vec, flex_to_vec, kernel_runs, transpose_strided};
+use super::{
+    AVX2, AVX512, PORTABLE, SendPtr, dims, flex_from_vec, flex_to_vec, kernel_runs, sum_rows, transpose_strided,
+};
 
 /// Shapes of one attention: token map `[b, h, w, 3 * heads * head_dim]`, window `window`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -93,129 +95,6 @@ fn reduce<const N: usize>(a: &[f32; N], init: f32, f: impl Fn(f32, f32) -> f32) 
     }
     let l = [f(l[0], l[4]), f(l[1], l[5]), f(l[2], l[6]), f(l[3], l[7])];
     f(f(l[0], l[2]), f(l[1], l[3]))
-}
-
-/// A register of `W` f32 lanes with what [`sum_rows`] needs: the AVX2 copies' `__m256` and
-/// the AVX-512 copies' `__m512`. Unsafe throughout: the CPU must have the register's
-/// instruction set, and each pointer must hold `W` floats.
-#[cfg(target_arch = "x86_64")]
-trait Lanes: Copy {
-    const W: usize;
-    unsafe fn load(p: *const f32) -> Self;
-    unsafe fn store(self, p: *mut f32);
-    unsafe fn splat(a: f32) -> Self;
-    unsafe fn zero() -> Self;
-    /// `self + a b`, rounded once.
-    unsafe fn fma(self, a: Self, b: Self) -> Self;
-}
-
-#[cfg(target_arch = "x86_64")]
-impl Lanes for std::arch::x86_64::__m256 {
-    const W: usize = 8;
-    #[inline(always)]
-    unsafe fn load(p: *const f32) -> Self {
-        unsafe { std::arch::x86_64::_mm256_loadu_ps(p) }
-    }
-    #[inline(always)]
-    unsafe fn store(self, p: *mut f32) {
-        unsafe { std::arch::x86_64::_mm256_storeu_ps(p, self) }
-    }
-    #[inline(always)]
-    unsafe fn splat(a: f32) -> Self {
-        unsafe { std::arch::x86_64::_mm256_set1_ps(a) }
-    }
-    #[inline(always)]
-    unsafe fn zero() -> Self {
-        unsafe { std::arch::x86_64::_mm256_setzero_ps() }
-    }
-    #[inline(always)]
-    unsafe fn fma(self, a: Self, b: Self) -> Self {
-        unsafe { std::arch::x86_64::_mm256_fmadd_ps(a, b, self) }
-    }
-}
-
-#[cfg(target_arch = "x86_64")]
-impl Lanes for std::arch::x86_64::__m512 {
-    const W: usize = 16;
-    #[inline(always)]
-    unsafe fn load(p: *const f32) -> Self {
-        unsafe { std::arch::x86_64::_mm512_loadu_ps(p) }
-    }
-    #[inline(always)]
-    unsafe fn store(self, p: *mut f32) {
-        unsafe { std::arch::x86_64::_mm512_storeu_ps(p, self) }
-    }
-    #[inline(always)]
-    unsafe fn splat(a: f32) -> Self {
-        unsafe { std::arch::x86_64::_mm512_set1_ps(a) }
-    }
-    #[inline(always)]
-    unsafe fn zero() -> Self {
-        unsafe { std::arch::x86_64::_mm512_setzero_ps() }
-    }
-    #[inline(always)]
-    unsafe fn fma(self, a: Self, b: Self) -> Self {
-        unsafe { std::arch::x86_64::_mm512_fmadd_ps(a, b, self) }
-    }
-}
-
-/// `out (+)= Σ_t c_t x_t` over rows of `out.len()` floats (`out` overwritten unless
-/// `accumulate`; every `x_t` at least as long): the rows of scores, of `P·V` and of the
-/// backward's products. In the AVX2 and AVX-512 copies (`ISA`), where the row is whole
-/// registers, each register of `out` is summed over all the terms and stored once: LLVM had
-/// compiled the plain loop over a row of 16 to scalar FMAs with spills, and summing in
-/// memory is a chain of store-to-load forwarding. The terms are added in their order, one
-/// FMA each, in every copy.
-#[inline(always)]
-fn sum_rows<'a, const ISA: u8>(
-    out: &mut [f32],
-    accumulate: bool,
-    terms: impl Iterator<Item = (f32, &'a [f32])> + Clone,
-) {
-    let n = out.len();
-    #[cfg(target_arch = "x86_64")]
-    {
-        use std::arch::x86_64::{__m256, __m512};
-        // SAFETY: ISA is AVX512 only in the AVX-512 copies and AVX2 or above only in the AVX2
-        // and AVX-512 copies, which run only where the CPU has those instruction sets.
-        if ISA == AVX512 && n.is_multiple_of(16) {
-            return unsafe { lanes_sum::<__m512>(out, accumulate, terms) };
-        }
-        if ISA >= AVX2 && n.is_multiple_of(8) {
-            return unsafe { lanes_sum::<__m256>(out, accumulate, terms) };
-        }
-    }
-    for (k, o) in out.iter_mut().enumerate() {
-        let mut acc = if accumulate { *o } else { 0.0 };
-        for (c, x) in terms.clone() {
-            acc = c.mul_add(x[k], acc);
-        }
-        *o = acc;
-    }
-}
-
-/// [`sum_rows`] in registers of `L`; `out.len()` is a multiple of `L::W`.
-#[cfg(target_arch = "x86_64")]
-#[inline(always)]
-unsafe fn lanes_sum<'a, L: Lanes>(
-    out: &mut [f32],
-    accumulate: bool,
-    terms: impl Iterator<Item = (f32, &'a [f32])> + Clone,
-) {
-    let n = out.len();
-    for (_, x) in terms.clone() {
-        assert!(x.len() >= n, "window attention: a row of {} for {n} outputs", x.len());
-    }
-    for k in (0..n).step_by(L::W) {
-        // SAFETY: the caller's instruction set; k + W <= n, and every row holds n floats.
-        unsafe {
-            let mut r = if accumulate { L::load(out.as_ptr().add(k)) } else { L::zero() };
-            for (c, x) in terms.clone() {
-                r = r.fma(L::splat(c), L::load(x.as_ptr().add(k)));
-            }
-            r.store(out.as_mut_ptr().add(k));
-        }
-    }
 }
 
 /// A row of `N` of a slice, as an array.
