@@ -160,6 +160,22 @@ fn resume_after_a_stop_equals_the_uninterrupted_run() {
 }
 
 #[test]
+fn a_runs_stored_options_read_back_bit_for_bit() {
+    // A resumed run trains with the options read back from options.json. serde_json's default
+    // parser lands one ULP off for some values (this learning rate among them); they must
+    // come back as written, or a resumed run is not the run that was started.
+    let dir = TempDir::new("options");
+    tiny_world(&dir.0.join("world"));
+    let mut opts = TrainOptions { steps: Some(1), ..tiny_options(&dir.0.join("world")) };
+    opts.learning_rate = "0.12109387665987015".parse().unwrap();
+    let run = dir.0.join("run");
+    train(&opts, &run, false).unwrap();
+    let back = RunDir(run).read_options().unwrap();
+    assert_eq!(back.learning_rate.to_bits(), opts.learning_rate.to_bits());
+    assert_eq!(serde_json::to_string(&back).unwrap(), serde_json::to_string(&opts).unwrap());
+}
+
+#[test]
 fn validation_reports_loss_and_depth_metrics() {
     let dir = TempDir::new("val");
     tiny_world(&dir.0.join("world"));
