@@ -9,7 +9,7 @@
 
 use std::time::Instant;
 
-use burn::optim::{AdamConfig, GradientsParams};
+use burn::optim::GradientsParams;
 use rand::SeedableRng;
 use swindepth::loss::objective::ObjectiveOptions;
 
@@ -18,7 +18,7 @@ fn main() {
     let dev = burn::tensor::Device::flex().autodiff();
     let config = swindepth::train::demo_net();
     let mut nets = config.init(&dev).expect("the demo's networks");
-    let mut optim = AdamConfig::new().with_epsilon(1e-8).init();
+    let mut optim = swindepth::ops::adam::adam();
     let opts = ObjectiveOptions::default();
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
     let reps = 6;

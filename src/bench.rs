@@ -6,7 +6,7 @@
 use std::time::Instant;
 
 use anyhow::Result;
-use burn::optim::{AdamConfig, GradientsParams};
+use burn::optim::GradientsParams;
 use burn::tensor::{Device, Distribution, Tensor};
 use rand::SeedableRng;
 
@@ -117,7 +117,7 @@ pub fn depth_forward(
 /// forward, the four-scale objective, backward, Adam (`device` with autodiff).
 pub fn train_step(net: &NetConfig, batch: usize, device: &Device, warmup: usize, iterations: usize) -> Result<Timing> {
     let mut nets = net.init(device)?;
-    let mut optim = AdamConfig::new().with_epsilon(1e-8).init();
+    let mut optim = crate::ops::adam::adam();
     let data = random_batch(batch, net.height, net.width, device);
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
     let opts = ObjectiveOptions::default();

@@ -80,6 +80,7 @@ pub(crate) const PORTABLE: u8 = 0;
 pub(crate) const AVX2: u8 = 1;
 pub(crate) const AVX512: u8 = 2;
 
+pub mod adam;
 pub mod batch_norm;
 pub mod conv;
 pub mod gelu;

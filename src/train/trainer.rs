@@ -16,7 +16,7 @@ use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
 use burn::module::Module;
-use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
+use burn::optim::{GradientsParams, ModuleOptimizer};
 use burn::tensor::Device;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -35,6 +35,7 @@ use crate::data::sequences::Part;
 use crate::model::feature::FeatureNet;
 use crate::model::intrinsics::LearnedIntrinsics;
 use crate::model::network::Networks;
+use crate::ops::adam::adam;
 
 /// How a run ended.
 #[derive(Clone, Debug, serde::Serialize)]
@@ -490,11 +491,6 @@ pub fn signal_name(signal: usize) -> String {
         15 => "SIGTERM".into(),
         n => format!("signal {n}"),
     }
-}
-
-/// Adam as PyTorch's defaults (0.9, 0.999, eps 1e-8); the rate is given per step.
-fn adam() -> ModuleOptimizer {
-    AdamConfig::new().with_beta_1(0.9).with_beta_2(0.999).with_epsilon(1e-8).init()
 }
 
 impl EpochLoop for Trainer {
