@@ -21,7 +21,7 @@ use burn::optim::{AdamConfig, AdamState, AdaptiveMomentumState, LearningRate, Mo
 use burn::tensor::{Device, Tensor};
 use rayon::prelude::*;
 
-use super::{dims, flex_from_vec, flex_to_vec, kernel_runs};
+use super::{dims, flex_from_vec, flex_into_vec, flex_to_vec, kernel_runs};
 
 /// The per-step constants of the update (`f32`, computed as burn computes them).
 #[derive(Clone, Copy, Debug)]
@@ -186,7 +186,11 @@ fn owned(t: FlexTensor) -> FlexTensor {
     let whole = t.is_unique()
         && matches!(t.layout().contiguous_offsets(), Some((0, e)) if e == n)
         && t.storage::<f32>().len() == n;
-    if whole { t } else { flex_from_vec(flex_to_vec(&t).into_owned(), dims(&t)) }
+    if whole {
+        return t;
+    }
+    let shape = dims(&t);
+    flex_from_vec(flex_into_vec(t), shape)
 }
 
 impl AdamBackend for Flex {

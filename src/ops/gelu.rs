@@ -17,7 +17,7 @@ use std::mem::MaybeUninit;
 use rayon::prelude::*;
 
 use super::math::{erf, exp_neg};
-use super::{dims, flex_from_vec, flex_to_vec, kernel_runs};
+use super::{dims, flex_from_vec, flex_into_vec, flex_to_vec, kernel_runs};
 
 #[inline(always)]
 fn forward_chunk(x: &[f32], y: &mut [MaybeUninit<f32>]) {
@@ -95,7 +95,7 @@ impl Backward<Flex, 1> for GeluBackward {
         let grad = grads.consume::<Flex>(&ops.node);
         let Some(node) = node else { return };
         let shape = dims(&grad);
-        let dx = backward(&flex_to_vec(&ops.state), flex_to_vec(&grad).into_owned());
+        let dx = backward(&flex_to_vec(&ops.state), flex_into_vec(grad));
         grads.register::<Flex>(node.id, flex_from_vec(dx, shape));
     }
 }

@@ -192,6 +192,12 @@ pub(crate) fn flex_to_vec(t: &FlexTensor) -> Cow<'_, [f32]> {
     }
 }
 
+/// A float32 tensor's elements in row-major order as an owned vector: the tensor's own buffer
+/// where it holds it alone and whole (no copy), else a copy.
+pub(crate) fn flex_into_vec(t: FlexTensor) -> Vec<f32> {
+    t.into_data().try_into_vec::<f32>().expect("float32 tensor")
+}
+
 pub(crate) fn flex_from_vec(data: Vec<f32>, shape: Vec<usize>) -> FlexTensor {
     FlexTensor::from_data(TensorData::new(data, shape))
 }
