@@ -160,7 +160,8 @@ fn first_with(p: &[f32], g: &[f32], k: &Coefficients) -> (Vec<f32>, Vec<f32>, Ve
     (out, m, v)
 }
 
-/// Adam's update as backend operations (the coefficients as [`Coefficients::as_array`]).
+/// Adam's update as backend operations; `k` is the step's coefficients `[β₁, β₂, 1 - β₁,
+/// 1 - β₂, sqrt(1 - β₂ᵗ) / (1 - β₁ᵗ), ε sqrt(1 - β₂ᵗ), lr]`.
 #[backend_extension(Flex)]
 pub trait AdamBackend: burn::backend::Backend {
     /// A later step: (parameter, `m`, `v`) after it.
