@@ -13,7 +13,7 @@ use swindepth::ops::adam::adam;
 
 #[derive(Module, Debug)]
 struct Net {
-    /// 300 x 200: four of the kernel's chunks of 16,384 and a part.
+    /// 300 x 200: three of the kernel's chunks of 16,384 and a part.
     a: Linear,
     b: Linear,
 }

@@ -9,8 +9,10 @@
 //! `m ← β₁ m + (1 - β₁) g`, `v ← β₂ v + (1 - β₂) g²`,
 //! `p ← p - lr · (m · c / (1 - β₁ᵗ)) / (sqrt(v) + ε c)`
 //!
-//! (the first step starts from `m = v = 0`: `m = (1 - β₁) g`, `v = (1 - β₂) g²`). The moments
-//! are burn's [`AdamState`], so checkpoints written with either optimizer load into the other.
+//! The first step is the same pass over moments of `-0.0`: `-0 β + x` is `x` exactly, signed
+//! zeros included, so it gives burn's first step, `m = (1 - β₁) g`, `v = (1 - β₂) g²`, bit for
+//! bit. The moments are burn's [`AdamState`], so checkpoints written with either optimizer load
+//! into the other.
 
 use std::mem::MaybeUninit;
 
@@ -52,55 +54,23 @@ impl Coefficients {
     }
 }
 
-/// The new parameter from the updated moments `m`, `v`.
-#[inline(always)]
-fn new_param(p: f32, m: f32, v: f32, k: &Coefficients) -> f32 {
-    p - (m * k.cf) / (v.sqrt() + k.eps) * k.lr
-}
-
-/// A later step: `m`, `v` updated in place, the new parameters written to `out`.
+/// One step: `m`, `v` updated in place, the new parameters written to `out`.
 #[inline(always)]
 fn update_chunk(p: &[f32], g: &[f32], m: &mut [f32], v: &mut [f32], out: &mut [MaybeUninit<f32>], k: &Coefficients) {
     for ((((o, &p), &g), m), v) in out.iter_mut().zip(p).zip(g).zip(m.iter_mut()).zip(v.iter_mut()) {
         *m = *m * k.b1 + g * k.c1;
         *v = *v * k.b2 + (g * g) * k.c2;
-        o.write(new_param(p, *m, *v, k));
-    }
-}
-
-/// The first step: the moments written from the gradient alone.
-#[inline(always)]
-fn first_chunk(
-    p: &[f32],
-    g: &[f32],
-    m: &mut [MaybeUninit<f32>],
-    v: &mut [MaybeUninit<f32>],
-    out: &mut [MaybeUninit<f32>],
-    k: &Coefficients,
-) {
-    for ((((o, &p), &g), m), v) in out.iter_mut().zip(p).zip(g).zip(m.iter_mut()).zip(v.iter_mut()) {
-        let (mi, vi) = (g * k.c1, (g * g) * k.c2);
-        m.write(mi);
-        v.write(vi);
-        o.write(new_param(p, mi, vi, k));
+        o.write(p - (*m * k.cf) / (v.sqrt() + k.eps) * k.lr);
     }
 }
 
 avx2_variant!(update_chunk_avx2 => update_chunk(
     p: &[f32], g: &[f32], m: &mut [f32], v: &mut [f32], out: &mut [MaybeUninit<f32>], k: &Coefficients
 ));
-avx2_variant!(first_chunk_avx2 => first_chunk(
-    p: &[f32],
-    g: &[f32],
-    m: &mut [MaybeUninit<f32>],
-    v: &mut [MaybeUninit<f32>],
-    out: &mut [MaybeUninit<f32>],
-    k: &Coefficients,
-));
 
 const CHUNK: usize = 1 << 14;
 
-/// A later step over raw buffers: `m` and `v` (the moments before) updated in place, the new
+/// One step over raw buffers: `m` and `v` (the moments before) updated in place, the new
 /// parameters returned.
 fn update_with(p: &[f32], g: &[f32], m: &mut [f32], v: &mut [f32], k: &Coefficients) -> Vec<f32> {
     let n = p.len();
@@ -131,51 +101,16 @@ fn update_with(p: &[f32], g: &[f32], m: &mut [f32], v: &mut [f32], k: &Coefficie
     }
 }
 
-/// The first step over raw buffers: (new parameters, `m`, `v`).
-fn first_with(p: &[f32], g: &[f32], k: &Coefficients) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
-    let n = p.len();
-    assert_eq!(g.len(), n, "adam: {n} parameters, {} gradients", g.len());
-    let simd = super::has_avx2_fma();
-    let (mut m, mut v, mut out) = (Vec::with_capacity(n), Vec::with_capacity(n), Vec::with_capacity(n));
-    let (ms, vs, os) =
-        (&mut m.spare_capacity_mut()[..n], &mut v.spare_capacity_mut()[..n], &mut out.spare_capacity_mut()[..n]);
-    os.par_chunks_mut(CHUNK).zip(ms.par_chunks_mut(CHUNK)).zip(vs.par_chunks_mut(CHUNK)).enumerate().for_each(
-        |(i, ((o, m), v))| {
-            let r = i * CHUNK..i * CHUNK + o.len();
-            #[cfg(target_arch = "x86_64")]
-            if simd {
-                // SAFETY: the CPU has AVX2 and FMA (checked at run time).
-                return unsafe { first_chunk_avx2(&p[r.clone()], &g[r], m, v, o, k) };
-            }
-            let _ = simd;
-            first_chunk(&p[r.clone()], &g[r], m, v, o, k)
-        },
-    );
-    // SAFETY: the chunks covered all n elements of each, and first_chunk wrote every one.
-    unsafe {
-        m.set_len(n);
-        v.set_len(n);
-        out.set_len(n);
-    }
-    (out, m, v)
-}
-
 /// Adam's update as backend operations; `k` is the step's coefficients `[β₁, β₂, 1 - β₁,
 /// 1 - β₂, sqrt(1 - β₂ᵗ) / (1 - β₁ᵗ), ε sqrt(1 - β₂ᵗ), lr]`.
 #[backend_extension(Flex)]
 pub trait AdamBackend: burn::backend::Backend {
-    /// A later step: (parameter, `m`, `v`) after it.
+    /// One step: (parameter, `m`, `v`) after it.
     fn adam_update(
         p: FloatTensor<Self>,
         g: FloatTensor<Self>,
         m: FloatTensor<Self>,
         v: FloatTensor<Self>,
-        k: [f32; 7],
-    ) -> (FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>);
-    /// The first step: (parameter, `m`, `v`) after it.
-    fn adam_first(
-        p: FloatTensor<Self>,
-        g: FloatTensor<Self>,
         k: [f32; 7],
     ) -> (FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>);
 }
@@ -213,12 +148,6 @@ impl AdamBackend for Flex {
         );
         (flex_from_vec(out, shape), m, v)
     }
-
-    fn adam_first(p: FlexTensor, g: FlexTensor, k: [f32; 7]) -> (FlexTensor, FlexTensor, FlexTensor) {
-        let shape = dims(&p);
-        let (out, m, v) = first_with(&flex_to_vec(&p), &flex_to_vec(&g), &Coefficients::from_array(k));
-        (flex_from_vec(out, shape.clone()), flex_from_vec(m, shape.clone()), flex_from_vec(v, shape))
-    }
 }
 
 /// Adam without weight decay or AMSGrad, as the trainer runs it: the kernel on Flex, burn's
@@ -253,14 +182,20 @@ impl Optimizer for FusedAdam {
         }
         let time = state.as_ref().map_or(1, |s| s.momentum.time + 1);
         let k = Coefficients::new(self.beta_1, self.beta_2, self.epsilon, time, lr).as_array();
-        let (p, g) = (tensor.into_dispatch(), grad.into_dispatch());
-        let (p, m, v) = match state {
-            None => <Dispatch as AdamBackend>::adam_first(p, g, k),
-            Some(s) => {
-                let AdaptiveMomentumState { moment_1, moment_2, .. } = s.momentum;
-                <Dispatch as AdamBackend>::adam_update(p, g, moment_1.into_dispatch(), moment_2.into_dispatch(), k)
+        let (m, v) = match state {
+            Some(s) => (s.momentum.moment_1, s.momentum.moment_2),
+            None => {
+                let zero = || Tensor::full(tensor.shape(), -0.0f32, &tensor.device());
+                (zero(), zero())
             }
         };
+        let (p, m, v) = <Dispatch as AdamBackend>::adam_update(
+            tensor.into_dispatch(),
+            grad.into_dispatch(),
+            m.into_dispatch(),
+            v.into_dispatch(),
+            k,
+        );
         let (m, v) = (Tensor::from_dispatch(m), Tensor::from_dispatch(v));
         (Tensor::from_dispatch(p), Some(AdamState::new(AdaptiveMomentumState::new(time, m, v))))
     }
