@@ -12,7 +12,7 @@ use burn::tensor::Device;
 use crate::data::dataset::{Dataset, DatasetOptions};
 use crate::data::kitti::{Side, image_path};
 use crate::eval::metrics::{DepthMetrics, MIN_DEPTH, masked_pairs, median_ratio};
-use crate::geometry::{DEPTH_RANGE, disp_to_depth};
+use crate::geometry::disp_to_depth;
 use crate::loss::supervision::Supervision;
 use crate::loss::velocity::Motion;
 use crate::model::network::Networks;
@@ -124,7 +124,8 @@ pub fn demo_with(opts: &DemoOptions, mut t: crate::train::TrainOptions, hooks: D
     let test_opts = DatasetOptions::synth_targets(opts.data.clone(), config.height, config.width);
     let test = Dataset::open(test_opts, &splits.join("test_files.txt"))?;
     let split = crate::train::validation::evaluate_split(&nets, &test, &objective, eval_max_depth, &device)?;
-    write_depth_pictures(&nets, &test, &run.depth_pictures(), &device)?;
+    let range = (objective.min_depth, objective.max_depth);
+    write_depth_pictures(&nets, &test, &run.depth_pictures(), range, &device)?;
     let minutes = start.elapsed().as_secs_f64() / 60.0;
     Ok(DemoReport {
         model: split.model,
@@ -139,14 +140,20 @@ pub fn demo_with(opts: &DemoOptions, mut t: crate::train::TrainOptions, hooks: D
 
 /// Image | predicted depth | exact depth for four test frames, one PNG each (at the network's
 /// input size; the prediction median-scaled against the exact depth, as the metrics do).
-fn write_depth_pictures(nets: &Networks, test: &Dataset, dir: &Path, device: &Device) -> Result<()> {
+fn write_depth_pictures(
+    nets: &Networks,
+    test: &Dataset,
+    dir: &Path,
+    (lo, hi): (f32, f32),
+    device: &Device,
+) -> Result<()> {
     std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
     let n = test.len();
     for k in 0..4.min(n) {
         let s = test.load((k * n / 4 + n / 8).min(n - 1), None, true)?;
         let (h, w) = (s.height, s.width);
         let disp = nets.depth.disparity(s.target_tensor(device));
-        let (_, depth) = disp_to_depth(disp, DEPTH_RANGE.0, DEPTH_RANGE.1);
+        let (_, depth) = disp_to_depth(disp, lo, hi);
         let mut depth = depth.into_data().try_to_vec::<f32>().expect("f32");
         let mut canvas = crate::viz::Canvas::new(w * 3, h);
         canvas.paste(0, 0, w, h, &crate::viz::planar_to_rgb8(&s.color[0], h * w));

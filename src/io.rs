@@ -34,6 +34,133 @@ pub fn write_atomic(path: &Path, write: impl FnOnce(&mut BufWriter<File>) -> Res
     result
 }
 
+/// A path as JSON: a string where it is UTF-8 (as serde writes paths), else its bytes as
+/// `{"unix_bytes": [...]}` (serde's own form refuses such a path, and a run's options must
+/// store any path the file system has).
+#[derive(serde::Serialize, serde::Deserialize)]
+#[serde(untagged)]
+pub(crate) enum PathRepr {
+    Text(String),
+    Bytes { unix_bytes: Vec<u8> },
+}
+
+impl From<&Path> for PathRepr {
+    fn from(p: &Path) -> Self {
+        use std::os::unix::ffi::OsStrExt;
+        match p.to_str() {
+            Some(s) => PathRepr::Text(s.to_string()),
+            None => PathRepr::Bytes { unix_bytes: p.as_os_str().as_bytes().to_vec() },
+        }
+    }
+}
+
+impl From<PathRepr> for PathBuf {
+    fn from(r: PathRepr) -> Self {
+        use std::os::unix::ffi::OsStringExt;
+        match r {
+            PathRepr::Text(s) => PathBuf::from(s),
+            PathRepr::Bytes { unix_bytes } => PathBuf::from(std::ffi::OsString::from_vec(unix_bytes)),
+        }
+    }
+}
+
+/// `#[serde(with = "crate::io::json_path")]` for a `PathBuf` ([`PathRepr`]); `option` and
+/// `vec` for `Option<PathBuf>` and `Vec<PathBuf>`.
+pub(crate) mod json_path {
+    use super::PathRepr;
+    use serde::{Deserialize, Deserializer, Serialize, Serializer};
+    use std::path::{Path, PathBuf};
+
+    pub fn serialize<S: Serializer>(p: &Path, s: S) -> Result<S::Ok, S::Error> {
+        PathRepr::from(p).serialize(s)
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<PathBuf, D::Error> {
+        PathRepr::deserialize(d).map(PathBuf::from)
+    }
+
+    pub mod option {
+        use super::*;
+
+        pub fn serialize<S: Serializer>(p: &Option<PathBuf>, s: S) -> Result<S::Ok, S::Error> {
+            p.as_deref().map(PathRepr::from).serialize(s)
+        }
+
+        pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Option<PathBuf>, D::Error> {
+            Ok(Option::<PathRepr>::deserialize(d)?.map(PathBuf::from))
+        }
+    }
+
+    pub mod vec {
+        use super::*;
+
+        pub fn serialize<S: Serializer>(v: &[PathBuf], s: S) -> Result<S::Ok, S::Error> {
+            v.iter().map(|p| PathRepr::from(p.as_path())).collect::<Vec<_>>().serialize(s)
+        }
+    }
+}
+
+/// A path a command reads or writes, with the option that names it (for its errors).
+pub struct Input<'a> {
+    pub option: &'a str,
+    pub path: &'a Path,
+}
+
+/// `path` made absolute and resolved as far as it exists (symbolic links, `..`), the rest
+/// appended: a path that does not exist yet compares as it will once made.
+pub fn resolved(path: &Path) -> Result<PathBuf> {
+    let abs = std::path::absolute(path).with_context(|| format!("{}: not a usable path", path.display()))?;
+    let mut head = abs.as_path();
+    let mut tail = Vec::new();
+    loop {
+        if let Ok(c) = head.canonicalize() {
+            return Ok(tail.iter().rev().fold(c, |p: PathBuf, t| p.join(t)));
+        }
+        match (head.parent(), head.file_name()) {
+            (Some(parent), Some(name)) => {
+                tail.push(name.to_os_string());
+                head = parent;
+            }
+            _ => return Ok(abs),
+        }
+    }
+}
+
+/// The output-onto-input rule of every command that writes a file: an output may not be,
+/// hold or lie inside any input (paths compared resolved), and two outputs may not be one
+/// file. Called before anything is read or written; the error names both options.
+pub fn check_outputs_apart(outputs: &[Input], inputs: &[Input]) -> Result<()> {
+    for (i, o) in outputs.iter().enumerate() {
+        let out = resolved(o.path)?;
+        for input in inputs {
+            let p = resolved(input.path)?;
+            let relation = if p == out {
+                "is"
+            } else if p.starts_with(&out) {
+                "holds"
+            } else if out.starts_with(&p) {
+                "lies inside"
+            } else {
+                continue;
+            };
+            bail!(
+                "{} {} {relation} the input {} {}: an output may not be, hold or lie inside what the command reads; \
+                 nothing was written",
+                o.option,
+                o.path.display(),
+                input.option,
+                input.path.display()
+            );
+        }
+        for other in &outputs[..i] {
+            if resolved(other.path)? == out {
+                bail!("{} and {} are one file {}: give each its own", other.option, o.option, o.path.display());
+            }
+        }
+    }
+    Ok(())
+}
+
 /// Writes `bytes` to a new file and fsyncs it (a part of a folder that is renamed into place
 /// as a whole); errors name the file.
 pub fn write_synced(path: &Path, bytes: &[u8]) -> Result<()> {

@@ -9,7 +9,7 @@ use anyhow::{Context, Result};
 use burn::module::Module;
 use burn::tensor::{Device, Tensor};
 
-use crate::geometry::{DEPTH_RANGE, Mat4, disp_to_depth};
+use crate::geometry::{Mat4, disp_to_depth};
 use crate::map::Map;
 use crate::model::network::{NetConfig, Networks};
 use crate::ops::resize::resize;
@@ -22,6 +22,9 @@ pub struct Predictor {
     pub nets: Networks,
     /// Where they run.
     pub device: Device,
+    /// The depth range `(min, max)` in metres the disparities decode to: the one the model
+    /// was trained with ([`crate::weights::read_depth_range`]).
+    pub depth_range: (f32, f32),
 }
 
 /// The coloured point cloud of an image and its depth (same size) seen by a camera `k`
@@ -51,7 +54,8 @@ impl Predictor {
     /// Loads one of our checkpoints (own or imported) on `device`, in eval mode.
     pub fn load(weights: &Path, device: &Device) -> Result<Self> {
         let (config, nets) = crate::weights::load(weights, device)?;
-        Ok(Self { config, nets: nets.valid(), device: device.clone() })
+        let depth_range = crate::weights::read_depth_range(weights)?;
+        Ok(Self { config, nets: nets.valid(), device: device.clone(), depth_range })
     }
 
     /// `img` resized to the network's input size (Lanczos), as `[1, 3, h, w]` in [0, 1].
@@ -82,20 +86,21 @@ impl Predictor {
         sizes.iter().enumerate().map(|(i, &(h, w))| tensor_map(resize(disp.clone().narrow(0, i, 1), h, w))).collect()
     }
 
-    /// Depth from a disparity map (`disp_to_depth` with Monodepth2's range): metres where the
-    /// model was trained with known motion, otherwise at the scale the training settled on.
+    /// Depth from a disparity map (`disp_to_depth` with the model's depth range): metres where
+    /// the model was trained with known motion, otherwise at the scale the training settled on.
     pub fn depth(&self, disp: &Map) -> Map {
         let t = Tensor::<4>::from_data(
             burn::tensor::TensorData::new(disp.data.clone(), [1, 1, disp.height, disp.width]),
             &self.device,
         );
-        tensor_map(disp_to_depth(t, DEPTH_RANGE.0, DEPTH_RANGE.1).1)
+        tensor_map(disp_to_depth(t, self.depth_range.0, self.depth_range.1).1)
     }
 
     /// The evaluation disparity of `img` at the network's size: `disp_to_depth`'s scaled
-    /// disparity (Monodepth2's default depth range), which `evaluate_depth.py` stores and inverts.
+    /// disparity (with the model's depth range), which `evaluate_depth.py` stores and inverts.
     pub fn scaled_disparity(&self, img: image::RgbImage) -> Map {
-        let (scaled, _) = disp_to_depth(self.nets.depth.disparity(self.input(img)), DEPTH_RANGE.0, DEPTH_RANGE.1);
+        let (lo, hi) = self.depth_range;
+        let (scaled, _) = disp_to_depth(self.nets.depth.disparity(self.input(img)), lo, hi);
         tensor_map(scaled)
     }
 

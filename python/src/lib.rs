@@ -35,6 +35,28 @@ fn py_err(e: anyhow::Error) -> PyErr {
     }
 }
 
+/// Runs `f`, turning a Rust panic into a `RuntimeError` with the panic's message: no panic
+/// leaves the module as pyo3's `PanicException` (a `BaseException`, which `except Exception`
+/// does not catch).
+fn guard<T>(f: impl FnOnce() -> PyResult<T>) -> PyResult<T> {
+    std::panic::catch_unwind(std::panic::AssertUnwindSafe(f)).unwrap_or_else(|payload| {
+        Err(pyo3::exceptions::PyRuntimeError::new_err(format!("internal error (a bug): {}", panic_message(&payload))))
+    })
+}
+
+/// The message a panic carried.
+fn panic_message(payload: &Box<dyn std::any::Any + Send>) -> String {
+    payload
+        .downcast_ref::<&str>()
+        .map(|s| s.to_string())
+        .or_else(|| payload.downcast_ref::<String>().cloned())
+        .unwrap_or_else(|| "a panic without a message".into())
+}
+
+/// Images a call converts at once: a longer list runs through the network in batches of
+/// this many (a list is not one batch of any length).
+const BATCH: usize = 16;
+
 /// `FileNotFoundError` naming `path` unless it exists (the library's own message names what
 /// it tried to read, but not every read of a missing path is an `io::Error` in its chain).
 fn must_exist(path: &std::path::Path, what: &str) -> PyResult<()> {
@@ -75,6 +97,7 @@ fn image(obj: &Bound<'_, PyAny>, what: &str) -> PyResult<image::RgbImage> {
             "{what} must be an H x W x 3 uint8 array (RGB) with H, W > 0; got shape ({h}, {w}, {c})"
         )));
     }
+    check_side(h, w, what)?;
     let view = arr.as_array();
     let data: Vec<u8> = match view.as_slice() {
         Some(s) => s.to_vec(),
@@ -83,12 +106,43 @@ fn image(obj: &Bound<'_, PyAny>, what: &str) -> PyResult<image::RgbImage> {
     Ok(image::RgbImage::from_raw(w as u32, h as u32, data).expect("h * w * 3 bytes"))
 }
 
-/// An image or a list/tuple of images, and whether it was a list.
+/// The command line's bound on an image: at most `MAX_SIDE` pixels a side, checked on the
+/// array's shape before anything is copied.
+fn check_side(h: usize, w: usize, what: &str) -> PyResult<()> {
+    use swindepth::model::network::MAX_SIDE;
+    if h > MAX_SIDE || w > MAX_SIDE {
+        return Err(PyValueError::new_err(format!(
+            "{what}: shape ({h}, {w}, 3) is larger than {MAX_SIDE} pixels a side (the command line's bound)"
+        )));
+    }
+    Ok(())
+}
+
+/// An image or a list/tuple of images, and whether it was a list. A list whose copies and
+/// disparity maps (7 bytes a pixel) cannot fit this machine's memory is a `ValueError`
+/// before anything is copied.
 fn images(obj: &Bound<'_, PyAny>) -> PyResult<(Vec<image::RgbImage>, bool)> {
     if obj.is_instance_of::<PyList>() || obj.is_instance_of::<PyTuple>() {
         let list: Vec<Bound<'_, PyAny>> = obj.extract()?;
         if list.is_empty() {
             return Err(PyValueError::new_err("an empty list of images"));
+        }
+        let mut need: u128 = 0;
+        for (i, o) in list.iter().enumerate() {
+            if let Ok(arr) = o.extract::<PyReadonlyArray3<u8>>() {
+                let (h, w) = (arr.shape()[0], arr.shape()[1]);
+                check_side(h, w, &format!("image {i}"))?;
+                need += (h * w) as u128 * 7;
+            }
+        }
+        if let Some(have) = swindepth::device::host_memory().filter(|&m| need > m as u128) {
+            return Err(PyValueError::new_err(format!(
+                "a list of {} images needs at least {} for the images and their maps, this machine has {}: pass \
+                 fewer at a time",
+                list.len(),
+                swindepth::io::human_bytes(need),
+                swindepth::io::human_bytes(have as u128)
+            )));
         }
         let imgs = list.iter().enumerate().map(|(i, o)| image(o, &format!("image {i}"))).collect::<PyResult<_>>()?;
         Ok((imgs, true))
@@ -114,6 +168,16 @@ struct Model {
     config: swindepth::model::network::NetConfig,
     path: PathBuf,
     device: String,
+}
+
+/// The disparities of `imgs`, [`BATCH`] at a time through the network.
+fn batched(p: &Predictor, imgs: Vec<image::RgbImage>) -> Vec<Map> {
+    let mut maps = Vec::with_capacity(imgs.len());
+    let mut rest = imgs.into_iter().peekable();
+    while rest.peek().is_some() {
+        maps.extend(p.disparities(rest.by_ref().take(BATCH).collect()));
+    }
+    maps
 }
 
 impl Model {
@@ -155,16 +219,21 @@ impl Model {
 
     /// The scale-0 disparity at the image's own size (what `predict --save-npy` writes).
     fn disparity(&self, py: Python<'_>, image: &Bound<'_, PyAny>) -> PyResult<Py<PyAny>> {
-        let (imgs, list) = images(image)?;
-        let maps = py.detach(|| self.with(|p| p.disparities(imgs)));
-        maps_out(py, maps, list)
+        guard(|| {
+            let (imgs, list) = images(image)?;
+            let maps = py.detach(|| self.with(|p| batched(p, imgs)));
+            maps_out(py, maps, list)
+        })
     }
 
-    /// Depth from the disparity (`disp_to_depth`, 0.1 to 100).
+    /// Depth from the disparity (`disp_to_depth` with the depth range the model was trained
+    /// with; 0.1 to 100 for checkpoints that do not store one).
     fn depth(&self, py: Python<'_>, image: &Bound<'_, PyAny>) -> PyResult<Py<PyAny>> {
-        let (imgs, list) = images(image)?;
-        let maps = py.detach(|| self.with(|p| p.disparities(imgs).iter().map(|d| p.depth(d)).collect::<Vec<_>>()));
-        maps_out(py, maps, list)
+        guard(|| {
+            let (imgs, list) = images(image)?;
+            let maps = py.detach(|| self.with(|p| batched(p, imgs).iter().map(|d| p.depth(d)).collect::<Vec<_>>()));
+            maps_out(py, maps, list)
+        })
     }
 
     /// The pose network on the frame pair: the 4x4 transform (float64).
@@ -174,14 +243,23 @@ impl Model {
         first: &Bound<'py, PyAny>,
         second: &Bound<'py, PyAny>,
     ) -> PyResult<Bound<'py, PyArray2<f64>>> {
-        let (a, b) = (image(first, "the first frame")?, image(second, "the second frame")?);
-        let m = py.detach(|| self.with(|p| p.relative_pose(a, b))).map_err(py_err)?;
-        Ok(Array2::from_shape_fn((4, 4), |(r, c)| m[r][c]).into_pyarray(py))
+        guard(|| {
+            let (a, b) = (image(first, "the first frame")?, image(second, "the second frame")?);
+            let m = py.detach(|| self.with(|p| p.relative_pose(a, b))).map_err(py_err)?;
+            Ok(Array2::from_shape_fn((4, 4), |(r, c)| m[r][c]).into_pyarray(py))
+        })
     }
 
     /// The depth network's raw outputs for `[B, 3, h, w]` float32 input in [0, 1] at the
     /// network's input size: the sigmoid disparities at 1/1, 1/2, 1/4, 1/8, each `[B, 1, ., .]`.
     fn forward(&self, py: Python<'_>, x: PyReadonlyArray4<'_, f32>) -> PyResult<Py<PyAny>> {
+        guard(|| self.forward_unguarded(py, x))
+    }
+}
+
+impl Model {
+    /// [`Model::forward`] without the panic guard.
+    fn forward_unguarded(&self, py: Python<'_>, x: PyReadonlyArray4<'_, f32>) -> PyResult<Py<PyAny>> {
         let shape: Vec<usize> = x.shape().to_vec();
         let (h, w) = (self.config.height, self.config.width);
         if shape[1] != 3 || shape[2] != h || shape[3] != w || shape[0] == 0 {
@@ -218,20 +296,25 @@ impl Model {
 #[pyfunction]
 #[pyo3(signature = (path, device = "flex", adapter = None))]
 fn load(py: Python<'_>, path: PathBuf, device: &str, adapter: Option<&str>) -> PyResult<Model> {
-    must_exist(&path, "checkpoint")?;
-    let dev = open_device(device, adapter)?;
-    let predictor = py.detach(|| Predictor::load(&path, &dev)).map_err(py_err)?;
-    let config = predictor.config.clone();
-    Ok(Model { predictor: Mutex::new(predictor), config, path, device: device.to_string() })
+    guard(|| {
+        must_exist(&path, "checkpoint")?;
+        let dev = open_device(device, adapter)?;
+        let predictor = py.detach(|| Predictor::load(&path, &dev)).map_err(py_err)?;
+        let config = predictor.config.clone();
+        Ok(Model { predictor: Mutex::new(predictor), config, path: path.clone(), device: device.to_string() })
+    })
 }
 
 /// What `swindepth info --model NAME --json` prints, as a dict.
 #[pyfunction]
 #[pyo3(signature = (name = "swindepth"))]
 fn info(py: Python<'_>, name: &str) -> PyResult<Py<PyAny>> {
-    let arch = Architecture::parse(name).map_err(py_err)?;
-    let value = py.detach(|| swindepth::cli::info::info_json(arch, &burn::tensor::Device::flex())).map_err(py_err)?;
-    to_python(py, &value)
+    guard(|| {
+        let arch = Architecture::parse(name).map_err(py_err)?;
+        let value =
+            py.detach(|| swindepth::cli::info::info_json(arch, &burn::tensor::Device::flex())).map_err(py_err)?;
+        to_python(py, &value)
+    })
 }
 
 /// `swindepth import` with its flags as keywords; returns what it wrote.
@@ -269,8 +352,10 @@ fn import_checkpoint(
         width,
         out,
     };
-    let summary = py.detach(|| swindepth::cli::import::import(&args)).map_err(py_err)?;
-    to_python(py, &summary)
+    guard(|| {
+        let summary = py.detach(|| swindepth::cli::import::import(&args)).map_err(py_err)?;
+        to_python(py, &summary)
+    })
 }
 
 /// Disparities given to `evaluate`: a path (an `(N, h, w)` `.npy`, or a folder of `.npy` maps
@@ -316,9 +401,14 @@ fn disparities_arg(obj: &Bound<'_, PyAny>) -> PyResult<Vec<Map>> {
         .iter()
         .enumerate()
         .map(|(i, a)| {
-            let a: numpy::PyReadonlyArray2<f32> = a
-                .extract()
-                .map_err(|_| PyValueError::new_err(format!("disparity {i} must be an (h, w) float32 array")))?;
+            // float32, or float64 as the command line's `eval` reads it (rounded to float32).
+            if let Ok(a) = a.extract::<numpy::PyReadonlyArray2<f64>>() {
+                let [h, w] = [a.shape()[0], a.shape()[1]];
+                return Ok(Map::new(h, w, a.as_array().iter().map(|&v| v as f32).collect()));
+            }
+            let a: numpy::PyReadonlyArray2<f32> = a.extract().map_err(|_| {
+                PyValueError::new_err(format!("disparity {i} must be an (h, w) float32 or float64 array"))
+            })?;
             let [h, w] = [a.shape()[0], a.shape()[1]];
             Ok(Map::new(h, w, a.as_array().iter().copied().collect()))
         })
@@ -347,7 +437,20 @@ fn evaluate(
         "sigmoid" => true,
         other => return Err(PyValueError::new_err(format!("unknown kind {other:?}; one of scaled, sigmoid"))),
     };
-    must_exist(&gt, "ground-truth file")?;
+    guard(|| evaluate_unguarded(py, &gt, disparities, protocol, median_scaling, pred_depth_scale, sigmoid))
+}
+
+/// [`evaluate`] once its names are parsed, without the panic guard.
+fn evaluate_unguarded(
+    py: Python<'_>,
+    gt: &std::path::Path,
+    disparities: &Bound<'_, PyAny>,
+    protocol: Protocol,
+    median_scaling: bool,
+    pred_depth_scale: f32,
+    sigmoid: bool,
+) -> PyResult<Py<PyAny>> {
+    must_exist(gt, "ground-truth file")?;
     let mut disps = disparities_arg(disparities)?;
     let report = py
         .detach(|| {
@@ -363,7 +466,7 @@ fn evaluate(
                         swindepth::geometry::disp_to_depth(t, lo, hi).0.into_data().try_to_vec::<f32>().expect("f32");
                 }
             }
-            let gts = swindepth::eval::kitti_gt::read_gt_npz(&gt)?;
+            let gts = swindepth::eval::kitti_gt::read_gt_npz(gt)?;
             kitti::evaluate(&gts, &disps, EvalOptions { protocol, median_scaling, pred_depth_scale })
         })
         .map_err(py_err)?;
@@ -374,7 +477,14 @@ fn evaluate(
 #[pyfunction]
 fn main(py: Python<'_>, argv: Vec<String>) -> u8 {
     let args: Vec<String> = std::iter::once("swindepth".to_string()).chain(argv).collect();
-    py.detach(|| swindepth::cli::run_from(args))
+    // A panic is a bug: reported as the command line reports an error, with Rust's exit
+    // code for a panic (101), never an exception out of `main`.
+    py.detach(|| {
+        std::panic::catch_unwind(|| swindepth::cli::run_from(args)).unwrap_or_else(|payload| {
+            eprintln!("error: internal error (a bug): {}", panic_message(&payload));
+            101
+        })
+    })
 }
 
 #[pymodule]

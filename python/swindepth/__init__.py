@@ -9,7 +9,8 @@ line. Arrays are NumPy's: images ``H x W x 3 uint8`` (RGB), maps ``H x W float32
 >>> disp = model.disparity(image)                          # doctest: +SKIP
 
 Errors raise ``FileNotFoundError`` (a missing file), ``PermissionError``/``OSError`` (other I/O)
-or ``ValueError`` (bad content or arguments) with the command line's message. The computation
+or ``ValueError`` (bad content or arguments) with the command line's message; an internal
+error (a bug) is a ``RuntimeError`` with its message, never a ``BaseException``. The computation
 runs without the GIL, so other Python threads go on meanwhile.
 """
 

@@ -32,14 +32,18 @@ class Model:
     def disparity(self, image: Sequence[Image]) -> List[DepthMap]: ...
     def disparity(self, image: Union[Image, Sequence[Image]]) -> Union[DepthMap, List[DepthMap]]:
         """The sigmoid disparity at the image's own size: exactly what
-        ``swindepth predict --save-npy`` writes. A list runs as one batch."""
+        ``swindepth predict --save-npy`` writes. A list runs through the network 16 images at a
+        time; an image over 16384 pixels a side, or a list whose copies cannot fit this
+        machine's memory, is a ``ValueError`` before anything is copied."""
     @overload
     def depth(self, image: Image) -> DepthMap: ...
     @overload
     def depth(self, image: Sequence[Image]) -> List[DepthMap]: ...
     def depth(self, image: Union[Image, Sequence[Image]]) -> Union[DepthMap, List[DepthMap]]:
-        """Depth from the disparity as Monodepth2's ``disp_to_depth`` (0.1 to 100): metres where
-        the model was trained with known motion or depth supervision, relative otherwise."""
+        """Depth from the disparity as Monodepth2's ``disp_to_depth``, with the depth range the
+        model was trained with (``--min-depth``/``--max-depth``, stored in the weights; 0.1 to
+        100 for weights that store none): metres where the model was trained with known motion
+        or depth supervision, relative otherwise."""
     def pose(self, first: Image, second: Image) -> npt.NDArray[np.float64]:
         """The pose network on a frame pair: the 4x4 transform of the first frame's slot
         (as ``evaluate_pose.py`` takes it)."""
@@ -72,7 +76,12 @@ def import_checkpoint(
 
 def evaluate(
     gt: StrPath,
-    disparities: Union[StrPath, npt.NDArray[np.float32], Sequence[npt.NDArray[np.float32]]],
+    disparities: Union[
+        StrPath,
+        npt.NDArray[np.float32],
+        npt.NDArray[np.float64],
+        Sequence[Union[npt.NDArray[np.float32], npt.NDArray[np.float64]]],
+    ],
     split: str = "eigen",
     median_scaling: bool = True,
     pred_depth_scale: float = 1.0,
@@ -80,12 +89,14 @@ def evaluate(
 ) -> Dict[str, Any]:
     """The KITTI evaluation (``swindepth eval --disps``) against a ground-truth npz
     (``export-gt`` or Monodepth2's): disparities as an ``(N, h, w)`` .npy, a folder of ``.npy``
-    maps in name order, or arrays. ``kind="scaled"``: ``evaluate_depth.py``'s scaled
+    maps in name order, or arrays (float32, or float64 rounded to float32 as ``eval`` reads
+    it). ``kind="scaled"``: ``evaluate_depth.py``'s scaled
     disparities; ``"sigmoid"``: the network's (``predict --save-npy``). Returns ``metrics``
     (the seven), ``images``, ``ratio_median``, ``ratio_std``."""
 
 def main(argv: Optional[Sequence[StrPath]] = None) -> int:
-    """Run the command line and return its exit code."""
+    """Run the command line and return its exit code (0, 1 after an error, 2 for a usage
+    error, 101 after an internal error: a bug, reported on stderr, never raised)."""
 
 def console() -> None:
     """The ``swindepth`` console script."""

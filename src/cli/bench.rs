@@ -69,6 +69,8 @@ fn print(t: &Timing) {
 }
 
 pub fn run(args: BenchArgs) -> Result<()> {
+    anyhow::ensure!(args.forward_batch >= 1, "--forward-batch must be at least 1 (images per timed forward)");
+    anyhow::ensure!(args.iterations >= 1, "--iterations must be at least 1 (timed runs of each)");
     let device = args.device.open()?;
     let mut net = match args.model {
         BenchModel::Swindepth => NetConfig::swindepth(),

@@ -38,6 +38,11 @@ pub struct DemoArgs {
 }
 
 pub fn run(args: DemoArgs) -> Result<()> {
+    if let Some(json) = &args.json {
+        use crate::io::Input;
+        let input = Input { option: "--data", path: &args.data };
+        crate::io::check_outputs_apart(&[Input { option: "--json", path: json }], &[input])?;
+    }
     let opts = DemoOptions {
         data: args.data,
         out: args.out.clone(),

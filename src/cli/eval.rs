@@ -79,7 +79,36 @@ pub struct EvalArgs {
     device: super::DeviceArgs,
 }
 
+/// The output-onto-input rule ([`crate::io::check_outputs_apart`]): `--json` and
+/// `--save-disps` against every file and folder given to read.
+fn check_outputs(args: &EvalArgs, protocol: Option<Protocol>) -> Result<()> {
+    use crate::io::Input;
+    let list = match protocol {
+        Some(p) if args.split_file.is_some() || args.splits_dir.is_some() => {
+            Some(p.split_list(args.split_file.as_deref(), args.splits_dir.as_deref())?)
+        }
+        _ => args.split_file.clone(),
+    };
+    fn named<'a>(option: &'a str, path: &'a Option<PathBuf>) -> Option<Input<'a>> {
+        path.as_deref().map(|path| Input { option, path })
+    }
+    let inputs: Vec<Input> = [
+        named("--gt", &args.gt),
+        named("--disps", &args.disps),
+        named("--weights", &args.weights),
+        named("--data-path", &args.data_path),
+        named(if args.split_file.is_some() { "--split-file" } else { "--splits-dir" }, &list),
+    ]
+    .into_iter()
+    .flatten()
+    .collect();
+    let outputs: Vec<Input> =
+        [named("--save-disps", &args.save_disps), named("--json", &args.json)].into_iter().flatten().collect();
+    crate::io::check_outputs_apart(&outputs, &inputs)
+}
+
 fn run_make3d(args: &EvalArgs) -> Result<()> {
+    check_outputs(args, None)?;
     let root = args.data_path.as_ref().context("--split make3d needs --data-path (the Make3D folder)")?;
     let weights = args.weights.as_ref().context("--split make3d needs --weights")?;
     let list = args.split_file.as_ref().context("--split make3d needs --split-file (Test134 names)")?;
@@ -129,6 +158,7 @@ pub fn run(args: EvalArgs) -> Result<()> {
         EvalSplit::Eigen => Protocol::Eigen,
         EvalSplit::EigenBenchmark => Protocol::EigenBenchmark,
     };
+    check_outputs(&args, Some(protocol))?;
     let (disps, gts) = match &args.weights {
         Some(weights) => predicted(&args, weights, protocol)?,
         None => {

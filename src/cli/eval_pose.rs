@@ -26,6 +26,14 @@ pub struct EvalPoseArgs {
 }
 
 pub fn run(args: EvalPoseArgs) -> Result<()> {
+    use crate::io::Input;
+    if let Some(json) = &args.json {
+        let inputs = [
+            Input { option: "--data-path", path: &args.data_path },
+            Input { option: "--weights", path: &args.weights },
+        ];
+        crate::io::check_outputs_apart(&[Input { option: "--json", path: json }], &inputs)?;
+    }
     let predictor = Predictor::load(&args.weights, &args.device.open()?)?;
     anyhow::ensure!(predictor.nets.pose.is_some(), "{}: the checkpoint has no pose network", args.weights.display());
     let pb = super::bar(0, "poses");

@@ -30,6 +30,10 @@ pub struct ExportGtArgs {
 pub fn run(args: ExportGtArgs) -> Result<()> {
     let protocol = args.split.protocol();
     let list = protocol.split_list(args.split_file.as_deref(), args.splits_dir.as_deref())?;
+    use crate::io::Input;
+    let list_option = if args.split_file.is_some() { "--split-file" } else { "--splits-dir" };
+    let inputs = [Input { option: "--data-path", path: &args.data_path }, Input { option: list_option, path: &list }];
+    crate::io::check_outputs_apart(&[Input { option: "--out", path: &args.out }], &inputs)?;
     let lines = crate::data::kitti::read_split(&list)?;
     let pb = super::bar(lines.len() as u64, "exporting");
     let maps = crate::eval::kitti_gt::ground_truths(&args.data_path, &lines, protocol, &|| pb.inc(1))

@@ -95,6 +95,16 @@ pub struct ImportSummary {
 
 /// Imports as `swindepth import` does, writing `args.out`.
 pub fn import(args: &ImportArgs) -> Result<ImportSummary> {
+    {
+        use crate::io::Input;
+        let given = [("--encoder", &args.encoder), ("--depth", &args.depth), ("--pose-encoder", &args.pose_encoder)];
+        let inputs: Vec<Input> = given
+            .into_iter()
+            .chain([("--pose", &args.pose)])
+            .filter_map(|(option, p)| p.as_deref().map(|path| Input { option, path }))
+            .collect();
+        crate::io::check_outputs_apart(&[Input { option: "--out", path: &args.out }], &inputs)?;
+    }
     let device = burn::tensor::Device::flex();
     let pretrained = match args.format {
         FormatArg::Official | FormatArg::Monodepth2 => None,

@@ -60,11 +60,18 @@ fn is_output(p: &Path) -> bool {
 /// message.
 fn inputs(input: &Path) -> Result<(Vec<PathBuf>, PathBuf)> {
     if input.is_dir() {
-        let files: Vec<PathBuf> = std::fs::read_dir(input)
+        let entries: Vec<PathBuf> = std::fs::read_dir(input)
             .with_context(|| format!("cannot list {}", input.display()))?
             .filter_map(|e| e.ok().map(|e| e.path()))
-            .filter(|p| p.is_file() && has_image_ext(p))
             .collect();
+        let videos = entries.iter().filter(|p| p.is_file() && crate::data::video::is_video(p)).count();
+        if videos > 0 {
+            eprintln!(
+                "skipping {videos} video(s) in {}: a folder is predicted image by image; give each video as --input",
+                input.display()
+            );
+        }
+        let files: Vec<PathBuf> = entries.into_iter().filter(|p| p.is_file() && has_image_ext(p)).collect();
         let (outputs, mut v): (Vec<PathBuf>, Vec<PathBuf>) = files.into_iter().partition(|p| is_output(p));
         v.sort();
         if !outputs.is_empty() {
@@ -135,7 +142,8 @@ struct Outputs {
 /// `cam.txt` in its folder, else the run's learned intrinsics.
 fn camera(outputs: &Outputs, input: &Path, size: (usize, usize)) -> Result<[f64; 4]> {
     if let Some(k) = outputs.intrinsics {
-        anyhow::ensure!(k[0] > 0.0 && k[1] > 0.0 && k.iter().all(|v| v.is_finite()), "--intrinsics: {k:?}");
+        crate::data::sequences::check_principal_point(&k, size)
+            .with_context(|| format!("--intrinsics for {}", input.display()))?;
         return Ok(k);
     }
     let own = with_suffix(input.file_stem().unwrap_or_default(), ".cam.txt");
@@ -262,16 +270,21 @@ fn predict_video(
     let video = out.join(with_suffix(&stem, "_depth.mp4"));
     let pb = super::bar(0, "predicting");
     let mut writer: Option<crate::data::video::VideoWriter> = None;
-    let mut k = None;
+    // The camera before any work: its checks need only the frame size.
+    let k = match outputs.ply {
+        true => Some(camera(outputs, path, crate::data::video::frame_size(path)?)?),
+        false => None,
+    };
     let produce = |send: &mut dyn FnMut((usize, f64), Result<image::RgbImage>) -> Result<()>| {
-        crate::data::video::decode(path, &mut |i, t, img| send((i, t), Ok(img))).map(|_| ())
+        let info = crate::data::video::decode(path, &mut |i, t, img| send((i, t), Ok(img)))?;
+        for note in info.notes(path) {
+            eprintln!("{note}");
+        }
+        Ok(())
     };
     let consume = |(i, t): (usize, f64), result: Result<(image::RgbImage, crate::map::Map)>| -> Result<()> {
         let (img, disp) = result?;
         let (w, h) = (img.width() as usize, img.height() as usize);
-        if outputs.ply && k.is_none() {
-            k = Some(camera(outputs, path, (w, h))?);
-        }
         let frame_stem = with_suffix(&stem, &format!("_{i:06}"));
         write_outputs(predictor, &img, &disp, out, &frame_stem, outputs, k)?;
         // H.264 needs even sizes: the last odd row or column is left out of the video.
@@ -306,6 +319,12 @@ fn predict_video(
 }
 
 pub fn run(args: PredictArgs) -> Result<()> {
+    if let Some(k) = &args.intrinsics {
+        anyhow::ensure!(
+            k.iter().all(|v| v.is_finite()) && k[0] > 0.0 && k[1] > 0.0,
+            "--intrinsics fx,fy,cx,cy: the focal lengths must be positive numbers, got {k:?}"
+        );
+    }
     let predictor = Predictor::load(&args.weights, &args.device.open()?)?;
     let batch = args.batch as usize;
     let outputs = Outputs {
@@ -330,6 +349,19 @@ pub fn run(args: PredictArgs) -> Result<()> {
     }
     let mut failed = 0;
     let stems = output_stems(&images);
+    // Every image's camera before any work (the sizes from the headers): a bad --intrinsics
+    // or cam.txt is one error, not one per image after the network ran.
+    let cameras: Vec<Option<[f64; 4]>> = match outputs.ply {
+        true => images
+            .iter()
+            .map(|p| match image::image_dimensions(p) {
+                // Its read fails in the pipeline, as that image's own error.
+                Err(_) => Ok(None),
+                Ok((w, h)) => camera(&outputs, p, (w as usize, h as usize)).map(Some),
+            })
+            .collect::<Result<_>>()?,
+        false => vec![None; images.len()],
+    };
     let produce = |send: &mut dyn FnMut(usize, Result<image::RgbImage>) -> Result<()>| {
         for (i, path) in images.iter().enumerate() {
             send(i, crate::io::open_rgb8(path))?;
@@ -338,9 +370,8 @@ pub fn run(args: PredictArgs) -> Result<()> {
     };
     let consume = |i: usize, result: Result<(image::RgbImage, crate::map::Map)>| {
         let written = result.and_then(|(img, disp)| {
-            let size = (img.width() as usize, img.height() as usize);
-            let k = if outputs.ply { Some(camera(&outputs, &images[i], size)?) } else { None };
-            write_outputs(&predictor, &img, &disp, &out, &stems[i], &outputs, k)
+            anyhow::ensure!(!outputs.ply || cameras[i].is_some(), "{}: no readable header", images[i].display());
+            write_outputs(&predictor, &img, &disp, &out, &stems[i], &outputs, cameras[i])
         });
         if let Err(e) = written {
             pb.suspend(|| eprintln!("error: {e:#}"));

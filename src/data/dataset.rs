@@ -201,12 +201,21 @@ impl Dataset {
     /// the line's ground truth (where it has one) is readable; the first bad line is named
     /// with its line number.
     pub fn check_files(&self, with_depth: bool) -> Result<()> {
-        if self.sequences.is_some() {
-            // Every frame was read when the sequences were opened; their depth here.
+        if let Some(set) = &self.sequences {
+            // Every frame was read when the sequences were opened; their depth here, its
+            // size from the PNG header.
             if with_depth {
                 for i in 0..self.lines.len() {
                     if let Some(p) = self.depth_gt_path(i) {
                         check_depth_gt(&p).with_context(|| format!("'{}'", self.lines[i]))?;
+                        let (w, h) =
+                            image::image_dimensions(&p).with_context(|| format!("cannot read {}", p.display()))?;
+                        let (fw, fh) = set.sequence(&self.lines[i]).stored_size;
+                        ensure!(
+                            (w as usize, h as usize) == (fw, fh),
+                            "{} is {w}x{h}, the sequence's frames {fw}x{fh}: a depth map has its frame's size",
+                            p.display()
+                        );
                     }
                 }
             }
@@ -318,6 +327,16 @@ impl Dataset {
             }
         }
         Ok(())
+    }
+
+    /// Of the samples whose sequence has a `depth/` folder, those without their own depth
+    /// file (validated without depth metrics): `(missing, with a depth folder)`.
+    pub fn missing_depth(&self) -> (usize, usize) {
+        let Some(set) = &self.sequences else { return (0, 0) };
+        let with_dir: Vec<usize> =
+            (0..self.lines.len()).filter(|&i| set.sequence(&self.lines[i]).has_depth_dir()).collect();
+        let missing = with_dir.iter().filter(|&&i| self.depth_gt_path(i).is_none()).count();
+        (missing, with_dir.len())
     }
 
     /// Whether line `index` has ground-truth depth, and where: the first of

@@ -48,9 +48,11 @@ pub enum LearnIntrinsics {
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct SequenceOptions {
     /// The folder of sequences (`--sequences`).
+    #[serde(with = "crate::io::json_path")]
     pub dir: PathBuf,
     /// A folder of validation sequences; without it the last `val_fraction` of each
     /// sequence is held out.
+    #[serde(default, with = "crate::io::json_path::option")]
     pub val_dir: Option<PathBuf>,
     /// Without `val_dir`, the last fraction of each sequence held out for validation
     /// (`--val-fraction`).
@@ -123,6 +125,14 @@ impl SequenceOptions {
             self.static_threshold.is_finite() && self.static_threshold >= 0.0,
             "--static-threshold must be a non-negative number"
         );
+        if let Some(v) = &self.val_dir {
+            ensure!(
+                crate::io::resolved(v)? != crate::io::resolved(&self.dir)?,
+                "--val-sequences {} is --sequences: validating on the training frames holds nothing out; give \
+                 other sequences, or leave --val-sequences out (the last --val-fraction of each sequence is held out)",
+                v.display()
+            );
+        }
         Ok(())
     }
 }
@@ -178,6 +188,8 @@ pub struct Sequence {
     pub dropped_static: usize,
     /// Frames dropped by `--fps`.
     pub dropped_fps: usize,
+    /// How a video was read, for the user ([`super::video::VideoInfo::notes`]).
+    pub notes: Vec<String>,
 }
 
 impl Sequence {
@@ -255,6 +267,11 @@ impl Sequence {
         self.poses.is_none() && self.speeds.is_some()
     }
 
+    /// Whether the sequence has a `depth/` folder.
+    pub fn has_depth_dir(&self) -> bool {
+        self.depth_dir.is_some()
+    }
+
     /// Kept frame `i`'s ground-truth depth file (`depth/<stem>.png`), where there is one.
     pub fn depth_path(&self, i: usize) -> Option<PathBuf> {
         let p = self.depth_dir.as_ref()?.join(format!("{}.png", self.stems[i]));
@@ -302,7 +319,8 @@ pub fn read_cam_txt(path: &Path, size: (usize, usize)) -> Result<[f64; 4]> {
     Ok(k)
 }
 
-fn check_principal_point(k: &[f64; 4], (w, h): (usize, usize)) -> Result<()> {
+/// Checks that the principal point `(cx, cy)` of `k` lies inside a `w x h` frame.
+pub fn check_principal_point(k: &[f64; 4], (w, h): (usize, usize)) -> Result<()> {
     ensure!(
         (0.0..=w as f64).contains(&k[2]) && (0.0..=h as f64).contains(&k[3]),
         "the principal point ({}, {}) lies outside the {w}x{h} frame",
@@ -403,6 +421,12 @@ pub fn discover(dir: &Path) -> Result<Vec<(String, PathBuf)>> {
         if name.starts_with('.') {
             continue;
         }
+        ensure!(
+            !is_dangling(&path),
+            "{}: a symbolic link to nothing ({}): a sequence (or a clip) that is not there",
+            path.display(),
+            link_target(&path)
+        );
         if (path.is_dir() && !image_files(&path)?.is_empty()) || (path.is_file() && super::video::is_video(&path)) {
             found.push((name, path));
         }
@@ -417,20 +441,38 @@ pub fn discover(dir: &Path) -> Result<Vec<(String, PathBuf)>> {
     Ok(found)
 }
 
-/// The image files of a folder, sorted by name.
+/// The image files of a folder, sorted by name. A frame that is a symbolic link to nothing
+/// is an error naming it (left out, its neighbours would become neighbours).
 fn image_files(dir: &Path) -> Result<Vec<PathBuf>> {
-    let mut v: Vec<PathBuf> = std::fs::read_dir(dir)
+    let is_image = |p: &Path| {
+        p.extension()
+            .and_then(|e| e.to_str())
+            .is_some_and(|e| ["png", "jpg", "jpeg"].iter().any(|x| e.eq_ignore_ascii_case(x)))
+    };
+    let entries: Vec<PathBuf> = std::fs::read_dir(dir)
         .with_context(|| format!("cannot list {}", dir.display()))?
         .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| {
-            p.is_file()
-                && p.extension()
-                    .and_then(|e| e.to_str())
-                    .is_some_and(|e| ["png", "jpg", "jpeg"].iter().any(|x| e.eq_ignore_ascii_case(x)))
-        })
         .collect();
+    if let Some(p) = entries.iter().find(|p| is_image(p) && is_dangling(p)) {
+        bail!(
+            "{}: a symbolic link to nothing ({}): a sequence's frames must all be there",
+            p.display(),
+            link_target(p)
+        );
+    }
+    let mut v: Vec<PathBuf> = entries.into_iter().filter(|p| p.is_file() && is_image(p)).collect();
     v.sort();
     Ok(v)
+}
+
+/// Whether `p` is a symbolic link whose target does not exist.
+fn is_dangling(p: &Path) -> bool {
+    p.symlink_metadata().is_ok_and(|m| m.file_type().is_symlink()) && !p.exists()
+}
+
+/// Where the symbolic link `p` points, for messages.
+fn link_target(p: &Path) -> String {
+    std::fs::read_link(p).map_or_else(|_| "?".into(), |t| t.display().to_string())
 }
 
 /// The intrinsics of a sequence in pixels of its stored frames, and where they came from:
@@ -560,6 +602,7 @@ pub fn open_sequence(
     let mut selector = Selector::new(opts);
     let (mut frames, mut stored_index, mut stems, mut times) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
     let (stored_size, depth_dir, poses_file, speeds_file);
+    let mut notes = Vec::new();
     if path.is_dir() {
         let files = image_files(path)?;
         let first = files.first().with_context(|| format!("{}: no png/jpg frames", path.display()))?;
@@ -596,7 +639,7 @@ pub fn open_sequence(
     } else {
         let mut size = None;
         let mut crop = (0, 0, 0, 0);
-        super::video::decode(path, &mut |i, time, img| {
+        let info = super::video::decode(path, &mut |i, time, img| {
             let s = (img.width() as usize, img.height() as usize);
             if size.is_none() {
                 size = Some(s);
@@ -612,6 +655,7 @@ pub fn open_sequence(
             }
             Ok(())
         })?;
+        notes = info.notes(path);
         stored_size = size.with_context(|| format!("{}: no frames", path.display()))?;
         depth_dir = None;
         let stem = path.file_stem().unwrap_or_default().to_string_lossy();
@@ -668,6 +712,7 @@ pub fn open_sequence(
         depth_dir,
         dropped_static: selector.dropped_static,
         dropped_fps: selector.dropped_fps,
+        notes,
     })
 }
 

@@ -33,8 +33,50 @@ pub struct VideoInfo {
     pub height: usize,
     /// Frames per second of the stream (its mean over the decoded frames).
     pub fps: f64,
-    /// Frames decoded.
+    /// Frames decoded and presented (an MP4 edit list's trimmed frames left out).
     pub frames: usize,
+    /// Frames the file stores (decoded as references) that its edit list does not present.
+    pub trimmed: usize,
+    /// Degrees clockwise the stored frames were turned to be shown upright (the track's
+    /// display matrix: 0, 90, 180 or 270); the frames come out as shown.
+    pub rotation: u16,
+    /// Other video tracks of the file, not read (the first video track is).
+    pub ignored_tracks: usize,
+}
+
+impl VideoInfo {
+    /// What a user should be told of how the file was read: the tracks left out, the frames
+    /// an edit list trims, a rotation applied.
+    pub fn notes(&self, path: &Path) -> Vec<String> {
+        let mut notes = Vec::new();
+        if self.ignored_tracks > 0 {
+            notes.push(format!(
+                "{}: {} other video track(s) ignored; the first video track is read",
+                path.display(),
+                self.ignored_tracks
+            ));
+        }
+        if self.trimmed > 0 {
+            notes.push(format!(
+                "{}: its edit list presents {} of {} stored frames; the {} others are left out, as players do",
+                path.display(),
+                self.frames,
+                self.frames + self.trimmed,
+                self.trimmed
+            ));
+        }
+        if self.rotation != 0 {
+            notes.push(format!(
+                "{}: turned {} degrees clockwise as its display matrix says ({}x{} as shown): the camera's \
+                 intrinsics (cam.txt, --intrinsics) are those of the frames as shown",
+                path.display(),
+                self.rotation,
+                self.width,
+                self.height
+            ));
+        }
+        notes
+    }
 }
 
 /// Decodes every frame of `path` in display order, calling `frame(index, seconds, image)`
@@ -45,8 +87,8 @@ pub fn decode(path: &Path, frame: &mut dyn FnMut(usize, f64, RgbImage) -> Result
     let ext = path.extension().and_then(|e| e.to_str()).unwrap_or_default().to_ascii_lowercase();
     if matches!(ext.as_str(), "mp4" | "mov") {
         match Mp4H264::open(path)? {
-            Some(v) => return v.decode(path, frame),
-            None => return decode_ffmpeg(path, frame, "its video track is not H.264"),
+            Ok(v) => return v.decode(path, frame),
+            Err(why) => return decode_ffmpeg(path, frame, &why),
         }
     }
     decode_ffmpeg(path, frame, &format!(".{ext} files"))
@@ -79,40 +121,132 @@ struct Mp4H264 {
     parameter_sets: Vec<u8>,
     /// Bytes of each NAL unit's length prefix.
     length_size: usize,
+    /// The presented part of the media timeline `[start, end)` in media ticks (the edit
+    /// list's one segment; `end` open where its duration is not given); `None`: no edit list.
+    window: Option<(i64, Option<i64>)>,
+    /// Degrees clockwise to turn the stored frames to show them (the display matrix).
+    rotation: u16,
+    /// Other video tracks, not read.
+    ignored_tracks: usize,
+}
+
+/// The H.264 profiles OpenH264 decodes (`profile_idc`): Baseline, Main, Extended and High
+/// (8-bit 4:2:0). High 10, 4:2:2 and 4:4:4 go to ffmpeg.
+const DECODED_PROFILES: [u8; 4] = [66, 77, 88, 100];
+
+/// The name of an H.264 `profile_idc`.
+fn profile_name(idc: u8) -> String {
+    let name = match idc {
+        44 => "CAVLC 4:4:4 Intra",
+        110 => "High 10",
+        122 => "High 4:2:2",
+        244 => "High 4:4:4 Predictive",
+        118 | 128 => "Multiview/Stereo High",
+        83 | 86 => "Scalable",
+        _ => "",
+    };
+    if name.is_empty() { format!("profile_idc {idc}") } else { format!("{name} (profile_idc {idc})") }
+}
+
+/// Degrees clockwise a track's display matrix turns its frames (`a, b, c, d` in 16.16: the
+/// QuickTime convention `x' = a x + c y`, `y' = b x + d y`, as ffmpeg reads it); `None` for
+/// any other transform (a mirror, a scale).
+fn matrix_rotation(abcd: (i32, i32, i32, i32)) -> Option<u16> {
+    const ONE: i32 = 0x10000;
+    match abcd {
+        (ONE, 0, 0, ONE) => Some(0),
+        (0, ONE, n, 0) if n == -ONE => Some(90),
+        (n, 0, 0, k) if n == -ONE && k == -ONE => Some(180),
+        (0, n, ONE, 0) if n == -ONE => Some(270),
+        _ => None,
+    }
+}
+
+/// The presented window of a track's edit list in media ticks (`entries`: its
+/// `(segment_duration, media_time, media_rate, media_rate_fraction)`; `movie` and `media`: the
+/// two time scales): `Ok(None)` without one, `Err(why)` for lists the built-in reader does not
+/// follow (several segments, another rate).
+type EditEntry = (u64, u64, u16, u16);
+fn edit_window(entries: &[EditEntry], movie: u32, media: u32) -> Result<Option<(i64, Option<i64>)>, String> {
+    let empty = |t: u64| t == u32::MAX as u64 || t as i64 == -1;
+    let segments: Vec<&EditEntry> = entries.iter().filter(|e| !empty(e.1)).collect();
+    match segments[..] {
+        [] => Ok(None),
+        [&(duration, time, 1, 0)] => {
+            let start = time as i64;
+            let end =
+                (duration > 0 && movie > 0).then(|| start + (duration as u128 * media as u128 / movie as u128) as i64);
+            Ok(Some((start, end)))
+        }
+        [_] => Err("an edit list at another rate".into()),
+        _ => Err(format!("an edit list of {} segments", segments.len())),
+    }
 }
 
 impl Mp4H264 {
-    /// The file's H.264 track (`None`: it has a video track of another codec).
-    fn open(path: &Path) -> Result<Option<Self>> {
+    /// The file's first video track, when the built-in decoder reads it: H.264 in a profile
+    /// OpenH264 decodes, an edit list of one segment, a rotation (not a mirror). `Ok(Err(why))`:
+    /// the file is for ffmpeg, for that reason.
+    fn open(path: &Path) -> Result<std::result::Result<Self, String>> {
         let file = std::fs::File::open(path).with_context(|| format!("cannot open {}", path.display()))?;
         let size = file.metadata().with_context(|| format!("cannot read {}", path.display()))?.len();
         let reader = mp4::Mp4Reader::read_header(BufReader::new(file), size)
             .map_err(|e| anyhow::anyhow!("{}: not a readable MP4/MOV file (truncated?): {e}", path.display()))?;
-        let mut video = None;
-        let mut other = false;
-        for (&id, t) in reader.tracks() {
-            match t.media_type() {
-                Ok(mp4::MediaType::H264) => video = Some((id, t)),
-                Ok(mp4::MediaType::H265 | mp4::MediaType::VP9) => other = true,
-                _ => {}
-            }
-        }
-        let Some((track, t)) = video else {
-            if other {
-                return Ok(None);
-            }
-            bail!("{}: no video track", path.display());
+        // The video tracks in file order (the order ffmpeg numbers streams in; the crate's
+        // own map of tracks has none): the first is read, as ffmpeg's `-map 0:v:0`.
+        let videos: Vec<u32> = reader
+            .moov
+            .traks
+            .iter()
+            .filter(|t| &t.mdia.hdlr.handler_type.value == b"vide")
+            .map(|t| t.tkhd.track_id)
+            .collect();
+        let Some(&track) = videos.first() else { bail!("{}: no video track", path.display()) };
+        let ignored_tracks = videos.len() - 1;
+        let t = reader.tracks().get(&track).with_context(|| format!("{}: video track {track}", path.display()))?;
+        let Some(avc) = t.trak.mdia.minf.stbl.stsd.avc1.as_ref() else {
+            return Ok(Err("clips whose first video track is not H.264".into()));
         };
-        let avc = t.trak.mdia.minf.stbl.stsd.avc1.as_ref().context("an H.264 track without its avcC box")?;
+        let profile = avc.avcc.sequence_parameter_sets.first().and_then(|sps| sps.bytes.get(1).copied());
+        let profile = profile.unwrap_or(avc.avcc.avc_profile_indication);
+        if !DECODED_PROFILES.contains(&profile) {
+            return Ok(Err(format!("H.264 {} clips", profile_name(profile))));
+        }
+        let m = &t.trak.tkhd.matrix;
+        let Some(rotation) = matrix_rotation((m.a, m.b, m.c, m.d)) else {
+            return Ok(Err("clips whose display matrix is not a rotation (a mirror or a scale)".into()));
+        };
+        let (samples, media) = (t.sample_count(), t.timescale());
+        let edits: Vec<EditEntry> = t
+            .trak
+            .edts
+            .iter()
+            .flat_map(|e| &e.elst)
+            .flat_map(|l| &l.entries)
+            .map(|e| (e.segment_duration, e.media_time, e.media_rate, e.media_rate_fraction))
+            .collect();
+        let window = match edit_window(&edits, reader.moov.mvhd.timescale, media) {
+            Ok(w) => w,
+            Err(why) => return Ok(Err(format!("clips with {why}"))),
+        };
         let mut parameter_sets = Vec::new();
         for ps in avc.avcc.sequence_parameter_sets.iter().chain(&avc.avcc.picture_parameter_sets) {
             parameter_sets.extend([0, 0, 0, 1]);
             parameter_sets.extend(&ps.bytes);
         }
-        let (samples, timescale) = (t.sample_count(), t.timescale() as f64);
         let length_size = avc.avcc.length_size_minus_one as usize + 1;
-        ensure!(timescale > 0.0, "{}: the video track has no time scale", path.display());
-        Ok(Some(Self { reader, track, samples, timescale, parameter_sets, length_size }))
+        ensure!(media > 0, "{}: the video track has no time scale", path.display());
+        Ok(Ok(Self {
+            reader,
+            track,
+            samples,
+            timescale: media as f64,
+            parameter_sets,
+            length_size,
+            window,
+            rotation,
+            ignored_tracks,
+        }))
     }
 
     fn decode(mut self, path: &Path, frame: &mut dyn FnMut(usize, f64, RgbImage) -> Result<()>) -> Result<VideoInfo> {
@@ -126,26 +260,43 @@ impl Mp4H264 {
         decoder
             .decode(&self.parameter_sets)
             .map_err(|e| anyhow::anyhow!("{}: bad H.264 parameter sets: {e}", path.display()))?;
-        // Display times: decode order plus each sample's composition offset, sorted.
-        let mut times = Vec::with_capacity(self.samples as usize);
-        let (mut out, mut size) = (0usize, None);
-        let mut emit = |yuv: &openh264::decoder::DecodedYUV<'_>, times: &mut Vec<f64>, out: &mut usize| {
+        // Composition times in media ticks (decode time plus the sample's offset), kept
+        // sorted: frames leave the decoder in display order, so the n-th frame out is shown
+        // at the n-th smallest time read so far.
+        let mut times: Vec<i64> = Vec::with_capacity(self.samples as usize);
+        let (window, rotation, timescale) = (self.window, self.rotation, self.timescale);
+        let (mut decoded, mut shown, mut size) = (0usize, Vec::<i64>::new(), None);
+        let mut emit = |yuv: &openh264::decoder::DecodedYUV<'_>, times: &mut Vec<i64>, decoded: &mut usize| {
             let (w, h) = yuv.dimensions();
-            let mut rgb = vec![0u8; w * h * 3];
-            yuv.write_rgb8(&mut rgb);
             match size {
                 None => size = Some((w, h)),
                 Some(s) => {
-                    ensure!(s == (w, h), "{}: frame {out} is {w}x{h}, the first {}x{}", path.display(), s.0, s.1)
+                    ensure!(s == (w, h), "{}: frame {decoded} is {w}x{h}, the first {}x{}", path.display(), s.0, s.1)
                 }
             }
-            times.sort_by(f64::total_cmp);
-            // From the first frame shown (libx264's B-frames delay every composition time;
-            // the file's edit list takes that delay back).
-            let t = times.get(*out).copied().unwrap_or_default() - times.first().copied().unwrap_or_default();
+            times.sort_unstable();
+            let t = times.get(*decoded).copied().unwrap_or_default();
+            *decoded += 1;
+            // Only the edit list's window is presented (as players and ffmpeg do), timed from
+            // the first frame shown (libx264's B-frames delay every composition time; an
+            // edit may start inside a frame, which ffmpeg shows from the start too).
+            if let Some((start, end)) = window
+                && (t < start || end.is_some_and(|e| t >= e))
+            {
+                return Ok(());
+            }
+            let origin = shown.first().copied().unwrap_or(t);
+            let mut rgb = vec![0u8; w * h * 3];
+            yuv.write_rgb8(&mut rgb);
             let img = RgbImage::from_raw(w as u32, h as u32, rgb).context("a decoded frame of the wrong size")?;
-            frame(*out, t, img)?;
-            *out += 1;
+            let img = match rotation {
+                90 => image::imageops::rotate90(&img),
+                180 => image::imageops::rotate180(&img),
+                270 => image::imageops::rotate270(&img),
+                _ => img,
+            };
+            frame(shown.len(), (t - origin) as f64 / timescale, img)?;
+            shown.push(t);
             Ok(())
         };
         for i in 1..=self.samples {
@@ -154,33 +305,42 @@ impl Mp4H264 {
                 Ok(None) => bail!("{}: truncated: frame {} of {} is missing", path.display(), i - 1, self.samples),
                 Err(e) => bail!("{}: truncated at frame {} of {}: {e}", path.display(), i - 1, self.samples),
             };
-            times.push((sample.start_time as f64 + sample.rendering_offset as f64) / self.timescale);
+            times.push(sample.start_time as i64 + sample.rendering_offset as i64);
             let annexb = to_annexb(&sample.bytes, self.length_size)
                 .with_context(|| format!("{}: frame {} is not H.264 (truncated?)", path.display(), i - 1))?;
-            let decoded = decoder
+            let out = decoder
                 .decode(&annexb)
                 .map_err(|e| anyhow::anyhow!("{}: frame {} does not decode: {e}", path.display(), i - 1))?;
-            if let Some(yuv) = decoded {
-                emit(&yuv, &mut times, &mut out)?;
+            if let Some(yuv) = out {
+                emit(&yuv, &mut times, &mut decoded)?;
             }
         }
         let rest =
             decoder.flush_remaining().map_err(|e| anyhow::anyhow!("{}: the last frames: {e}", path.display()))?;
         for yuv in &rest {
-            emit(yuv, &mut times, &mut out)?;
+            emit(yuv, &mut times, &mut decoded)?;
         }
         ensure!(
-            out == self.samples as usize,
+            decoded == self.samples as usize,
             "{}: {} of {} frames decoded (damaged or truncated stream)",
             path.display(),
-            out,
+            decoded,
             self.samples
         );
-        let (width, height) = size.with_context(|| format!("{}: no frame", path.display()))?;
-        times.sort_by(f64::total_cmp);
-        let span = times.last().copied().unwrap_or_default() - times.first().copied().unwrap_or_default();
-        let fps = if out > 1 && span > 0.0 { (out - 1) as f64 / span } else { 0.0 };
-        Ok(VideoInfo { width, height, fps, frames: out })
+        let (w, h) = size.with_context(|| format!("{}: no frame", path.display()))?;
+        ensure!(!shown.is_empty(), "{}: its edit list presents none of its {decoded} frames", path.display());
+        let (width, height) = if rotation % 180 == 90 { (h, w) } else { (w, h) };
+        let span = (shown[shown.len() - 1] - shown[0]) as f64 / timescale;
+        let fps = if shown.len() > 1 && span > 0.0 { (shown.len() - 1) as f64 / span } else { 0.0 };
+        Ok(VideoInfo {
+            width,
+            height,
+            fps,
+            frames: shown.len(),
+            trimmed: decoded - shown.len(),
+            rotation,
+            ignored_tracks: self.ignored_tracks,
+        })
     }
 }
 
@@ -215,8 +375,8 @@ fn decode_ffmpeg(
         )
     };
     let probe = Command::new("ffprobe")
-        .args(["-v", "error", "-select_streams", "v:0", "-show_entries", "stream=width,height,avg_frame_rate"])
-        .args(["-of", "default=noprint_wrappers=1"])
+        .args(["-v", "error", "-select_streams", "v", "-show_entries"])
+        .args(["stream=width,height,avg_frame_rate:stream_side_data=rotation", "-of", "json"])
         .arg(path)
         .output()
         .map_err(|_| missing("ffprobe"))?;
@@ -226,13 +386,22 @@ fn decode_ffmpeg(
         path.display(),
         String::from_utf8_lossy(&probe.stderr).trim()
     );
-    let text = String::from_utf8_lossy(&probe.stdout);
-    let field = |k: &str| text.lines().find_map(|l| l.strip_prefix(&format!("{k}="))).map(str::trim);
-    let (width, height) = match (field("width").map(str::parse::<usize>), field("height").map(str::parse::<usize>)) {
-        (Some(Ok(w)), Some(Ok(h))) if w > 0 && h > 0 => (w, h),
+    let probed: serde_json::Value = serde_json::from_slice(&probe.stdout)
+        .with_context(|| format!("{}: ffprobe's report is not JSON", path.display()))?;
+    let streams = probed["streams"].as_array().cloned().unwrap_or_default();
+    let Some(stream) = streams.first() else { bail!("{}: no video stream", path.display()) };
+    let (width, height) = match (stream["width"].as_u64(), stream["height"].as_u64()) {
+        (Some(w), Some(h)) if w > 0 && h > 0 => (w as usize, h as usize),
         _ => bail!("{}: no video stream", path.display()),
     };
-    let fps = field("avg_frame_rate")
+    // ffmpeg turns the frames upright (its autorotation); its side data gives the display
+    // matrix's angle counter-clockwise.
+    let ccw =
+        stream["side_data_list"].as_array().into_iter().flatten().find_map(|d| d["rotation"].as_f64()).unwrap_or(0.0);
+    let rotation = ((-ccw / 90.0).round() as i64).rem_euclid(4) as u16 * 90;
+    let (width, height) = if rotation % 180 == 90 { (height, width) } else { (width, height) };
+    let fps = stream["avg_frame_rate"]
+        .as_str()
         .and_then(|r| {
             let (a, b) = r.split_once('/').unwrap_or((r, "1"));
             Some(a.parse::<f64>().ok()? / b.parse::<f64>().ok()?)
@@ -280,7 +449,7 @@ fn decode_ffmpeg(
         errors.trim()
     );
     ensure!(n > 0, "{}: no frame decodes", path.display());
-    Ok(VideoInfo { width, height, fps, frames: n })
+    Ok(VideoInfo { width, height, fps, frames: n, trimmed: 0, rotation, ignored_tracks: streams.len() - 1 })
 }
 
 /// Reads until `buf` is full or the stream ends; the bytes read.

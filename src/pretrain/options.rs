@@ -28,6 +28,7 @@ pub const REFERENCE_BATCH: usize = 1024;
 #[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
 pub struct PretrainOptions {
     /// The ImageNet root: `train/<class>/*` and `val/<class>/*`.
+    #[serde(with = "crate::io::json_path")]
     pub data_path: PathBuf,
     /// The encoder (default: the paper's, [`SwinConfig::swindepth`]).
     pub swin: SwinConfig,

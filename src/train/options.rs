@@ -17,8 +17,10 @@ use crate::weights::InitPart;
 #[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
 pub struct TrainOptions {
     /// The KITTI raw folder; with `sequences`, the folder of sequences.
+    #[serde(with = "crate::io::json_path")]
     pub data_path: PathBuf,
     /// The training split file; with `sequences`, the folder of sequences too (no split).
+    #[serde(with = "crate::io::json_path")]
     pub split_file: PathBuf,
     /// Train on a folder of frame sequences and videos instead of split files
     /// (`--sequences`): how they are read.
@@ -29,6 +31,7 @@ pub struct TrainOptions {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub sequences_read: Option<serde_json::Value>,
     /// The validation split file (`--val-split-file`), validated on at every epoch's end.
+    #[serde(default, with = "crate::io::json_path::option")]
     pub val_split_file: Option<PathBuf>,
     /// The networks: architecture and training size.
     pub net: NetConfig,
@@ -62,7 +65,7 @@ pub struct TrainOptions {
     pub max_minutes: Option<f64>,
     /// Initial weights (ours or imported), loaded in order (a later file overrides an
     /// earlier one where both hold a tensor), and which part of them.
-    #[serde(deserialize_with = "one_or_many")]
+    #[serde(deserialize_with = "one_or_many", serialize_with = "crate::io::json_path::vec::serialize")]
     pub weights_init: Vec<PathBuf>,
     /// Which part of `weights_init` is taken (every network, or the depth encoder only).
     pub weights_init_part: InitPart,
@@ -105,13 +108,13 @@ fn one_or_many<'de, D: serde::Deserializer<'de>>(d: D) -> std::result::Result<Ve
     #[derive(serde::Deserialize)]
     #[serde(untagged)]
     enum Paths {
-        One(PathBuf),
-        Many(Vec<PathBuf>),
+        One(crate::io::PathRepr),
+        Many(Vec<crate::io::PathRepr>),
     }
     Ok(match <Option<Paths> as serde::Deserialize>::deserialize(d)? {
         None => Vec::new(),
-        Some(Paths::One(p)) => vec![p],
-        Some(Paths::Many(v)) => v,
+        Some(Paths::One(p)) => vec![p.into()],
+        Some(Paths::Many(v)) => v.into_iter().map(PathBuf::from).collect(),
     })
 }
 

@@ -49,11 +49,8 @@ pub const RUN_ENTRIES: [&str; 10] = [
 ];
 
 /// An input a run reads, for the check that `--overwrite` cannot delete it: the option that
-/// names it and its path.
-pub struct Input<'a> {
-    pub option: &'a str,
-    pub path: &'a Path,
-}
+/// names it and its path ([`crate::io::Input`]).
+pub use crate::io::Input;
 
 /// Checkpoint folders and their positions, newest first.
 pub type Checkpoints = Vec<(Position, PathBuf)>;
@@ -160,6 +157,17 @@ impl RunDir {
         }
         file.set_len(0).and_then(|_| file.write_all(std::process::id().to_string().as_bytes())).ok();
         Ok(RunLock { _file: file })
+    }
+
+    /// Removes what a refused new run left in its folder (the lock, temporary files) and the
+    /// folder itself where the run `created` it and it is empty again; best effort (a
+    /// failure here leaves the folder as it is, which a new run still accepts).
+    pub fn remove_unstarted(&self, created: bool) {
+        let _ = std::fs::remove_file(self.lock_path());
+        let _ = self.clean_stale();
+        if created {
+            let _ = std::fs::remove_dir(&self.0);
+        }
     }
 
     /// Whether `name` is an entry a run writes (or leaves behind: the lock, temporary files).
@@ -532,22 +540,4 @@ pub fn read_log(path: &Path) -> Result<(Curve, Curve)> {
     Ok((train, val))
 }
 
-/// `path` made absolute and resolved as far as it exists (symbolic links, `..`), the rest
-/// appended: a path that does not exist yet compares as it will once made.
-pub fn resolved(path: &Path) -> Result<PathBuf> {
-    let abs = std::path::absolute(path).with_context(|| format!("{}: not a usable path", path.display()))?;
-    let mut head = abs.as_path();
-    let mut tail = Vec::new();
-    loop {
-        if let Ok(c) = head.canonicalize() {
-            return Ok(tail.iter().rev().fold(c, |p: PathBuf, t| p.join(t)));
-        }
-        match (head.parent(), head.file_name()) {
-            (Some(parent), Some(name)) => {
-                tail.push(name.to_os_string());
-                head = parent;
-            }
-            _ => return Ok(abs),
-        }
-    }
-}
+pub use crate::io::resolved;

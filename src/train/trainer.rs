@@ -14,7 +14,7 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::Instant;
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Context, Result, bail, ensure};
 use burn::module::Module;
 use burn::optim::{GradientsParams, ModuleOptimizer};
 use burn::tensor::Device;
@@ -130,8 +130,8 @@ impl Trainer {
     }
 
     /// Opens the training and validation splits and checks every file they name.
-    fn open_data(&self) -> Result<(Arc<Dataset>, Option<Arc<Dataset>>)> {
-        let opts = &self.opts;
+    fn open_data(&mut self) -> Result<(Arc<Dataset>, Option<Arc<Dataset>>)> {
+        let opts = self.opts.clone();
         let known_motion = opts.objective.motion.is_metric();
         let poses = opts.objective.motion == crate::loss::velocity::Motion::Poses;
         let supervised = opts.objective.supervision.supervised();
@@ -162,6 +162,13 @@ impl Trainer {
                     return Ok((Arc::new(train), None));
                 }
                 d.check_files(true)?;
+                let (missing, with_dir) = d.missing_depth();
+                if missing > 0 && !supervised {
+                    self.message(&format!(
+                        "{missing} of {with_dir} validation frames of sequences with depth/ have no depth file: \
+                         the depth metrics are over the others"
+                    ));
+                }
                 if known_motion {
                     d.check_motion(poses)?;
                 }
@@ -181,6 +188,26 @@ impl Trainer {
     /// the cause; a non-finite loss or weights end it without one.
     pub fn run(&mut self, resume: bool) -> Result<TrainSummary> {
         self.opts.check()?;
+        if let Some(seq) = &self.opts.sequences {
+            // Every file under a folder of sequences is read as one: a run folder there
+            // would be read as a sequence, with or without --overwrite, resumed or not.
+            let mut inputs = vec![Input { option: "--sequences", path: &seq.dir }];
+            inputs.extend(seq.val_dir.iter().map(|p| Input { option: "--val-sequences", path: p }));
+            crate::io::check_outputs_apart(&[Input { option: "--out", path: &self.run.0 }], &inputs)?;
+        }
+        // A new run refused before it started (its options unwritten) leaves the folder as
+        // it found it: new or empty.
+        let fresh = !resume && std::fs::read_dir(&self.run.0).map_or(true, |mut d| d.next().is_none());
+        let created = !self.run.0.exists();
+        let result = self.run_locked(resume);
+        if result.is_err() && fresh && !self.run.is_run() {
+            self.run.remove_unstarted(created);
+        }
+        result
+    }
+
+    /// [`Trainer::run`] from the lock on.
+    fn run_locked(&mut self, resume: bool) -> Result<TrainSummary> {
         let o = &self.opts;
         let mut inputs = match &o.sequences {
             Some(seq) => {
@@ -200,6 +227,9 @@ impl Trainer {
         // old run only then).
         let data = self.open_data()?;
         if let Some(set) = data.0.sequences() {
+            for note in set.sequences.iter().flat_map(|s| &s.notes) {
+                self.message(note);
+            }
             let summary = set.summary();
             for s in summary.as_array().into_iter().flatten() {
                 self.message(&format!(
@@ -213,8 +243,11 @@ impl Trainer {
                     s["k_from"].as_str().unwrap_or_default()
                 ));
             }
-            if !resume {
-                self.opts.sequences_read = Some(summary);
+            match &self.opts.sequences_read {
+                Some(stored) if resume => {
+                    same_sequences(stored, &summary).with_context(|| format!("--resume {}", self.run.0.display()))?
+                }
+                _ => self.opts.sequences_read = Some(summary),
             }
         }
         for init in &self.opts.weights_init {
@@ -250,7 +283,8 @@ impl Trainer {
                 state.last_good.as_ref().map_or("none".into(), |p| p.display().to_string())
             );
         }
-        crate::weights::save(&self.run.weights(), &state.nets, &self.opts.net)?;
+        let range = (self.opts.objective.min_depth, self.opts.objective.max_depth);
+        crate::weights::save_trained(&self.run.weights(), &state.nets, &self.opts.net, range)?;
         if let Some(train) = state.train.clone() {
             self.write_intrinsics(state, &train)?;
         }
@@ -449,7 +483,20 @@ impl Trainer {
             self.message(&format!("epoch {epoch} learned intrinsics: {}", describe_intrinsics(&report)));
         }
         if let Some(val) = val {
-            let r = validation_pass(&state.nets.valid(), val, &self.opts, &self.device.clone().without_autodiff())?;
+            let device = self.device.clone().without_autodiff();
+            let r = match validation_pass(&state.nets.valid(), val, &self.opts, &device) {
+                Ok(r) => r,
+                Err(e) => {
+                    // The epoch's training is kept: a checkpoint, then the error.
+                    let dir = self.checkpoint(state)?;
+                    bail!(
+                        "the validation after epoch {epoch} failed: {e:#}; stopped at step {step}; checkpoint {} \
+                         (continue with --resume {}, from the next epoch)",
+                        dir.display(),
+                        self.run.0.display()
+                    );
+                }
+            };
             let record = serde_json::json!({"kind": "val", "step": step, "epoch": epoch, "loss": r.loss,
                 "samples": r.samples, "depth": r.depth, "diagnostics": r.diagnostics});
             state.log.record(&record)?;
@@ -463,6 +510,34 @@ impl Trainer {
         let _ = self.run.plot_losses();
         Ok(())
     }
+}
+
+/// Refuses a resume whose sequences differ from what the run started with (`stored`, its
+/// `options.json`'s `sequences_read`): the sequences, each one's kept frames, size and K.
+fn same_sequences(stored: &serde_json::Value, now: &serde_json::Value) -> Result<()> {
+    let name = |v: &serde_json::Value| v["name"].as_str().unwrap_or_default().to_string();
+    let (stored, now) = (stored.as_array().cloned().unwrap_or_default(), now.as_array().cloned().unwrap_or_default());
+    let names = |v: &[serde_json::Value]| v.iter().map(name).collect::<Vec<_>>();
+    ensure!(
+        names(&stored) == names(&now),
+        "the sequences are {:?}, the run started with {:?} (options.json's sequences_read): a run trains on the data \
+         it started with; restore it, or start a new run",
+        names(&now),
+        names(&stored)
+    );
+    for (a, b) in stored.iter().zip(&now) {
+        for (field, what) in [("frames", "frames kept"), ("size", "frame size"), ("k", "intrinsics")] {
+            ensure!(
+                a[field] == b[field],
+                "sequence {} changed since the run started: {what} {} now, {} then (options.json's sequences_read); \
+                 a run trains on the data it started with: restore it, or start a new run",
+                name(a),
+                b[field],
+                a[field]
+            );
+        }
+    }
+    Ok(())
 }
 
 /// `fx 301.2 fy 299.8 cx 320.4 cy 95.1 (error against cam.txt: fx +3.1%, ...)` of an

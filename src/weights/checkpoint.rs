@@ -21,13 +21,44 @@ pub const META_KEY: &str = "swindepth";
 /// (`--weights-init`); it is not a model to predict with.
 pub const PARTS_KEY: &str = "swindepth_parts";
 
-/// Writes `nets` and `config` to `path` (temporary file + rename): the model, without the
-/// training-time parts: the learned intrinsics (the run's `intrinsics.json` holds them) and
-/// the feature network of the feature-metric loss.
+/// Metadata key of the depth range `[min, max]` in metres (JSON) that the sigmoid disparity
+/// decodes to (`disp_to_depth`): the range the model was trained with (`--min-depth`,
+/// `--max-depth`). A checkpoint without it (older ones, imports) decodes with Monodepth2's
+/// 0.1 to 100.
+pub const RANGE_KEY: &str = "swindepth_depth_range";
+
+/// Writes `nets` and `config` to `path` (temporary file + rename) with Monodepth2's depth
+/// range ([`save_trained`] with [`DEPTH_RANGE`](crate::geometry::DEPTH_RANGE)).
 pub fn save(path: &Path, nets: &Networks, config: &NetConfig) -> Result<()> {
-    let store = SafetensorsStore::from_bytes(None).metadata(META_KEY, serde_json::to_string(config)?);
+    save_trained(path, nets, config, crate::geometry::DEPTH_RANGE)
+}
+
+/// Writes `nets`, `config` and the depth range `(min, max)` its disparities decode to
+/// ([`RANGE_KEY`]) to `path` (temporary file + rename): the model, without the training-time
+/// parts: the learned intrinsics (the run's `intrinsics.json` holds them) and the feature
+/// network of the feature-metric loss.
+pub fn save_trained(path: &Path, nets: &Networks, config: &NetConfig, depth_range: (f32, f32)) -> Result<()> {
+    let store = SafetensorsStore::from_bytes(None)
+        .metadata(META_KEY, serde_json::to_string(config)?)
+        .metadata(RANGE_KEY, serde_json::to_string(&[depth_range.0, depth_range.1])?);
     let model = Networks { intrinsics: None, features: None, ..nets.clone() };
     write_store(path, &model, store)
+}
+
+/// The depth range `(min, max)` in metres a checkpoint's disparities decode to: its
+/// [`RANGE_KEY`], else Monodepth2's 0.1 to 100. A stored range that is not two finite numbers
+/// with `0 < min < max` is an error naming the file.
+pub fn read_depth_range(path: &Path) -> Result<(f32, f32)> {
+    let meta = read_metadata(path)?;
+    let Some(json) = meta.get(RANGE_KEY) else { return Ok(crate::geometry::DEPTH_RANGE) };
+    let v: Vec<f32> = serde_json::from_str(json)
+        .with_context(|| format!("{}: the '{RANGE_KEY}' metadata is not a list of two numbers", path.display()))?;
+    ensure!(
+        v.len() == 2 && v.iter().all(|x| x.is_finite()) && v[0] > 0.0 && v[0] < v[1],
+        "{}: the '{RANGE_KEY}' metadata {json} is not a depth range [min, max] with 0 < min < max",
+        path.display()
+    );
+    Ok((v[0], v[1]))
 }
 
 /// Serialises `nets` through `store` (its metadata and filter) and writes the file atomically.

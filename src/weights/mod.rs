@@ -14,5 +14,6 @@ pub use checkpoint::{
     InitPart, META_KEY, PARTS_KEY, adopt_prefix_tokens, load, load_into, read_config, read_metadata, read_parts, save,
     save_parts,
 };
+pub use checkpoint::{RANGE_KEY, read_depth_range, save_trained};
 pub use import::{ImportFormat, ImportOptions, ImportPaths, import};
 pub use pretrained::{Pretrained, PretrainedFormat, PretrainedPaths, import_pretrained};
