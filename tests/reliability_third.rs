@@ -200,6 +200,10 @@ fn options_are_checked_before_any_work() {
     let dir = TempDir::new("third-options");
     refused(&run(&["bench", "--model", "demo", "--forward-batch", "0"]), &["--forward-batch must be at least 1"]);
     refused(&run(&["bench", "--model", "demo", "--iterations", "0", "--batch", "0"]), &["--iterations"]);
+    // A batch no machine holds: refused before anything is allocated (it was killed by the
+    // kernel's out-of-memory killer).
+    let huge = ["bench", "--model", "demo", "--batch", "0", "--height", "64", "--width", "64"];
+    refused(&run(&[&huge[..], &["--forward-batch", "10000000"]].concat()), &["--forward-batch", "of memory"]);
     // predict --ply with a camera that cannot be: refused once, before the network ran.
     let weights = dir.0.join("w.safetensors");
     {

@@ -473,6 +473,13 @@ fn evaluate_unguarded(
     to_python(py, &report)
 }
 
+/// Panics with `message` inside the module's boundary: the tests' way to check that a panic
+/// leaves it as a `RuntimeError` (`_swindepth._panic_for_tests`; not part of the package).
+#[pyfunction]
+fn _panic_for_tests(message: &str) -> PyResult<()> {
+    guard(|| panic!("{message}"))
+}
+
 /// The whole command line (`swindepth ARGS...`): returns its exit code.
 #[pyfunction]
 fn main(py: Python<'_>, argv: Vec<String>) -> u8 {
@@ -497,6 +504,7 @@ fn _swindepth(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(import_checkpoint, m)?)?;
     m.add_function(wrap_pyfunction!(evaluate, m)?)?;
     m.add_function(wrap_pyfunction!(main, m)?)?;
+    m.add_function(wrap_pyfunction!(_panic_for_tests, m)?)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     Ok(())
 }

@@ -301,3 +301,36 @@ def test_the_gil_is_released_during_computation(model):
     t.join()
     # With the GIL held, this loop would stall for the whole call.
     assert len(gaps) > 5 and max(gaps) < alone / 2, f"call {alone:.3f} s, longest stall {max(gaps):.3f} s"
+
+
+def test_images_too_large_for_the_machine_are_value_errors_before_any_copy(model):
+    # A strided view of three bytes that claims 30 GB: refused on its shape, never copied.
+    huge = np.lib.stride_tricks.as_strided(np.zeros(3, np.uint8), shape=(100000, 100000, 3), strides=(0, 0, 1))
+    with pytest.raises(ValueError, match=r"\(100000, 100000, 3\)"):
+        model.disparity(huge)
+    # A list whose copies cannot fit this machine: one check before any copy.
+    big = np.broadcast_to(np.zeros((1, 1, 3), np.uint8), (16000, 16000, 3))
+    with pytest.raises(ValueError, match="pass fewer at a time"):
+        model.disparity([big] * 1000)
+    # A list longer than a batch runs in batches and equals single calls.
+    img = test_image(24, 40, 7)
+    maps = model.disparity([img] * 20)
+    assert len(maps) == 20 and np.array_equal(maps[19], model.disparity(img))
+
+
+def test_a_panic_is_a_runtime_error_and_main_returns_codes(capfd):
+    with pytest.raises(RuntimeError, match="internal error.*boundary check"):
+        swindepth._swindepth._panic_for_tests("boundary check")
+    # The probe's panic (bench --forward-batch 0) is an exit code now, not an exception.
+    assert swindepth.main(["bench", "--model", "demo", "--forward-batch", "0"]) == 1
+    assert "at least 1" in capfd.readouterr().err
+
+
+def test_evaluate_takes_float64_like_the_cli_and_refuses_empty_maps(tmp_path):
+    gt = ROOT / "tests" / "data" / "monodepth2_eval" / "gt_eigen.npz"
+    disps = np.load(ROOT / "tests" / "data" / "monodepth2_eval" / "disps.npy")
+    a = swindepth.evaluate(gt, disps.astype(np.float32))
+    b = swindepth.evaluate(gt, disps.astype(np.float64))
+    assert a["metrics"] == b["metrics"]
+    with pytest.raises(ValueError, match="empty"):
+        swindepth.evaluate(gt, [np.zeros((0, 5), np.float32)] * len(disps))

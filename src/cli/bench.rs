@@ -78,6 +78,11 @@ pub fn run(args: BenchArgs) -> Result<()> {
     };
     (net.height, net.width) = (args.height, args.width);
     net.check()?;
+    // Sizes that cannot fit this machine's memory, before anything is allocated.
+    net.check_memory(args.forward_batch, None, "--forward-batch")?;
+    if args.batch > 0 {
+        net.check_memory(args.batch, Some(3), "--batch")?;
+    }
     println!("device: {} ({})", crate::device::describe(&device), args.device.kind());
     let mut timings = vec![depth_forward(&net, args.forward_batch, &device, args.warmup, args.iterations)?];
     print(&timings[0]);

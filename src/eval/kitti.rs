@@ -98,6 +98,9 @@ pub fn evaluate(gts: &[Map], disps: &[Map], opts: EvalOptions) -> Result<EvalRep
     let scale = opts.pred_depth_scale;
     ensure!(scale.is_finite() && scale > 0.0, "the depth scale must be a positive number (got {scale})");
     for (i, d) in disps.iter().enumerate() {
+        ensure!(d.width > 0 && d.height > 0, "disparity map {i} is {}x{}: empty", d.height, d.width);
+        let g = &gts[i];
+        ensure!(g.width > 0 && g.height > 0, "ground-truth map {i} is {}x{}: empty", g.height, g.width);
         let bad = d.data.iter().filter(|v| !(v.is_finite() && **v > 0.0)).count();
         ensure!(bad == 0, "disparity map {i}: {bad} of {} values are zero, negative or not finite", d.data.len());
     }

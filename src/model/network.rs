@@ -237,6 +237,17 @@ impl NetConfig {
         };
         // The input, and the disparities at 1/1..1/8.
         maps += 3 * 256 + 341;
+        if frames.is_none() {
+            // Inference keeps few maps, so its transients count: a Swin block's MLP hidden
+            // layer (4C) beside its input in the first stage, and DCMNet's laterals (C' per
+            // level), alive together for the top-down cascade.
+            if let EncoderConfig::Swin(c) = &self.encoder {
+                maps += per_block(4 * c.embed_dim, 2, 1);
+            }
+            if let DecoderConfig::Dcmnet(d) = &self.decoder {
+                maps += (0..d.in_channels.len()).map(|i| per_block(d.channels, 2 << i, 1)).sum::<u128>();
+            }
+        }
         if let Some(f) = frames {
             let (f, sources) = (f as u128, f.saturating_sub(1) as u128);
             // Every frame plain and jittered; per scale and source the warped image and its
