@@ -75,6 +75,7 @@ pub mod ops;
 #[warn(missing_docs)]
 pub mod predict;
 pub mod pretrain;
+pub mod stop;
 pub mod synth;
 pub mod tensorboard;
 pub mod train;

@@ -113,8 +113,15 @@ impl Command {
     }
 }
 
-/// Runs the parsed command, reporting its error.
+/// Runs the parsed command, reporting its error. The long ones stop on SIGTERM, SIGINT and
+/// SIGHUP ([`stop_on_signals`]) in every phase.
 fn dispatch(cli: Cli) -> u8 {
+    crate::stop::clear();
+    let long = !matches!(cli.command, Command::Info(_));
+    if long && let Err(e) = stop_on_signals() {
+        eprintln!("error: {e:#}");
+        return 1;
+    }
     let result = match cli.command {
         Command::Synth(args) => synth::run(args),
         Command::Info(args) => info::run(args),
@@ -237,20 +244,28 @@ pub fn bar(len: u64, what: &str) -> ProgressBar {
     pb
 }
 
-/// A flag that SIGTERM, SIGINT and SIGHUP set to their number instead of killing the process,
-/// so that training stops at the next step with a checkpoint. A second signal of the same
-/// kind ends the process at once.
+/// The process's stop flag ([`crate::stop`]), which SIGTERM, SIGINT and SIGHUP set to their
+/// number instead of killing the process: long work stops within a second (training at the
+/// next step, with a checkpoint), as an error naming the signal (exit code 1). A second
+/// signal of the same kind ends the process at once (exit code 128 + the signal). The
+/// handlers are installed once per process; each command starts with the flag cleared.
 pub fn stop_on_signals() -> Result<std::sync::Arc<std::sync::atomic::AtomicUsize>> {
     use signal_hook::consts::{SIGHUP, SIGINT, SIGTERM};
-    let stop = std::sync::Arc::new(std::sync::atomic::AtomicUsize::new(0));
-    for sig in [SIGTERM, SIGINT, SIGHUP] {
-        let again = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
-        // The order matters: the shutdown check sees the flag set by the first signal.
-        signal_hook::flag::register_conditional_shutdown(sig, 128 + sig, again.clone())?;
-        signal_hook::flag::register(sig, again)?;
-        signal_hook::flag::register_usize(sig, stop.clone(), sig as usize)?;
-    }
-    Ok(stop)
+    static INSTALLED: std::sync::OnceLock<std::result::Result<(), String>> = std::sync::OnceLock::new();
+    let installed = INSTALLED.get_or_init(|| {
+        let stop = crate::stop::flag();
+        for sig in [SIGTERM, SIGINT, SIGHUP] {
+            let again = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+            // The order matters: the shutdown check sees the flag set by the first signal.
+            signal_hook::flag::register_conditional_shutdown(sig, 128 + sig, again.clone())
+                .map_err(|e| e.to_string())?;
+            signal_hook::flag::register(sig, again).map_err(|e| e.to_string())?;
+            signal_hook::flag::register_usize(sig, stop.clone(), sig as usize).map_err(|e| e.to_string())?;
+        }
+        Ok(())
+    });
+    installed.clone().map_err(|e| anyhow::anyhow!("cannot handle stop signals: {e}"))?;
+    Ok(crate::stop::flag())
 }
 
 /// Writes `value` as pretty JSON to `path` (atomically).

@@ -364,6 +364,7 @@ pub fn run(args: PredictArgs) -> Result<()> {
     };
     let produce = |send: &mut dyn FnMut(usize, Result<image::RgbImage>) -> Result<()>| {
         for (i, path) in images.iter().enumerate() {
+            crate::stop::check()?;
             send(i, crate::io::open_rgb8(path))?;
         }
         Ok(())

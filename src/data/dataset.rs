@@ -222,6 +222,9 @@ impl Dataset {
             return Ok(());
         }
         let bad = self.lines.par_iter().enumerate().find_map_first(|(i, line)| {
+            if let Err(e) = crate::stop::check() {
+                return Some((i, e));
+            }
             let frames = self.opts.frame_ids.iter().map(|&id| self.check_frame(line, id));
             let depth = with_depth.then(|| self.depth_gt_path(i).map_or(Ok(()), |p| check_depth_gt(&p)));
             frames.chain(depth).find_map(|r| r.err()).map(|e| (i, e))

@@ -68,6 +68,7 @@ impl ImageFolder {
     fn with_classes(dir: &Path, classes: Vec<String>) -> Result<Self> {
         let mut samples = Vec::new();
         for (label, class) in classes.iter().enumerate() {
+            crate::stop::check()?;
             let folder = dir.join(class);
             let mut files: Vec<PathBuf> = std::fs::read_dir(&folder)
                 .with_context(|| format!("cannot list {}", folder.display()))?

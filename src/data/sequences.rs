@@ -614,6 +614,7 @@ pub fn open_sequence(
             path.display()
         );
         for (i, f) in files.iter().enumerate() {
+            crate::stop::check()?;
             let img = crate::io::open_rgb8(f)?;
             ensure!(
                 (img.width(), img.height()) == (w0, h0),

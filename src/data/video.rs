@@ -300,6 +300,7 @@ impl Mp4H264 {
             Ok(())
         };
         for i in 1..=self.samples {
+            crate::stop::check()?;
             let sample = match self.reader.read_sample(self.track, i) {
                 Ok(Some(s)) => s,
                 Ok(None) => bail!("{}: truncated: frame {} of {} is missing", path.display(), i - 1, self.samples),
@@ -426,6 +427,9 @@ fn decode_ffmpeg(
     let mut buf = vec![0u8; width * height * 3];
     let mut n = 0;
     let result = loop {
+        if let Err(e) = crate::stop::check() {
+            break Err(e);
+        }
         match read_full(&mut stdout, &mut buf) {
             Ok(0) => break Ok(()),
             Ok(k) if k == buf.len() => {}

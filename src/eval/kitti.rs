@@ -52,6 +52,7 @@ pub fn predict_split(
 ) -> Result<Vec<Map>> {
     let mut disps = Vec::with_capacity(lines.len());
     for l in lines {
+        crate::stop::check()?;
         let path = crate::data::kitti::image_path(root, &l.folder, l.side, l.frame, ext);
         disps.push(predictor.scaled_disparity(crate::io::open_rgb8(&path)?));
         progress();

@@ -38,6 +38,7 @@ pub fn ground_truths(
     lines
         .par_iter()
         .map(|l| {
+            crate::stop::check()?;
             let m = ground_truth(root, l, protocol);
             progress();
             m.with_context(|| format!("'{l}'"))

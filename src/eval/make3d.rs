@@ -118,6 +118,7 @@ pub fn evaluate_make3d(
 ) -> Result<Make3dReport> {
     let (mut all, mut skipped) = (Vec::new(), 0);
     for name in names {
+        crate::stop::check()?;
         progress();
         let mat = root.join("Gridlaserdata").join(format!("depth_sph_corr-{name}.mat"));
         let gt = match read_make3d_depth(&mat) {

@@ -100,6 +100,7 @@ pub fn evaluate_odometry(
     let mut pred = Vec::with_capacity(gt.len() - 1);
     let mut prev = crate::io::open_rgb8(&frame(0)).with_context(|| format!("sequence {sequence:02}"))?;
     for i in 1..gt.len() {
+        crate::stop::check()?;
         let next = crate::io::open_rgb8(&frame(i))?;
         pred.push(predictor.relative_pose(prev, next.clone())?);
         prev = next;

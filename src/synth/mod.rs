@@ -379,6 +379,7 @@ fn write_world(out: &Path, opts: &SynthOptions, progress: &(dyn Fn() + Sync)) ->
         let world = World::generate(drive_seed, 0.0, z_end);
         let folder = drive_folder(drive);
         for (f, pose) in poses.iter().enumerate() {
+            crate::stop::check()?;
             let frame = render(&world, pose, opts);
             save_rgb_png(&image_path(out, &folder, Side::Left, f as u32, "png"), opts.width, opts.height, &frame.rgb)?;
             let depth16: Vec<u16> = frame
@@ -477,6 +478,7 @@ fn write_sequences(kitti: &Path, out: &Path, opts: &SynthOptions) -> Result<()> 
             10.0,
         )?;
         for f in 0..opts.frames as u32 {
+            crate::stop::check()?;
             let img = image_path(kitti, &folder, Side::Left, f, "png");
             let dst = seq.join(format!("{f:06}.png"));
             std::fs::copy(&img, &dst).with_context(|| format!("cannot write {}", dst.display()))?;

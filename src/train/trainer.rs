@@ -558,15 +558,7 @@ fn describe_intrinsics(r: &serde_json::Value) -> String {
     s
 }
 
-/// The name of a stop signal for messages.
-pub fn signal_name(signal: usize) -> String {
-    match signal {
-        1 => "SIGHUP".into(),
-        2 => "SIGINT".into(),
-        15 => "SIGTERM".into(),
-        n => format!("signal {n}"),
-    }
-}
+pub use crate::stop::signal_name;
 
 impl EpochLoop for Trainer {
     type State = RunState;

@@ -146,6 +146,7 @@ pub fn validation_pass(
     let mut rng = ChaCha8Rng::seed_from_u64(opts.seed);
     let mut tally = Tally::default();
     for (ids, samples) in batches.iter().zip(loader) {
+        crate::stop::check()?;
         let (samples, batch) = samples?;
         let out = batch_loss(nets, &batch, &opts.frame_ids, &opts.objective, &mut rng);
         if tally.samples == 0 {
