@@ -5,7 +5,7 @@
     perf report -i P.data --stdio --no-children --sort dso,symbol > P.txt
     scripts/perf_families.py P.txt
 
-The families are the README's performance table's rows; each symbol is put in the first
+The families are the rows of docs/performance.md's profile table; each symbol is put in the first
 family whose pattern it matches (unmatched ones are "other", listed with --other).
 """
 import re

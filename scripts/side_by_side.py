@@ -1,4 +1,4 @@
-"""PyTorch's and ONNX Runtime's side of the README's performance table: the official SwinDepth
+"""PyTorch's and ONNX Runtime's side of docs/performance.md's side-by-side table: the official SwinDepth
 code (../shared/reference/official, unmodified, with the reference's stubs) timed as `swindepth
 bench` times ours. Run by scripts/side_by_side.sh, which interleaves it with our rows.
 

@@ -1,5 +1,5 @@
 #!/bin/bash
-# The README's performance table, side by side: ours (`swindepth bench`, `swindepth predict`)
+# docs/performance.md's side-by-side table: ours (`swindepth bench`, `swindepth predict`)
 # and the official PyTorch code / ONNX Runtime (scripts/side_by_side.py), interleaved row by
 # row for ROUNDS rounds, so that both see the same minutes of this VM (its speed drifts).
 #

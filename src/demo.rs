@@ -95,7 +95,7 @@ pub fn demo(opts: &DemoOptions, hooks: DemoHooks) -> Result<DemoReport> {
 }
 
 /// The demo with other training options `t` (a variant of [`demo_train_options`]'s: how the
-/// README's table of variants was measured); its time limit is set from `opts.minutes`.
+/// table of variants in docs/demo.md was measured); its time limit is set from `opts.minutes`.
 pub fn demo_with(opts: &DemoOptions, mut t: crate::train::TrainOptions, hooks: DemoHooks) -> Result<DemoReport> {
     let start = Instant::now();
     let DemoHooks { rendered, on_step, mut on_message, stop } = hooks;

@@ -113,7 +113,7 @@ impl DeviceKind {
             let feature = if self == DeviceKind::Vulkan { "vulkan" } else { "gpu" };
             bail!(
                 "this swindepth was built without the `{feature}` feature, so `--device {}` is not available; \
-                 rebuild with `cargo build --release --features {feature}` (see the README's GPU section)",
+                 rebuild with `cargo build --release --features {feature}` (see docs/gpu.md)",
                 self.name()
             );
         }

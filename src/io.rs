@@ -126,6 +126,20 @@ pub fn resolved(path: &Path) -> Result<PathBuf> {
     }
 }
 
+/// How the resolved path `out` stands to the resolved path `input`: it `is` it, `holds` it
+/// (a folder above it), `lies inside` it, or neither (`None`).
+pub fn relation(out: &Path, input: &Path) -> Option<&'static str> {
+    if input == out {
+        Some("is")
+    } else if input.starts_with(out) {
+        Some("holds")
+    } else if out.starts_with(input) {
+        Some("lies inside")
+    } else {
+        None
+    }
+}
+
 /// The output-onto-input rule of every command that writes a file: an output may not be,
 /// hold or lie inside any input (paths compared resolved), and two outputs may not be one
 /// file. Called before anything is read or written; the error names both options.
@@ -133,16 +147,7 @@ pub fn check_outputs_apart(outputs: &[Input], inputs: &[Input]) -> Result<()> {
     for (i, o) in outputs.iter().enumerate() {
         let out = resolved(o.path)?;
         for input in inputs {
-            let p = resolved(input.path)?;
-            let relation = if p == out {
-                "is"
-            } else if p.starts_with(&out) {
-                "holds"
-            } else if out.starts_with(&p) {
-                "lies inside"
-            } else {
-                continue;
-            };
+            let Some(relation) = relation(&out, &resolved(input.path)?) else { continue };
             bail!(
                 "{} {} {relation} the input {} {}: an output may not be, hold or lie inside what the command reads; \
                  nothing was written",

@@ -1,11 +1,13 @@
 //! swindepth: SwinDepth (Shim & Kim, ICRA 2023), self-supervised monocular depth
-//! estimation, on burn. The README's code map lists every module and what may import what.
+//! estimation, on burn. The code map (docs/architecture.md) lists every module and what may import
+//! what.
 //!
 //! The `swindepth` command line is a thin layer over this crate: what it trains, evaluates
 //! and predicts, a program can call directly. The entry points a user calls:
 //!
 //! - [`predict::Predictor`]: a checkpoint loaded for inference (disparity, depth, the pose of
-//!   a frame pair), as `swindepth predict` uses it.
+//!   a frame pair); [`predict::files::predict_files`]: an image, a folder or a video predicted
+//!   into the files `swindepth predict` writes.
 //! - [`weights`]: our checkpoints (safetensors with the network configuration in their
 //!   metadata: [`weights::load`], [`weights::save`]) and the import of the official,
 //!   Monodepth2, torchvision and timm PyTorch files ([`weights::import()`],

@@ -1,5 +1,5 @@
 //! The process's stop request: SIGTERM, SIGINT or SIGHUP (their handlers are the command
-//! line's, [`crate::cli::stop_on_signals`]) set one flag, and long work polls it between
+//! line's, `cli::stop_on_signals`) set one flag, and long work polls it between
 //! units (a video frame, an image, a split line, a training step) to stop within a second
 //! with an error naming the signal, leaving its outputs as the atomic writes leave them.
 

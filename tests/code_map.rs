@@ -1,18 +1,20 @@
-//! The README's code map is the tree of `src/`, and its import rule holds: every library
-//! module uses (through `crate::`) only modules listed before it.
+//! The code map (`docs/architecture.md`) is the tree of `src/`, and its import rule holds:
+//! every library module uses (through `crate::`) only modules listed before it.
 
 use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
 
+/// The page that holds the code map.
 fn readme() -> String {
-    std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("README.md")).expect("README.md")
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("docs/architecture.md");
+    std::fs::read_to_string(path).expect("docs/architecture.md")
 }
 
-/// The section of the README after `## Code map`, up to the next `## ` heading.
-fn code_map_section(readme: &str) -> &str {
-    let start = readme.find("## Code map").expect("the README has a code map");
-    let rest = &readme[start + 3..];
-    &rest[..rest.find("\n## ").unwrap_or(rest.len())]
+/// The code map: the page after its `# Code map` title, up to the next heading.
+fn code_map_section(page: &str) -> &str {
+    let start = page.find("# Code map").expect("docs/architecture.md has a code map");
+    let rest = &page[start + 2..];
+    &rest[..rest.find("\n#").unwrap_or(rest.len())]
 }
 
 /// The files the code map's tree names, as paths relative to the repository.
@@ -57,7 +59,7 @@ fn the_code_map_is_the_tree_of_src() {
     assert!(missing.is_empty() && stale.is_empty(), "not in the code map: {missing:?}; not in src/: {stale:?}");
 }
 
-/// The library's top-level modules in the README's order (`1. a; b` lines, names in backticks).
+/// The library's top-level modules in the code map's order (`1. a; b` lines, names in backticks).
 fn layer_order(section: &str) -> Vec<String> {
     let mut order = Vec::new();
     for line in section.lines().filter(|l| l.split_once(". ").is_some_and(|(n, _)| n.parse::<u32>().is_ok())) {
@@ -112,7 +114,7 @@ fn library_modules_use_only_modules_listed_before_them() {
             }
         }
     }
-    assert!(violations.is_empty(), "imports against the README's rule: {violations:?}");
+    assert!(violations.is_empty(), "imports against the code map's rule: {violations:?}");
 }
 
 #[test]

@@ -236,6 +236,23 @@ impl Model {
         })
     }
 
+    /// `swindepth predict` with this model on an image, a folder or a video: the files the
+    /// command line writes; returns what was written.
+    #[pyo3(signature = (input, out = None, save_npy = false, ply = false, intrinsics = None, batch = 1))]
+    #[allow(clippy::too_many_arguments)]
+    fn predict_files(
+        &self,
+        py: Python<'_>,
+        input: PathBuf,
+        out: Option<PathBuf>,
+        save_npy: bool,
+        ply: bool,
+        intrinsics: Option<[f64; 4]>,
+        batch: usize,
+    ) -> PyResult<Py<PyAny>> {
+        guard(|| self.with(|p| predict_with(py, p, &self.path, input, out, save_npy, ply, intrinsics, batch)))
+    }
+
     /// The pose network on the frame pair: the 4x4 transform (float64).
     fn pose<'py>(
         &self,
@@ -473,6 +490,61 @@ fn evaluate_unguarded(
     to_python(py, &report)
 }
 
+/// `swindepth predict` on an image, a folder of images or a video with a loaded model: the
+/// files the command line writes, byte for byte; returns what was written.
+#[allow(clippy::too_many_arguments)]
+fn predict_with(
+    py: Python<'_>,
+    predictor: &Predictor,
+    weights: &std::path::Path,
+    input: PathBuf,
+    out: Option<PathBuf>,
+    save_npy: bool,
+    ply: bool,
+    intrinsics: Option<[f64; 4]>,
+    batch: usize,
+) -> PyResult<Py<PyAny>> {
+    use swindepth::predict::files::{Hooks, Outputs, predict_files};
+    must_exist(&input, "image, folder or video")?;
+    let outputs = Outputs {
+        npy: save_npy,
+        ply,
+        intrinsics,
+        learned: Some(weights.with_file_name("intrinsics.json")).filter(|p| p.is_file()),
+    };
+    let message = |m: &str| eprintln!("{m}");
+    let progress = |_: u64, _: u64| {};
+    let hooks = Hooks { message: &message, progress: &progress };
+    let report =
+        py.detach(|| predict_files(predictor, &input, out.as_deref(), &outputs, batch, &hooks)).map_err(py_err)?;
+    to_python(py, &report)
+}
+
+/// `swindepth predict --weights W --input INPUT` as a function (its flags as keywords).
+#[pyfunction]
+#[pyo3(signature = (weights, input, out = None, save_npy = false, ply = false, intrinsics = None, batch = 1,
+    device = "flex", adapter = None))]
+#[allow(clippy::too_many_arguments)]
+fn predict(
+    py: Python<'_>,
+    weights: PathBuf,
+    input: PathBuf,
+    out: Option<PathBuf>,
+    save_npy: bool,
+    ply: bool,
+    intrinsics: Option<[f64; 4]>,
+    batch: usize,
+    device: &str,
+    adapter: Option<&str>,
+) -> PyResult<Py<PyAny>> {
+    guard(|| {
+        must_exist(&weights, "checkpoint")?;
+        let dev = open_device(device, adapter)?;
+        let predictor = py.detach(|| Predictor::load(&weights, &dev)).map_err(py_err)?;
+        predict_with(py, &predictor, &weights, input, out, save_npy, ply, intrinsics, batch)
+    })
+}
+
 /// Panics with `message` inside the module's boundary: the tests' way to check that a panic
 /// leaves it as a `RuntimeError` (`_swindepth._panic_for_tests`; not part of the package).
 #[pyfunction]
@@ -504,6 +576,7 @@ fn _swindepth(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(import_checkpoint, m)?)?;
     m.add_function(wrap_pyfunction!(evaluate, m)?)?;
     m.add_function(wrap_pyfunction!(main, m)?)?;
+    m.add_function(wrap_pyfunction!(predict, m)?)?;
     m.add_function(wrap_pyfunction!(_panic_for_tests, m)?)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     Ok(())

@@ -28,10 +28,11 @@ from ._swindepth import (  # noqa: E402
     import_checkpoint,
     info,
     load,
+    predict,
 )
 from ._swindepth import main as _main  # noqa: E402
 
-__all__ = ["Model", "load", "info", "import_checkpoint", "evaluate", "main", "__version__"]
+__all__ = ["Model", "load", "info", "import_checkpoint", "evaluate", "predict", "main", "__version__"]
 
 
 def main(argv=None):

@@ -44,12 +44,39 @@ class Model:
         model was trained with (``--min-depth``/``--max-depth``, stored in the weights; 0.1 to
         100 for weights that store none): metres where the model was trained with known motion
         or depth supervision, relative otherwise."""
+    def predict_files(
+        self,
+        input: StrPath,
+        out: Optional[StrPath] = None,
+        save_npy: bool = False,
+        ply: bool = False,
+        intrinsics: Optional[Tuple[float, float, float, float]] = None,
+        batch: int = 1,
+    ) -> Dict[str, Any]:
+        """``swindepth predict`` with this model on an image, a folder of images or a video:
+        the files the command line writes (``<stem>_disp.png``, ``.npy``, ``.ply``, a video's
+        ``<stem>_depth.mp4``), byte for byte. Returns ``out``, ``written``, ``failed`` (each
+        image that failed, with its error) and ``video``."""
     def pose(self, first: Image, second: Image) -> npt.NDArray[np.float64]:
         """The pose network on a frame pair: the 4x4 transform of the first frame's slot
         (as ``evaluate_pose.py`` takes it)."""
     def forward(self, x: npt.NDArray[np.float32]) -> List[npt.NDArray[np.float32]]:
         """The depth network on ``[B, 3, h, w]`` input in [0, 1] at ``input_size``: the sigmoid
         disparities at scales 1/1, 1/2, 1/4, 1/8, each ``[B, 1, h/2^s, w/2^s]``."""
+
+def predict(
+    weights: StrPath,
+    input: StrPath,
+    out: Optional[StrPath] = None,
+    save_npy: bool = False,
+    ply: bool = False,
+    intrinsics: Optional[Tuple[float, float, float, float]] = None,
+    batch: int = 1,
+    device: str = "flex",
+    adapter: Optional[str] = None,
+) -> Dict[str, Any]:
+    """``swindepth predict --weights WEIGHTS --input INPUT`` with its flags as keywords: the
+    same files, byte for byte (see ``Model.predict_files``)."""
 
 def load(path: StrPath, device: str = "flex", adapter: Optional[str] = None) -> Model:
     """Load one of our checkpoints (``swindepth train`` or ``import``) on ``flex`` (the CPU) or,

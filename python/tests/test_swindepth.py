@@ -334,3 +334,39 @@ def test_evaluate_takes_float64_like_the_cli_and_refuses_empty_maps(tmp_path):
     assert a["metrics"] == b["metrics"]
     with pytest.raises(ValueError, match="empty"):
         swindepth.evaluate(gt, [np.zeros((0, 5), np.float32)] * len(disps))
+
+
+def _tree(folder):
+    """Every file under `folder` with its bytes."""
+    return {p.relative_to(folder).as_posix(): p.read_bytes() for p in sorted(Path(folder).rglob("*")) if p.is_file()}
+
+
+def test_predict_writes_the_cli_files_byte_for_byte(tiny, tmp_path):
+    images = tmp_path / "images"
+    images.mkdir()
+    for i, (h, w) in enumerate([(40, 64), (33, 50), (64, 96)]):
+        write_png(images / f"frame{i}.png", test_image(h, w, 20 + i))
+    cam = "60 0 30\n0 60 20\n0 0 1\n"
+    (images / "cam.txt").write_text(cam)
+    cli_out, py_out = tmp_path / "cli", tmp_path / "py"
+    out = run_cli("predict", "--weights", tiny, "--input", images, "--out", cli_out, "--save-npy", "--ply", "--batch", "2")
+    assert out.returncode == 0, out.stderr
+    report = swindepth.predict(tiny, images, py_out, save_npy=True, ply=True, batch=2)
+    assert report["written"] == 3 and report["failed"] == [] and report["video"] is None
+    assert _tree(cli_out) == _tree(py_out) and len(_tree(py_out)) == 9
+    # A loaded model predicts the same files.
+    again = tmp_path / "again"
+    swindepth.load(tiny).predict_files(images, again, save_npy=True, ply=True, batch=2)
+    assert _tree(again) == _tree(py_out)
+    # A video (made with ffmpeg where it is installed, as CI has it).
+    if shutil.which("ffmpeg") is None:
+        pytest.skip("no ffmpeg to make the test video")
+    video = tmp_path / "clip.mp4"
+    subprocess.run(["ffmpeg", "-v", "error", "-y", "-f", "lavfi", "-i", "testsrc=size=96x64:rate=10", "-t", "1",
+                    "-c:v", "libx264", "-pix_fmt", "yuv420p", str(video)], check=True)
+    cli_v, py_v = tmp_path / "cli_v", tmp_path / "py_v"
+    out = run_cli("predict", "--weights", tiny, "--input", video, "--out", cli_v)
+    assert out.returncode == 0, out.stderr
+    report = swindepth.predict(tiny, video, py_v)
+    assert report["written"] == 10 and report["video"].endswith("clip_depth.mp4")
+    assert _tree(cli_v) == _tree(py_v) and "clip_depth.mp4" in _tree(py_v)

@@ -1,5 +1,5 @@
 //! `swindepth bench`: the depth network's forward and the full training step timed on a
-//! device (the numbers of the README's performance and GPU sections).
+//! device (the numbers of docs/performance.md and docs/gpu.md).
 
 use std::path::PathBuf;
 

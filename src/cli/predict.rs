@@ -1,11 +1,10 @@
-//! `swindepth predict`: disparity pictures (and arrays) for an image or a folder of images,
-//! named as Monodepth2's `test_simple.py` names them.
+//! `swindepth predict`: its flags, progress and summary; the work is the library's
+//! ([`crate::predict::files`]).
 
-use std::ffi::{OsStr, OsString};
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 use crate::predict::Predictor;
-use anyhow::{Context, Result};
+use anyhow::Result;
 use clap::Args;
 
 #[derive(Args)]
@@ -44,346 +43,35 @@ pub struct PredictArgs {
     device: super::DeviceArgs,
 }
 
-/// Whether `p` has an image extension (jpg, jpeg, png, any case).
-fn has_image_ext(p: &Path) -> bool {
-    let ext = p.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase);
-    matches!(ext.as_deref(), Some("jpg" | "jpeg" | "png"))
-}
-
-/// Whether `p` is one of predict's outputs (`<stem>_disp.png`).
-fn is_output(p: &Path) -> bool {
-    p.file_stem().is_some_and(|s| s.as_encoded_bytes().ends_with(b"_disp"))
-}
-
-/// The images to predict and the default output folder. In a folder, files named
-/// `*_disp.*` (predict's own outputs; `test_simple.py` skips them too) are left out, with a
-/// message.
-fn inputs(input: &Path) -> Result<(Vec<PathBuf>, PathBuf)> {
-    if input.is_dir() {
-        let entries: Vec<PathBuf> = std::fs::read_dir(input)
-            .with_context(|| format!("cannot list {}", input.display()))?
-            .filter_map(|e| e.ok().map(|e| e.path()))
-            .collect();
-        let videos = entries.iter().filter(|p| p.is_file() && crate::data::video::is_video(p)).count();
-        if videos > 0 {
-            eprintln!(
-                "skipping {videos} video(s) in {}: a folder is predicted image by image; give each video as --input",
-                input.display()
-            );
-        }
-        let files: Vec<PathBuf> = entries.into_iter().filter(|p| p.is_file() && has_image_ext(p)).collect();
-        let (outputs, mut v): (Vec<PathBuf>, Vec<PathBuf>) = files.into_iter().partition(|p| is_output(p));
-        v.sort();
-        if !outputs.is_empty() {
-            eprintln!("skipping {} files named *_disp.* in {} (predict's outputs)", outputs.len(), input.display());
-        }
-        anyhow::ensure!(!v.is_empty(), "{}: no jpg or png images", input.display());
-        Ok((v, input.to_path_buf()))
-    } else {
-        anyhow::ensure!(input.is_file(), "{}: no such image or folder", input.display());
-        Ok((vec![input.to_path_buf()], input.parent().map(PathBuf::from).unwrap_or_default()))
-    }
-}
-
-/// The output stem of each image: its file stem (as the file system has it: names that are
-/// not UTF-8 stay distinct), or `<stem>_<ext>` where two inputs share a stem (`a.png` and
-/// `a.jpg` give `a_png_disp.png` and `a_jpg_disp.png`), with `_<n>` added where that still
-/// collides: two inputs never write one output.
-fn output_stems(images: &[PathBuf]) -> Vec<OsString> {
-    let stem = |p: &PathBuf| p.file_stem().map_or_else(|| OsString::from("image"), OsString::from);
-    let stems: Vec<OsString> = images.iter().map(stem).collect();
-    let mut out: Vec<OsString> = images
-        .iter()
-        .zip(&stems)
-        .map(|(p, s)| {
-            let mut s = s.clone();
-            if stems.iter().filter(|t| **t == s).count() > 1 {
-                s.push("_");
-                s.push(p.extension().unwrap_or_default());
-            }
-            s
-        })
-        .collect();
-    for i in 0..out.len() {
-        if out[..i].contains(&out[i]) {
-            let base = out[i].clone();
-            let mut n = 2;
-            out[i] = loop {
-                let mut candidate = base.clone();
-                candidate.push(format!("_{n}"));
-                if !out.contains(&candidate) {
-                    break candidate;
-                }
-                n += 1;
-            };
-        }
-    }
-    out
-}
-
-/// `name` followed by `suffix` (an output file name from an output stem).
-fn with_suffix(name: &OsStr, suffix: &str) -> OsString {
-    let mut s = name.to_os_string();
-    s.push(suffix);
-    s
-}
-
-/// What to write per image besides its disparity picture.
-struct Outputs {
-    npy: bool,
-    /// `--ply`: the camera given on the command line.
-    ply: bool,
-    intrinsics: Option<[f64; 4]>,
-    /// The run's learned intrinsics (`intrinsics.json` beside the weights), where they are.
-    learned: Option<PathBuf>,
-}
-
-/// The camera of `input` for `--ply`: `--intrinsics`, else `<stem>.cam.txt` beside it, else
-/// `cam.txt` in its folder, else the run's learned intrinsics.
-fn camera(outputs: &Outputs, input: &Path, size: (usize, usize)) -> Result<[f64; 4]> {
-    if let Some(k) = outputs.intrinsics {
-        crate::data::sequences::check_principal_point(&k, size)
-            .with_context(|| format!("--intrinsics for {}", input.display()))?;
-        return Ok(k);
-    }
-    let own = with_suffix(input.file_stem().unwrap_or_default(), ".cam.txt");
-    let folder =
-        if input.is_dir() { input.to_path_buf() } else { input.parent().map(PathBuf::from).unwrap_or_default() };
-    for cam in [input.with_file_name(own), folder.join("cam.txt")] {
-        if cam.is_file() {
-            return crate::data::sequences::read_cam_txt(&cam, size);
-        }
-    }
-    if let Some(learned) = &outputs.learned {
-        return crate::data::sequences::read_intrinsics_json(learned, size);
-    }
-    anyhow::bail!(
-        "{}: --ply needs the camera: --intrinsics fx,fy,cx,cy, SC-Depth's 3x3 K in {} or {}, or weights from a run \
-         that learned it (intrinsics.json beside them)",
-        input.display(),
-        input.with_file_name(with_suffix(input.file_stem().unwrap_or_default(), ".cam.txt")).display(),
-        folder.join("cam.txt").display()
-    )
-}
-
-/// `<stem>_disp.png` and, as asked, `<stem>_disp.npy` and `<stem>.ply` of one image and its
-/// disparity.
-fn write_outputs(
-    predictor: &Predictor,
-    img: &image::RgbImage,
-    disp: &crate::map::Map,
-    out: &Path,
-    stem: &OsStr,
-    outputs: &Outputs,
-    k: Option<[f64; 4]>,
-) -> Result<()> {
-    let rgb = crate::viz::colorize(disp);
-    crate::io::save_rgb_png(&out.join(with_suffix(stem, "_disp.png")), disp.width, disp.height, &rgb)?;
-    if outputs.npy {
-        let path = out.join(with_suffix(stem, "_disp.npy"));
-        crate::io::write_npy_f32(&path, &[disp.height, disp.width], &disp.data)?;
-    }
-    if let Some(k) = k {
-        let (points, colours) = crate::predict::point_cloud(img, &predictor.depth(disp), k);
-        crate::io::write_ply(&out.join(with_suffix(stem, ".ply")), &points, &colours)?;
-    }
-    Ok(())
-}
-
-/// The three-stage pipeline of predict: `produce` reads (or decodes) on its own thread and
-/// hands each item with its image (or the error reading it) to the network, which runs them
-/// `batch` at a time ([`Predictor::disparities`]) on this thread; `consume` writes each
-/// result in input order on a third thread. The first error of `produce` or `consume` stops
-/// all three (the channels close) and is returned; an `Err` image is handed on to `consume`
-/// (a folder's unreadable image is its error, not the run's).
-fn pipeline<T: Send>(
-    predictor: &Predictor,
-    batch: usize,
-    produce: impl FnOnce(&mut dyn FnMut(T, Result<image::RgbImage>) -> Result<()>) -> Result<()> + Send,
-    mut consume: impl FnMut(T, Result<(image::RgbImage, crate::map::Map)>) -> Result<()> + Send,
-) -> Result<()> {
-    use std::sync::mpsc::{Receiver, SyncSender, sync_channel};
-    type Computed<T> = (T, Result<(image::RgbImage, crate::map::Map)>);
-    let (to_net, from_reader): (SyncSender<(T, Result<image::RgbImage>)>, Receiver<_>) = sync_channel(2 * batch);
-    let (to_writer, from_net): (SyncSender<Computed<T>>, Receiver<Computed<T>>) = sync_channel(2 * batch);
-    std::thread::scope(|scope| {
-        let reader = scope.spawn(move || {
-            produce(&mut |item, img| to_net.send((item, img)).map_err(|_| anyhow::anyhow!("predict stopped")))
-        });
-        let writer = scope.spawn(move || -> Result<()> {
-            for (item, result) in from_net {
-                consume(item, result)?;
-            }
-            Ok(())
-        });
-        // The network: gather up to `batch` images (waiting for the reader), run them, pass
-        // them on in order; an unreadable image goes on after the batch before it.
-        let network = || -> Result<()> {
-            let mut pending: Vec<(T, image::RgbImage)> = Vec::with_capacity(batch);
-            let flush = |pending: &mut Vec<(T, image::RgbImage)>| -> Result<()> {
-                if pending.is_empty() {
-                    return Ok(());
-                }
-                let (items, imgs): (Vec<T>, Vec<image::RgbImage>) = pending.drain(..).unzip();
-                let disps = predictor.disparities(imgs.clone());
-                for ((item, img), disp) in items.into_iter().zip(imgs).zip(disps) {
-                    to_writer.send((item, Ok((img, disp)))).map_err(|_| anyhow::anyhow!("predict stopped"))?;
-                }
-                Ok(())
-            };
-            for (item, img) in &from_reader {
-                match img {
-                    Ok(img) => {
-                        pending.push((item, img));
-                        if pending.len() == batch {
-                            flush(&mut pending)?;
-                        }
-                    }
-                    Err(e) => {
-                        flush(&mut pending)?;
-                        to_writer.send((item, Err(e))).map_err(|_| anyhow::anyhow!("predict stopped"))?;
-                    }
-                }
-            }
-            flush(&mut pending)
-        };
-        let net = network();
-        drop(from_reader);
-        drop(to_writer);
-        let read = reader.join().expect("the reader thread does not panic");
-        let written = writer.join().expect("the writer thread does not panic");
-        // The writer's error first (it is why the others stopped), then the reader's.
-        written.and(read).and(net)
-    })
-}
-
-/// Every frame of a video: `<stem>_<index>_disp.png` (and `.npy`, `.ply`), and
-/// `<stem>_depth.mp4`: each frame above its disparity in magma, at the frames' own times.
-fn predict_video(
-    predictor: &Predictor,
-    path: &Path,
-    out: &Path,
-    outputs: &Outputs,
-    batch: usize,
-) -> Result<(u64, PathBuf)> {
-    let stem = path.file_stem().unwrap_or_default().to_os_string();
-    let video = out.join(with_suffix(&stem, "_depth.mp4"));
-    let pb = super::bar(0, "predicting");
-    let mut writer: Option<crate::data::video::VideoWriter> = None;
-    // The camera before any work: its checks need only the frame size.
-    let k = match outputs.ply {
-        true => Some(camera(outputs, path, crate::data::video::frame_size(path)?)?),
-        false => None,
-    };
-    let produce = |send: &mut dyn FnMut((usize, f64), Result<image::RgbImage>) -> Result<()>| {
-        let info = crate::data::video::decode(path, &mut |i, t, img| send((i, t), Ok(img)))?;
-        for note in info.notes(path) {
-            eprintln!("{note}");
-        }
-        Ok(())
-    };
-    let consume = |(i, t): (usize, f64), result: Result<(image::RgbImage, crate::map::Map)>| -> Result<()> {
-        let (img, disp) = result?;
-        let (w, h) = (img.width() as usize, img.height() as usize);
-        let frame_stem = with_suffix(&stem, &format!("_{i:06}"));
-        write_outputs(predictor, &img, &disp, out, &frame_stem, outputs, k)?;
-        // H.264 needs even sizes: the last odd row or column is left out of the video.
-        let (ew, eh) = (w & !1, h & !1);
-        if writer.is_none() {
-            writer = Some(crate::data::video::VideoWriter::create(&video, ew, 2 * eh, 30.0)?);
-        }
-        let magma = image::RgbImage::from_raw(w as u32, h as u32, crate::viz::colorize(&disp))
-            .expect("a picture of the frame's size");
-        let mut both = image::RgbImage::new(ew as u32, 2 * eh as u32);
-        image::imageops::replace(
-            &mut both,
-            &image::imageops::crop_imm(&img, 0, 0, ew as u32, eh as u32).to_image(),
-            0,
-            0,
-        );
-        image::imageops::replace(
-            &mut both,
-            &image::imageops::crop_imm(&magma, 0, 0, ew as u32, eh as u32).to_image(),
-            0,
-            eh as i64,
-        );
-        writer.as_mut().expect("created above").push(&both, t)?;
-        pb.set_length(i as u64 + 1);
-        pb.set_position(i as u64 + 1);
-        Ok(())
-    };
-    pipeline(predictor, batch, produce, consume)?;
-    pb.finish_and_clear();
-    let frames = writer.context("no frames")?.finish()?;
-    Ok((frames, video))
-}
-
 pub fn run(args: PredictArgs) -> Result<()> {
-    if let Some(k) = &args.intrinsics {
-        anyhow::ensure!(
-            k.iter().all(|v| v.is_finite()) && k[0] > 0.0 && k[1] > 0.0,
-            "--intrinsics fx,fy,cx,cy: the focal lengths must be positive numbers, got {k:?}"
-        );
-    }
-    let predictor = Predictor::load(&args.weights, &args.device.open()?)?;
-    let batch = args.batch as usize;
+    use crate::predict::files::{Hooks, Outputs, predict_files};
     let outputs = Outputs {
         npy: args.save_npy,
         ply: args.ply,
         intrinsics: args.intrinsics.as_ref().map(|k| [k[0], k[1], k[2], k[3]]),
         learned: Some(args.weights.with_file_name("intrinsics.json")).filter(|p| p.is_file()),
     };
-    if args.input.is_file() && crate::data::video::is_video(&args.input) {
-        let out = args.out.clone().unwrap_or_else(|| args.input.parent().map(PathBuf::from).unwrap_or_default());
-        std::fs::create_dir_all(&out).with_context(|| format!("cannot create {}", out.display()))?;
-        let (frames, video) = predict_video(&predictor, &args.input, &out, &outputs, batch)?;
-        println!("wrote {frames} frames' disparity maps to {} and the depth video {}", out.display(), video.display());
-        return Ok(());
-    }
-    let (images, default_out) = inputs(&args.input)?;
-    let out = args.out.unwrap_or(default_out);
-    std::fs::create_dir_all(&out).with_context(|| format!("cannot create {}", out.display()))?;
-    let pb = super::bar(images.len() as u64, "predicting");
-    if images.len() == 1 {
-        pb.set_draw_target(indicatif::ProgressDrawTarget::hidden());
-    }
-    let mut failed = 0;
-    let stems = output_stems(&images);
-    // Every image's camera before any work (the sizes from the headers): a bad --intrinsics
-    // or cam.txt is one error, not one per image after the network ran.
-    let cameras: Vec<Option<[f64; 4]>> = match outputs.ply {
-        true => images
-            .iter()
-            .map(|p| match image::image_dimensions(p) {
-                // Its read fails in the pipeline, as that image's own error.
-                Err(_) => Ok(None),
-                Ok((w, h)) => camera(&outputs, p, (w as usize, h as usize)).map(Some),
-            })
-            .collect::<Result<_>>()?,
-        false => vec![None; images.len()],
+    let predictor = Predictor::load(&args.weights, &args.device.open()?)?;
+    let pb = super::bar(0, "predicting");
+    let (pb_message, pb_progress) = (pb.clone(), pb.clone());
+    let message = move |m: &str| pb_message.suspend(|| eprintln!("{m}"));
+    let progress = move |done: u64, total: u64| {
+        pb_progress.set_length(total.max(done));
+        pb_progress.set_position(done);
     };
-    let produce = |send: &mut dyn FnMut(usize, Result<image::RgbImage>) -> Result<()>| {
-        for (i, path) in images.iter().enumerate() {
-            crate::stop::check()?;
-            send(i, crate::io::open_rgb8(path))?;
-        }
-        Ok(())
-    };
-    let consume = |i: usize, result: Result<(image::RgbImage, crate::map::Map)>| {
-        let written = result.and_then(|(img, disp)| {
-            anyhow::ensure!(!outputs.ply || cameras[i].is_some(), "{}: no readable header", images[i].display());
-            write_outputs(&predictor, &img, &disp, &out, &stems[i], &outputs, cameras[i])
-        });
-        if let Err(e) = written {
-            pb.suspend(|| eprintln!("error: {e:#}"));
-            failed += 1;
-        }
-        pb.inc(1);
-        Ok(())
-    };
-    pipeline(&predictor, batch, produce, consume)?;
+    let hooks = Hooks { message: &message, progress: &progress };
+    let report = predict_files(&predictor, &args.input, args.out.as_deref(), &outputs, args.batch as usize, &hooks)?;
     pb.finish_and_clear();
-    println!("wrote {} disparity maps to {}", images.len() - failed, out.display());
-    anyhow::ensure!(failed == 0, "{failed} of {} images failed", images.len());
+    match &report.video {
+        Some(video) => println!(
+            "wrote {} frames' disparity maps to {} and the depth video {}",
+            report.written,
+            report.out.display(),
+            video.display()
+        ),
+        None => println!("wrote {} disparity maps to {}", report.written, report.out.display()),
+    }
+    let n = report.written + report.failed.len();
+    anyhow::ensure!(report.failed.is_empty(), "{} of {n} images failed", report.failed.len());
     Ok(())
 }

@@ -589,6 +589,92 @@ impl Selector {
     }
 }
 
+/// The frames a sequence keeps, as read: each kept frame's pixels, index among the stored
+/// ones, stem and time, and what was read beside them.
+#[derive(Default)]
+struct Kept {
+    frames: Vec<FrameData>,
+    stored_index: Vec<usize>,
+    stems: Vec<String>,
+    times: Vec<f64>,
+    stored_size: (usize, usize),
+    depth_dir: Option<PathBuf>,
+    poses_file: Option<PathBuf>,
+    speeds_file: Option<PathBuf>,
+    notes: Vec<String>,
+}
+
+impl Kept {
+    fn push(&mut self, data: FrameData, time: f64, index: usize, stem: String) {
+        self.frames.push(data);
+        self.times.push(time);
+        self.stored_index.push(index);
+        self.stems.push(stem);
+    }
+}
+
+/// A folder of frames read once: every frame's size checked, static frames found.
+fn read_folder(opts: &SequenceOptions, path: &Path, selector: &mut Selector) -> Result<Kept> {
+    let files = image_files(path)?;
+    let first = files.first().with_context(|| format!("{}: no png/jpg frames", path.display()))?;
+    let (w0, h0) = image::image_dimensions(first).with_context(|| format!("cannot read {}", first.display()))?;
+    ensure!(
+        opts.fps.is_none() || opts.source_fps.is_some(),
+        "{}: --fps needs --source-fps for image folders (their frames have no timestamps)",
+        path.display()
+    );
+    let mut kept = Kept { stored_size: (w0 as usize, h0 as usize), ..Kept::default() };
+    for (i, f) in files.iter().enumerate() {
+        crate::stop::check()?;
+        let img = crate::io::open_rgb8(f)?;
+        ensure!(
+            (img.width(), img.height()) == (w0, h0),
+            "{}: {} is {}x{}, the first frame {} is {w0}x{h0}: a sequence's frames share one size",
+            path.display(),
+            f.file_name().unwrap_or_default().to_string_lossy(),
+            img.width(),
+            img.height(),
+            first.file_name().unwrap_or_default().to_string_lossy()
+        );
+        let time = i as f64 / opts.source_fps.unwrap_or(1.0);
+        if selector.keep(time, &img) {
+            let stem = f.file_stem().unwrap_or_default().to_string_lossy().into_owned();
+            kept.push(FrameData::File(f.clone()), time, i, stem);
+        }
+    }
+    let d = path.join("depth");
+    kept.depth_dir = d.is_dir().then_some(d);
+    kept.poses_file = Some(path.join("poses.txt")).filter(|p| p.is_file());
+    kept.speeds_file = Some(path.join("speeds.txt")).filter(|p| p.is_file());
+    Ok(kept)
+}
+
+/// A video decoded once: its kept frames cropped and resized to the training size.
+fn read_video(path: &Path, (width, height): (usize, usize), selector: &mut Selector) -> Result<Kept> {
+    let mut kept = Kept::default();
+    let (mut size, mut crop) = (None, (0, 0, 0, 0));
+    let info = super::video::decode(path, &mut |i, time, img| {
+        let s = (img.width() as usize, img.height() as usize);
+        if size.is_none() {
+            size = Some(s);
+            crop = centre_crop(s, (width, height));
+        }
+        if selector.keep(time, &img) {
+            let (x0, y0, w, h) = crop;
+            let cropped = image::imageops::crop_imm(&img, x0 as u32, y0 as u32, w as u32, h as u32).to_image();
+            let data = FrameData::Decoded(Arc::new(crate::io::resize_lanczos(cropped, width, height)));
+            kept.push(data, time, i, format!("{i:06}"));
+        }
+        Ok(())
+    })?;
+    kept.notes = info.notes(path);
+    kept.stored_size = size.with_context(|| format!("{}: no frames", path.display()))?;
+    let stem = path.file_stem().unwrap_or_default().to_string_lossy();
+    kept.poses_file = Some(path.with_file_name(format!("{stem}.poses.txt"))).filter(|p| p.is_file());
+    kept.speeds_file = Some(path.with_file_name(format!("{stem}.speeds.txt"))).filter(|p| p.is_file());
+    Ok(kept)
+}
+
 /// Opens sequence `path` of folder `dir` for training at `width x height`: every frame is
 /// read once (sizes checked, static frames found; a video is decoded and kept at the
 /// training size).
@@ -597,72 +683,12 @@ pub fn open_sequence(
     dir: &Path,
     name: &str,
     path: &Path,
-    (width, height): (usize, usize),
+    size: (usize, usize),
 ) -> Result<Sequence> {
     let mut selector = Selector::new(opts);
-    let (mut frames, mut stored_index, mut stems, mut times) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
-    let (stored_size, depth_dir, poses_file, speeds_file);
-    let mut notes = Vec::new();
-    if path.is_dir() {
-        let files = image_files(path)?;
-        let first = files.first().with_context(|| format!("{}: no png/jpg frames", path.display()))?;
-        let (w0, h0) = image::image_dimensions(first).with_context(|| format!("cannot read {}", first.display()))?;
-        stored_size = (w0 as usize, h0 as usize);
-        ensure!(
-            opts.fps.is_none() || opts.source_fps.is_some(),
-            "{}: --fps needs --source-fps for image folders (their frames have no timestamps)",
-            path.display()
-        );
-        for (i, f) in files.iter().enumerate() {
-            crate::stop::check()?;
-            let img = crate::io::open_rgb8(f)?;
-            ensure!(
-                (img.width(), img.height()) == (w0, h0),
-                "{}: {} is {}x{}, the first frame {} is {w0}x{h0}: a sequence's frames share one size",
-                path.display(),
-                f.file_name().unwrap_or_default().to_string_lossy(),
-                img.width(),
-                img.height(),
-                first.file_name().unwrap_or_default().to_string_lossy()
-            );
-            let time = i as f64 / opts.source_fps.unwrap_or(1.0);
-            if selector.keep(time, &img) {
-                frames.push(FrameData::File(f.clone()));
-                times.push(time);
-                stored_index.push(i);
-                stems.push(f.file_stem().unwrap_or_default().to_string_lossy().into_owned());
-            }
-        }
-        let d = path.join("depth");
-        depth_dir = d.is_dir().then_some(d);
-        poses_file = Some(path.join("poses.txt")).filter(|p| p.is_file());
-        speeds_file = Some(path.join("speeds.txt")).filter(|p| p.is_file());
-    } else {
-        let mut size = None;
-        let mut crop = (0, 0, 0, 0);
-        let info = super::video::decode(path, &mut |i, time, img| {
-            let s = (img.width() as usize, img.height() as usize);
-            if size.is_none() {
-                size = Some(s);
-                crop = centre_crop(s, (width, height));
-            }
-            if selector.keep(time, &img) {
-                let (x0, y0, w, h) = crop;
-                let cropped = image::imageops::crop_imm(&img, x0 as u32, y0 as u32, w as u32, h as u32).to_image();
-                frames.push(FrameData::Decoded(Arc::new(crate::io::resize_lanczos(cropped, width, height))));
-                times.push(time);
-                stored_index.push(i);
-                stems.push(format!("{i:06}"));
-            }
-            Ok(())
-        })?;
-        notes = info.notes(path);
-        stored_size = size.with_context(|| format!("{}: no frames", path.display()))?;
-        depth_dir = None;
-        let stem = path.file_stem().unwrap_or_default().to_string_lossy();
-        poses_file = Some(path.with_file_name(format!("{stem}.poses.txt"))).filter(|p| p.is_file());
-        speeds_file = Some(path.with_file_name(format!("{stem}.speeds.txt"))).filter(|p| p.is_file());
-    }
+    let kept =
+        if path.is_dir() { read_folder(opts, path, &mut selector)? } else { read_video(path, size, &mut selector)? };
+    let Kept { frames, stored_index, stems, times, stored_size, depth_dir, poses_file, speeds_file, notes } = kept;
     let needed = stored_index.last().map_or(0, |&i| i + 1);
     // An image folder's frame times need its rate: without it, its speeds give no distance.
     let timed = !path.is_dir() || opts.source_fps.is_some();
@@ -705,7 +731,7 @@ pub fn open_sequence(
         k_source,
         k_reference,
         stored_size,
-        crop: centre_crop(stored_size, (width, height)),
+        crop: centre_crop(stored_size, size),
         poses,
         speeds,
         speeds_without_rate,

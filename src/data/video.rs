@@ -249,9 +249,9 @@ impl Mp4H264 {
         }))
     }
 
-    fn decode(mut self, path: &Path, frame: &mut dyn FnMut(usize, f64, RgbImage) -> Result<()>) -> Result<VideoInfo> {
+    /// OpenH264's decoder, fed the track's parameter sets.
+    fn decoder(&self, path: &Path) -> Result<openh264::decoder::Decoder> {
         use openh264::decoder::{Decoder, DecoderConfig, Flush};
-        use openh264::formats::YUVSource;
         // Without flushing after each packet: B-frames are reordered inside the decoder, and
         // a flush there breaks the reference list (measured on libx264's defaults).
         let config = DecoderConfig::new().flush_after_decode(Flush::NoFlush);
@@ -260,6 +260,12 @@ impl Mp4H264 {
         decoder
             .decode(&self.parameter_sets)
             .map_err(|e| anyhow::anyhow!("{}: bad H.264 parameter sets: {e}", path.display()))?;
+        Ok(decoder)
+    }
+
+    fn decode(mut self, path: &Path, frame: &mut dyn FnMut(usize, f64, RgbImage) -> Result<()>) -> Result<VideoInfo> {
+        use openh264::formats::YUVSource;
+        let mut decoder = self.decoder(path)?;
         // Composition times in media ticks (decode time plus the sample's offset), kept
         // sorted: frames leave the decoder in display order, so the n-th frame out is shown
         // at the n-th smallest time read so far.
@@ -328,20 +334,26 @@ impl Mp4H264 {
             decoded,
             self.samples
         );
-        let (w, h) = size.with_context(|| format!("{}: no frame", path.display()))?;
+        let size = size.with_context(|| format!("{}: no frame", path.display()))?;
         ensure!(!shown.is_empty(), "{}: its edit list presents none of its {decoded} frames", path.display());
-        let (width, height) = if rotation % 180 == 90 { (h, w) } else { (w, h) };
-        let span = (shown[shown.len() - 1] - shown[0]) as f64 / timescale;
+        Ok(self.info(size, &shown, decoded))
+    }
+
+    /// What was read: the frames as shown (`size` as stored), at the times `shown` (media
+    /// ticks) of the `decoded` ones.
+    fn info(&self, (w, h): (usize, usize), shown: &[i64], decoded: usize) -> VideoInfo {
+        let (width, height) = if self.rotation % 180 == 90 { (h, w) } else { (w, h) };
+        let span = (shown[shown.len() - 1] - shown[0]) as f64 / self.timescale;
         let fps = if shown.len() > 1 && span > 0.0 { (shown.len() - 1) as f64 / span } else { 0.0 };
-        Ok(VideoInfo {
+        VideoInfo {
             width,
             height,
             fps,
             frames: shown.len(),
             trimmed: decoded - shown.len(),
-            rotation,
+            rotation: self.rotation,
             ignored_tracks: self.ignored_tracks,
-        })
+        }
     }
 }
 
@@ -375,40 +387,7 @@ fn decode_ffmpeg(
             path.display()
         )
     };
-    let probe = Command::new("ffprobe")
-        .args(["-v", "error", "-select_streams", "v", "-show_entries"])
-        .args(["stream=width,height,avg_frame_rate:stream_side_data=rotation", "-of", "json"])
-        .arg(path)
-        .output()
-        .map_err(|_| missing("ffprobe"))?;
-    ensure!(
-        probe.status.success(),
-        "{}: not a readable video: {}",
-        path.display(),
-        String::from_utf8_lossy(&probe.stderr).trim()
-    );
-    let probed: serde_json::Value = serde_json::from_slice(&probe.stdout)
-        .with_context(|| format!("{}: ffprobe's report is not JSON", path.display()))?;
-    let streams = probed["streams"].as_array().cloned().unwrap_or_default();
-    let Some(stream) = streams.first() else { bail!("{}: no video stream", path.display()) };
-    let (width, height) = match (stream["width"].as_u64(), stream["height"].as_u64()) {
-        (Some(w), Some(h)) if w > 0 && h > 0 => (w as usize, h as usize),
-        _ => bail!("{}: no video stream", path.display()),
-    };
-    // ffmpeg turns the frames upright (its autorotation); its side data gives the display
-    // matrix's angle counter-clockwise.
-    let ccw =
-        stream["side_data_list"].as_array().into_iter().flatten().find_map(|d| d["rotation"].as_f64()).unwrap_or(0.0);
-    let rotation = ((-ccw / 90.0).round() as i64).rem_euclid(4) as u16 * 90;
-    let (width, height) = if rotation % 180 == 90 { (height, width) } else { (width, height) };
-    let fps = stream["avg_frame_rate"]
-        .as_str()
-        .and_then(|r| {
-            let (a, b) = r.split_once('/').unwrap_or((r, "1"));
-            Some(a.parse::<f64>().ok()? / b.parse::<f64>().ok()?)
-        })
-        .filter(|f| f.is_finite() && *f > 0.0)
-        .with_context(|| format!("{}: the video stream has no frame rate", path.display()))?;
+    let Probed { width, height, fps, rotation, streams } = probe(path, &missing)?;
     let mut child = Command::new("ffmpeg")
         .args(["-v", "error", "-nostdin", "-i"])
         .arg(path)
@@ -453,7 +432,56 @@ fn decode_ffmpeg(
         errors.trim()
     );
     ensure!(n > 0, "{}: no frame decodes", path.display());
-    Ok(VideoInfo { width, height, fps, frames: n, trimmed: 0, rotation, ignored_tracks: streams.len() - 1 })
+    Ok(VideoInfo { width, height, fps, frames: n, trimmed: 0, rotation, ignored_tracks: streams - 1 })
+}
+
+/// What ffprobe says of a file's first video stream: its frame size as ffmpeg outputs it
+/// (turned upright), frame rate and display rotation, and how many video streams there are.
+struct Probed {
+    width: usize,
+    height: usize,
+    fps: f64,
+    rotation: u16,
+    streams: usize,
+}
+
+/// Asks `ffprobe` about `path` (`missing`: the error where it is not installed).
+fn probe(path: &Path, missing: &dyn Fn(&str) -> anyhow::Error) -> Result<Probed> {
+    let probe = Command::new("ffprobe")
+        .args(["-v", "error", "-select_streams", "v", "-show_entries"])
+        .args(["stream=width,height,avg_frame_rate:stream_side_data=rotation", "-of", "json"])
+        .arg(path)
+        .output()
+        .map_err(|_| missing("ffprobe"))?;
+    ensure!(
+        probe.status.success(),
+        "{}: not a readable video: {}",
+        path.display(),
+        String::from_utf8_lossy(&probe.stderr).trim()
+    );
+    let probed: serde_json::Value = serde_json::from_slice(&probe.stdout)
+        .with_context(|| format!("{}: ffprobe's report is not JSON", path.display()))?;
+    let streams = probed["streams"].as_array().cloned().unwrap_or_default();
+    let Some(stream) = streams.first() else { bail!("{}: no video stream", path.display()) };
+    let (width, height) = match (stream["width"].as_u64(), stream["height"].as_u64()) {
+        (Some(w), Some(h)) if w > 0 && h > 0 => (w as usize, h as usize),
+        _ => bail!("{}: no video stream", path.display()),
+    };
+    // ffmpeg turns the frames upright (its autorotation); its side data gives the display
+    // matrix's angle counter-clockwise.
+    let ccw =
+        stream["side_data_list"].as_array().into_iter().flatten().find_map(|d| d["rotation"].as_f64()).unwrap_or(0.0);
+    let rotation = ((-ccw / 90.0).round() as i64).rem_euclid(4) as u16 * 90;
+    let (width, height) = if rotation % 180 == 90 { (height, width) } else { (width, height) };
+    let fps = stream["avg_frame_rate"]
+        .as_str()
+        .and_then(|r| {
+            let (a, b) = r.split_once('/').unwrap_or((r, "1"));
+            Some(a.parse::<f64>().ok()? / b.parse::<f64>().ok()?)
+        })
+        .filter(|f| f.is_finite() && *f > 0.0)
+        .with_context(|| format!("{}: the video stream has no frame rate", path.display()))?;
+    Ok(Probed { width, height, fps, rotation, streams: streams.len() })
 }
 
 /// Reads until `buf` is full or the stream ends; the bytes read.

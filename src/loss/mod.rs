@@ -12,6 +12,7 @@ pub mod classification;
 pub mod feature_metric;
 pub mod objective;
 pub mod reprojection;
+pub mod scales;
 pub mod smoothness;
 pub mod supervision;
 pub mod velocity;

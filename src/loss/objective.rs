@@ -14,16 +14,7 @@ use crate::ops::grid_sample::grid_sample_border;
 use crate::ops::projection::project_depth;
 use crate::ops::resize::resize;
 
-/// How the per-scale losses are summed.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum ScaleWeighting {
-    /// The official SwinDepth code: scale `s` weighted by `10^-s`, the sum divided by 1.111.
-    #[default]
-    Official,
-    /// Monodepth2: the mean over scales.
-    Monodepth2,
-}
+pub use super::scales::{ScaleWeighting, combine_scales};
 
 /// Options of the objective (Monodepth2's defaults).
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -208,24 +199,4 @@ pub fn warp_grid(depth: &Tensor<4>, pose: &Tensor<3>, frames: &Frames) -> Tensor
         (frames.inv_k.clone(), frames.k.clone().matmul(pose.clone()))
     };
     project_depth(depth.clone(), inv_k, p.slice([0..b, 0..3, 0..4]))
-}
-
-/// Sums per-scale losses with the chosen weighting.
-pub fn combine_scales(per_scale: &[Tensor<1>], weighting: ScaleWeighting) -> Tensor<1> {
-    assert!(!per_scale.is_empty(), "combine_scales: no scales");
-    match weighting {
-        ScaleWeighting::Monodepth2 => {
-            let sum = per_scale.iter().cloned().reduce(|a, b| a + b).expect("non-empty");
-            sum.div_scalar(per_scale.len() as f32)
-        }
-        ScaleWeighting::Official => {
-            let sum = per_scale
-                .iter()
-                .enumerate()
-                .map(|(s, l)| l.clone().mul_scalar(10f32.powi(-(s as i32))))
-                .reduce(|a, b| a + b)
-                .expect("non-empty");
-            sum.div_scalar(1.111)
-        }
-    }
 }

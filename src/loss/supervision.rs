@@ -9,11 +9,11 @@
 //! lambda 0.85 (Eigen's own lambda is 0.5; 0.85 keeps most of the scale term, so the depth is
 //! metric), per image; and BerHu, the reverse Huber of Laina et al. (3DV 2016) on the depth
 //! error, threshold a fifth of the batch's largest error. SILog is the default: chosen by
-//! measurement (README, "The demo").
+//! measurement (docs/demo.md).
 
 use burn::tensor::Tensor;
 
-use super::objective::{ScaleWeighting, combine_scales};
+use super::scales::{ScaleWeighting, combine_scales};
 use crate::geometry::disp_to_depth;
 use crate::ops::resize::resize;
 

@@ -146,6 +146,12 @@ impl NetConfig {
                 self.height.min(self.width) / MIN_POSE_SIDE
             );
         }
+        self.check_encoder()?;
+        self.check_decoder()
+    }
+
+    /// The encoder's own configuration against the input size.
+    fn check_encoder(&self) -> Result<()> {
         if let EncoderConfig::Swin(c) = &self.encoder {
             ensure!(c.embed_dim > 0 && c.window_size > 0, "Swin encoder: embed_dim and window must be positive");
             ensure!(
@@ -180,6 +186,11 @@ impl NetConfig {
             );
             ensure!((1..=2).contains(&v.prefix_tokens), "ViT: 1 or 2 prefix tokens (class, distillation)");
         }
+        Ok(())
+    }
+
+    /// The decoder against the encoder it sits on.
+    fn check_decoder(&self) -> Result<()> {
         match (&self.encoder, &self.decoder) {
             (EncoderConfig::Resnet(_) | EncoderConfig::DilatedResnet(_), DecoderConfig::Dcmnet(_)) => {
                 bail!(

@@ -171,8 +171,8 @@ pub fn batch_loss(
 /// feature-metric error) and its own loss on all of them (reconstruction, discriminative,
 /// convergent), from one pass at the frames' resolution. (At half resolution, with the loss on
 /// the target alone and the error at the finest scale only, the step cost 1.1-1.3x the
-/// photometric one instead of 2.4-2.6x, but the near band no longer improved: README, "The
-/// demo".)
+/// photometric one instead of 2.4-2.6x, but the near band no longer improved:
+/// docs/demo.md.)
 fn frame_features(net: &FeatureNet, frames: &Frames) -> (FrameFeatures, Tensor<1>) {
     let images: Vec<Tensor<4>> = std::iter::once(&frames.target).chain(&frames.sources).cloned().collect();
     let all = Tensor::cat(images, 0);

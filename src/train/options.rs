@@ -99,8 +99,8 @@ pub struct TrainOptions {
 }
 
 /// The learned intrinsics' rate against the networks' without `--intrinsics-learning-rate`:
-/// four numbers that every sample informs move faster than a network's weights (README,
-/// "Your own camera").
+/// four numbers that every sample informs move faster than a network's weights
+/// (docs/own-camera.md).
 pub const INTRINSICS_RATE_FACTOR: f64 = 10.0;
 
 /// `weights_init` as written before it took several files (one path or null) or as a list.
@@ -131,6 +131,13 @@ fn default_keep() -> usize {
 impl TrainOptions {
     /// Checks what training needs of the options before anything is read.
     pub fn check(&self) -> Result<()> {
+        self.check_schedule()?;
+        self.check_objective()?;
+        self.check_frames()
+    }
+
+    /// The budget, the rates and the run's bookkeeping.
+    fn check_schedule(&self) -> Result<()> {
         ensure!(self.batch_size > 0, "--batch-size must be at least 1");
         ensure!(self.epochs > 0, "--epochs must be at least 1");
         ensure!(self.learning_rate.is_finite() && self.learning_rate > 0.0, "the learning rate must be positive");
@@ -144,6 +151,19 @@ impl TrainOptions {
             self.max_minutes.is_none_or(|m| m.is_finite() && m > 0.0),
             "--max-minutes must be a positive number of minutes"
         );
+        ensure!(
+            self.pose_learning_rate.is_none_or(|r| r.is_finite() && r > 0.0),
+            "--pose-learning-rate must be positive"
+        );
+        ensure!(
+            self.intrinsics_learning_rate.is_none_or(|r| r.is_finite() && r > 0.0),
+            "--intrinsics-learning-rate must be positive"
+        );
+        Ok(())
+    }
+
+    /// The objective's weights, the depth range and the start priors.
+    fn check_objective(&self) -> Result<()> {
         let (lo, hi) = (self.objective.min_depth, self.objective.max_depth);
         ensure!(
             lo.is_finite() && hi.is_finite() && lo > 0.0 && lo < hi,
@@ -156,14 +176,6 @@ impl TrainOptions {
         ensure!(
             self.objective.velocity_weight.is_finite() && self.objective.velocity_weight >= 0.0,
             "--velocity-weight must be a non-negative number"
-        );
-        ensure!(
-            self.pose_learning_rate.is_none_or(|r| r.is_finite() && r > 0.0),
-            "--pose-learning-rate must be positive"
-        );
-        ensure!(
-            self.intrinsics_learning_rate.is_none_or(|r| r.is_finite() && r > 0.0),
-            "--intrinsics-learning-rate must be positive"
         );
         ensure!(
             self.initial_depth.is_none_or(|d| d > lo && d < hi),
@@ -185,6 +197,13 @@ impl TrainOptions {
             fm == 0.0 || supervision.self_supervised(),
             "--feature-metric goes with the view-synthesis loss: --supervision both, not depth"
         );
+        Ok(())
+    }
+
+    /// The data (sequences), the frames a sample reads, the networks and the memory a step
+    /// needs.
+    fn check_frames(&self) -> Result<()> {
+        let supervision = self.objective.supervision;
         if let Some(seq) = &self.sequences {
             seq.check()?;
             ensure!(
@@ -340,13 +359,13 @@ impl Preset {
         match self {
             Preset::Paper => paper,
             // The demo starts from a driving camera's priors, measured on the demo world
-            // (README, "The demo"): disparity heads at 10 m and the pose network at 1 m
+            // (docs/demo.md): disparity heads at 10 m and the pose network at 1 m
             // forward per frame (KITTI: about 1 m at 10 Hz). From the official start (0.2 m,
             // no motion) the pose network settled on a lateral motion and abs_rel stayed
             // near 0.46; from these it finds the forward motion in the first epoch (0.24).
             // FeatDepth's feature-metric term (weight 1): on the demo world it moved every
-            // comparison measured (monocular seeds 0 and 1, velocity, exact poses; README,
-            // "The supervised ceiling"), the near band most, at 2.4-2.6x the step.
+            // comparison measured (monocular seeds 0 and 1, velocity, exact poses;
+            // docs/demo.md, "The supervised ceiling"), the near band most, at 2.4-2.6x the step.
             Preset::Demo => TrainOptions {
                 net: demo_net(),
                 objective: ObjectiveOptions { feature_metric: 1.0, ..paper.objective },

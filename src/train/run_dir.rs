@@ -225,15 +225,11 @@ impl RunDir {
     pub fn check_apart_from(&self, inputs: &[Input], overwrite: bool) -> Result<()> {
         let out = resolved(&self.0)?;
         for input in inputs {
-            let p = resolved(input.path)?;
-            let relation = if p == out {
-                "is"
-            } else if p.starts_with(&out) {
-                "holds"
-            } else if overwrite && out.starts_with(&p) {
-                "lies inside"
-            } else {
-                continue;
+            // Lying inside an input matters only to --overwrite, which deletes.
+            let relation = match crate::io::relation(&out, &resolved(input.path)?) {
+                Some("lies inside") if !overwrite => continue,
+                Some(r) => r,
+                None => continue,
             };
             anyhow::bail!(
                 "the run folder {} {relation} the input {} {}: a run (and --overwrite) must not touch what it \

@@ -9,6 +9,7 @@ use anyhow::{Context, Result, ensure};
 use burn::tensor::Device;
 
 use super::monodepth2::{convert_pose_decoder, convert_resnet, convert_unet, infer_resnet};
+pub use super::official::ImportOptions;
 use super::official::{convert_dcmnet, convert_swin, infer_dcmnet, infer_swin};
 use super::pth::{Converted, Pth};
 use crate::model::network::{DecoderConfig, EncoderConfig, NetConfig, Networks};
@@ -33,13 +34,6 @@ pub enum ImportFormat {
     Official,
     /// Monodepth2: ResNet encoder + U-Net `DepthDecoder`.
     Monodepth2,
-}
-
-/// Options an import cannot infer from the weights.
-#[derive(Clone, Debug, Default)]
-pub struct ImportOptions {
-    /// DCMNet without the top-down addition (the ablation; it has no weights of its own).
-    pub no_top_down: bool,
 }
 
 /// Reads PyTorch checkpoints into networks, inferring the configuration.

@@ -3,7 +3,6 @@
 
 use anyhow::{Result, bail, ensure};
 
-use super::import::ImportOptions;
 use super::pth::{Converted, Pth};
 use crate::model::dcmnet::DcmConfig;
 use crate::model::swin::{SwinConfig, relative_position_index};
@@ -42,6 +41,13 @@ pub fn infer_swin(f: &Pth) -> Result<SwinConfig> {
         mlp_ratio: fc1[0] as f64 / embed_dim as f64,
         drop_path_rate: SwinConfig::swindepth().drop_path_rate,
     })
+}
+
+/// Options an import cannot infer from the weights.
+#[derive(Clone, Debug, Default)]
+pub struct ImportOptions {
+    /// DCMNet without the top-down addition (the ablation; it has no weights of its own).
+    pub no_top_down: bool,
 }
 
 /// The DCMNet configuration of a `depth.pth` on that encoder.

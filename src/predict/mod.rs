@@ -1,7 +1,10 @@
 //! Single-image inference as Monodepth2's `test_simple.py` does it: resize the image to the
 //! network's input size (Lanczos), run the depth network in eval mode, resize the scale-0
 //! sigmoid disparity back to the image's size (bilinear, half-pixel centres). The evaluation
-//! disparity (`scaled_disparity`) and the pose of a frame pair come from here too.
+//! disparity (`scaled_disparity`) and the pose of a frame pair come from here too; [`files`]
+//! predicts images, folders and videos into files as `swindepth predict` does.
+
+pub mod files;
 
 use std::path::Path;
 
