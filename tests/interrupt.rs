@@ -158,7 +158,8 @@ fn synth_eval_and_export_gt_stop_on_sigterm_leaving_no_output() {
     let staging = dir.0.join(".big.partial");
     interrupt(start(&argv), "synth", &|| files(&staging).len() > 4);
     assert!(!big.exists() && !staging.exists(), "synth left {:?}", files(&dir.0));
-    // A small world with LiDAR, and a split that names its test frames 20,000 times over.
+    // A small world with LiDAR, and a split that names its test frames 60,000 times over
+    // (export-gt takes about 13 s on it, eval far longer).
     let w = dir.0.join("w");
     let o = Command::new(env!("CARGO_BIN_EXE_swindepth"))
         .args(["synth", "--drives", "2", "--frames", "6", "--width", "64", "--height", "32", "--out"])
@@ -168,7 +169,7 @@ fn synth_eval_and_export_gt_stop_on_sigterm_leaving_no_output() {
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let test = std::fs::read_to_string(w.join("splits/test_files.txt")).unwrap();
     let long = dir.0.join("long_files.txt");
-    std::fs::write(&long, test.repeat(20_000 / test.lines().count().max(1))).unwrap();
+    std::fs::write(&long, test.repeat(60_000 / test.lines().count().max(1))).unwrap();
     // export-gt (Eigen: each scan projected) and eval (a model on each image): no output.
     let gt = dir.0.join("gt.npz");
     let export = [
