@@ -106,6 +106,13 @@ pub struct Input<'a> {
     pub path: &'a Path,
 }
 
+impl<'a> Input<'a> {
+    /// The input of an optional path option, where it was given.
+    pub fn given(option: &'a str, path: &'a Option<PathBuf>) -> Option<Self> {
+        path.as_deref().map(|path| Input { option, path })
+    }
+}
+
 /// `path` made absolute and resolved as far as it exists (symbolic links, `..`), the rest
 /// appended: a path that does not exist yet compares as it will once made.
 pub fn resolved(path: &Path) -> Result<PathBuf> {

@@ -89,21 +89,20 @@ fn check_outputs(args: &EvalArgs, protocol: Option<Protocol>) -> Result<()> {
         }
         _ => args.split_file.clone(),
     };
-    fn named<'a>(option: &'a str, path: &'a Option<PathBuf>) -> Option<Input<'a>> {
-        path.as_deref().map(|path| Input { option, path })
-    }
     let inputs: Vec<Input> = [
-        named("--gt", &args.gt),
-        named("--disps", &args.disps),
-        named("--weights", &args.weights),
-        named("--data-path", &args.data_path),
-        named(if args.split_file.is_some() { "--split-file" } else { "--splits-dir" }, &list),
+        Input::given("--gt", &args.gt),
+        Input::given("--disps", &args.disps),
+        Input::given("--weights", &args.weights),
+        Input::given("--data-path", &args.data_path),
+        Input::given(if args.split_file.is_some() { "--split-file" } else { "--splits-dir" }, &list),
     ]
     .into_iter()
     .flatten()
     .collect();
-    let outputs: Vec<Input> =
-        [named("--save-disps", &args.save_disps), named("--json", &args.json)].into_iter().flatten().collect();
+    let outputs: Vec<Input> = [Input::given("--save-disps", &args.save_disps), Input::given("--json", &args.json)]
+        .into_iter()
+        .flatten()
+        .collect();
     crate::io::check_outputs_apart(&outputs, &inputs)
 }
 

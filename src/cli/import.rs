@@ -97,12 +97,15 @@ pub struct ImportSummary {
 pub fn import(args: &ImportArgs) -> Result<ImportSummary> {
     {
         use crate::io::Input;
-        let given = [("--encoder", &args.encoder), ("--depth", &args.depth), ("--pose-encoder", &args.pose_encoder)];
-        let inputs: Vec<Input> = given
-            .into_iter()
-            .chain([("--pose", &args.pose)])
-            .filter_map(|(option, p)| p.as_deref().map(|path| Input { option, path }))
-            .collect();
+        let inputs: Vec<Input> = [
+            Input::given("--encoder", &args.encoder),
+            Input::given("--depth", &args.depth),
+            Input::given("--pose-encoder", &args.pose_encoder),
+            Input::given("--pose", &args.pose),
+        ]
+        .into_iter()
+        .flatten()
+        .collect();
         crate::io::check_outputs_apart(&[Input { option: "--out", path: &args.out }], &inputs)?;
     }
     let device = burn::tensor::Device::flex();

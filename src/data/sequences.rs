@@ -95,10 +95,7 @@ impl SequenceOptions {
             self.val_fraction
         );
         match self.intrinsics {
-            Some(GivenIntrinsics::Pixels(k)) => ensure!(
-                k.iter().all(|v| v.is_finite()) && k[0] > 0.0 && k[1] > 0.0,
-                "--intrinsics fx,fy,cx,cy: the focal lengths must be positive numbers, got {k:?}"
-            ),
+            Some(GivenIntrinsics::Pixels(k)) => check_given_intrinsics(&k)?,
             Some(GivenIntrinsics::Fov(f)) => {
                 ensure!(f.is_finite() && f > 1.0 && f < 179.0, "--fov must be a field of view in degrees (1 to 179)")
             }
@@ -317,6 +314,16 @@ pub fn read_cam_txt(path: &Path, size: (usize, usize)) -> Result<[f64; 4]> {
     );
     check_principal_point(&k, size).with_context(|| path.display().to_string())?;
     Ok(k)
+}
+
+/// Checks `--intrinsics fx,fy,cx,cy` before anything is read: finite, positive focal lengths
+/// (the principal point is checked against each frame's size, [`check_principal_point`]).
+pub fn check_given_intrinsics(k: &[f64; 4]) -> Result<()> {
+    ensure!(
+        k.iter().all(|v| v.is_finite()) && k[0] > 0.0 && k[1] > 0.0,
+        "--intrinsics fx,fy,cx,cy: the focal lengths must be positive numbers, got {k:?}"
+    );
+    Ok(())
 }
 
 /// Checks that the principal point `(cx, cy)` of `k` lies inside a `w x h` frame.

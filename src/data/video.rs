@@ -7,6 +7,8 @@
 //! [`VideoWriter`] writes frames as an H.264 MP4 with the same two crates (OpenH264's encoder:
 //! Constrained Baseline, which every player reads).
 
+use std::cmp::Reverse;
+use std::collections::BinaryHeap;
 use std::io::{BufReader, Read};
 use std::path::Path;
 use std::process::{Command, Stdio};
@@ -162,11 +164,12 @@ fn matrix_rotation(abcd: (i32, i32, i32, i32)) -> Option<u16> {
     }
 }
 
-/// The presented window of a track's edit list in media ticks (`entries`: its
-/// `(segment_duration, media_time, media_rate, media_rate_fraction)`; `movie` and `media`: the
-/// two time scales): `Ok(None)` without one, `Err(why)` for lists the built-in reader does not
-/// follow (several segments, another rate).
+/// One edit list entry: `(segment_duration, media_time, media_rate, media_rate_fraction)`.
 type EditEntry = (u64, u64, u16, u16);
+
+/// The presented window of a track's edit list in media ticks (`movie` and `media`: the two
+/// time scales): `Ok(None)` without one, `Err(why)` for lists the built-in reader does not
+/// follow (several segments, another rate).
 fn edit_window(entries: &[EditEntry], movie: u32, media: u32) -> Result<Option<(i64, Option<i64>)>, String> {
     let empty = |t: u64| t == u32::MAX as u64 || t as i64 == -1;
     let segments: Vec<&EditEntry> = entries.iter().filter(|e| !empty(e.1)).collect();
@@ -266,13 +269,15 @@ impl Mp4H264 {
     fn decode(mut self, path: &Path, frame: &mut dyn FnMut(usize, f64, RgbImage) -> Result<()>) -> Result<VideoInfo> {
         use openh264::formats::YUVSource;
         let mut decoder = self.decoder(path)?;
-        // Composition times in media ticks (decode time plus the sample's offset), kept
-        // sorted: frames leave the decoder in display order, so the n-th frame out is shown
-        // at the n-th smallest time read so far.
-        let mut times: Vec<i64> = Vec::with_capacity(self.samples as usize);
+        // Composition times in media ticks (decode time plus the sample's offset) not yet
+        // shown: frames leave the decoder in display order, so each frame out is shown at
+        // the smallest of them (a heap: a clip of hours is not sorted again per frame).
+        let mut times: BinaryHeap<Reverse<i64>> = BinaryHeap::with_capacity(self.samples as usize);
         let (window, rotation, timescale) = (self.window, self.rotation, self.timescale);
         let (mut decoded, mut shown, mut size) = (0usize, Vec::<i64>::new(), None);
-        let mut emit = |yuv: &openh264::decoder::DecodedYUV<'_>, times: &mut Vec<i64>, decoded: &mut usize| {
+        let mut emit = |yuv: &openh264::decoder::DecodedYUV<'_>,
+                        times: &mut BinaryHeap<Reverse<i64>>,
+                        decoded: &mut usize| {
             let (w, h) = yuv.dimensions();
             match size {
                 None => size = Some((w, h)),
@@ -280,8 +285,7 @@ impl Mp4H264 {
                     ensure!(s == (w, h), "{}: frame {decoded} is {w}x{h}, the first {}x{}", path.display(), s.0, s.1)
                 }
             }
-            times.sort_unstable();
-            let t = times.get(*decoded).copied().unwrap_or_default();
+            let t = times.pop().map(|Reverse(t)| t).unwrap_or_default();
             *decoded += 1;
             // Only the edit list's window is presented (as players and ffmpeg do), timed from
             // the first frame shown (libx264's B-frames delay every composition time; an
@@ -312,7 +316,7 @@ impl Mp4H264 {
                 Ok(None) => bail!("{}: truncated: frame {} of {} is missing", path.display(), i - 1, self.samples),
                 Err(e) => bail!("{}: truncated at frame {} of {}: {e}", path.display(), i - 1, self.samples),
             };
-            times.push(sample.start_time as i64 + sample.rendering_offset as i64);
+            times.push(Reverse(sample.start_time as i64 + sample.rendering_offset as i64));
             let annexb = to_annexb(&sample.bytes, self.length_size)
                 .with_context(|| format!("{}: frame {} is not H.264 (truncated?)", path.display(), i - 1))?;
             let out = decoder

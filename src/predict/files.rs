@@ -63,10 +63,7 @@ pub fn predict_files(
 ) -> Result<Report> {
     anyhow::ensure!(batch >= 1, "the batch must be at least 1 image");
     if let Some(k) = &outputs.intrinsics {
-        anyhow::ensure!(
-            k.iter().all(|v| v.is_finite()) && k[0] > 0.0 && k[1] > 0.0,
-            "--intrinsics fx,fy,cx,cy: the focal lengths must be positive numbers, got {k:?}"
-        );
+        crate::data::sequences::check_given_intrinsics(k)?;
     }
     if input.is_file() && crate::data::video::is_video(input) {
         let out = out.map(Path::to_path_buf).unwrap_or_else(|| input.parent().map(PathBuf::from).unwrap_or_default());

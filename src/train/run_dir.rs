@@ -51,6 +51,7 @@ pub const RUN_ENTRIES: [&str; 10] = [
 /// An input a run reads, for the check that `--overwrite` cannot delete it: the option that
 /// names it and its path ([`crate::io::Input`]).
 pub use crate::io::Input;
+use crate::io::resolved;
 
 /// Checkpoint folders and their positions, newest first.
 pub type Checkpoints = Vec<(Position, PathBuf)>;
@@ -535,5 +536,3 @@ pub fn read_log(path: &Path) -> Result<(Curve, Curve)> {
     }
     Ok((train, val))
 }
-
-pub use crate::io::resolved;
