@@ -309,14 +309,16 @@ impl Model {
     }
 }
 
-/// Loads one of our checkpoints (trained or imported) on a device.
+/// Loads one of our checkpoints (trained or imported) on a device; `post_process`: every
+/// disparity blended with its mirror image's (Monodepth2's `--post_process`).
 #[pyfunction]
-#[pyo3(signature = (path, device = "flex", adapter = None))]
-fn load(py: Python<'_>, path: PathBuf, device: &str, adapter: Option<&str>) -> PyResult<Model> {
+#[pyo3(signature = (path, device = "flex", adapter = None, post_process = false))]
+fn load(py: Python<'_>, path: PathBuf, device: &str, adapter: Option<&str>, post_process: bool) -> PyResult<Model> {
     guard(|| {
         must_exist(&path, "checkpoint")?;
         let dev = open_device(device, adapter)?;
-        let predictor = py.detach(|| Predictor::load(&path, &dev)).map_err(py_err)?;
+        let mut predictor = py.detach(|| Predictor::load(&path, &dev)).map_err(py_err)?;
+        predictor.post_process = post_process;
         let config = predictor.config.clone();
         Ok(Model { predictor: Mutex::new(predictor), config, path: path.clone(), device: device.to_string() })
     })
@@ -523,7 +525,7 @@ fn predict_with(
 /// `swindepth predict --weights W --input INPUT` as a function (its flags as keywords).
 #[pyfunction]
 #[pyo3(signature = (weights, input, out = None, save_npy = false, ply = false, intrinsics = None, batch = 1,
-    device = "flex", adapter = None))]
+    post_process = false, device = "flex", adapter = None))]
 #[allow(clippy::too_many_arguments)]
 fn predict(
     py: Python<'_>,
@@ -534,13 +536,15 @@ fn predict(
     ply: bool,
     intrinsics: Option<[f64; 4]>,
     batch: usize,
+    post_process: bool,
     device: &str,
     adapter: Option<&str>,
 ) -> PyResult<Py<PyAny>> {
     guard(|| {
         must_exist(&weights, "checkpoint")?;
         let dev = open_device(device, adapter)?;
-        let predictor = py.detach(|| Predictor::load(&weights, &dev)).map_err(py_err)?;
+        let mut predictor = py.detach(|| Predictor::load(&weights, &dev)).map_err(py_err)?;
+        predictor.post_process = post_process;
         predict_with(py, &predictor, &weights, input, out, save_npy, ply, intrinsics, batch)
     })
 }

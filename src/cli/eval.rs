@@ -46,7 +46,8 @@ pub struct EvalArgs {
     /// Precomputed disparities: float32 (N, h, w) .npy in split order.
     #[arg(long, conflicts_with = "weights")]
     disps: Option<PathBuf>,
-    /// Predict with this checkpoint instead (needs --data-path and a split list).
+    /// Predict with this checkpoint instead (needs --data-path and a split list); a run
+    /// folder scores every epoch's weights (weights_<epoch>.safetensors) and prints a table.
     #[arg(long)]
     weights: Option<PathBuf>,
     /// KITTI raw folder (with --weights).
@@ -72,6 +73,10 @@ pub struct EvalArgs {
     /// Also write the metrics as JSON.
     #[arg(long)]
     json: Option<PathBuf>,
+    /// Monodepth2's post-processing (`--post_process`): each disparity blended with that of
+    /// the mirrored image (with --weights).
+    #[arg(long, requires = "weights")]
+    post_process: bool,
     /// Make3D: skip (and count) unreadable ground-truth files instead of stopping.
     #[arg(long)]
     skip_bad: bool,
@@ -112,7 +117,8 @@ fn run_make3d(args: &EvalArgs) -> Result<()> {
     let weights = args.weights.as_ref().context("--split make3d needs --weights")?;
     let list = args.split_file.as_ref().context("--split make3d needs --split-file (Test134 names)")?;
     let names = make3d::read_names(list)?;
-    let predictor = Predictor::load(weights, &args.device.open()?)?;
+    let mut predictor = Predictor::load(weights, &args.device.open()?)?;
+    predictor.post_process = args.post_process;
     let pb = super::bar(names.len() as u64, "make3d");
     let on_skip = |e: &anyhow::Error| pb.suspend(|| eprintln!("skipping: {e:#}"));
     let report = make3d::evaluate_make3d(&predictor, root, &names, args.skip_bad, &on_skip, &|| pb.inc(1))?;
@@ -127,18 +133,22 @@ fn run_make3d(args: &EvalArgs) -> Result<()> {
     Ok(())
 }
 
-/// Disparities predicted by `weights` on the split, and the ground truth (`--gt`, or computed).
-fn predicted(args: &EvalArgs, weights: &Path, protocol: Protocol) -> Result<(Vec<Map>, Vec<Map>)> {
+/// Disparities predicted by `weights` on the split's `lines`.
+fn predict_lines(args: &EvalArgs, weights: &Path, lines: &[crate::data::kitti::SplitLine]) -> Result<Vec<Map>> {
+    let data = args.data_path.as_ref().context("--weights needs --data-path")?;
+    let mut predictor = Predictor::load(weights, &args.device.open()?)?;
+    predictor.post_process = args.post_process;
+    let pb = super::bar(lines.len() as u64, "predicting");
+    let disps = kitti::predict_split(&predictor, data, lines, if args.png { "png" } else { "jpg" }, &|| pb.inc(1))?;
+    pb.finish_and_clear();
+    Ok(disps)
+}
+
+/// The split's lines and its ground truth (`--gt`, or computed from `--data-path`).
+fn split_and_gt(args: &EvalArgs, protocol: Protocol) -> Result<(Vec<crate::data::kitti::SplitLine>, Vec<Map>)> {
     let data = args.data_path.as_ref().context("--weights needs --data-path")?;
     let list = protocol.split_list(args.split_file.as_deref(), args.splits_dir.as_deref())?;
     let lines = crate::data::kitti::read_split(&list)?;
-    let predictor = Predictor::load(weights, &args.device.open()?)?;
-    let pb = super::bar(lines.len() as u64, "predicting");
-    let disps = kitti::predict_split(&predictor, data, &lines, if args.png { "png" } else { "jpg" }, &|| pb.inc(1))?;
-    pb.finish_and_clear();
-    if let Some(out) = &args.save_disps {
-        kitti::write_disps_npy(out, &disps)?;
-    }
     let gts = match &args.gt {
         Some(gt) => kitti_gt::read_gt_npz(gt)?,
         None => {
@@ -148,7 +158,49 @@ fn predicted(args: &EvalArgs, weights: &Path, protocol: Protocol) -> Result<(Vec
             g
         }
     };
-    Ok((disps, gts))
+    Ok((lines, gts))
+}
+
+/// One epoch's scores (`eval --weights RUN`).
+#[derive(serde::Serialize)]
+struct EpochScore {
+    epoch: usize,
+    weights: PathBuf,
+    metrics: crate::eval::metrics::DepthMetrics,
+}
+
+/// Every epoch's weights of the run folder `run` scored on the split: a table, best
+/// abs_rel marked, and with `--json` the list.
+fn run_epochs(args: &EvalArgs, run: &Path, opts: EvalOptions) -> Result<()> {
+    anyhow::ensure!(
+        args.save_disps.is_none(),
+        "--save-disps takes one checkpoint, not the run folder {}",
+        run.display()
+    );
+    let epochs = crate::train::RunDir(run.to_path_buf()).epoch_weights_list()?;
+    anyhow::ensure!(
+        !epochs.is_empty(),
+        "{}: a folder, but no weights_<epoch>.safetensors in it (give a checkpoint file, or a run folder of a run that          finished an epoch)",
+        run.display()
+    );
+    let (lines, gts) = split_and_gt(args, opts.protocol)?;
+    let mut scores = Vec::with_capacity(epochs.len());
+    for (epoch, weights) in epochs {
+        let disps = predict_lines(args, &weights, &lines)?;
+        let report = kitti::evaluate(&gts, &disps, opts).with_context(|| format!("{}", weights.display()))?;
+        scores.push(EpochScore { epoch, weights, metrics: report.metrics });
+    }
+    let best = scores.iter().min_by(|a, b| a.metrics.abs_rel.total_cmp(&b.metrics.abs_rel)).map(|s| s.epoch);
+    let names: Vec<String> =
+        scores.iter().map(|s| format!("epoch {}{}", s.epoch, if Some(s.epoch) == best { " *" } else { "" })).collect();
+    let rows: Vec<(&str, &crate::eval::metrics::DepthMetrics)> =
+        names.iter().map(String::as_str).zip(scores.iter().map(|s| &s.metrics)).collect();
+    println!("{}", crate::eval::metrics::DepthMetrics::labelled_table(&rows));
+    println!("* the lowest abs_rel");
+    if let Some(path) = &args.json {
+        super::write_json(path, &scores)?;
+    }
+    Ok(())
 }
 
 pub fn run(args: EvalArgs) -> Result<()> {
@@ -158,15 +210,25 @@ pub fn run(args: EvalArgs) -> Result<()> {
         EvalSplit::EigenBenchmark => Protocol::EigenBenchmark,
     };
     check_outputs(&args, Some(protocol))?;
+    let opts =
+        EvalOptions { protocol, median_scaling: !args.no_median_scaling, pred_depth_scale: args.pred_depth_scale };
+    if let Some(run) = args.weights.as_ref().filter(|w| w.is_dir()) {
+        return run_epochs(&args, run, opts);
+    }
     let (disps, gts) = match &args.weights {
-        Some(weights) => predicted(&args, weights, protocol)?,
+        Some(weights) => {
+            let (lines, gts) = split_and_gt(&args, protocol)?;
+            let disps = predict_lines(&args, weights, &lines)?;
+            if let Some(out) = &args.save_disps {
+                kitti::write_disps_npy(out, &disps)?;
+            }
+            (disps, gts)
+        }
         None => {
             let disps = kitti::read_disps_npy(args.disps.as_ref().context("give --disps or --weights")?)?;
             (disps, kitti_gt::read_gt_npz(args.gt.as_ref().context("give --gt")?)?)
         }
     };
-    let opts =
-        EvalOptions { protocol, median_scaling: !args.no_median_scaling, pred_depth_scale: args.pred_depth_scale };
     let report = kitti::evaluate(&gts, &disps, opts)?;
     if !args.no_median_scaling {
         println!(" Scaling ratios | med: {:0.3} | std: {:0.3}", report.ratio_median, report.ratio_std);

@@ -39,6 +39,10 @@ pub struct PredictArgs {
     /// both overlapped with the network.
     #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u16).range(1..=256))]
     batch: u16,
+    /// Monodepth2's post-processing: each disparity blended with that of the mirrored image
+    /// (twice the network's work).
+    #[arg(long)]
+    post_process: bool,
     #[command(flatten)]
     device: super::DeviceArgs,
 }
@@ -51,7 +55,8 @@ pub fn run(args: PredictArgs) -> Result<()> {
         intrinsics: args.intrinsics.as_ref().map(|k| [k[0], k[1], k[2], k[3]]),
         learned: Some(args.weights.with_file_name("intrinsics.json")).filter(|p| p.is_file()),
     };
-    let predictor = Predictor::load(&args.weights, &args.device.open()?)?;
+    let mut predictor = Predictor::load(&args.weights, &args.device.open()?)?;
+    predictor.post_process = args.post_process;
     let pb = super::bar(0, "predicting");
     let (pb_message, pb_progress) = (pb.clone(), pb.clone());
     let message = move |m: &str| pb_message.suspend(|| eprintln!("{m}"));

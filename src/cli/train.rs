@@ -274,6 +274,10 @@ pub struct TrainArgs {
     /// Keep this many checkpoints (the newest; default 3).
     #[arg(long)]
     keep: Option<usize>,
+    /// Keep the newest N epochs' weights_<epoch>.safetensors (default: every epoch's, as
+    /// Monodepth2's weights_N; 0: none).
+    #[arg(long)]
+    keep_epoch_weights: Option<usize>,
     /// Replace what the --out folder holds (a new run into a non-empty folder is refused).
     #[arg(long, conflicts_with = "resume")]
     overwrite: bool,
@@ -301,6 +305,7 @@ impl TrainArgs {
             num_workers: self.num_workers,
             checkpoint_every: self.checkpoint_every,
             keep_checkpoints: self.keep,
+            keep_epoch_weights: self.keep_epoch_weights.map(Some),
         }
     }
 

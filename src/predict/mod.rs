@@ -28,6 +28,39 @@ pub struct Predictor {
     /// The depth range `(min, max)` in metres the disparities decode to: the one the model
     /// was trained with ([`crate::weights::read_depth_range`]).
     pub depth_range: (f32, f32),
+    /// Monodepth2's post-processing (`--post_process`): every disparity is the blend of the
+    /// image's and its mirror image's ([`post_process`]), at twice the network's work.
+    pub post_process: bool,
+}
+
+/// Monodepth2's `batch_post_process_disparity`: `disp` `[B, 1, h, w]` of the images and
+/// `mirrored` of their mirror images (as the network gave it, not flipped back) blended into
+/// one `[B, 1, h, w]`: the mirrored prediction flipped back and averaged with the plain one,
+/// except over the outer 5% of the width, where ramps over the next 5% hand over to the
+/// prediction that saw that border's neighbourhood (the plain one on the right edge, the
+/// mirrored one on the left). The weights sum to 1, so the blend commutes with
+/// `disp_to_depth`'s affine scaling (Monodepth2 applies it to the scaled disparity).
+pub fn post_process(disp: Tensor<4>, mirrored: Tensor<4>) -> Tensor<4> {
+    let [_, _, h, w] = disp.dims();
+    let (own, other) = post_process_weights(w);
+    let device = disp.device();
+    let row = |v: Vec<f32>| {
+        Tensor::<4>::from_data(burn::tensor::TensorData::new(v, [1, 1, 1, w]), &device).expand([1, 1, h, w])
+    };
+    disp * row(own) + mirrored.flip([3]) * row(other)
+}
+
+/// The per-column weights of [`post_process`] for a width `w`: `(plain, mirrored)`. With
+/// Monodepth2's `l = linspace(0, 1, w)`, `l_mask = 1 - clip(20 (l - 0.05), 0, 1)` and
+/// `r_mask` its mirror image, the blend `r_mask l_disp + l_mask r_disp + (1 - l_mask - r_mask)
+/// (l_disp + r_disp) / 2` weighs the plain prediction by `r_mask + m` and the mirrored one by
+/// `l_mask + m`, `m = (1 - l_mask - r_mask) / 2` (computed in float64, as NumPy does).
+pub fn post_process_weights(w: usize) -> (Vec<f32>, Vec<f32>) {
+    let l = |x: usize| if w == 1 { 0.0 } else { x as f64 / (w - 1) as f64 };
+    let l_mask = |x: usize| 1.0 - (20.0 * (l(x) - 0.05)).clamp(0.0, 1.0);
+    let r_mask = |x: usize| l_mask(w - 1 - x);
+    let mid = |x: usize| 0.5 * (1.0 - l_mask(x) - r_mask(x));
+    ((0..w).map(|x| (r_mask(x) + mid(x)) as f32).collect(), (0..w).map(|x| (l_mask(x) + mid(x)) as f32).collect())
 }
 
 /// The coloured point cloud of an image and its depth (same size) seen by a camera `k`
@@ -58,7 +91,19 @@ impl Predictor {
     pub fn load(weights: &Path, device: &Device) -> Result<Self> {
         let (config, nets) = crate::weights::load(weights, device)?;
         let depth_range = crate::weights::read_depth_range(weights)?;
-        Ok(Self { config, nets: nets.valid(), device: device.clone(), depth_range })
+        Ok(Self { config, nets: nets.valid(), device: device.clone(), depth_range, post_process: false })
+    }
+
+    /// The scale-0 sigmoid disparity `[B, 1, h, w]` of network-size images `x` `[B, 3, h, w]`,
+    /// post-processed when [`Self::post_process`] is set (the images and their mirror images in
+    /// one batch).
+    pub fn network_disparity(&self, x: Tensor<4>) -> Tensor<4> {
+        if !self.post_process {
+            return self.nets.depth.disparity(x);
+        }
+        let b = x.dims()[0];
+        let both = self.nets.depth.disparity(Tensor::cat(vec![x.clone(), x.flip([3])], 0));
+        post_process(both.clone().narrow(0, 0, b), both.narrow(0, b, b))
     }
 
     /// `img` resized to the network's input size (Lanczos), as `[1, 3, h, w]` in [0, 1].
@@ -82,7 +127,7 @@ impl Predictor {
         let sizes: Vec<(usize, usize)> = images.iter().map(|i| (i.height() as usize, i.width() as usize)).collect();
         let mut inputs: Vec<Tensor<4>> = images.into_iter().map(|i| self.input(i)).collect();
         let x = if inputs.len() == 1 { inputs.pop().expect("one input") } else { Tensor::cat(inputs, 0) };
-        let disp = self.nets.depth.disparity(x);
+        let disp = self.network_disparity(x);
         if sizes.len() == 1 {
             return vec![tensor_map(resize(disp, sizes[0].0, sizes[0].1))];
         }
@@ -103,7 +148,7 @@ impl Predictor {
     /// disparity (with the model's depth range), which `evaluate_depth.py` stores and inverts.
     pub fn scaled_disparity(&self, img: image::RgbImage) -> Map {
         let (lo, hi) = self.depth_range;
-        let (scaled, _) = disp_to_depth(self.nets.depth.disparity(self.input(img)), lo, hi);
+        let (scaled, _) = disp_to_depth(self.network_disparity(self.input(img)), lo, hi);
         tensor_map(scaled)
     }
 

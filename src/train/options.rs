@@ -79,6 +79,10 @@ pub struct TrainOptions {
     /// Checkpoints kept in `checkpoints/` (the newest ones).
     #[serde(default = "default_keep")]
     pub keep_checkpoints: usize,
+    /// Per-epoch weights `weights_<epoch>.safetensors` kept (the newest; Monodepth2's
+    /// `weights_N/`): all where `None`, none with 0.
+    #[serde(default)]
+    pub keep_epoch_weights: Option<usize>,
     /// A fresh depth network's disparity heads start at this depth in metres (their bias
     /// set so; without it they start at sigmoid 0.5, as the official code: 0.2 m in
     /// 0.1-100 m). Beyond the paper: with known motion the depth must reach metric scale.
@@ -351,6 +355,7 @@ impl Preset {
             eval_max_depth: crate::eval::metrics::MAX_DEPTH,
             checkpoint_every: None,
             keep_checkpoints: default_keep(),
+            keep_epoch_weights: None,
             initial_depth: None,
             initial_motion: None,
             pose_learning_rate: None,
@@ -424,6 +429,8 @@ pub struct RunLimits {
     pub checkpoint_every: Option<usize>,
     /// Checkpoints kept in `checkpoints/`.
     pub keep_checkpoints: Option<usize>,
+    /// Per-epoch weights kept (`Some(None)`: all).
+    pub keep_epoch_weights: Option<Option<usize>>,
 }
 
 impl RunLimits {
@@ -435,6 +442,7 @@ impl RunLimits {
         o.num_workers = self.num_workers.unwrap_or(o.num_workers);
         o.checkpoint_every = self.checkpoint_every.or(o.checkpoint_every);
         o.keep_checkpoints = self.keep_checkpoints.unwrap_or(o.keep_checkpoints);
+        o.keep_epoch_weights = self.keep_epoch_weights.unwrap_or(o.keep_epoch_weights);
     }
 }
 

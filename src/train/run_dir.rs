@@ -1,5 +1,6 @@
 //! The run folder: `options.json`, `log.jsonl` (every logged step and every validation),
-//! `weights.safetensors` (the latest weights, loadable by `predict`; `pretrain` writes
+//! `weights.safetensors` (the latest weights, loadable by `predict`; `weights_<epoch>.safetensors`
+//! each epoch's, as Monodepth2's `weights_N/`; `pretrain` writes
 //! `encoder.safetensors` and `classes.txt` instead), `loss.png`,
 //! `checkpoints/step_NNNNNNNN/` (`model.bpk` with parameter ids, `optim.bin` with the Adam
 //! state, `state.json` with the [`Position`]) and the demo's `depth/` pictures. [`RunDir`]
@@ -53,6 +54,12 @@ pub const RUN_ENTRIES: [&str; 10] = [
 pub use crate::io::Input;
 use crate::io::resolved;
 
+/// The epoch of a per-epoch weights file name, `weights_<epoch>.safetensors`.
+fn epoch_of(name: &str) -> Option<usize> {
+    let n = name.strip_prefix("weights_")?.strip_suffix(".safetensors")?;
+    n.bytes().all(|b| b.is_ascii_digit()).then(|| n.parse().ok()).flatten()
+}
+
 /// Checkpoint folders and their positions, newest first.
 pub type Checkpoints = Vec<(Position, PathBuf)>;
 
@@ -79,6 +86,31 @@ impl RunDir {
     }
     pub fn weights(&self) -> PathBuf {
         self.0.join("weights.safetensors")
+    }
+    /// The weights at the end of epoch `epoch` (0-based, as Monodepth2's `weights_N/`), in
+    /// `weights.safetensors`' format.
+    pub fn epoch_weights(&self, epoch: usize) -> PathBuf {
+        self.0.join(format!("weights_{epoch}.safetensors"))
+    }
+    /// Every epoch's weights in the folder, by epoch.
+    pub fn epoch_weights_list(&self) -> Result<Vec<(usize, PathBuf)>> {
+        let mut all = Vec::new();
+        for entry in std::fs::read_dir(&self.0).with_context(|| format!("cannot list {}", self.0.display()))? {
+            let path = entry.with_context(|| format!("cannot list {}", self.0.display()))?.path();
+            if let Some(epoch) = path.file_name().and_then(|n| epoch_of(&n.to_string_lossy())) {
+                all.push((epoch, path));
+            }
+        }
+        all.sort();
+        Ok(all)
+    }
+    /// Removes all but the newest `keep` epochs' weights.
+    pub fn prune_epoch_weights(&self, keep: usize) -> Result<()> {
+        let all = self.epoch_weights_list()?;
+        for (_, path) in &all[..all.len().saturating_sub(keep)] {
+            std::fs::remove_file(path).with_context(|| format!("cannot remove {}", path.display()))?;
+        }
+        Ok(())
     }
     /// `pretrain`: the encoder for `train --weights-init` (a parts file).
     pub fn encoder(&self) -> PathBuf {
@@ -173,7 +205,7 @@ impl RunDir {
 
     /// Whether `name` is an entry a run writes (or leaves behind: the lock, temporary files).
     fn is_run_entry(name: &str) -> bool {
-        RUN_ENTRIES.contains(&name) || name == "lock" || crate::io::is_atomic_tmp(name)
+        RUN_ENTRIES.contains(&name) || epoch_of(name).is_some() || name == "lock" || crate::io::is_atomic_tmp(name)
     }
 
     /// Prepares the folder for a new run (under the lock, after every input was checked):

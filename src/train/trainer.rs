@@ -507,6 +507,13 @@ impl Trainer {
             state.last_val = Some(r);
         }
         self.checkpoint(state)?;
+        if self.opts.keep_epoch_weights != Some(0) {
+            let range = (self.opts.objective.min_depth, self.opts.objective.max_depth);
+            crate::weights::save_trained(&self.run.epoch_weights(epoch), &state.nets, &self.opts.net, range)?;
+            if let Some(keep) = self.opts.keep_epoch_weights {
+                self.run.prune_epoch_weights(keep)?;
+            }
+        }
         let _ = self.run.plot_losses();
         Ok(())
     }

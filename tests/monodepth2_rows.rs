@@ -1,0 +1,151 @@
+//! The rows of Monodepth2's tables that swindepth had not (issue 36): post-processing,
+//! per-epoch weights scored by `eval`, the loss ablations and stereo training.
+
+mod common;
+
+use std::path::Path;
+use std::process::Output;
+
+use burn::tensor::Device;
+use common::training::*;
+use common::{TempDir, tensor, values};
+use swindepth::predict::{Predictor, post_process};
+
+fn run(args: &[&str]) -> Output {
+    std::process::Command::new(env!("CARGO_BIN_EXE_swindepth")).args(args).output().expect("run swindepth")
+}
+
+fn stderr(out: &Output) -> String {
+    String::from_utf8_lossy(&out.stderr).to_string()
+}
+
+fn p(path: &Path) -> String {
+    path.to_str().unwrap().to_string()
+}
+
+/// Monodepth2's `batch_post_process_disparity` in float64, as NumPy computes it: `l` and `r`
+/// are `[h, w]` row-major, `r` already flipped back (`pred_disp[N:, :, ::-1]`).
+fn monodepth2_post_process(l: &[f32], r: &[f32], h: usize, w: usize) -> Vec<f64> {
+    let lin = |x: usize| if w == 1 { 0.0 } else { x as f64 / (w - 1) as f64 };
+    let l_mask = |x: usize| 1.0 - (20.0 * (lin(x) - 0.05)).clamp(0.0, 1.0);
+    let r_mask = |x: usize| l_mask(w - 1 - x);
+    let mut out = Vec::with_capacity(h * w);
+    for y in 0..h {
+        for x in 0..w {
+            let (a, b) = (l[y * w + x] as f64, r[y * w + x] as f64);
+            let m = 0.5 * (a + b);
+            out.push(r_mask(x) * a + l_mask(x) * b + (1.0 - l_mask(x) - r_mask(x)) * m);
+        }
+    }
+    out
+}
+
+fn flip_rows(v: &[f32], h: usize, w: usize) -> Vec<f32> {
+    (0..h).flat_map(|y| (0..w).rev().map(move |x| v[y * w + x])).collect()
+}
+
+fn assert_close64(got: &[f32], want: &[f64], tol: f64, what: &str) {
+    assert_eq!(got.len(), want.len(), "{what}: length");
+    for (i, (g, w)) in got.iter().zip(want).enumerate() {
+        assert!((*g as f64 - w).abs() <= tol * w.abs().max(1e-3), "{what}[{i}]: {g} vs {w}");
+    }
+}
+
+#[test]
+fn post_processing_is_monodepth2s_blend() {
+    let device = Device::flex();
+    // A hand-made pair: the plain prediction a ramp in x, the mirrored one constant, so that
+    // every region of the blend shows (width 41: the ramps cover columns 0..4 and 37..41).
+    let (h, w) = (2, 41);
+    let plain: Vec<f32> = (0..h * w).map(|i| 0.1 + (i % w) as f32 * 0.01).collect();
+    let mirrored: Vec<f32> = (0..h * w).map(|i| 0.9 - (i / w) as f32 * 0.1).collect();
+    let got = values(post_process(
+        tensor(plain.clone(), [1, 1, h, w], &device),
+        tensor(mirrored.clone(), [1, 1, h, w], &device),
+    ));
+    let want = monodepth2_post_process(&plain, &flip_rows(&mirrored, h, w), h, w);
+    assert_close64(&got, &want, 1e-6, "blend");
+    // The left border is the mirrored prediction's, the right the plain one's, the middle
+    // their mean.
+    assert!((got[0] - mirrored[w - 1]).abs() < 1e-6 && (got[w - 1] - plain[w - 1]).abs() < 1e-6);
+    assert!((got[20] - 0.5 * (plain[20] + mirrored[20])).abs() < 1e-6);
+
+    // A real image through a network at its own size: the predictor's post-processed
+    // scaled disparity is the formula applied to its two passes.
+    let Some(images) = common::shared_data("test_images") else { return };
+    let img = image::open(images.join("kitti_eigen_028.jpg")).unwrap().to_rgb8();
+    let dir = TempDir::new("post-process");
+    let weights = dir.0.join("w.safetensors");
+    {
+        let _guard = RNG_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+        let config = tiny_net();
+        let nets = config.init(&device).unwrap();
+        swindepth::weights::save(&weights, &nets, &config).unwrap();
+    }
+    let mut predictor = Predictor::load(&weights, &device).unwrap();
+    let (nh, nw) = (predictor.config.height, predictor.config.width);
+    let x = swindepth::io::rgb_planar(&swindepth::io::resize_lanczos(img.clone(), nw, nh)).tensor(&device);
+    let (lo, hi) = predictor.depth_range;
+    let scaled = |d| values(swindepth::geometry::disp_to_depth(d, lo, hi).0);
+    let a = scaled(predictor.nets.depth.disparity(x.clone()));
+    let b = scaled(predictor.nets.depth.disparity(x.flip([3])));
+    let want = monodepth2_post_process(&a, &flip_rows(&b, nh, nw), nh, nw);
+    predictor.post_process = true;
+    let got = predictor.scaled_disparity(img.clone()).data;
+    assert_close64(&got, &want, 1e-5, "post-processed scaled disparity");
+    assert!(got.iter().zip(&a).any(|(g, a)| (g - a).abs() > 1e-4), "post-processing changed nothing");
+    // At the image's size, through the batched path, the post-processed map resized.
+    let full = predictor.disparities(vec![img.clone(), img]);
+    assert_eq!(full[0].data, full[1].data);
+}
+
+#[test]
+fn every_epoch_writes_weights_that_eval_scores() {
+    let dir = TempDir::new("epoch-weights");
+    let w = dir.0.join("W");
+    tiny_world(&w);
+    let runs = dir.0.join("run");
+    let train = ["train", "--preset", "demo", "--height", "64", "--width", "96", "--batch-size", "2", "--epochs", "3"];
+    let split = w.join("splits/train_files.txt");
+    let data = ["--data-path", &p(&w), "--split-file", &p(&split), "--out", &p(&runs), "--feature-metric", "0"];
+    let o = run(&[&train[..], &data, &["--val-samples", "2", "--keep-epoch-weights", "2"]].concat());
+    assert!(o.status.success(), "{}", stderr(&o));
+    // Three epochs, the newest two kept; the last one is the run's weights.
+    assert!(!runs.join("weights_0.safetensors").exists());
+    let tensors = |name: &str| common::safetensors_bytes(&runs.join(name));
+    let last = tensors("weights_2.safetensors");
+    assert!(last == tensors("weights.safetensors"), "the last epoch's weights are not the run's");
+    assert!(last != tensors("weights_1.safetensors"), "epochs 1 and 2 wrote the same weights");
+
+    let test = w.join("splits/test_files.txt");
+    let json = dir.0.join("epochs.json");
+    let eval = ["eval", "--split", "eigen-benchmark", "--weights", &p(&runs), "--data-path", &p(&w)];
+    let o = run(&[&eval[..], &["--split-file", &p(&test), "--png", "--json", &p(&json)]].concat());
+    assert!(o.status.success(), "{}", stderr(&o));
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(out.contains("epoch 1") && out.contains("epoch 2"), "{out}");
+    let scores: serde_json::Value = serde_json::from_slice(&std::fs::read(&json).unwrap()).unwrap();
+    let scores = scores.as_array().unwrap();
+    assert_eq!(scores.iter().map(|s| s["epoch"].as_u64().unwrap()).collect::<Vec<_>>(), [1, 2]);
+    // Each row is what eval gives that file alone; post-processing changes the score.
+    let single = |weights: &Path, extra: &[&str]| {
+        let j = dir.0.join("one.json");
+        let _ = std::fs::remove_file(&j);
+        let eval = ["eval", "--split", "eigen-benchmark", "--weights", &p(weights), "--data-path", &p(&w)];
+        let o = run(&[&eval[..], &["--split-file", &p(&test), "--png", "--json", &p(&j)], extra].concat());
+        assert!(o.status.success(), "{}", stderr(&o));
+        let m: serde_json::Value = serde_json::from_slice(&std::fs::read(&j).unwrap()).unwrap();
+        m["abs_rel"].as_f64().unwrap()
+    };
+    let epoch1 = single(&runs.join("weights_1.safetensors"), &[]);
+    assert_eq!(epoch1, scores[0]["metrics"]["abs_rel"].as_f64().unwrap());
+    let pp = single(&runs.join("weights_1.safetensors"), &["--post-process"]);
+    assert!(pp != epoch1 && (pp - epoch1).abs() < 0.2 * epoch1, "post-processed {pp} vs {epoch1}");
+    // A folder that is not a run of finished epochs is a clear error.
+    let empty = dir.0.join("empty");
+    std::fs::create_dir_all(&empty).unwrap();
+    let eval = ["eval", "--split", "eigen-benchmark", "--weights", &p(&empty), "--data-path", &p(&w)];
+    let o = run(&[&eval[..], &["--split-file", &p(&test), "--png"]].concat());
+    assert_eq!(o.status.code(), Some(1));
+    assert!(stderr(&o).contains("no weights_<epoch>.safetensors"), "{}", stderr(&o));
+}
