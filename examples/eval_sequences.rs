@@ -30,6 +30,7 @@ fn main() -> Result<()> {
         ext: "png".into(),
         scales: 4,
         kitti_default_k: false,
+        stereo: None,
     };
     let seq = SequenceOptions { val_fraction: 0.0, ..SequenceOptions::new(dir.clone()) };
     let data = Dataset::open_sequences(opts, &seq, Part::Train).context("the evaluation sequences")?;

@@ -47,6 +47,7 @@ fn main() -> Result<()> {
         ext: "png".into(),
         scales: 1,
         kitti_default_k: false,
+        stereo: None,
     };
     let ds = Dataset::open(opts, &root.join("splits").join(format!("{split}_files.txt")))?;
     ds.check_motion(true)?;

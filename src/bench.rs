@@ -42,6 +42,7 @@ pub fn random_batch(b: usize, h: usize, w: usize, device: &Device) -> BatchTenso
         depth_gt: None,
         cameras: vec![0; b],
         flipped: vec![false; b],
+        stereo: None,
     }
 }
 

@@ -149,3 +149,143 @@ fn every_epoch_writes_weights_that_eval_scores() {
     assert_eq!(o.status.code(), Some(1));
     assert!(stderr(&o).contains("no weights_<epoch>.safetensors"), "{}", stderr(&o));
 }
+
+fn stereo_dataset(world: &Path, split: &str, frame_ids: Vec<i32>) -> anyhow::Result<swindepth::data::dataset::Dataset> {
+    stereo_dataset_with(world, split, frame_ids, swindepth::data::dataset::Stereo::Calibrated)
+}
+
+fn stereo_dataset_with(
+    world: &Path,
+    split: &str,
+    frame_ids: Vec<i32>,
+    stereo: swindepth::data::dataset::Stereo,
+) -> anyhow::Result<swindepth::data::dataset::Dataset> {
+    use swindepth::data::dataset::Dataset;
+    let opts = swindepth::data::dataset::DatasetOptions { frame_ids, stereo: Some(stereo), ..dataset_options(world) };
+    Dataset::open(opts, &world.join("splits").join(split))
+}
+
+#[test]
+fn the_stereo_warp_shifts_each_pixel_by_fx_b_over_z() {
+    let dir = TempDir::new("stereo-warp");
+    let w = dir.0.join("W");
+    tiny_world(&w);
+    let d = stereo_dataset(&w, "train_files.txt", vec![0]).unwrap();
+    d.check_files(true).unwrap();
+    let device = Device::flex();
+    let s = d.load(3, None, true).unwrap();
+    // The pair's transform from the calibration: the right camera 0.54 m to the right.
+    let t = s.stereo.expect("stereo transform");
+    assert!((t[0][3] + 0.54).abs() < 1e-6 && t[1][3].abs() < 1e-9 && t[2][3].abs() < 1e-9, "{t:?}");
+    assert_eq!(s.color.len(), 2, "the target and the other camera");
+    let gt = s.depth_gt.clone().expect("exact depth");
+    let batch = swindepth::train::batch::collate(std::slice::from_ref(&s), H, W, &device);
+    let depth = tensor(gt.data.clone(), [1, 1, H, W], &device);
+    let stereo = batch.stereo.clone().expect("stereo in the batch");
+    let grid = values(swindepth::loss::objective::warp_grid(&depth, &stereo, &batch.frames));
+    let fx = s.k[0];
+    let (mut checked, mut worst) = (0, 0.0f64);
+    for v in 0..H {
+        for u in 0..W {
+            let z = gt.data[v * W + u] as f64;
+            if z <= 0.0 {
+                continue;
+            }
+            // The projected pixel, normalised as Monodepth2's Project3D does (by W - 1 and H - 1;
+            // its grid_sample then reads it with align_corners false, a quirk kept for parity).
+            let (gx, gy) = (grid[(v * W + u) * 2] as f64, grid[(v * W + u) * 2 + 1] as f64);
+            let (x, y) = ((gx + 1.0) * (W - 1) as f64 / 2.0, (gy + 1.0) * (H - 1) as f64 / 2.0);
+            let want = u as f64 - fx * 0.54 / z;
+            worst = worst.max((x - want).abs()).max((y - v as f64).abs());
+            checked += 1;
+        }
+    }
+    assert!(checked > H * W / 2 && worst < 2e-3, "{checked} pixels, worst {worst} px from u - fx B / z");
+    // The right image warped by the exact depth is the left image, where it lands inside.
+    let frames = &batch.frames;
+    let warped = swindepth::loss::objective::warp_error(&depth, &frames.sources[0], &stereo, frames);
+    let plain = swindepth::loss::photometric_error(frames.sources[0].clone(), frames.target.clone());
+    let inside = |e: Vec<f32>| {
+        let keep: Vec<f32> = (0..H * W)
+            .filter(|&i| gt.data[i] > 0.0 && (i % W) as f64 - fx * 0.54 / gt.data[i] as f64 > 2.0)
+            .map(|i| e[i])
+            .collect();
+        keep.iter().sum::<f32>() / keep.len() as f32
+    };
+    let (warped, plain) = (inside(values(warped)), inside(values(plain)));
+    assert!(warped < 0.5 * plain, "warped right image error {warped} vs unwarped {plain}");
+    // A mirrored sample: the mirrored left image is a right camera's view.
+    let flipped = (0..64u64).map(|seed| d.load(3, Some(seed), false).unwrap()).find(|s| s.flipped).unwrap();
+    assert!((flipped.stereo.unwrap()[0][3] - 0.54).abs() < 1e-6);
+    // KITTI's real calibration: 0.54 m from P_rect_02 and P_rect_03.
+    if let Some(root) = common::shared_data("kitti_tiny") {
+        use swindepth::data::kitti::{Side, stereo_transform};
+        let left = stereo_transform(&root.join("2011_09_26"), Side::Left).unwrap();
+        let right = stereo_transform(&root.join("2011_09_26"), Side::Right).unwrap();
+        assert!((-0.545..-0.525).contains(&left[0][3]) && (right[0][3] + left[0][3]).abs() < 1e-9, "{left:?}");
+    }
+    // A world without the right camera: its calibration has no baseline, and with a given
+    // baseline the missing image is named, before any training.
+    let mono = dir.0.join("mono");
+    let o = swindepth::synth::SynthOptions { right_camera: None, ..tiny_world_options() };
+    swindepth::synth::generate(&mono, &o, &|| {}).unwrap();
+    let err = format!("{:#}", stereo_dataset(&mono, "train_files.txt", vec![0]).err().unwrap());
+    assert!(err.contains("P_rect_03") && err.contains("0 m apart"), "{err}");
+    let given = swindepth::data::dataset::Stereo::Baseline(0.1);
+    let err = stereo_dataset_with(&mono, "train_files.txt", vec![0], given).unwrap().check_files(false).unwrap_err();
+    let err = format!("{err:#}");
+    assert!(err.contains("image_03") && err.contains("stereo") && err.contains("train_files.txt:1"), "{err}");
+}
+
+#[test]
+fn stereo_and_mono_plus_stereo_train_end_to_end() {
+    let dir = TempDir::new("stereo-train");
+    let w = dir.0.join("W");
+    tiny_world(&w);
+    let split = w.join("splits/train_files.txt");
+    let train = |out: &Path, extra: &[&str]| {
+        let base =
+            ["train", "--preset", "demo", "--height", "64", "--width", "96", "--batch-size", "2", "--steps", "2"];
+        let data = ["--data-path", &p(&w), "--split-file", &p(&split), "--out", &p(out), "--feature-metric", "0"];
+        run(&[&base[..], &data, &["--val-samples", "2"], extra].concat())
+    };
+    // S: the target and the other camera, no pose network; the depth is metric.
+    let s = dir.0.join("S");
+    let o = train(&s, &["--frame-ids", "0", "--stereo"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let (config, nets) = load_weights(&s.join("weights.safetensors"));
+    assert!(!config.pose && nets.pose.is_none());
+    let options: serde_json::Value = serde_json::from_slice(&std::fs::read(s.join("options.json")).unwrap()).unwrap();
+    assert_eq!(options["stereo"], "calibrated");
+    assert_eq!(options["objective"]["known_baseline"], true);
+    // MS: the temporal sources and the pair, with the pose network.
+    let ms = dir.0.join("MS");
+    let o = train(&ms, &["--stereo", "--stereo-baseline", "0.1"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(load_weights(&ms.join("weights.safetensors")).0.pose);
+    let options: serde_json::Value = serde_json::from_slice(&std::fs::read(ms.join("options.json")).unwrap()).unwrap();
+    assert_eq!(options["stereo"]["baseline"], 0.1);
+    assert_eq!(options["objective"]["known_baseline"], false);
+    // Refused before anything is written: no source at all, a baseline that is no length.
+    for (extra, what) in
+        [(&["--frame-ids", "0"][..], "--stereo"), (&["--stereo", "--stereo-baseline", "-1"][..], "--stereo-baseline")]
+    {
+        let out = dir.0.join("refused");
+        let o = train(&out, extra);
+        assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
+        assert!(stderr(&o).contains(what) && !stderr(&o).contains("panicked"), "{}", stderr(&o));
+        assert!(!out.exists(), "a refused run wrote {}", out.display());
+    }
+    // The real stereo pairs of kitti_tiny (image_02 and image_03 with KITTI's calibration).
+    let Some(root) = common::shared_data("kitti_tiny") else { return };
+    let list = dir.0.join("kitti.txt");
+    let lines: String = (1..=5).map(|f| format!("2011_09_26/2011_09_26_drive_0023_sync {f:010} l\n")).collect();
+    std::fs::write(&list, lines).unwrap();
+    let out = dir.0.join("kitti-S");
+    let args = ["train", "--preset", "demo", "--height", "96", "--width", "320", "--batch-size", "2", "--steps", "2"];
+    let data = ["--data-path", &p(&root), "--split-file", &p(&list), "--out", &p(&out), "--feature-metric", "0"];
+    let o = run(&[&args[..], &data, &["--frame-ids", "0", "--stereo"]].concat());
+    assert!(o.status.success(), "{}", stderr(&o));
+    let log = std::fs::read_to_string(out.join("log.jsonl")).unwrap();
+    assert!(log.lines().filter(|l| l.contains("\"kind\":\"train\"")).count() >= 2, "{log}");
+}

@@ -319,6 +319,7 @@ fn kitti_lidar_supervises_the_real_kitti_tiny_frames() {
             ext: "png".into(),
             scales: 4,
             kitti_default_k: false,
+            stereo: None,
         },
         &split,
     )

@@ -228,6 +228,7 @@ fn kitti_tiny_options(root: &Path, height: usize, width: usize) -> DatasetOption
         ext: "png".into(),
         scales: 4,
         kitti_default_k: false,
+        stereo: None,
     }
 }
 

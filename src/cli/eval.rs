@@ -180,7 +180,8 @@ fn run_epochs(args: &EvalArgs, run: &Path, opts: EvalOptions) -> Result<()> {
     let epochs = crate::train::RunDir(run.to_path_buf()).epoch_weights_list()?;
     anyhow::ensure!(
         !epochs.is_empty(),
-        "{}: a folder, but no weights_<epoch>.safetensors in it (give a checkpoint file, or a run folder of a run that          finished an epoch)",
+        "{}: a folder, but no weights_<epoch>.safetensors in it (give a checkpoint file, or a run folder of a run that \
+         finished an epoch)",
         run.display()
     );
     let (lines, gts) = split_and_gt(args, opts.protocol)?;

@@ -37,6 +37,13 @@ pub struct SynthArgs {
     /// is not observable (Gordon et al., ICCV 2019).
     #[arg(long)]
     no_rotation: bool,
+    /// The right camera of the stereo pair (image_03, its depth, P_rect_03) this many metres
+    /// to the right of the left camera (KITTI's 0.54).
+    #[arg(long, default_value_t = synth::KITTI_BASELINE)]
+    stereo_baseline: f64,
+    /// The left camera alone (no image_03): half the rendering.
+    #[arg(long, conflicts_with = "stereo_baseline")]
+    no_right_camera: bool,
     /// Write the world as sequences for `train --sequences` instead of KITTI's layout: frame
     /// folders (with cam.txt, depth/, poses.txt) and H.264 MP4s per drive, in train/, val/,
     /// test/ and videos/{train,val,test}/.
@@ -57,6 +64,7 @@ pub fn run(args: SynthArgs) -> Result<()> {
         supersample: args.supersample,
         lidar: !args.no_lidar,
         rotation: !args.no_rotation,
+        right_camera: (!args.no_right_camera).then_some(args.stereo_baseline),
     };
     opts.check()?;
     let start = Instant::now();

@@ -198,6 +198,17 @@ pub struct TrainArgs {
     /// Frame offsets, the target first (comma separated).
     #[arg(long, conflicts_with = "resume", value_delimiter = ',', allow_hyphen_values = true)]
     frame_ids: Option<Vec<i32>>,
+    /// Stereo training (Monodepth2's --use_stereo): the other camera of each line's stereo
+    /// pair (image_03 for an `l` line, image_02 for `r`) as one more source view with the
+    /// pair's transform from the calibration (P_rect_02/P_rect_03), so that the depth comes
+    /// out in metres. --frame-ids 0 --stereo is Monodepth2's S (no pose network), the default
+    /// frames with --stereo its MS.
+    #[arg(long, conflicts_with = "resume")]
+    stereo: bool,
+    /// The stereo baseline in metres instead of the calibration's (Monodepth2's convention:
+    /// 0.1, whose depths are evaluated with --pred-depth-scale 5.4 on KITTI).
+    #[arg(long, requires = "stereo", conflicts_with = "resume")]
+    stereo_baseline: Option<f64>,
     /// Images are .png (default .jpg, as Monodepth2's KITTI conversion; the demo preset: png).
     #[arg(long, conflicts_with = "resume")]
     png: bool,
@@ -372,6 +383,10 @@ impl TrainArgs {
             height: self.height,
             width: self.width,
             frame_ids: self.frame_ids.clone(),
+            stereo: self.stereo.then(|| match self.stereo_baseline {
+                Some(b) => crate::data::dataset::Stereo::Baseline(b),
+                None => crate::data::dataset::Stereo::Calibrated,
+            }),
             png: self.png,
             jpg: self.jpg,
             kitti_default_k: self.kitti_default_k,

@@ -42,13 +42,37 @@ pub struct DatasetOptions {
     pub scales: usize,
     /// Use [`KITTI_DEFAULT_K`] instead of the calibration files.
     pub kitti_default_k: bool,
+    /// Also read the other camera of the stereo pair as a source view (Monodepth2's frame
+    /// `"s"`, `--use_stereo`), with the pair's fixed transform.
+    #[serde(default)]
+    pub stereo: Option<Stereo>,
+}
+
+/// Where the stereo pair's transform comes from.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Stereo {
+    /// The calibration (`P_rect_02`, `P_rect_03`): the depth comes out in metres.
+    Calibrated,
+    /// A baseline in metres along x, Monodepth2's `stereo_T` (0.1: its convention, evaluated
+    /// with `--pred-depth-scale 5.4` on KITTI).
+    Baseline(f64),
 }
 
 impl DatasetOptions {
     /// Target frames only (what evaluation reads) of a synthetic world (`swindepth synth`:
     /// PNG, its own calibration) at `height x width`, with every decoder scale's target.
     pub fn synth_targets(root: PathBuf, height: usize, width: usize) -> Self {
-        Self { root, height, width, frame_ids: vec![0], ext: "png".into(), scales: 4, kitti_default_k: false }
+        Self {
+            root,
+            height,
+            width,
+            frame_ids: vec![0],
+            ext: "png".into(),
+            scales: 4,
+            kitti_default_k: false,
+            stereo: None,
+        }
     }
 }
 
@@ -81,6 +105,10 @@ pub struct Sample {
     /// Per source frame, the distance in metres travelled from the target
     /// ([`Dataset::travelled`]), where the data set has poses or speeds.
     pub travelled: Vec<Option<f64>>,
+    /// With stereo, the transform from the target camera into the other camera of the pair
+    /// (mirrored with the sample: a mirrored left image is a right camera's view), whose
+    /// image is the last of `color` (after the `frame_ids` sources).
+    pub stereo: Option<Mat4>,
 }
 
 impl Sample {
@@ -108,6 +136,8 @@ pub struct Dataset {
     /// The source when it is a folder of sequences ([`super::sequences`]): its lines are
     /// `(sequence name, kept frame)`; otherwise the KITTI raw layout under `opts.root`.
     sequences: Option<std::sync::Arc<SequenceSet>>,
+    /// With stereo, the pair's transform from each (date folder, side) camera into the other.
+    stereo_t: HashMap<(String, Side), Mat4>,
 }
 
 /// The camera-to-world poses of a drive's frames, where it has them.
@@ -142,14 +172,48 @@ impl Dataset {
                 sizes.insert(key, calib.size);
             }
         }
+        let mut stereo_t = HashMap::new();
+        if let Some(stereo) = opts.stereo {
+            for (i, l) in lines.iter().enumerate() {
+                let key = (date_of(&l.folder), l.side);
+                if stereo_t.contains_key(&key) {
+                    continue;
+                }
+                let t = match stereo {
+                    Stereo::Calibrated => super::kitti::stereo_transform(&opts.root.join(&key.0), l.side)
+                        .with_context(|| format!("{}:{}: the stereo pair of '{}'", split_file.display(), i + 1, l))?,
+                    Stereo::Baseline(b) => {
+                        let sign = if l.side == Side::Left { -1.0 } else { 1.0 };
+                        let mut m = crate::geometry::mat4_identity();
+                        m[0][3] = sign * b;
+                        m
+                    }
+                };
+                stereo_t.insert(key, t);
+                // The other camera's image size, for the frame check.
+                let other = (date_of(&l.folder), l.side.other().camera());
+                if !opts.kitti_default_k && !sizes.contains_key(&other) {
+                    let calib = CameraCalib::read(&opts.root.join(&other.0), other.1).with_context(|| {
+                        format!("{}:{}: calibration for '{}'", split_file.display(), i + 1, l.folder)
+                    })?;
+                    sizes.insert(other, calib.size);
+                }
+            }
+        }
         let poses = Default::default();
-        Ok(Self { opts, split_file: split_file.to_path_buf(), lines, k_norm, sizes, poses, sequences: None })
+        Ok(Self { opts, split_file: split_file.to_path_buf(), lines, k_norm, sizes, poses, sequences: None, stereo_t })
     }
 
     /// The `part` of a folder of sequences as a data set (every frame read once: sizes,
     /// static frames, intrinsics; see [`super::sequences`]). `opts.root` is the folder.
     pub fn open_sequences(opts: DatasetOptions, seq: &SequenceOptions, part: Part) -> Result<Self> {
         ensure!(opts.frame_ids.first() == Some(&0), "frame ids {:?} must start with 0 (the target)", opts.frame_ids);
+        ensure!(
+            opts.stereo.is_none(),
+            "{}: stereo reads the KITTI raw layout (image_02 and image_03 with their calibration); sequences are one \
+             camera each",
+            seq.dir.display()
+        );
         let set = SequenceSet::open(seq, part, &opts.frame_ids, (opts.width, opts.height))?;
         let dir =
             if part == Part::Val { seq.val_dir.clone().unwrap_or_else(|| seq.dir.clone()) } else { seq.dir.clone() };
@@ -161,6 +225,7 @@ impl Dataset {
             sizes: HashMap::new(),
             poses: Default::default(),
             sequences: Some(std::sync::Arc::new(set)),
+            stereo_t: HashMap::new(),
         })
     }
 
@@ -226,6 +291,7 @@ impl Dataset {
                 return Some((i, e));
             }
             let frames = self.opts.frame_ids.iter().map(|&id| self.check_frame(line, id));
+            let frames = frames.chain(self.opts.stereo.map(|_| self.check_stereo_frame(line)));
             let depth = with_depth.then(|| self.depth_gt_path(i).map_or(Ok(()), |p| check_depth_gt(&p)));
             frames.chain(depth).find_map(|r| r.err()).map(|e| (i, e))
         });
@@ -249,6 +315,30 @@ impl Dataset {
                 "{} is {w}x{h}, but the calibration's S_rect_0{} says {cw}x{ch}",
                 p.display(),
                 line.side.camera()
+            );
+        }
+        Ok(())
+    }
+
+    /// The other camera's image of `line`'s frame: present, whole, of its calibrated size.
+    fn check_stereo_frame(&self, line: &SplitLine) -> Result<()> {
+        let other = line.side.other();
+        let p = image_path(&self.opts.root, &line.folder, other, line.frame, &self.opts.ext);
+        ensure!(
+            p.is_file(),
+            "missing image {}: stereo reads the other camera of the pair (image_0{}) beside image_0{}",
+            p.display(),
+            other.camera(),
+            line.side.camera()
+        );
+        let (w, h) = image::image_dimensions(&p).with_context(|| format!("cannot decode {}", p.display()))?;
+        crate::io::check_complete(&p)?;
+        if let Some(&(cw, ch)) = self.sizes.get(&(date_of(&line.folder), other.camera())) {
+            ensure!(
+                (w as usize, h as usize) == (cw, ch),
+                "{} is {w}x{h}, but the calibration's S_rect_0{} says {cw}x{ch}",
+                p.display(),
+                other.camera()
             );
         }
         Ok(())
@@ -455,6 +545,19 @@ impl Dataset {
             }
             color.push(crate::io::rgb_planar(&img).data);
         }
+        let stereo = match self.opts.stereo {
+            Some(_) => {
+                let path = image_path(&self.opts.root, &line.folder, line.side.other(), line.frame, &self.opts.ext);
+                let mut img = crate::io::open_rgb8(&path)?;
+                if flip {
+                    image::imageops::flip_horizontal_in_place(&mut img);
+                }
+                color.push(crate::io::rgb_planar(&crate::io::resize_lanczos(img, w, h)).data);
+                let t = self.stereo_t[&(date_of(&line.folder), line.side)];
+                Some(if flip { mirror_x(&t) } else { t })
+            }
+            None => None,
+        };
         let color_aug = match &jitter {
             Some(j) => color.iter().map(|c| j.apply(c, w * h)).collect(),
             None => color.clone(),
@@ -493,6 +596,7 @@ impl Dataset {
             camera,
             flipped: flip,
             travelled,
+            stereo,
         })
     }
 }

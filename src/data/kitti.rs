@@ -97,7 +97,36 @@ pub struct CameraCalib {
     pub size: (usize, usize),
 }
 
+/// The stereo pair's transform from the `side` camera into the other one (target-camera
+/// points into the source camera, as the pose network predicts it): the difference of the
+/// rectified cameras' offsets from `P_rect_02` and `P_rect_03` (KITTI: about 0.54 m along x,
+/// negative from the left camera). Monodepth2's `stereo_T` is this with x alone, 0.1 m.
+pub fn stereo_transform(date_dir: &Path, side: Side) -> Result<Mat4> {
+    let own = CameraCalib::read(date_dir, side.camera())?.offset();
+    let other = CameraCalib::read(date_dir, side.other().camera())?.offset();
+    let t = [other[0] - own[0], other[1] - own[1], other[2] - own[2]];
+    let baseline = (t[0] * t[0] + t[1] * t[1] + t[2] * t[2]).sqrt();
+    if !(baseline > 1e-6 && baseline.is_finite()) {
+        bail!(
+            "{}: P_rect_02 and P_rect_03 place the two cameras {baseline} m apart: stereo needs a baseline (the fourth \
+             column of P_rect_03, -fx times the baseline)",
+            date_dir.join("calib_cam_to_cam.txt").display()
+        );
+    }
+    let eye = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
+    Ok(mat4_from_rt(&eye, t))
+}
+
 impl CameraCalib {
+    /// The rectified camera's offset from rectified camera 0 in metres, `K^-1 P_rect[:, 3]`
+    /// (a point `X` in camera 0's frame is `X + offset` in this camera's).
+    pub fn offset(&self) -> [f64; 3] {
+        let p = &self.p_rect;
+        let (fx, fy, cx, cy) = (p[0][0], p[1][1], p[0][2], p[1][2]);
+        let tz = p[2][3];
+        [(p[0][3] - cx * tz) / fx, (p[1][3] - cy * tz) / fy, tz]
+    }
+
     /// Reads the calibration of camera `cam` (2 = left colour, 3 = right) from `date_dir`.
     pub fn read(date_dir: &Path, cam: u8) -> Result<Self> {
         let c2c = CalibFile::read(&date_dir.join("calib_cam_to_cam.txt"))?;
@@ -288,6 +317,13 @@ pub enum Side {
 }
 
 impl Side {
+    /// The other camera of the stereo pair.
+    pub fn other(self) -> Side {
+        match self {
+            Side::Left => Side::Right,
+            Side::Right => Side::Left,
+        }
+    }
     /// KITTI's camera number (2 or 3).
     pub fn camera(self) -> u8 {
         match self {

@@ -43,6 +43,10 @@ pub struct ObjectiveOptions {
     /// Weight of FeatDepth's feature-metric error beside the photometric one (0: off).
     #[serde(default)]
     pub feature_metric: f32,
+    /// A source's transform is known in metres (the calibrated stereo pair's): the depth is
+    /// metric.
+    #[serde(default)]
+    pub known_baseline: bool,
 }
 
 fn supervision_weight() -> f32 {
@@ -53,7 +57,7 @@ impl ObjectiveOptions {
     /// Whether the depth is metric (known motion or ground truth in the loss) rather than up
     /// to scale: metric depth is scored without median scaling.
     pub fn is_metric(&self) -> bool {
-        self.motion.is_metric() || self.supervision.supervised()
+        self.motion.is_metric() || self.supervision.supervised() || self.known_baseline
     }
 }
 
@@ -75,6 +79,7 @@ impl Default for ObjectiveOptions {
             supervision_loss: super::supervision::DepthLoss::Silog,
             supervision_weight: super::supervision::SUPERVISION_WEIGHT,
             feature_metric: 0.0,
+            known_baseline: false,
         }
     }
 }

@@ -37,11 +37,27 @@ pub struct SynthOptions {
     /// Whether the camera yaws and pitches (off: it only translates, the case where Gordon
     /// et al. find the focal length unobservable).
     pub rotation: bool,
+    /// The right camera of a stereo pair this many metres to the right of the left one
+    /// (`image_03`, its exact depth, `P_rect_03`; KITTI's rig: 0.54 m), or none.
+    pub right_camera: Option<f64>,
 }
+
+/// KITTI's stereo baseline, metres (`synth`'s default right camera).
+pub const KITTI_BASELINE: f64 = 0.54;
 
 impl Default for SynthOptions {
     fn default() -> Self {
-        Self { seed: 0, drives: 8, frames: 60, width: 320, height: 96, supersample: 2, lidar: true, rotation: true }
+        Self {
+            seed: 0,
+            drives: 8,
+            frames: 60,
+            width: 320,
+            height: 96,
+            supersample: 2,
+            lidar: true,
+            rotation: true,
+            right_camera: Some(KITTI_BASELINE),
+        }
     }
 }
 
@@ -56,6 +72,11 @@ impl SynthOptions {
         }
         if self.width < 16 || self.height < 16 || self.width > 4096 || self.height > 4096 {
             bail!("--width/--height must be between 16 and 4096, got {}x{}", self.width, self.height);
+        }
+        if let Some(b) = self.right_camera
+            && !(b.is_finite() && b > 0.0 && b <= 10.0)
+        {
+            bail!("--stereo-baseline must be a positive number of metres up to 10, got {b}");
         }
         if self.supersample == 0 || self.supersample > 4 {
             bail!("--supersample must be 1..4, got {}", self.supersample);
@@ -77,7 +98,8 @@ impl SynthOptions {
     pub fn disk_bytes(&self) -> u128 {
         let pixels = (self.width * self.height) as u128;
         let lidar = if self.lidar { (LIDAR_BEAMS * LIDAR_STEPS * 16) as u128 } else { 0 };
-        (self.drives * self.frames) as u128 * (pixels * 3 + pixels + lidar)
+        let cameras = if self.right_camera.is_some() { 2 } else { 1 };
+        (self.drives * self.frames) as u128 * (cameras * (pixels * 3 + pixels) + lidar)
     }
 
     /// Intrinsics `(fx, fy, cx, cy)`: Monodepth2's normalised KITTI camera
@@ -88,6 +110,8 @@ impl SynthOptions {
         (k[0] * w, k[1] * h, k[2] * w, k[3] * h)
     }
 }
+
+const IDENTITY3: [[f64; 3]; 3] = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
 
 /// Camera height above the road (KITTI's colour cameras: 1.65 m).
 const CAMERA_HEIGHT: f64 = 1.65;
@@ -238,15 +262,17 @@ pub fn scan_lidar(world: &World, cam_to_world: &Mat4) -> Vec<[f32; 4]> {
 }
 
 /// Writes KITTI's `calib_cam_to_cam.txt` and `calib_velo_to_cam.txt` for the rendered camera
-/// (rectified camera 2 = the rendered camera; `R_rect_00` identity, no baseline offset).
+/// (rectified camera 2 = the rendered camera; `R_rect_00` identity, no offset) and the right
+/// camera 3 (`P_rect_03`'s fourth column `-fx B` for the baseline `B`).
 fn write_calib(date_dir: &Path, opts: &SynthOptions) -> Result<()> {
     let (fx, fy, cx, cy) = opts.intrinsics();
     let (w, h) = (opts.width as f64, opts.height as f64);
     let eye = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0];
     let k = [fx, 0.0, cx, 0.0, fy, cy, 0.0, 0.0, 1.0];
-    let p = [fx, 0.0, cx, 0.0, 0.0, fy, cy, 0.0, 0.0, 0.0, 1.0, 0.0];
     let mut text = String::from("calib_time: 01-Jan-2000 00:00:00\ncorner_dist: 9.950000e-02\n");
     for cam in 0..4 {
+        let offset = if cam == 3 { -fx * opts.right_camera.unwrap_or(0.0) } else { 0.0 };
+        let p = [fx, 0.0, cx, offset, 0.0, fy, cy, 0.0, 0.0, 0.0, 1.0, 0.0];
         let _ = writeln!(text, "{}", calib_line(&format!("S_0{cam}"), &[w, h]));
         let _ = writeln!(text, "{}", calib_line(&format!("K_0{cam}"), &k));
         let _ = writeln!(text, "{}", calib_line(&format!("D_0{cam}"), &[0.0; 5]));
@@ -380,14 +406,18 @@ fn write_world(out: &Path, opts: &SynthOptions, progress: &(dyn Fn() + Sync)) ->
         let folder = drive_folder(drive);
         for (f, pose) in poses.iter().enumerate() {
             crate::stop::check()?;
-            let frame = render(&world, pose, opts);
-            save_rgb_png(&image_path(out, &folder, Side::Left, f as u32, "png"), opts.width, opts.height, &frame.rgb)?;
-            let depth16: Vec<u16> = frame
-                .depth
-                .iter()
-                .map(|&d| if d > 0.0 && d * 256.0 < 65535.0 { (d * 256.0).round() as u16 } else { 0 })
-                .collect();
-            save_u16_png(&gt_depth_path(out, &folder, Side::Left, f as u32), opts.width, opts.height, &depth16)?;
+            let right =
+                opts.right_camera.map(|b| (Side::Right, mat4_mul(pose, &mat4_from_rt(&IDENTITY3, [b, 0.0, 0.0]))));
+            for (side, cam_to_world) in std::iter::once((Side::Left, *pose)).chain(right) {
+                let frame = render(&world, &cam_to_world, opts);
+                save_rgb_png(&image_path(out, &folder, side, f as u32, "png"), opts.width, opts.height, &frame.rgb)?;
+                let depth16: Vec<u16> = frame
+                    .depth
+                    .iter()
+                    .map(|&d| if d > 0.0 && d * 256.0 < 65535.0 { (d * 256.0).round() as u16 } else { 0 })
+                    .collect();
+                save_u16_png(&gt_depth_path(out, &folder, side, f as u32), opts.width, opts.height, &depth16)?;
+            }
             if opts.lidar {
                 let pts = scan_lidar(&world, pose);
                 let bytes: Vec<u8> = pts.iter().flatten().flat_map(|v| v.to_le_bytes()).collect();

@@ -58,6 +58,9 @@ pub struct BatchTensors {
     /// mirrored.
     pub cameras: Vec<usize>,
     pub flipped: Vec<bool>,
+    /// With stereo, the transform from the target camera into the other camera of the pair
+    /// `[B, 4, 4]`, whose image is the last of the sources.
+    pub stereo: Option<Tensor<3>>,
 }
 
 /// Stacks samples into a batch on `device` (images `[B, 3, h, w]`, intrinsics `[B, 4, 4]`).
@@ -104,7 +107,8 @@ pub fn collate(samples: &[Sample], h: usize, w: usize, device: &Device) -> Batch
     let frames = Frames { target, target_scaled, sources: color.collect(), k, inv_k, learned_k: false, features: None };
     let cameras = samples.iter().map(|s| s.camera).collect();
     let flipped = samples.iter().map(|s| s.flipped).collect();
-    BatchTensors { color_aug, frames, motions, travelled, depth_gt, cameras, flipped }
+    let stereo = samples.iter().map(|s| s.stereo).collect::<Option<Vec<Mat4>>>().map(|t| mat4_tensor(&t, device));
+    BatchTensors { color_aug, frames, motions, travelled, depth_gt, cameras, flipped, stereo }
 }
 
 /// The objective of one batch and what it was computed from.
@@ -140,7 +144,10 @@ pub fn batch_loss(
         return BatchLoss { total, per_scale, disps, poses: Vec::new() };
     }
     let known = || batch.motions.clone().expect("known motion: checked when the data set is opened");
-    let poses = if opts.motion == Motion::Poses { known() } else { predicted_poses(nets, batch, frame_ids) };
+    let mut poses = if opts.motion == Motion::Poses { known() } else { predicted_poses(nets, batch, frame_ids) };
+    // The stereo pair's fixed transform for its last source (Monodepth2's `stereo_T`).
+    let temporal = poses.len();
+    poses.extend(batch.stereo.clone());
     let mut frames = learned_frames(nets, batch).unwrap_or_else(|| batch.frames.clone());
     let feature_loss = nets.features.as_ref().map(|net| {
         let (features, loss) = frame_features(net, &frames);
@@ -160,7 +167,7 @@ pub fn batch_loss(
     let total = match opts.motion {
         Motion::Velocity => {
             let travelled = batch.travelled.as_ref().expect("distances: checked when the data set is opened");
-            out.total + velocity_loss_to(&poses, travelled).mul_scalar(opts.velocity_weight)
+            out.total + velocity_loss_to(&poses[..temporal], travelled).mul_scalar(opts.velocity_weight)
         }
         _ => out.total,
     };
@@ -204,6 +211,10 @@ pub fn learned_frames(nets: &Networks, batch: &BatchTensors) -> Option<Frames> {
 /// The pose network's transform from the target into each source frame (frames in temporal
 /// order, the transform inverted for earlier sources), `[B, 4, 4]` each.
 fn predicted_poses(nets: &Networks, batch: &BatchTensors, frame_ids: &[i32]) -> Vec<Tensor<3>> {
+    if frame_ids.len() < 2 {
+        // Stereo alone (S): no temporal source, no pose network.
+        return Vec::new();
+    }
     let pose = nets.pose.as_ref().expect("training needs the pose network");
     let target = &batch.color_aug[0];
     frame_ids[1..]

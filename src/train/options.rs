@@ -37,6 +37,10 @@ pub struct TrainOptions {
     pub net: NetConfig,
     /// Frame offsets, the target first (Monodepth2's `frame_ids`: `[0, -1, 1]`).
     pub frame_ids: Vec<i32>,
+    /// The other camera of the stereo pair as one more source (Monodepth2's `--use_stereo`):
+    /// `[0]` with it is S, `[0, -1, 1]` MS.
+    #[serde(default)]
+    pub stereo: Option<crate::data::dataset::Stereo>,
     /// Images are `.png` (else `.jpg`, as Monodepth2's KITTI conversion).
     pub png: bool,
     /// Monodepth2's normalised KITTI intrinsics instead of the calibration files.
@@ -194,7 +198,10 @@ impl TrainOptions {
             self.objective.supervision_weight.is_finite() && self.objective.supervision_weight > 0.0,
             "--supervision-weight must be a positive number"
         );
-        ensure!(self.net.pose || !supervision.self_supervised(), "training needs the pose network");
+        ensure!(
+            self.net.pose || !supervision.self_supervised() || self.frame_ids.len() < 2,
+            "training on frames of a sequence needs the pose network"
+        );
         let fm = self.objective.feature_metric;
         ensure!(fm.is_finite() && fm >= 0.0, "--feature-metric must be a non-negative weight");
         ensure!(
@@ -234,17 +241,38 @@ impl TrainOptions {
             return self.net.check_memory(self.batch_size, Some(1), "--height/--width/--batch-size");
         }
         let distinct = ids.iter().enumerate().all(|(i, a)| !ids[..i].contains(a));
+        let list = ids.iter().map(i32::to_string).collect::<Vec<_>>().join(",");
         ensure!(
-            ids.len() >= 2 && ids[0] == 0 && distinct,
-            "--frame-ids {}: the target 0 first, then at least one source frame, each offset once",
-            ids.iter().map(i32::to_string).collect::<Vec<_>>().join(",")
+            ids.len() >= 2 || self.stereo.is_some(),
+            "--frame-ids {list}: no source frame to synthesise the target from; add one (0,-1,1) or --stereo (the \
+             other camera of the pair: stereo training, Monodepth2's S)"
         );
+        ensure!(
+            !ids.is_empty() && ids[0] == 0 && distinct,
+            "--frame-ids {list}: the target 0 first, then the source frames, each offset once"
+        );
+        if let Some(stereo) = self.stereo {
+            if let crate::data::dataset::Stereo::Baseline(b) = stereo {
+                ensure!(b.is_finite() && b > 0.0, "--stereo-baseline must be a positive number of metres (got {b})");
+            }
+            ensure!(
+                self.sequences.is_none(),
+                "--stereo reads the KITTI raw layout (image_02 and image_03 with their calibration); sequences are \
+                 one camera each"
+            );
+            ensure!(
+                ids.len() >= 2 || self.objective.motion == crate::loss::velocity::Motion::None,
+                "--motion needs temporal source frames (--frame-ids 0,-1,1); with --frame-ids 0 the stereo pair's \
+                 baseline already gives the scale"
+            );
+        }
         ensure!(
             ids.iter().all(|i| i.unsigned_abs() <= MAX_FRAME_OFFSET),
             "--frame-ids: offsets of at most {MAX_FRAME_OFFSET} frames"
         );
         self.net.check()?;
-        self.net.check_memory(self.batch_size, Some(ids.len()), "--height/--width/--batch-size")
+        let frames = ids.len() + usize::from(self.stereo.is_some());
+        self.net.check_memory(self.batch_size, Some(frames), "--height/--width/--batch-size")
     }
 
     /// Sets the objective's depth supervision; the depth loss alone (`Supervision::Depth`)
@@ -336,6 +364,7 @@ impl Preset {
             val_split_file: None,
             net: NetConfig::swindepth(),
             frame_ids: vec![0, -1, 1],
+            stereo: None,
             png: false,
             kitti_default_k: false,
             batch_size: 12,
@@ -486,6 +515,8 @@ pub struct Overrides {
     pub width: Option<usize>,
     /// `--frame-ids`: frame offsets, the target first.
     pub frame_ids: Option<Vec<i32>>,
+    /// `--stereo` (and `--stereo-baseline`): the stereo pair's other camera as a source.
+    pub stereo: Option<crate::data::dataset::Stereo>,
     /// `--png`: images are `.png`.
     pub png: bool,
     /// Images are JPEG even where the preset says PNG.
@@ -545,6 +576,12 @@ impl Overrides {
         o.val_split_file = self.val_split_file.as_deref().map(absolute).transpose()?;
         o.net = self.network(o.net)?;
         o.frame_ids = self.frame_ids.clone().unwrap_or(o.frame_ids);
+        if let Some(stereo) = self.stereo {
+            o.stereo = Some(stereo);
+            // S: no temporal source, no pose network (Monodepth2's `use_pose_net`).
+            o.net.pose &= o.frame_ids.len() > 1;
+            o.objective.known_baseline = stereo == crate::data::dataset::Stereo::Calibrated;
+        }
         ensure!(!(self.png && self.jpg), "--png and --jpg exclude each other");
         o.png = (o.png || self.png) && !self.jpg;
         o.kitti_default_k |= self.kitti_default_k;

@@ -116,6 +116,7 @@ impl Trainer {
             ext: o.ext().into(),
             scales: 4,
             kitti_default_k: o.kitti_default_k,
+            stereo: o.stereo,
         };
         match &o.sequences {
             Some(seq) => Dataset::open_sequences(opts, seq, part),

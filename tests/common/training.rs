@@ -14,10 +14,14 @@ pub const H: usize = 64;
 
 /// 3 drives x 9 frames at 96x64: 7 training samples, 7 validation, 7 test.
 pub fn tiny_world(dir: &Path) -> SynthOptions {
-    let o =
-        SynthOptions { drives: 3, frames: 9, width: W, height: H, supersample: 1, lidar: false, ..Default::default() };
+    let o = tiny_world_options();
     swindepth::synth::generate(dir, &o, &|| {}).unwrap();
     o
+}
+
+/// The options of [`tiny_world`].
+pub fn tiny_world_options() -> SynthOptions {
+    SynthOptions { drives: 3, frames: 9, width: W, height: H, supersample: 1, lidar: false, ..Default::default() }
 }
 
 pub fn tiny_net() -> NetConfig {
@@ -57,6 +61,7 @@ pub fn dataset_options(world: &Path) -> DatasetOptions {
         ext: "png".into(),
         scales: 4,
         kitti_default_k: false,
+        stereo: None,
     }
 }
 
