@@ -100,6 +100,7 @@ fn full_loss(c: &mut Criterion) {
         target: random(&mut rng, [batch, 3, H, W], 0.0, 1.0, &dev),
         target_scaled: (0..4).map(|s| random(&mut rng, [batch, 3, H >> s, W >> s], 0.0, 1.0, &dev)).collect(),
         sources: (0..2).map(|_| random(&mut rng, [batch, 3, H, W], 0.0, 1.0, &dev)).collect(),
+        sources_scaled: Vec::new(),
         k: mat4_tensor(&[k, k], &dev),
         inv_k: mat4_tensor(&[inv, inv], &dev),
         learned_k: false,

@@ -31,6 +31,7 @@ fn main() -> Result<()> {
         scales: 4,
         kitti_default_k: false,
         stereo: None,
+        scaled_sources: false,
     };
     let seq = SequenceOptions { val_fraction: 0.0, ..SequenceOptions::new(dir.clone()) };
     let data = Dataset::open_sequences(opts, &seq, Part::Train).context("the evaluation sequences")?;

@@ -48,6 +48,7 @@ fn main() -> Result<()> {
         scales: 1,
         kitti_default_k: false,
         stereo: None,
+        scaled_sources: false,
     };
     let ds = Dataset::open(opts, &root.join("splits").join(format!("{split}_files.txt")))?;
     ds.check_motion(true)?;

@@ -32,6 +32,7 @@ pub fn random_batch(b: usize, h: usize, w: usize, device: &Device) -> BatchTenso
             target,
             target_scaled,
             sources: vec![img(), img()],
+            sources_scaled: Vec::new(),
             k: crate::geometry::mat4_tensor(&vec![k; b], device),
             inv_k: crate::geometry::mat4_tensor(&vec![inv; b], device),
             learned_k: false,

@@ -78,6 +78,7 @@ fn the_feature_metric_error_gives_a_textureless_region_a_gradient() {
         target: uniform(),
         target_scaled: vec![uniform()],
         sources: vec![uniform()],
+        sources_scaled: Vec::new(),
         k: mat4_tensor(&[k], &dev),
         inv_k: mat4_tensor(&[inv_k], &dev),
         learned_k: false,

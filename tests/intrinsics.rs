@@ -42,6 +42,7 @@ fn scene(dir: &std::path::Path, dev: &Device) -> Scene {
     Scene {
         target: img(1),
         sources: vec![img(0), img(2)],
+        sources_scaled: Vec::new(),
         motions: vec![rel(0), rel(2)],
         depth,
         k: [fx, fy, cx, cy],
@@ -59,6 +60,7 @@ fn error_and_gradient(s: &Scene, k: [f64; 4]) -> (f32, Vec<f32>) {
         target: s.target.clone(),
         target_scaled: vec![],
         sources: s.sources.clone(),
+        sources_scaled: Vec::new(),
         k: km,
         inv_k,
         learned_k: true,

@@ -289,3 +289,145 @@ fn stereo_and_mono_plus_stereo_train_end_to_end() {
     let log = std::fs::read_to_string(out.join("log.jsonl")).unwrap();
     assert!(log.lines().filter(|l| l.contains("\"kind\":\"train\"")).count() >= 2, "{log}");
 }
+
+/// A batch of the tiny world (every source at every scale too) with its true motions, and a
+/// disparity pyramid that is not the truth (so that every term is non-zero).
+fn ablation_batch(
+    world: &Path,
+) -> (swindepth::train::BatchTensors, Vec<burn::tensor::Tensor<4>>, Vec<burn::tensor::Tensor<3>>) {
+    let opts = swindepth::data::dataset::DatasetOptions { scaled_sources: true, ..dataset_options(world) };
+    let d = swindepth::data::dataset::Dataset::open(opts, &world.join("splits/train_files.txt")).unwrap();
+    let samples: Vec<_> = (0..2).map(|i| d.load(i, None, false).unwrap()).collect();
+    let device = Device::flex();
+    let batch = swindepth::train::batch::collate(&samples, H, W, &device);
+    let disps = (0..4)
+        .map(|s| {
+            let (h, w) = (H >> s, W >> s);
+            let v: Vec<f32> = (0..2 * h * w).map(|i| 0.02 + 0.01 * ((i * 7919) % 13) as f32 / 13.0).collect();
+            tensor(v, [2, 1, h, w], &device)
+        })
+        .collect();
+    let poses = batch.motions.clone().expect("the world's poses");
+    (batch, disps, poses)
+}
+
+#[test]
+fn the_loss_ablations_follow_their_formulas() {
+    use swindepth::loss::objective::{ObjectiveOptions, ScaleWeighting, Scales, objective, warp_grid};
+    use swindepth::loss::{l1_error, min_reprojection, photometric_error};
+    use swindepth::ops::grid_sample::grid_sample_border;
+    let dir = TempDir::new("ablations");
+    let w = dir.0.join("W");
+    tiny_world(&w);
+    let (batch, disps, poses) = ablation_batch(&w);
+    let frames = &batch.frames;
+    let mut rng = common::rng(0);
+    // Automasking's noise off: every term is deterministic.
+    let mut base = ObjectiveOptions { smoothness: 0.0, ..Default::default() };
+    base.reprojection.disable_automasking = true;
+    let total = |o: &ObjectiveOptions, rng: &mut _| values(objective(&disps, &poses, frames, o, rng).total)[0] as f64;
+    let all = objective(&disps, &poses, frames, &base, &mut rng);
+    let terms: Vec<f64> = all.per_scale.iter().map(|t| values(t.clone())[0] as f64).collect();
+    let close = |a: f64, b: f64, what: &str| assert!((a - b).abs() <= 1e-5 * b.abs(), "{what}: {a} vs {b}");
+
+    // --scales 0,2: the chosen scales' terms, each weighted as at its own index.
+    let some = Scales::try_from(vec![0, 2]).unwrap();
+    close(
+        total(&ObjectiveOptions { scales: some, ..base }, &mut rng),
+        (terms[0] + 0.01 * terms[2]) / 1.111,
+        "official",
+    );
+    let md2 = ObjectiveOptions { scales: some, scale_weighting: ScaleWeighting::Monodepth2, ..base };
+    close(total(&md2, &mut rng), (terms[0] + terms[2]) / 2.0, "monodepth2 mean");
+    assert!(Scales::try_from(vec![0, 4]).is_err() && Scales::try_from(vec![]).is_err());
+
+    // --no-ssim: the per-pixel minimum over sources of the L1 error of each warped source.
+    let full = |d: &burn::tensor::Tensor<4>| {
+        let up = swindepth::ops::resize::resize(d.clone(), H, W);
+        swindepth::geometry::disp_to_depth(up, base.min_depth, base.max_depth).1
+    };
+    let depth = full(&disps[0]);
+    let by_hand = |error: &dyn Fn(burn::tensor::Tensor<4>, burn::tensor::Tensor<4>) -> burn::tensor::Tensor<4>| {
+        let errs: Vec<_> = (0..2)
+            .map(|i| {
+                let warped = grid_sample_border(frames.sources[i].clone(), warp_grid(&depth, &poses[i], frames));
+                error(warped, frames.target.clone())
+            })
+            .collect();
+        values(min_reprojection(errs, None, base.reprojection, &mut common::rng(1)).0)[0] as f64
+    };
+    let scale0 = ObjectiveOptions { scales: Scales::try_from(vec![0]).unwrap(), ..base };
+    close(total(&scale0, &mut rng) * 1.111, by_hand(&|a, b| photometric_error(a, b)), "SSIM + L1");
+    let no_ssim = ObjectiveOptions { no_ssim: true, ..scale0 };
+    close(total(&no_ssim, &mut rng) * 1.111, by_hand(&|a, b| l1_error(a, b)), "--no-ssim");
+    let l1 = by_hand(&|a, b| (b - a).abs().mean_dim(1));
+    close(total(&no_ssim, &mut rng) * 1.111, l1, "--no-ssim is the mean absolute difference");
+
+    // --v1-multiscale: scale 1 at its own resolution: the half-size disparity, K's first two
+    // rows halved, the half-size frames (a ray through pixel (u, v) at 1/2 lands at half the
+    // full-resolution pixel of the same ray).
+    let half = frames.at_scale(1, true);
+    let (k, k1) = (values(frames.k.clone()), values(half.k.clone()));
+    for r in 0..4 {
+        for c in 0..4 {
+            let f = if r < 2 { 0.5 } else { 1.0 };
+            close(k1[r * 4 + c] as f64 + 1.0, (k[r * 4 + c] * f) as f64 + 1.0, "K at scale 1");
+        }
+    }
+    assert_eq!(half.target.dims(), [2, 3, H / 2, W / 2]);
+    let depth1 = swindepth::geometry::disp_to_depth(disps[1].clone(), base.min_depth, base.max_depth).1;
+    let errs: Vec<_> = (0..2)
+        .map(|i| {
+            let warped = grid_sample_border(half.sources[i].clone(), warp_grid(&depth1, &poses[i], &half));
+            photometric_error(warped, half.target.clone())
+        })
+        .collect();
+    let want = values(min_reprojection(errs, None, base.reprojection, &mut common::rng(1)).0)[0] as f64;
+    let v1 = ObjectiveOptions { v1_multiscale: true, scales: Scales::try_from(vec![0, 1]).unwrap(), ..base };
+    let got = objective(&disps, &poses, frames, &v1, &mut rng);
+    close(values(got.per_scale[1].clone())[0] as f64, want, "--v1-multiscale scale 1");
+    close(values(got.per_scale[0].clone())[0] as f64, terms[0], "--v1-multiscale scale 0 is the full-size term");
+    // The same ray at both resolutions: a constant depth's projection at 1/2 is half the
+    // full one's (in pixels, Monodepth2's normalisation by size - 1).
+    let flat = |h: usize, w: usize| tensor(vec![7.0; 2 * h * w], [2, 1, h, w], &Device::flex());
+    let g0 = values(warp_grid(&flat(H, W), &poses[0], frames));
+    let g1 = values(warp_grid(&flat(H / 2, W / 2), &poses[0], &half));
+    let px = |g: f32, n: usize| (g as f64 + 1.0) * (n - 1) as f64 / 2.0;
+    for (v, u) in [(3usize, 5usize), (10, 20), (20, 40)] {
+        let (i0, i1) = ((2 * v) * W + 2 * u, v * (W / 2) + u);
+        close(px(g1[i1 * 2], W / 2) * 2.0 + 1.0, px(g0[i0 * 2], W) + 1.0, "x at 1/2");
+        close(px(g1[i1 * 2 + 1], H / 2) * 2.0 + 1.0, px(g0[i0 * 2 + 1], H) + 1.0, "y at 1/2");
+    }
+}
+
+#[test]
+fn the_loss_ablations_train_from_the_command_line() {
+    let dir = TempDir::new("ablation-cli");
+    let w = dir.0.join("W");
+    tiny_world(&w);
+    let split = w.join("splits/train_files.txt");
+    // The demo preset's feature-metric weight (1) unless given.
+    let train = |out: &Path, extra: &[&str]| {
+        let base =
+            ["train", "--preset", "demo", "--height", "64", "--width", "96", "--batch-size", "2", "--steps", "2"];
+        let data = ["--data-path", &p(&w), "--split-file", &p(&split), "--out", &p(out)];
+        run(&[&base[..], &data, &["--val-samples", "2"], extra].concat())
+    };
+    let out = dir.0.join("run");
+    let o = train(&out, &["--no-ssim", "--scales", "0,2", "--v1-multiscale", "--feature-metric", "0"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let options: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("options.json")).unwrap()).unwrap();
+    let obj = &options["objective"];
+    assert!(obj["no_ssim"] == true && obj["v1_multiscale"] == true && obj["scales"] == serde_json::json!([0, 2]));
+    for (extra, what) in [
+        (&["--scales", "1,2"][..], "--scales must include 0"),
+        (&["--scales", "0,0"][..], "given twice"),
+        (&["--v1-multiscale"][..], "--feature-metric 0"),
+    ] {
+        let refused = dir.0.join("refused");
+        let o = train(&refused, extra);
+        assert_eq!(o.status.code(), Some(1), "{extra:?}: {}", stderr(&o));
+        assert!(stderr(&o).contains(what), "{}", stderr(&o));
+        assert!(!refused.exists());
+    }
+}

@@ -35,6 +35,7 @@ fn exact_geometry_scores_far_better_than_constant_depth() {
         target_scaled: (0..4).map(|s| resize(target.clone(), h >> s, w >> s)).collect(),
         target,
         sources: vec![img(0), img(2)],
+        sources_scaled: Vec::new(),
         k: mat4_tensor(&[k], &dev),
         inv_k: mat4_tensor(&[inv_k], &dev),
         learned_k: false,

@@ -320,6 +320,7 @@ fn kitti_lidar_supervises_the_real_kitti_tiny_frames() {
             scales: 4,
             kitti_default_k: false,
             stereo: None,
+            scaled_sources: false,
         },
         &split,
     )

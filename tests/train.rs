@@ -229,6 +229,7 @@ fn kitti_tiny_options(root: &Path, height: usize, width: usize) -> DatasetOption
         scales: 4,
         kitti_default_k: false,
         stereo: None,
+        scaled_sources: false,
     }
 }
 

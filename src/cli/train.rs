@@ -266,6 +266,18 @@ pub struct TrainArgs {
     avg_reprojection: bool,
     #[arg(long, conflicts_with = "resume")]
     disable_automasking: bool,
+    /// Loss ablation: the L1 error alone instead of 0.85 SSIM + 0.15 L1 (Monodepth2's
+    /// --no_ssim).
+    #[arg(long, conflicts_with = "resume")]
+    no_ssim: bool,
+    /// Loss ablation: the decoder scales the view-synthesis loss uses, comma separated
+    /// (Monodepth2's --scales; default 0,1,2,3; 0 must be among them).
+    #[arg(long, conflicts_with = "resume", value_delimiter = ',', value_parser = clap::value_parser!(u8).range(0..4))]
+    scales: Option<Vec<u8>>,
+    /// Loss ablation: each scale's loss at its own resolution, the disparity not upsampled
+    /// (Monodepth2's --v1_multiscale).
+    #[arg(long, conflicts_with = "resume")]
+    v1_multiscale: bool,
     #[arg(long, conflicts_with = "resume")]
     seed: Option<u64>,
     /// Threads decoding and augmenting images in the background.
@@ -382,6 +394,14 @@ impl TrainArgs {
             translation_gain: self.translation_gain,
             height: self.height,
             width: self.width,
+            no_ssim: self.no_ssim,
+            scales: self
+                .scales
+                .as_ref()
+                .map(|v| crate::loss::objective::Scales::try_from(v.iter().map(|&s| s as usize).collect::<Vec<_>>()))
+                .transpose()
+                .map_err(anyhow::Error::msg)?,
+            v1_multiscale: self.v1_multiscale,
             frame_ids: self.frame_ids.clone(),
             stereo: self.stereo.then(|| match self.stereo_baseline {
                 Some(b) => crate::data::dataset::Stereo::Baseline(b),

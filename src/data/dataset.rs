@@ -46,6 +46,10 @@ pub struct DatasetOptions {
     /// `"s"`, `--use_stereo`), with the pair's fixed transform.
     #[serde(default)]
     pub stereo: Option<Stereo>,
+    /// Also resize the source frames to every decoder scale (Monodepth2's
+    /// `--v1_multiscale` compares each scale at its own resolution).
+    #[serde(default)]
+    pub scaled_sources: bool,
 }
 
 /// Where the stereo pair's transform comes from.
@@ -72,6 +76,7 @@ impl DatasetOptions {
             scales: 4,
             kitti_default_k: false,
             stereo: None,
+            scaled_sources: false,
         }
     }
 }
@@ -88,6 +93,9 @@ pub struct Sample {
     pub color_aug: Vec<Vec<f32>>,
     /// The target at scales 1.. (`[3, H/2^s, W/2^s]`); scale 0 is `color[0]`.
     pub target_scaled: Vec<Vec<f32>>,
+    /// With [`DatasetOptions::scaled_sources`], the sources (`color[1..]`, not jittered) at
+    /// scales 1..: `sources_scaled[s - 1][i]`; empty otherwise.
+    pub sources_scaled: Vec<Vec<Vec<f32>>>,
     /// Intrinsics `(fx, fy, cx, cy)` in pixels of the training size.
     pub k: [f64; 4],
     /// Ground-truth depth in metres at its own size (0 = none), when asked for and present;
@@ -530,20 +538,28 @@ impl Dataset {
         let flip = rng.as_mut().is_some_and(|r| r.random::<f64>() > 0.5);
         let mut color = Vec::with_capacity(self.opts.frame_ids.len());
         let mut target_scaled = Vec::new();
+        let mut sources_scaled: Vec<Vec<Vec<f32>>> =
+            if self.opts.scaled_sources { vec![Vec::new(); self.opts.scales - 1] } else { Vec::new() };
+        // A frame at the training size, and at 1/2 .. 1/2^(scales-1) where asked for (each
+        // from the one before, as Monodepth2's resize chain).
+        let mut add = |img: image::RgbImage, target: bool| {
+            let img = crate::io::resize_lanczos(img, w, h);
+            if target || self.opts.scaled_sources {
+                let mut prev = img.clone();
+                for s in 1..self.opts.scales {
+                    prev = crate::io::resize_lanczos(prev, w >> s, h >> s);
+                    let planes = crate::io::rgb_planar(&prev).data;
+                    if target { target_scaled.push(planes) } else { sources_scaled[s - 1].push(planes) }
+                }
+            }
+            color.push(crate::io::rgb_planar(&img).data);
+        };
         for &id in &self.opts.frame_ids {
             let mut img = self.frame_image(line, id)?;
             if flip {
                 image::imageops::flip_horizontal_in_place(&mut img);
             }
-            let img = crate::io::resize_lanczos(img, w, h);
-            if id == 0 {
-                let mut prev = img.clone();
-                for s in 1..self.opts.scales {
-                    prev = crate::io::resize_lanczos(prev, w >> s, h >> s);
-                    target_scaled.push(crate::io::rgb_planar(&prev).data);
-                }
-            }
-            color.push(crate::io::rgb_planar(&img).data);
+            add(img, id == 0);
         }
         let stereo = match self.opts.stereo {
             Some(_) => {
@@ -552,7 +568,7 @@ impl Dataset {
                 if flip {
                     image::imageops::flip_horizontal_in_place(&mut img);
                 }
-                color.push(crate::io::rgb_planar(&crate::io::resize_lanczos(img, w, h)).data);
+                add(img, false);
                 let t = self.stereo_t[&(date_of(&line.folder), line.side)];
                 Some(if flip { mirror_x(&t) } else { t })
             }
@@ -590,6 +606,7 @@ impl Dataset {
             color,
             color_aug,
             target_scaled,
+            sources_scaled,
             k,
             depth_gt,
             motion,

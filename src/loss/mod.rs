@@ -17,6 +17,6 @@ pub mod smoothness;
 pub mod supervision;
 pub mod velocity;
 
-pub use crate::ops::photometric::{C1, C2, SSIM_WEIGHT, photometric_error, ssim};
+pub use crate::ops::photometric::{C1, C2, SSIM_WEIGHT, l1_error, photometric_error, ssim};
 pub use reprojection::{IDENTITY_NOISE, ReprojectionOptions, min_reprojection};
 pub use smoothness::{normalised_smooth_loss, smooth_loss};

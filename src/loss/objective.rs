@@ -8,13 +8,13 @@ use burn::tensor::Tensor;
 use rand::Rng;
 
 use super::feature_metric::feature_error;
-use super::{ReprojectionOptions, min_reprojection, normalised_smooth_loss, photometric_error};
+use super::{ReprojectionOptions, l1_error, min_reprojection, normalised_smooth_loss, photometric_error};
 use crate::geometry::{DEPTH_RANGE, disp_to_depth};
 use crate::ops::grid_sample::grid_sample_border;
 use crate::ops::projection::project_depth;
 use crate::ops::resize::resize;
 
-pub use super::scales::{ScaleWeighting, combine_scales};
+pub use super::scales::{ScaleWeighting, Scales, combine_scales, combine_scales_at};
 
 /// Options of the objective (Monodepth2's defaults).
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -47,6 +47,16 @@ pub struct ObjectiveOptions {
     /// metric.
     #[serde(default)]
     pub known_baseline: bool,
+    /// The L1 error alone instead of 0.85 SSIM + 0.15 L1 (Monodepth2's `--no_ssim`).
+    #[serde(default)]
+    pub no_ssim: bool,
+    /// Which decoder scales the view-synthesis loss uses (Monodepth2's `--scales`).
+    #[serde(default)]
+    pub scales: Scales,
+    /// Each scale's loss at that scale's own resolution, its disparity not upsampled
+    /// (Monodepth2's `--v1_multiscale`, Monodepth1's way).
+    #[serde(default)]
+    pub v1_multiscale: bool,
 }
 
 fn supervision_weight() -> f32 {
@@ -80,6 +90,9 @@ impl Default for ObjectiveOptions {
             supervision_weight: super::supervision::SUPERVISION_WEIGHT,
             feature_metric: 0.0,
             known_baseline: false,
+            no_ssim: false,
+            scales: Scales::ALL,
+            v1_multiscale: false,
         }
     }
 }
@@ -93,6 +106,9 @@ pub struct Frames {
     pub target_scaled: Vec<Tensor<4>>,
     /// Source frames `[B, 3, H, W]`.
     pub sources: Vec<Tensor<4>>,
+    /// With `v1_multiscale`, the sources at scales 1.. (`sources_scaled[s - 1][i]`,
+    /// `[B, 3, H/2^s, W/2^s]`); empty otherwise.
+    pub sources_scaled: Vec<Vec<Tensor<4>>>,
     /// Intrinsics at the full resolution and their inverse, `[B, 4, 4]`.
     pub k: Tensor<3>,
     pub inv_k: Tensor<3>,
@@ -129,32 +145,42 @@ pub fn objective(
 ) -> ObjectiveOutput {
     assert_eq!(poses.len(), frames.sources.len(), "objective: one pose per source frame");
     assert_eq!(disps.len(), frames.target_scaled.len(), "objective: one target per scale");
-    let [_, _, h, w] = frames.target.dims();
+    let error = |pred: Tensor<4>, target: Tensor<4>| {
+        if opts.no_ssim { l1_error(pred, target) } else { photometric_error(pred, target) }
+    };
     // The un-warped sources compete in the minimum (auto-masking); they do not depend on the
-    // networks, so they are computed once for all scales.
-    let identity: Option<Vec<Tensor<4>>> = (!opts.reprojection.disable_automasking)
-        .then(|| frames.sources.iter().map(|s| photometric_error(s.clone(), frames.target.clone())).collect());
-    // With the feature-metric loss, the un-warped sources' errors carry its term too.
-    let identity = match (&frames.features, identity) {
-        (Some(f), Some(id)) => Some(
-            id.into_iter()
+    // networks, so they are computed once for all scales (once per scale with
+    // `v1_multiscale`, at each scale's resolution).
+    let identity_at = |scale: usize| -> Option<Vec<Tensor<4>>> {
+        if opts.reprojection.disable_automasking {
+            return None;
+        }
+        let level = frames.at_scale(scale, opts.v1_multiscale);
+        let id = level.sources.iter().map(|s| error(s.clone(), level.target.clone()));
+        // With the feature-metric loss, the un-warped sources' errors carry its term too.
+        Some(match &frames.features {
+            Some(f) => id
                 .zip(&f.sources)
                 .map(|(e, s)| e + feature_error(s.clone(), f.target.clone()).mul_scalar(opts.feature_metric))
                 .collect(),
-        ),
-        (_, id) => id,
+            None => id.collect(),
+        })
     };
+    let shared_identity = (!opts.v1_multiscale).then(|| identity_at(0)).flatten();
     let mut per_scale = Vec::with_capacity(disps.len());
+    let mut used = Vec::with_capacity(disps.len());
     for (scale, disp) in disps.iter().enumerate() {
-        let full = resize(disp.clone(), h, w);
+        if !opts.scales.contains(scale) {
+            continue;
+        }
+        let level = frames.at_scale(scale, opts.v1_multiscale);
+        let [_, _, h, w] = level.target.dims();
+        let full = if opts.v1_multiscale { disp.clone() } else { resize(disp.clone(), h, w) };
         let (_, depth) = disp_to_depth(full, opts.min_depth, opts.max_depth);
         let reprojection: Vec<Tensor<4>> = (0..poses.len())
             .map(|i| {
-                let grid = warp_grid(&depth, &poses[i], frames);
-                let e = photometric_error(
-                    grid_sample_border(frames.sources[i].clone(), grid.clone()),
-                    frames.target.clone(),
-                );
+                let grid = warp_grid(&depth, &poses[i], &level);
+                let e = error(grid_sample_border(level.sources[i].clone(), grid.clone()), level.target.clone());
                 match &frames.features {
                     Some(f) => {
                         let warped = grid_sample_border(f.sources[i].clone(), grid);
@@ -164,12 +190,42 @@ pub fn objective(
                 }
             })
             .collect();
-        let (reproj_loss, _) = min_reprojection(reprojection, identity.clone(), opts.reprojection, rng);
+        let identity = if opts.v1_multiscale { identity_at(scale) } else { shared_identity.clone() };
+        let (reproj_loss, _) = min_reprojection(reprojection, identity, opts.reprojection, rng);
         let smooth = normalised_smooth_loss(disp.clone(), frames.target_scaled[scale].clone());
         per_scale.push(reproj_loss + smooth.mul_scalar(opts.smoothness / (1u32 << scale) as f32));
+        used.push(scale);
     }
-    let total = combine_scales(&per_scale, opts.scale_weighting);
+    let total = combine_scales_at(&per_scale, &used, opts.scale_weighting);
     ObjectiveOutput { total, per_scale }
+}
+
+impl Frames {
+    /// The frames the loss at decoder scale `scale` compares: the full-resolution ones, or
+    /// with `v1_multiscale` the target, sources and intrinsics at that scale (Monodepth2's
+    /// `source_scale = scale`: `K` with its first two rows divided by `2^s`).
+    pub fn at_scale(&self, scale: usize, v1_multiscale: bool) -> Frames {
+        if !v1_multiscale || scale == 0 {
+            return self.clone();
+        }
+        let b = self.k.dims()[0];
+        let f = 1.0 / (1u32 << scale) as f64;
+        let s = [[f, 0.0, 0.0, 0.0], [0.0, f, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]];
+        let inv = [[1.0 / f, 0.0, 0.0, 0.0], [0.0, 1.0 / f, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]];
+        let device = self.k.device();
+        let s = crate::geometry::mat4_tensor(&vec![s; b], &device);
+        let inv = crate::geometry::mat4_tensor(&vec![inv; b], &device);
+        Frames {
+            target: self.target_scaled[scale].clone(),
+            target_scaled: self.target_scaled.clone(),
+            sources: self.sources_scaled[scale - 1].clone(),
+            sources_scaled: Vec::new(),
+            k: s.matmul(self.k.clone()),
+            inv_k: self.inv_k.clone().matmul(inv),
+            learned_k: self.learned_k,
+            features: self.features.clone(),
+        }
+    }
 }
 
 /// Monodepth2's `identity_selection` (its `automask` images): 1 where the best warped source

@@ -15,9 +15,18 @@ pub enum ScaleWeighting {
     Monodepth2,
 }
 
-/// Sums per-scale losses with the chosen weighting.
+/// Sums per-scale losses (scales 0, 1, ...) with the chosen weighting.
 pub fn combine_scales(per_scale: &[Tensor<1>], weighting: ScaleWeighting) -> Tensor<1> {
+    let scales: Vec<usize> = (0..per_scale.len()).collect();
+    combine_scales_at(per_scale, &scales, weighting)
+}
+
+/// Sums the losses `per_scale[i]` of decoder scales `scales[i]` (Monodepth2's `--scales`):
+/// their mean, or the official weights `10^-s` over the official divisor 1.111 (that of all
+/// four scales).
+pub fn combine_scales_at(per_scale: &[Tensor<1>], scales: &[usize], weighting: ScaleWeighting) -> Tensor<1> {
     assert!(!per_scale.is_empty(), "combine_scales: no scales");
+    assert_eq!(per_scale.len(), scales.len(), "combine_scales: one scale index per loss");
     match weighting {
         ScaleWeighting::Monodepth2 => {
             let sum = per_scale.iter().cloned().reduce(|a, b| a + b).expect("non-empty");
@@ -26,11 +35,64 @@ pub fn combine_scales(per_scale: &[Tensor<1>], weighting: ScaleWeighting) -> Ten
         ScaleWeighting::Official => {
             let sum = per_scale
                 .iter()
-                .enumerate()
-                .map(|(s, l)| l.clone().mul_scalar(10f32.powi(-(s as i32))))
+                .zip(scales)
+                .map(|(l, &s)| l.clone().mul_scalar(10f32.powi(-(s as i32))))
                 .reduce(|a, b| a + b)
                 .expect("non-empty");
             sum.div_scalar(1.111)
         }
+    }
+}
+
+/// The decoder scales the view-synthesis loss is computed at (Monodepth2's `--scales`,
+/// default `0 1 2 3`); a set of 0..4, written as the list.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(try_from = "Vec<usize>", into = "Vec<usize>")]
+pub struct Scales(u8);
+
+impl Scales {
+    /// Every decoder scale, 0 to 3.
+    pub const ALL: Scales = Scales(0b1111);
+
+    /// Whether scale `s` is used.
+    pub fn contains(self, s: usize) -> bool {
+        s < 4 && self.0 & (1 << s) != 0
+    }
+
+    /// The scales used, in order.
+    pub fn list(self) -> Vec<usize> {
+        (0..4).filter(|&s| self.contains(s)).collect()
+    }
+}
+
+impl Default for Scales {
+    fn default() -> Self {
+        Scales::ALL
+    }
+}
+
+impl TryFrom<Vec<usize>> for Scales {
+    type Error = String;
+    fn try_from(v: Vec<usize>) -> Result<Self, String> {
+        if v.is_empty() {
+            return Err("--scales: at least one of the decoder scales 0, 1, 2, 3".into());
+        }
+        let mut bits = 0u8;
+        for s in v {
+            if s > 3 {
+                return Err(format!("--scales: {s} is not a decoder scale (0, 1, 2 or 3)"));
+            }
+            if bits & (1 << s) != 0 {
+                return Err(format!("--scales: scale {s} given twice"));
+            }
+            bits |= 1 << s;
+        }
+        Ok(Scales(bits))
+    }
+}
+
+impl From<Scales> for Vec<usize> {
+    fn from(s: Scales) -> Self {
+        s.list()
     }
 }

@@ -655,6 +655,12 @@ pub fn photometric_error(pred: Tensor<4>, target: Tensor<4>) -> Tensor<4> {
     }
 }
 
+/// The L1 part of the photometric error alone, `|target - pred|` averaged over channels,
+/// `[N, 1, H, W]`: Monodepth2's `compute_reprojection_loss` with `--no_ssim`.
+pub fn l1_error(pred: Tensor<4>, target: Tensor<4>) -> Tensor<4> {
+    (target.detach() - pred).abs().mean_dim(1)
+}
+
 /// Monodepth2's `SSIM` module composed from burn ops (part of [`reference()`]):
 /// `[N, C, H, W]` x2 -> `clamp((1 - SSIM) / 2, 0, 1)` `[N, C, H, W]`.
 pub fn ssim(x: Tensor<4>, y: Tensor<4>) -> Tensor<4> {
@@ -674,7 +680,7 @@ pub fn ssim(x: Tensor<4>, y: Tensor<4>) -> Tensor<4> {
 /// Monodepth2's `compute_reprojection_loss` composed from burn ops, `[N, 1, H, W]`: the
 /// kernel's reference and its path on other backends.
 pub fn reference(pred: Tensor<4>, target: Tensor<4>) -> Tensor<4> {
-    let l1 = (target.clone() - pred.clone()).abs().mean_dim(1);
+    let l1 = l1_error(pred.clone(), target.clone());
     let s = ssim(pred, target).mean_dim(1);
     s.mul_scalar(SSIM_WEIGHT) + l1.mul_scalar(1.0 - SSIM_WEIGHT)
 }

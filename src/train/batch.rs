@@ -104,7 +104,22 @@ pub fn collate(samples: &[Sample], h: usize, w: usize, device: &Device) -> Batch
         .map(|maps| Tensor::<4>::from_data(TensorData::new(maps.concat(), [b, 1, h, w]), device));
     let mut color = color.into_iter();
     let target = color.next().expect("target frame");
-    let frames = Frames { target, target_scaled, sources: color.collect(), k, inv_k, learned_k: false, features: None };
+    let sources_scaled = (0..samples[0].sources_scaled.len())
+        .map(|s| {
+            let n = samples[0].sources_scaled[s].len();
+            (0..n).map(|i| stack(&|x| &x.sources_scaled[s][i], h >> (s + 1), w >> (s + 1))).collect()
+        })
+        .collect();
+    let frames = Frames {
+        target,
+        target_scaled,
+        sources: color.collect(),
+        sources_scaled,
+        k,
+        inv_k,
+        learned_k: false,
+        features: None,
+    };
     let cameras = samples.iter().map(|s| s.camera).collect();
     let flipped = samples.iter().map(|s| s.flipped).collect();
     let stereo = samples.iter().map(|s| s.stereo).collect::<Option<Vec<Mat4>>>().map(|t| mat4_tensor(&t, device));
@@ -201,6 +216,7 @@ pub fn learned_frames(nets: &Networks, batch: &BatchTensors) -> Option<Frames> {
         target: f.target.clone(),
         target_scaled: f.target_scaled.clone(),
         sources: f.sources.clone(),
+        sources_scaled: f.sources_scaled.clone(),
         k,
         inv_k,
         learned_k: true,

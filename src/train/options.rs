@@ -204,6 +204,17 @@ impl TrainOptions {
         );
         let fm = self.objective.feature_metric;
         ensure!(fm.is_finite() && fm >= 0.0, "--feature-metric must be a non-negative weight");
+        let scales = self.objective.scales;
+        ensure!(scales.contains(0), "--scales must include 0, the scale predictions are made at");
+        ensure!(
+            scales == crate::loss::objective::Scales::ALL || !supervision.supervised(),
+            "--scales applies to the view-synthesis loss alone; the depth supervision uses every scale"
+        );
+        ensure!(
+            !self.objective.v1_multiscale || fm == 0.0,
+            "--v1-multiscale compares each scale at its own resolution; the feature-metric term is at full \
+             resolution: give --feature-metric 0"
+        );
         ensure!(
             fm == 0.0 || supervision.self_supervised(),
             "--feature-metric goes with the view-synthesis loss: --supervision both, not depth"
@@ -554,6 +565,12 @@ pub struct Overrides {
     pub avg_reprojection: bool,
     /// `--disable-automasking`.
     pub disable_automasking: bool,
+    /// `--no-ssim`: the L1 error alone.
+    pub no_ssim: bool,
+    /// `--scales`: the decoder scales the loss uses.
+    pub scales: Option<crate::loss::objective::Scales>,
+    /// `--v1-multiscale`: each scale's loss at its own resolution.
+    pub v1_multiscale: bool,
     /// `--seed`.
     pub seed: Option<u64>,
     /// `--log-every`: steps between log lines.
@@ -603,6 +620,9 @@ impl Overrides {
         obj.max_depth = self.max_depth.unwrap_or(obj.max_depth);
         obj.reprojection.avg_reprojection |= self.avg_reprojection;
         obj.reprojection.disable_automasking |= self.disable_automasking;
+        obj.no_ssim |= self.no_ssim;
+        obj.scales = self.scales.unwrap_or(obj.scales);
+        obj.v1_multiscale |= self.v1_multiscale;
         if let Some(supervision) = self.supervision {
             if !supervision.self_supervised() {
                 // The depth loss alone: no pose network to train, the target frame only (what

@@ -117,6 +117,7 @@ impl Trainer {
             scales: 4,
             kitti_default_k: o.kitti_default_k,
             stereo: o.stereo,
+            scaled_sources: o.objective.v1_multiscale,
         };
         match &o.sequences {
             Some(seq) => Dataset::open_sequences(opts, seq, part),

@@ -62,6 +62,7 @@ pub fn dataset_options(world: &Path) -> DatasetOptions {
         scales: 4,
         kitti_default_k: false,
         stereo: None,
+        scaled_sources: false,
     }
 }
 
