@@ -32,6 +32,7 @@ fn main() -> Result<()> {
         kitti_default_k: false,
         stereo: None,
         scaled_sources: false,
+        layout: Default::default(),
     };
     let seq = SequenceOptions { val_fraction: 0.0, ..SequenceOptions::new(dir.clone()) };
     let data = Dataset::open_sequences(opts, &seq, Part::Train).context("the evaluation sequences")?;

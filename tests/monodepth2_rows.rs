@@ -230,7 +230,7 @@ fn the_stereo_warp_shifts_each_pixel_by_fx_b_over_z() {
     let o = swindepth::synth::SynthOptions { right_camera: None, ..tiny_world_options() };
     swindepth::synth::generate(&mono, &o, &|| {}).unwrap();
     let err = format!("{:#}", stereo_dataset(&mono, "train_files.txt", vec![0]).err().unwrap());
-    assert!(err.contains("P_rect_03") && err.contains("0 m apart"), "{err}");
+    assert!(err.contains("calib_cam_to_cam.txt") && err.contains("0 m apart"), "{err}");
     let given = swindepth::data::dataset::Stereo::Baseline(0.1);
     let err = stereo_dataset_with(&mono, "train_files.txt", vec![0], given).unwrap().check_files(false).unwrap_err();
     let err = format!("{err:#}");
@@ -430,4 +430,76 @@ fn the_loss_ablations_train_from_the_command_line() {
         assert!(stderr(&o).contains(what), "{}", stderr(&o));
         assert!(!refused.exists());
     }
+}
+
+#[test]
+fn training_on_the_kitti_odometry_layout_then_eval_pose() {
+    use swindepth::data::kitti::{Layout, Side};
+    let dir = TempDir::new("odometry");
+    let w = dir.0.join("odom");
+    let synth = ["synth", "--out", &p(&w), "--drives", "3", "--frames", "9", "--width", "96", "--height", "64"];
+    let o = run(&[&synth[..], &["--supersample", "1", "--no-lidar", "--odometry"]].concat());
+    assert!(o.status.success(), "{}", stderr(&o));
+    for f in
+        ["sequences/00/image_2/000000.png", "sequences/02/image_3/000008.png", "sequences/01/calib.txt", "poses/02.txt"]
+    {
+        assert!(w.join(f).is_file(), "{f}");
+    }
+    let lines = std::fs::read_to_string(w.join("splits/train_files.txt")).unwrap();
+    assert!(lines.lines().next().unwrap() == "0 1 l", "{lines}");
+    // The odometry layout reads the same frames and motion as the raw layout of the world.
+    let raw = dir.0.join("raw");
+    tiny_world(&raw);
+    let odom = swindepth::data::dataset::Dataset::open(
+        swindepth::data::dataset::DatasetOptions { layout: Layout::Odometry, ..dataset_options(&w) },
+        &w.join("splits/train_files.txt"),
+    )
+    .unwrap();
+    odom.check_files(false).unwrap();
+    let same = dataset(&raw, "train_files.txt");
+    let (a, b) = (odom.load(2, None, false).unwrap(), same.load(2, None, false).unwrap());
+    assert!(a.color == b.color && a.k == b.k, "the odometry sample differs from the raw one");
+    assert!(a.motion == b.motion && a.motion[0].is_some(), "{:?} vs {:?}", a.motion, b.motion);
+    let t = Layout::Odometry.stereo_transform(&w, "1", Side::Left).unwrap();
+    assert!((t[0][3] + 0.54).abs() < 1e-5, "{t:?}");
+
+    // MS on it (its val split validated), then the pose network on the test sequence.
+    let out = dir.0.join("run");
+    let train = ["train", "--preset", "demo", "--height", "64", "--width", "96", "--batch-size", "2", "--steps", "3"];
+    let data = ["--data-path", &p(&w), "--split-file", &p(&w.join("splits/train_files.txt")), "--out", &p(&out)];
+    let extra = ["--dataset", "kitti-odom", "--stereo", "--feature-metric", "0", "--val-samples", "2"];
+    let val = ["--val-split-file", &p(&w.join("splits/val_files.txt"))];
+    let o = run(&[&train[..], &data, &extra, &val].concat());
+    assert!(o.status.success(), "{}", stderr(&o));
+    let weights = out.join("weights.safetensors");
+    let npy = dir.0.join("poses.npy");
+    let pose = ["eval-pose", "--data-path", &p(&w), "--sequence", "2", "--weights", &p(&weights), "--png"];
+    let o = run(&[&pose[..], &["--save-poses", &p(&npy)]].concat());
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(String::from_utf8_lossy(&o.stdout).contains("Trajectory error"), "{}", String::from_utf8_lossy(&o.stdout));
+    let poses = swindepth::io::read_npy_f32(&npy).unwrap();
+    assert_eq!(poses.shape, [8, 4, 4]);
+    assert!(poses.data.chunks(16).all(|m| (m[15] - 1.0).abs() < 1e-6 && m[12..15].iter().all(|v| *v == 0.0)));
+
+    // A raw-layout line in an odometry run is refused, naming the line.
+    let o = run(&[
+        &train[..],
+        &["--data-path", &p(&raw), "--split-file", &p(&raw.join("splits/train_files.txt"))],
+        &["--out", &p(&dir.0.join("bad")), "--dataset", "kitti-odom", "--feature-metric", "0"],
+    ]
+    .concat());
+    assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
+    assert!(stderr(&o).contains("train_files.txt:1") && stderr(&o).contains("SEQUENCE FRAME"), "{}", stderr(&o));
+    // Monodepth2's own odometry split reads as such: its first line's frames are looked for
+    // where KITTI odometry keeps them.
+    let Some(splits) = common::shared_data("splits/kitti/odom") else { return };
+    let opts = swindepth::data::dataset::DatasetOptions {
+        layout: Layout::Odometry,
+        ext: "jpg".into(),
+        ..dataset_options(&dir.0.join("KITTI_ODOM"))
+    };
+    let d = swindepth::data::dataset::Dataset::open(opts, &splits.join("train_files.txt")).unwrap();
+    assert_eq!(d.len(), 36671);
+    let err = format!("{:#}", d.check_files(false).unwrap_err());
+    assert!(err.contains("sequences/") && err.contains("/image_3/") && err.contains(".jpg"), "{err}");
 }

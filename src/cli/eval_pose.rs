@@ -21,18 +21,26 @@ pub struct EvalPoseArgs {
     png: bool,
     #[arg(long)]
     json: Option<PathBuf>,
+    /// Also save the predicted frame-to-frame transforms as a float32 (N-1, 4, 4) .npy
+    /// (Monodepth2's poses.npy: slot 0's transform of each consecutive pair).
+    #[arg(long)]
+    save_poses: Option<PathBuf>,
     #[command(flatten)]
     device: super::DeviceArgs,
 }
 
 pub fn run(args: EvalPoseArgs) -> Result<()> {
     use crate::io::Input;
-    if let Some(json) = &args.json {
+    let outputs: Vec<Input> = [Input::given("--json", &args.json), Input::given("--save-poses", &args.save_poses)]
+        .into_iter()
+        .flatten()
+        .collect();
+    if !outputs.is_empty() {
         let inputs = [
             Input { option: "--data-path", path: &args.data_path },
             Input { option: "--weights", path: &args.weights },
         ];
-        crate::io::check_outputs_apart(&[Input { option: "--json", path: json }], &inputs)?;
+        crate::io::check_outputs_apart(&outputs, &inputs)?;
     }
     let predictor = Predictor::load(&args.weights, &args.device.open()?)?;
     anyhow::ensure!(predictor.nets.pose.is_some(), "{}: the checkpoint has no pose network", args.weights.display());
@@ -46,6 +54,10 @@ pub fn run(args: EvalPoseArgs) -> Result<()> {
     println!("   Trajectory error: {:0.3}, std: {:0.3}", report.ate_mean, report.ate_std);
     if let Some(path) = &args.json {
         super::write_json(path, &report)?;
+    }
+    if let Some(path) = &args.save_poses {
+        let flat: Vec<f32> = report.poses.iter().flat_map(|m| m.iter().flatten().map(|&v| v as f32)).collect();
+        crate::io::write_npy_f32(path, &[report.poses.len(), 4, 4], &flat)?;
     }
     Ok(())
 }

@@ -49,6 +49,11 @@ pub struct SynthArgs {
     /// test/ and videos/{train,val,test}/.
     #[arg(long, conflicts_with = "preview")]
     sequences: bool,
+    /// Write the world in KITTI odometry's layout instead (sequences/DD/image_2 and image_3,
+    /// calib.txt, poses/DD.txt, splits/*_files.txt with `D FRAME l` lines), for train
+    /// --dataset kitti-odom and eval-pose.
+    #[arg(long, conflicts_with_all = ["preview", "sequences"])]
+    odometry: bool,
     /// Also write a PNG montage of a few frames and their depth to this file.
     #[arg(long)]
     preview: Option<PathBuf>,
@@ -71,6 +76,8 @@ pub fn run(args: SynthArgs) -> Result<()> {
     let pb = super::bar((opts.drives * opts.frames) as u64, "rendering");
     if args.sequences {
         synth::generate_sequences(&args.out, &opts, &|| pb.inc(1))?;
+    } else if args.odometry {
+        synth::generate_odometry(&args.out, &opts, &|| pb.inc(1))?;
     } else {
         synth::generate(&args.out, &opts, &|| pb.inc(1))?;
     }
@@ -78,7 +85,7 @@ pub fn run(args: SynthArgs) -> Result<()> {
     if let Some(path) = &args.preview {
         synth::preview(&args.out, &opts, path)?;
     }
-    if synth::splits(&opts).1.is_empty() && !args.sequences {
+    if synth::splits(&opts).1.is_empty() && !args.sequences && !args.odometry {
         eprintln!(
             "note: two drives of {} frames leave no frame for validation: no splits/val_files.txt (4 frames or 3 \
              drives give one)",

@@ -94,6 +94,15 @@ fn parse_intrinsics(s: &str) -> Result<IntrinsicsArg, String> {
     }
 }
 
+/// `--dataset`: which KITTI layout `--data-path` is in.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+enum DatasetArg {
+    /// KITTI raw (DATE/DRIVE_sync/image_02/data), as the Eigen splits.
+    Kitti,
+    /// KITTI odometry (sequences/NN/image_2), as Monodepth2's odom split.
+    KittiOdom,
+}
+
 #[derive(Args)]
 #[command(allow_negative_numbers = true)]
 pub struct TrainArgs {
@@ -205,6 +214,11 @@ pub struct TrainArgs {
     /// frames with --stereo its MS.
     #[arg(long, conflicts_with = "resume")]
     stereo: bool,
+    /// The layout of --data-path (Monodepth2's --dataset): KITTI raw, or KITTI odometry
+    /// (sequences/NN/image_{2,3}/%06d, calib.txt, poses/NN.txt; split lines `N FRAME l|r`,
+    /// Monodepth2's odom split; its default intrinsics, as Monodepth2).
+    #[arg(long, conflicts_with = "resume", value_enum)]
+    dataset: Option<DatasetArg>,
     /// The stereo baseline in metres instead of the calibration's (Monodepth2's convention:
     /// 0.1, whose depths are evaluated with --pred-depth-scale 5.4 on KITTI).
     #[arg(long, requires = "stereo", conflicts_with = "resume")]
@@ -402,6 +416,10 @@ impl TrainArgs {
                 .transpose()
                 .map_err(anyhow::Error::msg)?,
             v1_multiscale: self.v1_multiscale,
+            layout: self.dataset.map(|d| match d {
+                DatasetArg::Kitti => crate::data::kitti::Layout::Raw,
+                DatasetArg::KittiOdom => crate::data::kitti::Layout::Odometry,
+            }),
             frame_ids: self.frame_ids.clone(),
             stereo: self.stereo.then(|| match self.stereo_baseline {
                 Some(b) => crate::data::dataset::Stereo::Baseline(b),

@@ -18,8 +18,7 @@ use rayon::prelude::*;
 
 use super::augment::ColorJitter;
 use super::kitti::{
-    CameraCalib, KITTI_DEFAULT_K, Side, SplitLine, gt_depth_path, image_path, lidar_depth_map, read_velodyne,
-    velodyne_path,
+    CameraCalib, KITTI_DEFAULT_K, Layout, Side, SplitLine, gt_depth_path, lidar_depth_map, read_velodyne, velodyne_path,
 };
 use super::sequences::{Part, SequenceOptions, SequenceSet};
 use crate::geometry::{Mat4, mat4_mul, mat4_rigid_inverse, mirror_x};
@@ -50,6 +49,9 @@ pub struct DatasetOptions {
     /// `--v1_multiscale` compares each scale at its own resolution).
     #[serde(default)]
     pub scaled_sources: bool,
+    /// The KITTI folder layout under `root` (raw, or odometry with Monodepth2's intrinsics).
+    #[serde(default)]
+    pub layout: Layout,
 }
 
 /// Where the stereo pair's transform comes from.
@@ -77,6 +79,7 @@ impl DatasetOptions {
             kitti_default_k: false,
             stereo: None,
             scaled_sources: false,
+            layout: Layout::Raw,
         }
     }
 }
@@ -165,7 +168,20 @@ impl Dataset {
         let lines = crate::data::kitti::read_split(split_file)?;
         ensure!(!lines.is_empty(), "{}: no samples", split_file.display());
         let (mut k_norm, mut sizes) = (HashMap::new(), HashMap::new());
-        if !opts.kitti_default_k {
+        if opts.layout == Layout::Odometry {
+            // Monodepth2's KITTIOdomDataset: its default intrinsics, no size check.
+            if let Some((i, l)) =
+                lines.iter().enumerate().find(|(_, l)| super::kitti::odometry_sequence(&l.folder).is_err())
+            {
+                bail!(
+                    "{}:{}: '{}': the odometry layout's lines are `SEQUENCE FRAME l|r` (Monodepth2's odom split, e.g. \
+                     `8 4056 r`)",
+                    split_file.display(),
+                    i + 1,
+                    l
+                );
+            }
+        } else if !opts.kitti_default_k {
             for (i, l) in lines.iter().enumerate() {
                 let date = date_of(&l.folder);
                 let key = (date.clone(), l.side.camera());
@@ -188,7 +204,9 @@ impl Dataset {
                     continue;
                 }
                 let t = match stereo {
-                    Stereo::Calibrated => super::kitti::stereo_transform(&opts.root.join(&key.0), l.side)
+                    Stereo::Calibrated => opts
+                        .layout
+                        .stereo_transform(&opts.root, &l.folder, l.side)
                         .with_context(|| format!("{}:{}: the stereo pair of '{}'", split_file.display(), i + 1, l))?,
                     Stereo::Baseline(b) => {
                         let sign = if l.side == Side::Left { -1.0 } else { 1.0 };
@@ -200,7 +218,7 @@ impl Dataset {
                 stereo_t.insert(key, t);
                 // The other camera's image size, for the frame check.
                 let other = (date_of(&l.folder), l.side.other().camera());
-                if !opts.kitti_default_k && !sizes.contains_key(&other) {
+                if opts.layout == Layout::Raw && !opts.kitti_default_k && !sizes.contains_key(&other) {
                     let calib = CameraCalib::read(&opts.root.join(&other.0), other.1).with_context(|| {
                         format!("{}:{}: calibration for '{}'", split_file.display(), i + 1, l.folder)
                     })?;
@@ -250,7 +268,7 @@ impl Dataset {
         if let Some(set) = &self.sequences {
             return set.sequence(line).frame(frame as usize);
         }
-        let path = image_path(&self.opts.root, &line.folder, line.side, frame as u32, &self.opts.ext);
+        let path = self.opts.layout.image_path(&self.opts.root, &line.folder, line.side, frame as u32, &self.opts.ext);
         crate::io::open_rgb8(&path)
     }
 
@@ -266,7 +284,9 @@ impl Dataset {
 
     fn frame_path(&self, line: &SplitLine, id: i32) -> Option<PathBuf> {
         let frame = line.frame as i64 + id as i64;
-        (frame >= 0).then(|| image_path(&self.opts.root, &line.folder, line.side, frame as u32, &self.opts.ext))
+        (frame >= 0).then(|| {
+            self.opts.layout.image_path(&self.opts.root, &line.folder, line.side, frame as u32, &self.opts.ext)
+        })
     }
 
     /// Checks before training that every frame and neighbour of every line exists, is a
@@ -331,7 +351,7 @@ impl Dataset {
     /// The other camera's image of `line`'s frame: present, whole, of its calibrated size.
     fn check_stereo_frame(&self, line: &SplitLine) -> Result<()> {
         let other = line.side.other();
-        let p = image_path(&self.opts.root, &line.folder, other, line.frame, &self.opts.ext);
+        let p = self.opts.layout.image_path(&self.opts.root, &line.folder, other, line.frame, &self.opts.ext);
         ensure!(
             p.is_file(),
             "missing image {}: stereo reads the other camera of the pair (image_0{}) beside image_0{}",
@@ -367,7 +387,10 @@ impl Dataset {
             match cache.get(&key) {
                 Some(p) => p.clone(),
                 None => {
-                    let p = super::kitti::drive_camera_poses(&self.opts.root, &line.folder, line.side)?
+                    let p = self
+                        .opts
+                        .layout
+                        .camera_poses(&self.opts.root, &line.folder, line.side)?
                         .map(std::sync::Arc::new);
                     cache.insert(key, p.clone());
                     p
@@ -450,6 +473,10 @@ impl Dataset {
         if let Some(set) = &self.sequences {
             return set.sequence(l).depth_path(l.frame as usize);
         }
+        if self.opts.layout == Layout::Odometry {
+            // KITTI odometry has no depth ground truth (Monodepth2 evaluates its poses only).
+            return None;
+        }
         let png = gt_depth_path(&self.opts.root, &l.folder, l.side, l.frame);
         if png.is_file() {
             return Some(png);
@@ -482,7 +509,7 @@ impl Dataset {
         if let Some(set) = &self.sequences {
             return set.sequence(line).k_at(self.opts.width, self.opts.height);
         }
-        let n = if self.opts.kitti_default_k {
+        let n = if self.opts.kitti_default_k || self.opts.layout == Layout::Odometry {
             KITTI_DEFAULT_K
         } else {
             self.k_norm[&(date_of(&line.folder), line.side.camera())]
@@ -563,7 +590,13 @@ impl Dataset {
         }
         let stereo = match self.opts.stereo {
             Some(_) => {
-                let path = image_path(&self.opts.root, &line.folder, line.side.other(), line.frame, &self.opts.ext);
+                let path = self.opts.layout.image_path(
+                    &self.opts.root,
+                    &line.folder,
+                    line.side.other(),
+                    line.frame,
+                    &self.opts.ext,
+                );
                 let mut img = crate::io::open_rgb8(&path)?;
                 if flip {
                     image::imageops::flip_horizontal_in_place(&mut img);

@@ -104,27 +104,14 @@ pub struct CameraCalib {
 pub fn stereo_transform(date_dir: &Path, side: Side) -> Result<Mat4> {
     let own = CameraCalib::read(date_dir, side.camera())?.offset();
     let other = CameraCalib::read(date_dir, side.other().camera())?.offset();
-    let t = [other[0] - own[0], other[1] - own[1], other[2] - own[2]];
-    let baseline = (t[0] * t[0] + t[1] * t[1] + t[2] * t[2]).sqrt();
-    if !(baseline > 1e-6 && baseline.is_finite()) {
-        bail!(
-            "{}: P_rect_02 and P_rect_03 place the two cameras {baseline} m apart: stereo needs a baseline (the fourth \
-             column of P_rect_03, -fx times the baseline)",
-            date_dir.join("calib_cam_to_cam.txt").display()
-        );
-    }
-    let eye = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
-    Ok(mat4_from_rt(&eye, t))
+    pair_transform(own, other, &date_dir.join("calib_cam_to_cam.txt"))
 }
 
 impl CameraCalib {
     /// The rectified camera's offset from rectified camera 0 in metres, `K^-1 P_rect[:, 3]`
     /// (a point `X` in camera 0's frame is `X + offset` in this camera's).
     pub fn offset(&self) -> [f64; 3] {
-        let p = &self.p_rect;
-        let (fx, fy, cx, cy) = (p[0][0], p[1][1], p[0][2], p[1][2]);
-        let tz = p[2][3];
-        [(p[0][3] - cx * tz) / fx, (p[1][3] - cy * tz) / fy, tz]
+        projection_offset(&self.p_rect)
     }
 
     /// Reads the calibration of camera `cam` (2 = left colour, 3 = right) from `date_dir`.
@@ -372,6 +359,115 @@ impl fmt::Display for SplitLine {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         write!(f, "{} {:010} {}", self.folder, self.frame, self.side.letter())
     }
+}
+
+/// Which of KITTI's folder layouts a data set is in (Monodepth2's `--dataset`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Layout {
+    /// KITTI raw: `DATE/DRIVE_sync/image_0{2,3}/data/%010d.EXT`, calibration per date.
+    #[default]
+    Raw,
+    /// KITTI odometry: `sequences/NN/image_{2,3}/%06d.EXT`, `sequences/NN/calib.txt`,
+    /// `poses/NN.txt`; split lines `N FRAME l|r` (Monodepth2's `kitti_odom`).
+    Odometry,
+}
+
+impl Layout {
+    /// The image of frame `frame` of `folder` seen by `side`'s camera.
+    pub fn image_path(self, root: &Path, folder: &str, side: Side, frame: u32, ext: &str) -> PathBuf {
+        match self {
+            Layout::Raw => image_path(root, folder, side, frame, ext),
+            Layout::Odometry => {
+                odometry_dir(root, folder).join(format!("image_{}", side.camera())).join(format!("{frame:06}.{ext}"))
+            }
+        }
+    }
+
+    /// The stereo pair's transform from `side`'s camera into the other (see
+    /// [`stereo_transform`]) for a split line's `folder`.
+    pub fn stereo_transform(self, root: &Path, folder: &str, side: Side) -> Result<Mat4> {
+        match self {
+            Layout::Raw => stereo_transform(&root.join(folder.split('/').next().unwrap_or(folder)), side),
+            Layout::Odometry => {
+                let calib = odometry_calib(root, folder)?;
+                let (own, other) = (calib[side.camera() as usize], calib[side.other().camera() as usize]);
+                pair_transform(own, other, &odometry_dir(root, folder).join("calib.txt"))
+            }
+        }
+    }
+
+    /// Camera-to-world poses of `side`'s camera over `folder`'s frames, where the data set
+    /// has them: raw as [`drive_camera_poses`]; odometry from `poses/NN.txt` (camera 0's),
+    /// moved to the colour camera by its offset in `calib.txt`.
+    pub fn camera_poses(self, root: &Path, folder: &str, side: Side) -> Result<Option<Vec<Mat4>>> {
+        match self {
+            Layout::Raw => drive_camera_poses(root, folder, side),
+            Layout::Odometry => {
+                let n = odometry_sequence(folder)?;
+                let path = root.join("poses").join(format!("{n:02}.txt"));
+                if !path.is_file() {
+                    return Ok(None);
+                }
+                let t = odometry_calib(root, folder)?[side.camera() as usize];
+                // X_cam = X_0 + t, so the camera's pose is P_0 [I | -t].
+                let eye = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
+                let shift = mat4_from_rt(&eye, [-t[0], -t[1], -t[2]]);
+                Ok(Some(read_poses(&path)?.iter().map(|p| mat4_mul(p, &shift)).collect()))
+            }
+        }
+    }
+}
+
+/// The sequence number of an odometry split line's folder (`8` in `8 4056 r`).
+pub fn odometry_sequence(folder: &str) -> Result<u32> {
+    folder.parse().with_context(|| {
+        format!("'{folder}' is not an odometry sequence number (KITTI odometry lines are `N FRAME l|r`)")
+    })
+}
+
+/// `sequences/NN` of an odometry line's folder.
+fn odometry_dir(root: &Path, folder: &str) -> PathBuf {
+    let n = folder.parse::<u32>().map_or_else(|_| folder.to_string(), |n| format!("{n:02}"));
+    root.join("sequences").join(n)
+}
+
+/// The offsets of cameras 0..3 from camera 0 in an odometry sequence's `calib.txt`
+/// (`P0`..`P3`, each `K [I | t]`).
+fn odometry_calib(root: &Path, folder: &str) -> Result<[[f64; 3]; 4]> {
+    let path = odometry_dir(root, folder).join("calib.txt");
+    let c = CalibFile::read(&path)?;
+    let mut out = [[0.0; 3]; 4];
+    for (cam, o) in out.iter_mut().enumerate() {
+        let p = c.get(&format!("P{cam}"), 12)?;
+        let p: [[f64; 4]; 3] = std::array::from_fn(|i| std::array::from_fn(|j| p[4 * i + j]));
+        ensure!(p[0][0] > 0.0 && p[1][1] > 0.0, "{}: P{cam} has no positive focal lengths", path.display());
+        *o = projection_offset(&p);
+    }
+    Ok(out)
+}
+
+/// A rectified camera's offset from camera 0 in metres, `K^-1 P[:, 3]` for `P = K [I | t]`.
+fn projection_offset(p: &[[f64; 4]; 3]) -> [f64; 3] {
+    let (fx, fy, cx, cy) = (p[0][0], p[1][1], p[0][2], p[1][2]);
+    let tz = p[2][3];
+    [(p[0][3] - cx * tz) / fx, (p[1][3] - cy * tz) / fy, tz]
+}
+
+/// The transform from the camera at offset `own` into the one at `other` (a translation),
+/// refused where they coincide (`calib` names the file).
+fn pair_transform(own: [f64; 3], other: [f64; 3], calib: &Path) -> Result<Mat4> {
+    let t = [other[0] - own[0], other[1] - own[1], other[2] - own[2]];
+    let baseline = (t[0] * t[0] + t[1] * t[1] + t[2] * t[2]).sqrt();
+    if !(baseline > 1e-6 && baseline.is_finite()) {
+        bail!(
+            "{}: the two colour cameras' projections place them {baseline} m apart: stereo needs a baseline (the \
+             fourth column of the right camera's P, -fx times the baseline)",
+            calib.display()
+        );
+    }
+    let eye = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
+    Ok(mat4_from_rt(&eye, t))
 }
 
 /// Paths inside a drive folder `DATE/DRIVE_sync`.

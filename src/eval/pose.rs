@@ -57,7 +57,7 @@ pub fn snippet_ate(gt_global: &[Mat4], pred: &[Mat4]) -> (f64, f64) {
 }
 
 /// The result of an odometry evaluation.
-#[derive(Clone, Copy, Debug, serde::Serialize)]
+#[derive(Clone, Debug, serde::Serialize)]
 pub struct PoseReport {
     /// Mean absolute trajectory error, metres (Monodepth2's `evaluate_pose.py`).
     pub ate_mean: f64,
@@ -65,6 +65,9 @@ pub struct PoseReport {
     pub ate_std: f64,
     /// Frames of the sequence (ground-truth poses).
     pub frames: usize,
+    /// The predicted transform of each consecutive frame pair (Monodepth2's `poses.npy`).
+    #[serde(skip)]
+    pub poses: Vec<crate::geometry::Mat4>,
 }
 
 /// Evaluates the pose network of `predictor` on sequence `sequence` of a KITTI odometry
@@ -111,5 +114,5 @@ pub fn evaluate_odometry(
         ate_mean.is_finite() && ate_std.is_finite(),
         "sequence {sequence:02}: the trajectory error is not finite (the pose network gave non-finite poses)"
     );
-    Ok(PoseReport { ate_mean, ate_std, frames: gt.len() })
+    Ok(PoseReport { ate_mean, ate_std, frames: gt.len(), poses: pred })
 }

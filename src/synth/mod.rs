@@ -480,6 +480,82 @@ pub fn generate_sequences(out: &Path, opts: &SynthOptions, progress: &(dyn Fn() 
     publish(&staging, &out, result)
 }
 
+/// Writes the world in KITTI odometry's layout for `train --dataset kitti-odom` and
+/// `eval-pose`: per drive `d` a sequence `sequences/DD/` (`image_2/%06d.png`, `image_3/` with
+/// the right camera, `calib.txt` with `P0`..`P3`), its camera poses `poses/DD.txt`, and
+/// Monodepth2-style odometry splits `splits/{train,val,test}_files.txt` (`D FRAME l`). Atomic
+/// as [`generate`]: rendered in the KITTI raw layout in a hidden folder, converted, renamed
+/// into place.
+pub fn generate_odometry(out: &Path, opts: &SynthOptions, progress: &(dyn Fn() + Sync)) -> Result<()> {
+    let out = std::path::absolute(out).with_context(|| format!("{}: not a usable path", out.display()))?;
+    let name = out.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| "world".into());
+    anyhow::ensure!(
+        !out.exists() || std::fs::read_dir(&out).map(|mut d| d.next().is_none()).unwrap_or(false),
+        "{} is not empty: synth writes a new world into an empty or new folder",
+        out.display()
+    );
+    let kitti = out.with_file_name(format!(".{name}.kitti"));
+    if kitti.exists() {
+        std::fs::remove_dir_all(&kitti).with_context(|| format!("cannot remove {}", kitti.display()))?;
+    }
+    generate(&kitti, opts, progress)?;
+    let staging = out.with_file_name(format!(".{name}.odometry"));
+    let result = (|| {
+        if staging.exists() {
+            std::fs::remove_dir_all(&staging)?;
+        }
+        write_odometry(&kitti, &staging, opts)
+    })();
+    let _ = std::fs::remove_dir_all(&kitti);
+    publish(&staging, &out, result)
+}
+
+/// The drive folders of the world in `kitti` as odometry sequences under `out`.
+fn write_odometry(kitti: &Path, out: &Path, opts: &SynthOptions) -> Result<()> {
+    let (fx, _, cx, cy) = opts.intrinsics();
+    let fy = opts.intrinsics().1;
+    let sides: &[Side] = if opts.right_camera.is_some() { &[Side::Left, Side::Right] } else { &[Side::Left] };
+    let mut calib = String::new();
+    for cam in 0..4 {
+        // Cameras 1 and 3 (the right grey and colour ones) sit at the baseline.
+        let offset = if cam % 2 == 1 { -fx * opts.right_camera.unwrap_or(0.0) } else { 0.0 };
+        let _ = writeln!(
+            calib,
+            "{}",
+            calib_line(&format!("P{cam}"), &[fx, 0.0, cx, offset, 0.0, fy, cy, 0.0, 0.0, 0.0, 1.0, 0.0])
+        );
+    }
+    std::fs::create_dir_all(out.join("poses")).with_context(|| format!("cannot create {}", out.display()))?;
+    for drive in 0..opts.drives {
+        let folder = drive_folder(drive);
+        let seq = out.join("sequences").join(format!("{drive:02}"));
+        for &side in sides {
+            let dir = seq.join(format!("image_{}", side.camera()));
+            std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
+            for f in 0..opts.frames as u32 {
+                crate::stop::check()?;
+                let dst = dir.join(format!("{f:06}.png"));
+                std::fs::rename(image_path(kitti, &folder, side, f, "png"), &dst)
+                    .with_context(|| format!("cannot write {}", dst.display()))?;
+            }
+        }
+        write_bytes_atomic(&seq.join("calib.txt"), calib.as_bytes())?;
+        let poses = std::fs::read(kitti.join(&folder).join("poses.txt")).context("the drive's poses")?;
+        write_bytes_atomic(&out.join("poses").join(format!("{drive:02}.txt")), &poses)?;
+    }
+    let (train, val, test) = splits(opts);
+    for (name, lines) in [("train", &train), ("val", &val), ("test", &test)] {
+        if lines.is_empty() {
+            continue;
+        }
+        let drive_of = |folder: &str| (0..opts.drives).find(|&d| drive_folder(d) == folder).unwrap_or(0);
+        let text: String =
+            lines.iter().map(|l| format!("{} {} {}\n", drive_of(&l.folder), l.frame, l.side.letter())).collect();
+        write_bytes_atomic(&out.join("splits").join(format!("{name}_files.txt")), text.as_bytes())?;
+    }
+    Ok(())
+}
+
 /// The drive folders of the world in `kitti` as sequences under `out`.
 fn write_sequences(kitti: &Path, out: &Path, opts: &SynthOptions) -> Result<()> {
     let (fx, fy, cx, cy) = opts.intrinsics();

@@ -41,6 +41,9 @@ pub struct TrainOptions {
     /// `[0]` with it is S, `[0, -1, 1]` MS.
     #[serde(default)]
     pub stereo: Option<crate::data::dataset::Stereo>,
+    /// The KITTI folder layout of `data_path` (Monodepth2's `--dataset kitti|kitti_odom`).
+    #[serde(default)]
+    pub layout: crate::data::kitti::Layout,
     /// Images are `.png` (else `.jpg`, as Monodepth2's KITTI conversion).
     pub png: bool,
     /// Monodepth2's normalised KITTI intrinsics instead of the calibration files.
@@ -238,6 +241,13 @@ impl TrainOptions {
             );
         }
         let ids = &self.frame_ids;
+        if self.layout == crate::data::kitti::Layout::Odometry {
+            ensure!(self.sequences.is_none(), "--dataset kitti-odom reads --data-path, not --sequences");
+            ensure!(
+                !supervision.supervised(),
+                "--supervision needs ground-truth depth, which the KITTI odometry layout does not have"
+            );
+        }
         if !supervision.self_supervised() {
             ensure!(
                 self.objective.motion == crate::loss::velocity::Motion::None,
@@ -376,6 +386,7 @@ impl Preset {
             net: NetConfig::swindepth(),
             frame_ids: vec![0, -1, 1],
             stereo: None,
+            layout: Default::default(),
             png: false,
             kitti_default_k: false,
             batch_size: 12,
@@ -528,6 +539,8 @@ pub struct Overrides {
     pub frame_ids: Option<Vec<i32>>,
     /// `--stereo` (and `--stereo-baseline`): the stereo pair's other camera as a source.
     pub stereo: Option<crate::data::dataset::Stereo>,
+    /// `--dataset`: the KITTI folder layout.
+    pub layout: Option<crate::data::kitti::Layout>,
     /// `--png`: images are `.png`.
     pub png: bool,
     /// Images are JPEG even where the preset says PNG.
@@ -593,6 +606,7 @@ impl Overrides {
         o.val_split_file = self.val_split_file.as_deref().map(absolute).transpose()?;
         o.net = self.network(o.net)?;
         o.frame_ids = self.frame_ids.clone().unwrap_or(o.frame_ids);
+        o.layout = self.layout.unwrap_or(o.layout);
         if let Some(stereo) = self.stereo {
             o.stereo = Some(stereo);
             // S: no temporal source, no pose network (Monodepth2's `use_pose_net`).

@@ -118,6 +118,7 @@ impl Trainer {
             kitti_default_k: o.kitti_default_k,
             stereo: o.stereo,
             scaled_sources: o.objective.v1_multiscale,
+            layout: o.layout,
         };
         match &o.sequences {
             Some(seq) => Dataset::open_sequences(opts, seq, part),

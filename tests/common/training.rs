@@ -63,6 +63,7 @@ pub fn dataset_options(world: &Path) -> DatasetOptions {
         kitti_default_k: false,
         stereo: None,
         scaled_sources: false,
+        layout: Default::default(),
     }
 }
 
