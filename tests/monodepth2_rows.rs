@@ -503,3 +503,50 @@ fn training_on_the_kitti_odometry_layout_then_eval_pose() {
     let err = format!("{:#}", d.check_files(false).unwrap_err());
     assert!(err.contains("sequences/") && err.contains("/image_3/") && err.contains(".jpg"), "{err}");
 }
+
+#[test]
+fn predict_ext_and_eval_no_eval() {
+    let dir = TempDir::new("small-flags");
+    let w = dir.0.join("W");
+    tiny_world(&w);
+    let device = Device::flex();
+    let weights = dir.0.join("w.safetensors");
+    {
+        let _guard = RNG_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+        let config = tiny_net();
+        swindepth::weights::save(&weights, &config.init(&device).unwrap(), &config).unwrap();
+    }
+    // predict --ext: only the folder's images of that extension.
+    let images = dir.0.join("images");
+    std::fs::create_dir_all(&images).unwrap();
+    let frame = swindepth::data::kitti::image_path(
+        &w,
+        &swindepth::synth::drive_folder(0),
+        swindepth::data::kitti::Side::Left,
+        1,
+        "png",
+    );
+    std::fs::copy(&frame, images.join("a.png")).unwrap();
+    image::open(&frame).unwrap().save(images.join("b.jpg")).unwrap();
+    let out = dir.0.join("out");
+    let o = run(&["predict", "--weights", &p(&weights), "--input", &p(&images), "--out", &p(&out), "--ext", "PNG"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(out.join("a_disp.png").is_file() && !out.join("b_disp.png").exists());
+    let o = run(&["predict", "--weights", &p(&weights), "--input", &p(&images), "--out", &p(&out), "--ext", "jpeg"]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(stderr(&o).contains("no .jpeg images"), "{}", stderr(&o));
+    // eval --no-eval: the disparities saved, no ground truth read (there is none for these
+    // lines here: the split is the world's, its ground truth moved away).
+    let test = w.join("splits/test_files.txt");
+    let npy = dir.0.join("disps.npy");
+    let eval =
+        ["eval", "--split", "eigen", "--weights", &p(&weights), "--data-path", &p(&w), "--split-file", &p(&test)];
+    std::fs::rename(w.join("2000_01_01/2000_01_01_drive_0003_sync/proj_depth"), dir.0.join("moved")).unwrap();
+    let o = run(&[&eval[..], &["--png", "--no-eval", "--save-disps", &p(&npy)]].concat());
+    assert!(o.status.success(), "{}", stderr(&o));
+    let disps = swindepth::io::read_npy_f32(&npy).unwrap();
+    let lines = std::fs::read_to_string(&test).unwrap().lines().count();
+    assert_eq!(disps.shape, [lines, H, W]);
+    let o = run(&[&eval[..], &["--png", "--no-eval"]].concat());
+    assert_eq!(o.status.code(), Some(2), "clap refuses --no-eval without --save-disps");
+}

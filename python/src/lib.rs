@@ -513,6 +513,7 @@ fn predict_with(
         ply,
         intrinsics,
         learned: Some(weights.with_file_name("intrinsics.json")).filter(|p| p.is_file()),
+        ext: None,
     };
     let message = |m: &str| eprintln!("{m}");
     let progress = |_: u64, _: u64| {};

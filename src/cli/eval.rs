@@ -64,6 +64,10 @@ pub struct EvalArgs {
     /// Save the predicted disparities (float32 (N, h, w) .npy).
     #[arg(long)]
     save_disps: Option<PathBuf>,
+    /// Only predict and save the disparities (--save-disps), no ground truth or scores
+    /// (Monodepth2's --no_eval, e.g. for the benchmark split).
+    #[arg(long, requires_all = ["save_disps", "weights"])]
+    no_eval: bool,
     /// Evaluate without per-image median scaling.
     #[arg(long)]
     no_median_scaling: bool,
@@ -215,6 +219,15 @@ pub fn run(args: EvalArgs) -> Result<()> {
         EvalOptions { protocol, median_scaling: !args.no_median_scaling, pred_depth_scale: args.pred_depth_scale };
     if let Some(run) = args.weights.as_ref().filter(|w| w.is_dir()) {
         return run_epochs(&args, run, opts);
+    }
+    if args.no_eval {
+        let list = protocol.split_list(args.split_file.as_deref(), args.splits_dir.as_deref())?;
+        let lines = crate::data::kitti::read_split(&list)?;
+        let (weights, out) = (args.weights.as_ref().expect("clap: --weights"), args.save_disps.as_ref().expect("clap"));
+        let disps = predict_lines(&args, weights, &lines)?;
+        kitti::write_disps_npy(out, &disps)?;
+        println!("wrote {} disparities to {} (not evaluated: --no-eval)", disps.len(), out.display());
+        return Ok(());
     }
     let (disps, gts) = match &args.weights {
         Some(weights) => {

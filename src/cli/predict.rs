@@ -43,6 +43,10 @@ pub struct PredictArgs {
     /// (twice the network's work).
     #[arg(long)]
     post_process: bool,
+    /// In a folder, only the images with this extension (Monodepth2's --ext; default: jpg,
+    /// jpeg and png).
+    #[arg(long, value_parser = ["jpg", "jpeg", "png"], ignore_case = true)]
+    ext: Option<String>,
     #[command(flatten)]
     device: super::DeviceArgs,
 }
@@ -54,6 +58,7 @@ pub fn run(args: PredictArgs) -> Result<()> {
         ply: args.ply,
         intrinsics: args.intrinsics.as_ref().map(|k| [k[0], k[1], k[2], k[3]]),
         learned: Some(args.weights.with_file_name("intrinsics.json")).filter(|p| p.is_file()),
+        ext: args.ext.clone(),
     };
     let mut predictor = Predictor::load(&args.weights, &args.device.open()?)?;
     predictor.post_process = args.post_process;

@@ -24,6 +24,9 @@ pub struct Outputs {
     pub intrinsics: Option<[f64; 4]>,
     /// A run's learned intrinsics (`intrinsics.json` beside its weights), where they are.
     pub learned: Option<PathBuf>,
+    /// In a folder, only the images with this extension (any case; Monodepth2's
+    /// `test_simple.py --ext`); all jpg, jpeg and png where `None`.
+    pub ext: Option<String>,
 }
 
 /// What the caller hears while files are predicted: messages (files skipped, how a video was
@@ -71,7 +74,7 @@ pub fn predict_files(
         let (frames, video) = predict_video(predictor, input, &out, outputs, batch, hooks)?;
         return Ok(Report { out, written: frames as usize, failed: Vec::new(), video: Some(video) });
     }
-    let (images, default_out) = inputs(input, hooks)?;
+    let (images, default_out) = inputs(input, outputs.ext.as_deref(), hooks)?;
     let out = out.map(Path::to_path_buf).unwrap_or(default_out);
     std::fs::create_dir_all(&out).with_context(|| format!("cannot create {}", out.display()))?;
     let stems = output_stems(&images);
@@ -129,7 +132,7 @@ fn is_output(p: &Path) -> bool {
 /// The images to predict and the default output folder. In a folder, files named
 /// `*_disp.*` (predict's own outputs; `test_simple.py` skips them too) are left out, with a
 /// message.
-fn inputs(input: &Path, hooks: &Hooks) -> Result<(Vec<PathBuf>, PathBuf)> {
+fn inputs(input: &Path, ext: Option<&str>, hooks: &Hooks) -> Result<(Vec<PathBuf>, PathBuf)> {
     if input.is_dir() {
         let entries: Vec<PathBuf> = std::fs::read_dir(input)
             .with_context(|| format!("cannot list {}", input.display()))?
@@ -142,7 +145,12 @@ fn inputs(input: &Path, hooks: &Hooks) -> Result<(Vec<PathBuf>, PathBuf)> {
                 input.display()
             ));
         }
-        let files: Vec<PathBuf> = entries.into_iter().filter(|p| p.is_file() && has_image_ext(p)).collect();
+        let wanted = |p: &Path| match ext {
+            Some(e) => p.extension().is_some_and(|x| x.eq_ignore_ascii_case(e.trim_start_matches('.'))),
+            None => true,
+        };
+        let files: Vec<PathBuf> =
+            entries.into_iter().filter(|p| p.is_file() && has_image_ext(p) && wanted(p)).collect();
         let (outputs, mut v): (Vec<PathBuf>, Vec<PathBuf>) = files.into_iter().partition(|p| is_output(p));
         v.sort();
         if !outputs.is_empty() {
@@ -152,7 +160,10 @@ fn inputs(input: &Path, hooks: &Hooks) -> Result<(Vec<PathBuf>, PathBuf)> {
                 input.display()
             ));
         }
-        anyhow::ensure!(!v.is_empty(), "{}: no jpg or png images", input.display());
+        match ext {
+            Some(e) => anyhow::ensure!(!v.is_empty(), "{}: no .{e} images (--ext)", input.display()),
+            None => anyhow::ensure!(!v.is_empty(), "{}: no jpg or png images", input.display()),
+        }
         Ok((v, input.to_path_buf()))
     } else {
         anyhow::ensure!(input.is_file(), "{}: no such image or folder", input.display());
