@@ -42,7 +42,6 @@ fn scene(dir: &std::path::Path, dev: &Device) -> Scene {
     Scene {
         target: img(1),
         sources: vec![img(0), img(2)],
-        sources_scaled: Vec::new(),
         motions: vec![rel(0), rel(2)],
         depth,
         k: [fx, fy, cx, cy],

@@ -421,7 +421,7 @@ impl TrainArgs {
                 DatasetArg::KittiOdom => crate::data::kitti::Layout::Odometry,
             }),
             frame_ids: self.frame_ids.clone(),
-            stereo: self.stereo.then(|| match self.stereo_baseline {
+            stereo: self.stereo.then_some(match self.stereo_baseline {
                 Some(b) => crate::data::dataset::Stereo::Baseline(b),
                 None => crate::data::dataset::Stereo::Calibrated,
             }),
