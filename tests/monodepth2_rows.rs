@@ -23,6 +23,15 @@ fn p(path: &Path) -> String {
     path.to_str().unwrap().to_string()
 }
 
+/// `swindepth train` on the tiny world `w`: the demo preset at its size, 2 samples a step,
+/// 2 steps, 2 validation samples, then `extra`.
+fn tiny_train(w: &Path, out: &Path, extra: &[&str]) -> Output {
+    let split = w.join("splits/train_files.txt");
+    let base = ["train", "--preset", "demo", "--height", "64", "--width", "96", "--batch-size", "2", "--steps", "2"];
+    let data = ["--data-path", &p(w), "--split-file", &p(&split), "--out", &p(out), "--val-samples", "2"];
+    run(&[&base[..], &data, extra].concat())
+}
+
 /// Monodepth2's `batch_post_process_disparity` in float64, as NumPy computes it: `l` and `r`
 /// are `[h, w]` row-major, `r` already flipped back (`pred_disp[N:, :, ::-1]`).
 fn monodepth2_post_process(l: &[f32], r: &[f32], h: usize, w: usize) -> Vec<f64> {
@@ -242,13 +251,7 @@ fn stereo_and_mono_plus_stereo_train_end_to_end() {
     let dir = TempDir::new("stereo-train");
     let w = dir.0.join("W");
     tiny_world(&w);
-    let split = w.join("splits/train_files.txt");
-    let train = |out: &Path, extra: &[&str]| {
-        let base =
-            ["train", "--preset", "demo", "--height", "64", "--width", "96", "--batch-size", "2", "--steps", "2"];
-        let data = ["--data-path", &p(&w), "--split-file", &p(&split), "--out", &p(out), "--feature-metric", "0"];
-        run(&[&base[..], &data, &["--val-samples", "2"], extra].concat())
-    };
+    let train = |out: &Path, extra: &[&str]| tiny_train(&w, out, &[&["--feature-metric", "0"], extra].concat());
     // S: the target and the other camera, no pose network; the depth is metric.
     let s = dir.0.join("S");
     let o = train(&s, &["--frame-ids", "0", "--stereo"]);
@@ -405,14 +408,8 @@ fn the_loss_ablations_train_from_the_command_line() {
     let dir = TempDir::new("ablation-cli");
     let w = dir.0.join("W");
     tiny_world(&w);
-    let split = w.join("splits/train_files.txt");
     // The demo preset's feature-metric weight (1) unless given.
-    let train = |out: &Path, extra: &[&str]| {
-        let base =
-            ["train", "--preset", "demo", "--height", "64", "--width", "96", "--batch-size", "2", "--steps", "2"];
-        let data = ["--data-path", &p(&w), "--split-file", &p(&split), "--out", &p(out)];
-        run(&[&base[..], &data, &["--val-samples", "2"], extra].concat())
-    };
+    let train = |out: &Path, extra: &[&str]| tiny_train(&w, out, extra);
     let out = dir.0.join("run");
     let o = train(&out, &["--no-ssim", "--scales", "0,2", "--v1-multiscale", "--feature-metric", "0"]);
     assert!(o.status.success(), "{}", stderr(&o));

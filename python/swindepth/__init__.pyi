@@ -72,15 +72,17 @@ def predict(
     ply: bool = False,
     intrinsics: Optional[Tuple[float, float, float, float]] = None,
     batch: int = 1,
+    post_process: bool = False,
     device: str = "flex",
     adapter: Optional[str] = None,
 ) -> Dict[str, Any]:
     """``swindepth predict --weights WEIGHTS --input INPUT`` with its flags as keywords: the
     same files, byte for byte (see ``Model.predict_files``)."""
 
-def load(path: StrPath, device: str = "flex", adapter: Optional[str] = None) -> Model:
+def load(path: StrPath, device: str = "flex", adapter: Optional[str] = None, post_process: bool = False) -> Model:
     """Load one of our checkpoints (``swindepth train`` or ``import``) on ``flex`` (the CPU) or,
-    in a build with the GPU feature, ``wgpu``/``vulkan`` on ``adapter``."""
+    in a build with the GPU feature, ``wgpu``/``vulkan`` on ``adapter``. ``post_process``:
+    every disparity is blended with its mirror image's (Monodepth2's ``--post_process``)."""
 
 def info(name: str = "swindepth") -> Dict[str, Any]:
     """An architecture's parameter counts and configuration (``swindepth info --json``)."""

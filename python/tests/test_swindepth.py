@@ -370,3 +370,19 @@ def test_predict_writes_the_cli_files_byte_for_byte(tiny, tmp_path):
     report = swindepth.predict(tiny, video, py_v)
     assert report["written"] == 10 and report["video"].endswith("clip_depth.mp4")
     assert _tree(cli_v) == _tree(py_v) and "clip_depth.mp4" in _tree(py_v)
+
+
+def test_post_processing_is_the_clis(tiny, tmp_path):
+    images = tmp_path / "images"
+    images.mkdir()
+    rgb = test_image(48, 80, 7)
+    write_png(images / "a.png", rgb)
+    res = tmp_path / "res"
+    out = run_cli("predict", "--weights", tiny, "--input", images, "--out", res, "--save-npy", "--post-process")
+    assert out.returncode == 0, out.stderr
+    got = swindepth.load(tiny, post_process=True).disparity(rgb)
+    assert np.array_equal(got, np.load(res / "a_disp.npy"))
+    assert not np.array_equal(got, swindepth.load(tiny).disparity(rgb))
+    py = tmp_path / "py"
+    swindepth.predict(tiny, images, py, save_npy=True, post_process=True)
+    assert _tree(py) == _tree(res)

@@ -1,4 +1,4 @@
-//! The official training augmentation: torchvision's `ColorJitter` with Monodepth2's ranges
+//! Monodepth2's training augmentation: torchvision's `ColorJitter` with Monodepth2's ranges
 //! (the horizontal flip is applied where the images are read), and the HSV conversions it
 //! and the synthetic world's palette use.
 

@@ -2,10 +2,13 @@
 //! frames `frame + id` for each of `frame_ids` from `image_0{2,3}/data/`, resized to the
 //! training size (Lanczos, PIL's filter), the target also at 1/2 .. 1/8 for smoothness, and
 //! normalised intrinsics from the calibration files (or Monodepth2's KITTI default) scaled to
-//! the training size. Training samples are augmented as the official code does: horizontal
-//! flip with p = 0.5 and, with p = 0.5, one colour jitter (brightness, contrast, saturation in
-//! 0.8–1.2, hue ± 0.1, in a random order) applied identically to every frame; the networks see
-//! the jittered frames, the loss the plain ones. The synthetic world is in the same layout.
+//! the training size. Training samples are augmented as Monodepth2 does: horizontal flip with
+//! p = 0.5 and, with p = 0.5, one colour jitter (brightness, contrast, saturation in 0.8–1.2,
+//! hue ± 0.1, in a random order) applied identically to every frame (the official SwinDepth
+//! trainer redraws it per frame and scale: not reproduced); the networks see the jittered
+//! frames, the loss the plain ones. With stereo the other camera of the pair is one more
+//! source; the KITTI odometry layout reads as Monodepth2's `KITTIOdomDataset`. The synthetic
+//! world is in the same layout.
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};

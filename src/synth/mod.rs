@@ -451,30 +451,43 @@ fn write_world(out: &Path, opts: &SynthOptions, progress: &(dyn Fn() + Sync)) ->
 /// with `drive_NNNN.cam.txt` and `drive_NNNN.poses.txt` beside it. Atomic as [`generate`]:
 /// the KITTI layout is rendered in a hidden folder, converted, then renamed into place.
 pub fn generate_sequences(out: &Path, opts: &SynthOptions, progress: &(dyn Fn() + Sync)) -> Result<()> {
-    let out = std::path::absolute(out).with_context(|| format!("{}: not a usable path", out.display()))?;
-    let name = out.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| "world".into());
-    anyhow::ensure!(
-        !out.exists() || std::fs::read_dir(&out).map(|mut d| d.next().is_none()).unwrap_or(false),
-        "{} is not empty: synth writes a new world into an empty or new folder",
-        out.display()
-    );
     anyhow::ensure!(
         opts.width.is_multiple_of(2) && opts.height.is_multiple_of(2),
         "--sequences writes H.264 videos: --width and --height must be even, got {}x{}",
         opts.width,
         opts.height
     );
+    converted(out, opts, progress, "sequences", write_sequences)
+}
+
+/// Renders the world in the KITTI raw layout into a hidden folder beside `out`, converts it
+/// with `convert(raw, staging, opts)` into another hidden folder (`.NAME.<what>`) and renames
+/// that into place: `out` holds the converted world complete, or nothing.
+fn converted(
+    out: &Path,
+    opts: &SynthOptions,
+    progress: &(dyn Fn() + Sync),
+    what: &str,
+    convert: fn(&Path, &Path, &SynthOptions) -> Result<()>,
+) -> Result<()> {
+    let out = std::path::absolute(out).with_context(|| format!("{}: not a usable path", out.display()))?;
+    anyhow::ensure!(
+        !out.exists() || std::fs::read_dir(&out).map(|mut d| d.next().is_none()).unwrap_or(false),
+        "{} is not empty: synth writes a new world into an empty or new folder",
+        out.display()
+    );
+    let name = out.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| "world".into());
     let kitti = out.with_file_name(format!(".{name}.kitti"));
     if kitti.exists() {
         std::fs::remove_dir_all(&kitti).with_context(|| format!("cannot remove {}", kitti.display()))?;
     }
     generate(&kitti, opts, progress)?;
-    let staging = out.with_file_name(format!(".{name}.sequences"));
+    let staging = out.with_file_name(format!(".{name}.{what}"));
     let result = (|| {
         if staging.exists() {
             std::fs::remove_dir_all(&staging)?;
         }
-        write_sequences(&kitti, &staging, opts)
+        convert(&kitti, &staging, opts)
     })();
     let _ = std::fs::remove_dir_all(&kitti);
     publish(&staging, &out, result)
@@ -487,27 +500,7 @@ pub fn generate_sequences(out: &Path, opts: &SynthOptions, progress: &(dyn Fn() 
 /// as [`generate`]: rendered in the KITTI raw layout in a hidden folder, converted, renamed
 /// into place.
 pub fn generate_odometry(out: &Path, opts: &SynthOptions, progress: &(dyn Fn() + Sync)) -> Result<()> {
-    let out = std::path::absolute(out).with_context(|| format!("{}: not a usable path", out.display()))?;
-    let name = out.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| "world".into());
-    anyhow::ensure!(
-        !out.exists() || std::fs::read_dir(&out).map(|mut d| d.next().is_none()).unwrap_or(false),
-        "{} is not empty: synth writes a new world into an empty or new folder",
-        out.display()
-    );
-    let kitti = out.with_file_name(format!(".{name}.kitti"));
-    if kitti.exists() {
-        std::fs::remove_dir_all(&kitti).with_context(|| format!("cannot remove {}", kitti.display()))?;
-    }
-    generate(&kitti, opts, progress)?;
-    let staging = out.with_file_name(format!(".{name}.odometry"));
-    let result = (|| {
-        if staging.exists() {
-            std::fs::remove_dir_all(&staging)?;
-        }
-        write_odometry(&kitti, &staging, opts)
-    })();
-    let _ = std::fs::remove_dir_all(&kitti);
-    publish(&staging, &out, result)
+    converted(out, opts, progress, "odometry", write_odometry)
 }
 
 /// The drive folders of the world in `kitti` as odometry sequences under `out`.
