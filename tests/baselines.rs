@@ -22,6 +22,10 @@ fn parameter_counts_match_monodepth2_without_the_classifier() {
     assert_eq!(trainable_params(&pose_enc) + trainable_params(&pose_dec), 12_500_492);
     // torchvision's resnet50 has 25,557,032 parameters, 2,049,000 of them in its classifier.
     assert_eq!(trainable_params(&ResnetLayers::R50.init(1, &dev)), 25_557_032 - 2_049_000);
+    // Monodepth2's other --num_layers: torchvision's resnet34 (21,797,672, 513,000 in the
+    // classifier) and resnet152 (60,192,808, 2,049,000).
+    assert_eq!(trainable_params(&ResnetLayers::R34.init(1, &dev)), 21_797_672 - 513_000);
+    assert_eq!(trainable_params(&ResnetLayers::R152.init(1, &dev)), 60_192_808 - 2_049_000);
 }
 
 #[test]
@@ -29,7 +33,7 @@ fn shapes_of_depth_and_pose_networks() {
     let dev = Device::flex();
     let mut r = rng(50);
     let (h, w) = (64, 96);
-    for depth in [ResnetLayers::R18, ResnetLayers::R50] {
+    for depth in [ResnetLayers::R18, ResnetLayers::R34, ResnetLayers::R50] {
         let enc = depth.init(1, &dev);
         let feats = enc.forward(tensor(uniform(&mut r, 3 * h * w, 0.0, 1.0), [1, 3, h, w], &dev));
         for (i, (f, c)) in feats.iter().zip(depth.num_ch_enc()).enumerate() {

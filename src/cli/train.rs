@@ -23,7 +23,9 @@ enum PresetArg {
 enum EncoderArg {
     Swindepth,
     Resnet18,
+    Resnet34,
     Resnet50,
+    Resnet152,
     /// ResNet-101, layers 3 and 4 dilated (output stride 8).
     Resnet101Dilated,
     /// timm's ViT-B/16 (one 1/16 map: U-Net without skips).
@@ -383,7 +385,9 @@ impl TrainArgs {
             encoder: self.encoder.map(|e| match e {
                 EncoderArg::Swindepth => EncoderChoice::Swindepth,
                 EncoderArg::Resnet18 => EncoderChoice::Resnet18,
+                EncoderArg::Resnet34 => EncoderChoice::Resnet34,
                 EncoderArg::Resnet50 => EncoderChoice::Resnet50,
+                EncoderArg::Resnet152 => EncoderChoice::Resnet152,
                 EncoderArg::Resnet101Dilated => EncoderChoice::Resnet101Dilated,
                 EncoderArg::VitB16 => EncoderChoice::VitB16,
                 EncoderArg::DeitB => EncoderChoice::DeitB,

@@ -14,8 +14,12 @@ use super::vit::VitConfig;
 pub enum Architecture {
     /// Monodepth2: ResNet-18 + U-Net (table (a), first row).
     Monodepth2R18,
+    /// Monodepth2 with ResNet-34 (its `--num_layers 34`; not in the paper's table).
+    Monodepth2R34,
     /// Monodepth2 with ResNet-50 (not in the paper's table).
     Monodepth2R50,
+    /// Monodepth2 with ResNet-152 (its `--num_layers 152`; not in the paper's table).
+    Monodepth2R152,
     /// ResNet-101 with dilated layers 3 and 4 (DeepLabv3's output stride 8) + U-Net.
     Resnet101DilatedUnet,
     /// ViT-B/16 + U-Net without skip connections.
@@ -35,9 +39,11 @@ pub enum Architecture {
 }
 
 impl Architecture {
-    pub const ALL: [Architecture; 10] = [
+    pub const ALL: [Architecture; 12] = [
         Architecture::Monodepth2R18,
+        Architecture::Monodepth2R34,
         Architecture::Monodepth2R50,
+        Architecture::Monodepth2R152,
         Architecture::Resnet101DilatedUnet,
         Architecture::VitB16Unet,
         Architecture::DeitBUnet,
@@ -52,7 +58,9 @@ impl Architecture {
     pub fn name(self) -> &'static str {
         match self {
             Architecture::Monodepth2R18 => "monodepth2-r18",
+            Architecture::Monodepth2R34 => "monodepth2-r34",
             Architecture::Monodepth2R50 => "monodepth2-r50",
+            Architecture::Monodepth2R152 => "monodepth2-r152",
             Architecture::Resnet101DilatedUnet => "resnet101-dilated-unet",
             Architecture::VitB16Unet => "vit-b16-unet",
             Architecture::DeitBUnet => "deit-b-unet",
@@ -81,7 +89,7 @@ impl Architecture {
     pub fn paper_row(self) -> Option<(&'static str, &'static str, f64)> {
         Some(match self {
             Architecture::Monodepth2R18 => ("a", "ResNet-18 + U-Net", 14.8),
-            Architecture::Monodepth2R50 => return None,
+            Architecture::Monodepth2R34 | Architecture::Monodepth2R50 | Architecture::Monodepth2R152 => return None,
             Architecture::Resnet101DilatedUnet => ("a", "ResNet-101 dilated + U-Net", 51.6),
             Architecture::VitB16Unet => ("a", "ViT-B/16 + U-Net", 88.9),
             Architecture::DeitBUnet => ("a", "DeiT-B + U-Net", 88.9),
@@ -126,7 +134,9 @@ impl Architecture {
         };
         match self {
             Architecture::Monodepth2R18 => NetConfig::monodepth2(ResnetLayers::R18),
+            Architecture::Monodepth2R34 => NetConfig::monodepth2(ResnetLayers::R34),
             Architecture::Monodepth2R50 => NetConfig::monodepth2(ResnetLayers::R50),
+            Architecture::Monodepth2R152 => NetConfig::monodepth2(ResnetLayers::R152),
             Architecture::Resnet101DilatedUnet => unet(EncoderConfig::DilatedResnet(ResnetLayers::R101)),
             Architecture::VitB16Unet => unet(EncoderConfig::Vit(VitConfig::vit_b16())),
             Architecture::DeitBUnet => unet(EncoderConfig::Vit(VitConfig::deit_b())),

@@ -21,10 +21,14 @@ use super::norm::{batch_norm, batch_norm_add_relu, batch_norm_relu};
 pub enum ResnetLayers {
     #[serde(rename = "18")]
     R18,
+    #[serde(rename = "34")]
+    R34,
     #[serde(rename = "50")]
     R50,
     #[serde(rename = "101")]
     R101,
+    #[serde(rename = "152")]
+    R152,
 }
 
 impl ResnetLayers {
@@ -32,21 +36,22 @@ impl ResnetLayers {
     pub fn blocks(self) -> [usize; 4] {
         match self {
             ResnetLayers::R18 => [2, 2, 2, 2],
-            ResnetLayers::R50 => [3, 4, 6, 3],
+            ResnetLayers::R34 | ResnetLayers::R50 => [3, 4, 6, 3],
             ResnetLayers::R101 => [3, 4, 23, 3],
+            ResnetLayers::R152 => [3, 8, 36, 3],
         }
     }
 
     /// Whether the blocks are `Bottleneck`s (1x1, 3x3, 1x1 expanding 4x) rather than `BasicBlock`s.
     pub fn bottleneck(self) -> bool {
-        self != ResnetLayers::R18
+        !matches!(self, ResnetLayers::R18 | ResnetLayers::R34)
     }
 
     /// Monodepth2's `num_ch_enc`.
     pub fn num_ch_enc(self) -> [usize; 5] {
         match self {
-            ResnetLayers::R18 => [64, 64, 128, 256, 512],
-            ResnetLayers::R50 | ResnetLayers::R101 => [64, 256, 512, 1024, 2048],
+            ResnetLayers::R18 | ResnetLayers::R34 => [64, 64, 128, 256, 512],
+            ResnetLayers::R50 | ResnetLayers::R101 | ResnetLayers::R152 => [64, 256, 512, 1024, 2048],
         }
     }
 

@@ -446,8 +446,12 @@ pub enum EncoderChoice {
     Swindepth,
     /// ResNet-18 (Monodepth2's encoder).
     Resnet18,
+    /// ResNet-34 (Monodepth2's `--num_layers 34`).
+    Resnet34,
     /// ResNet-50.
     Resnet50,
+    /// ResNet-152 (Monodepth2's `--num_layers 152`).
+    Resnet152,
     /// ResNet-101 with dilated layers 3 and 4 (the ablation's).
     Resnet101Dilated,
     /// ViT-B/16 (timm's).
@@ -695,7 +699,9 @@ impl Overrides {
             net.encoder = match e {
                 EncoderChoice::Swindepth => EncoderConfig::Swin(SwinConfig::swindepth()),
                 EncoderChoice::Resnet18 => EncoderConfig::Resnet(ResnetLayers::R18),
+                EncoderChoice::Resnet34 => EncoderConfig::Resnet(ResnetLayers::R34),
                 EncoderChoice::Resnet50 => EncoderConfig::Resnet(ResnetLayers::R50),
+                EncoderChoice::Resnet152 => EncoderConfig::Resnet(ResnetLayers::R152),
                 EncoderChoice::Resnet101Dilated => EncoderConfig::DilatedResnet(ResnetLayers::R101),
                 EncoderChoice::VitB16 => EncoderConfig::Vit(crate::model::vit::VitConfig::vit_b16()),
                 EncoderChoice::DeitB => EncoderConfig::Vit(crate::model::vit::VitConfig::deit_b()),

@@ -19,10 +19,12 @@ pub fn infer_resnet(f: &Pth, prefix: &str, channels: usize) -> Result<ResnetLaye
     let blocks: Vec<usize> = (1..=4).map(|l| f.count(&format!("{prefix}layer{l}."), ".conv1.weight")).collect();
     match (bottleneck, blocks.as_slice()) {
         (false, [2, 2, 2, 2]) => Ok(ResnetLayers::R18),
+        (false, [3, 4, 6, 3]) => Ok(ResnetLayers::R34),
         (true, [3, 4, 6, 3]) => Ok(ResnetLayers::R50),
         (true, [3, 4, 23, 3]) => Ok(ResnetLayers::R101),
+        (true, [3, 8, 36, 3]) => Ok(ResnetLayers::R152),
         _ => bail!(
-            "{}: a ResNet with blocks {blocks:?}{}: only ResNet-18, -50 and -101 are supported",
+            "{}: a ResNet with blocks {blocks:?}{}: only ResNet-18, -34, -50, -101 and -152 are supported",
             f.name(),
             if bottleneck { " (bottleneck)" } else { "" }
         ),
@@ -39,7 +41,7 @@ pub fn convert_resnet(f: &mut Pth, depth: ResnetLayers, from: &str, to: &str, ou
 /// its own way: the pose encoder's two-frame filter).
 pub fn convert_resnet_body(f: &mut Pth, depth: ResnetLayers, from: &str, to: &str, out: &mut Converted) -> Result<()> {
     out.batch_norm(f, &format!("{from}bn1"), &format!("{to}.bn1"))?;
-    let convs = if depth == ResnetLayers::R18 { 2 } else { 3 };
+    let convs = if depth.bottleneck() { 3 } else { 2 };
     for l in 0..4 {
         let n = f.count(&format!("{from}layer{}.", l + 1), ".conv1.weight");
         for b in 0..n {

@@ -157,7 +157,7 @@ fn convert_depth_encoder(
         }
         (format, _) => bail!(
             "{}: {format:?} weights do not fit {} (official-imagenet: swindepth*, swin-unet; torchvision: \
-             monodepth2-r18/-r50, resnet101-dilated-unet; timm: vit-b16-unet, deit-b-unet)",
+             monodepth2-r18/-r34/-r50/-r152, resnet101-dilated-unet; timm: vit-b16-unet, deit-b-unet)",
             path.display(),
             arch.name()
         ),
@@ -181,8 +181,10 @@ fn convert_pose_encoder(path: &Path, out: &mut Converted) -> Result<Pth> {
 fn layers(d: ResnetLayers) -> &'static str {
     match d {
         ResnetLayers::R18 => "18",
+        ResnetLayers::R34 => "34",
         ResnetLayers::R50 => "50",
         ResnetLayers::R101 => "101",
+        ResnetLayers::R152 => "152",
     }
 }
 
