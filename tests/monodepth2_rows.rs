@@ -547,3 +547,77 @@ fn predict_ext_and_eval_no_eval() {
     let o = run(&[&eval[..], &["--png", "--no-eval"]].concat());
     assert_eq!(o.status.code(), Some(2), "clap refuses --no-eval without --save-disps");
 }
+
+#[test]
+fn eigen_predictions_scored_on_the_improved_ground_truth() {
+    use swindepth::data::kitti::read_split;
+    use swindepth::eval::kitti::eigen_to_benchmark_ids;
+    // Monodepth2's own lists: every improved-ground-truth line is an Eigen test line.
+    if let Some(splits) = common::shared_data("splits/kitti") {
+        let eigen = read_split(&splits.join("eigen/test_files.txt")).unwrap();
+        let bench = read_split(&splits.join("eigen_benchmark/test_files.txt")).unwrap();
+        let ids = eigen_to_benchmark_ids(&eigen, &bench).unwrap();
+        assert_eq!((eigen.len(), ids.len()), (697, 652));
+        assert_eq!(ids[..10], [0, 1, 2, 3, 4, 5, 6, 8, 9, 10]);
+        assert!(ids.iter().zip(&bench).all(|(&i, b)| eigen[i] == *b));
+        let err = format!("{:#}", eigen_to_benchmark_ids(&bench, &eigen).unwrap_err());
+        assert!(err.contains("is not in the Eigen split's 652 lines"), "{err}");
+    }
+    // From the command line: an "Eigen" list with extra lines whose disparities would spoil
+    // the score, and the benchmark list; mapped, the score is the benchmark disparities' own.
+    let dir = TempDir::new("eigen-to-benchmark");
+    let w = dir.0.join("W");
+    tiny_world(&w);
+    let bench_file = w.join("splits/test_files.txt");
+    let bench = read_split(&bench_file).unwrap();
+    let extra = read_split(&w.join("splits/val_files.txt")).unwrap();
+    let eigen: Vec<_> = extra.iter().chain(&bench).cloned().collect();
+    let eigen_file = dir.0.join("eigen.txt");
+    std::fs::write(&eigen_file, eigen.iter().map(|l| format!("{l}\n")).collect::<String>()).unwrap();
+    let gts =
+        swindepth::eval::kitti_gt::ground_truths(&w, &bench, swindepth::eval::kitti::Protocol::EigenBenchmark, &|| {})
+            .unwrap();
+    let gt = dir.0.join("gt.npz");
+    swindepth::eval::kitti_gt::write_gt_npz(&gt, &gts).unwrap();
+    let disp = |v: f32| swindepth::map::Map::new(H, W, vec![v; H * W]);
+    let good: Vec<_> = (0..bench.len()).map(|i| disp(0.05 + 0.01 * i as f32)).collect();
+    let all: Vec<_> = extra.iter().map(|_| disp(50.0)).chain(good.iter().cloned()).collect();
+    let (d_all, d_good) = (dir.0.join("all.npy"), dir.0.join("good.npy"));
+    swindepth::eval::kitti::write_disps_npy(&d_all, &all).unwrap();
+    swindepth::eval::kitti::write_disps_npy(&d_good, &good).unwrap();
+    let score = |extra: &[&str]| {
+        let j = dir.0.join("m.json");
+        let _ = std::fs::remove_file(&j);
+        let base = ["eval", "--split", "eigen-benchmark", "--gt", &p(&gt), "--json", &p(&j), "--no-median-scaling"];
+        let o = run(&[&base[..], extra].concat());
+        assert!(o.status.success(), "{}", stderr(&o));
+        std::fs::read_to_string(&j).unwrap()
+    };
+    let mapped = score(&[
+        "--disps",
+        &p(&d_all),
+        "--eigen-to-benchmark",
+        "--eigen-split-file",
+        &p(&eigen_file),
+        "--split-file",
+        &p(&bench_file),
+    ]);
+    assert_eq!(mapped, score(&["--disps", &p(&d_good)]));
+    // Disparities that are not the Eigen list's: refused, naming both counts.
+    let o = run(&[
+        "eval",
+        "--split",
+        "eigen-benchmark",
+        "--gt",
+        &p(&gt),
+        "--disps",
+        &p(&d_good),
+        "--eigen-to-benchmark",
+        "--eigen-split-file",
+        &p(&eigen_file),
+        "--split-file",
+        &p(&bench_file),
+    ]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(stderr(&o).contains(&format!("{} disparities, but the Eigen split", bench.len())), "{}", stderr(&o));
+}

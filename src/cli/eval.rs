@@ -77,6 +77,15 @@ pub struct EvalArgs {
     /// Also write the metrics as JSON.
     #[arg(long)]
     json: Option<PathBuf>,
+    /// Score Eigen-split disparities (--disps, 697 of them) on the improved ground truth
+    /// (--split eigen-benchmark): each benchmark line takes its Eigen line's disparity
+    /// (Monodepth2's --eval_eigen_to_benchmark); the Eigen list is this file, else
+    /// DIR/eigen/test_files.txt of --splits-dir.
+    #[arg(long, requires = "disps")]
+    eigen_to_benchmark: bool,
+    /// The Eigen split's frame list for --eigen-to-benchmark.
+    #[arg(long, requires = "eigen_to_benchmark")]
+    eigen_split_file: Option<PathBuf>,
     /// Monodepth2's post-processing (`--post_process`): each disparity blended with that of
     /// the mirrored image (with --weights).
     #[arg(long, requires = "weights")]
@@ -104,6 +113,7 @@ fn check_outputs(args: &EvalArgs, protocol: Option<Protocol>) -> Result<()> {
         Input::given("--weights", &args.weights),
         Input::given("--data-path", &args.data_path),
         Input::given(if args.split_file.is_some() { "--split-file" } else { "--splits-dir" }, &list),
+        Input::given("--eigen-split-file", &args.eigen_split_file),
     ]
     .into_iter()
     .flatten()
@@ -163,6 +173,33 @@ fn split_and_gt(args: &EvalArgs, protocol: Protocol) -> Result<(Vec<crate::data:
         }
     };
     Ok((lines, gts))
+}
+
+/// `--eigen-to-benchmark`: the Eigen split's disparities picked for the benchmark split's
+/// lines.
+fn eigen_to_benchmark(args: &EvalArgs, protocol: Protocol, disps: Vec<Map>) -> Result<Vec<Map>> {
+    anyhow::ensure!(
+        protocol == Protocol::EigenBenchmark,
+        "--eigen-to-benchmark scores Eigen-split disparities on the improved ground truth: give --split eigen-benchmark"
+    );
+    let eigen_list = match (&args.eigen_split_file, &args.splits_dir) {
+        (Some(f), _) => f.clone(),
+        (None, Some(d)) => d.join("eigen").join("test_files.txt"),
+        (None, None) => anyhow::bail!("--eigen-to-benchmark needs the Eigen list: --eigen-split-file or --splits-dir"),
+    };
+    let bench_list = protocol.split_list(args.split_file.as_deref(), args.splits_dir.as_deref())?;
+    let eigen = crate::data::kitti::read_split(&eigen_list)?;
+    anyhow::ensure!(
+        disps.len() == eigen.len(),
+        "{}: {} disparities, but the Eigen split {} has {} lines",
+        args.disps.as_ref().map_or(String::new(), |d| d.display().to_string()),
+        disps.len(),
+        eigen_list.display(),
+        eigen.len()
+    );
+    let ids = kitti::eigen_to_benchmark_ids(&eigen, &crate::data::kitti::read_split(&bench_list)?)
+        .with_context(|| format!("{} against {}", bench_list.display(), eigen_list.display()))?;
+    Ok(ids.into_iter().map(|i| disps[i].clone()).collect())
 }
 
 /// One epoch's scores (`eval --weights RUN`).
@@ -240,6 +277,7 @@ pub fn run(args: EvalArgs) -> Result<()> {
         }
         None => {
             let disps = kitti::read_disps_npy(args.disps.as_ref().context("give --disps or --weights")?)?;
+            let disps = if args.eigen_to_benchmark { eigen_to_benchmark(&args, protocol, disps)? } else { disps };
             (disps, kitti_gt::read_gt_npz(args.gt.as_ref().context("give --gt")?)?)
         }
     };

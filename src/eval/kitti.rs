@@ -137,6 +137,28 @@ pub fn evaluate(gts: &[Map], disps: &[Map], opts: EvalOptions) -> Result<EvalRep
     Ok(EvalReport { metrics: DepthMetrics::mean(&metrics), images: gts.len(), ratio_median: med, ratio_std: std })
 }
 
+/// For each line of `benchmark` (the improved ground truth's split, `eigen_benchmark`) its
+/// index in `eigen` (the Eigen test split): Monodepth2's `eigen_to_benchmark_ids.npy`, which
+/// `--eval_eigen_to_benchmark` uses to score Eigen-split predictions on the improved ground
+/// truth. A benchmark line the Eigen split lacks is an error naming it.
+pub fn eigen_to_benchmark_ids(eigen: &[SplitLine], benchmark: &[SplitLine]) -> Result<Vec<usize>> {
+    let index: std::collections::HashMap<(&str, u32, char), usize> =
+        eigen.iter().enumerate().map(|(i, l)| ((l.folder.as_str(), l.frame, l.side.letter()), i)).collect();
+    benchmark
+        .iter()
+        .enumerate()
+        .map(|(n, l)| {
+            index.get(&(l.folder.as_str(), l.frame, l.side.letter())).copied().with_context(|| {
+                format!(
+                    "line {} of the benchmark split, '{l}', is not in the Eigen split's {} lines",
+                    n + 1,
+                    eigen.len()
+                )
+            })
+        })
+        .collect()
+}
+
 /// Disparities from a float32 `(N, h, w)` `.npy` (Monodepth2's `--ext_disp_to_eval`).
 pub fn read_disps_npy(path: &Path) -> Result<Vec<Map>> {
     let a = crate::io::read_npy_f32(path)?;
