@@ -130,7 +130,7 @@ fn info_lists_every_ablation_row_beside_the_papers_count() {
     // timm's vit_base_patch16_224: 86,567,656 parameters, 769,000 in its head; the position
     // embedding of the 40x12 grid holds (481 - 197) x 768 more than the 14x14 one.
     assert_eq!(v["encoder"].as_u64(), Some(86_567_656 - 769_000 + (481 - 197) * 768));
-    assert_eq!(v["ablation"].as_array().map(Vec::len), Some(10));
+    assert_eq!(v["ablation"].as_array().map(Vec::len), Some(12));
     let out = swindepth(&["info", "--model", "resnet101-dilated-unet", "--json"]);
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("JSON");
     // torchvision's resnet101: 44,549,160 parameters, 2,049,000 in its classifier.
