@@ -444,8 +444,9 @@ impl Dataset {
                 if !known {
                     bail!(
                         "{}:{}: '{}': the data set has no poses for this drive (poses.txt, or KITTI's oxts/data \
-                         with calib_imu_to_velo.txt; a sequence: poses.txt or speeds.txt in its folder, <video \
-                         stem>.poses.txt or .speeds.txt beside a video), which known motion (--motion) needs",
+                         with calib_imu_to_velo.txt; KITTI odometry: poses/NN.txt; a sequence: poses.txt or \
+                         speeds.txt in its folder, <video stem>.poses.txt or .speeds.txt beside a video), which \
+                         known motion (--motion) needs",
                         self.split_file.display(),
                         i + 1,
                         self.lines[i]
