@@ -209,6 +209,15 @@ pub fn mat3_mul(a: &[[f64; 3]; 3], b: &[[f64; 3]; 3]) -> [[f64; 3]; 3] {
     m
 }
 
+/// The translation by `t` as a 4x4 matrix, `[I | t]`.
+pub fn mat4_translation(t: [f64; 3]) -> Mat4 {
+    let mut m = mat4_identity();
+    for (row, v) in m.iter_mut().zip(t) {
+        row[3] = v;
+    }
+    m
+}
+
 /// `[R | t]` as a 4x4 matrix.
 pub fn mat4_from_rt(r: &[[f64; 3]; 3], t: [f64; 3]) -> Mat4 {
     let mut m = mat4_identity();

@@ -213,9 +213,7 @@ impl Dataset {
                         .with_context(|| format!("{}:{}: the stereo pair of '{}'", split_file.display(), i + 1, l))?,
                     Stereo::Baseline(b) => {
                         let sign = if l.side == Side::Left { -1.0 } else { 1.0 };
-                        let mut m = crate::geometry::mat4_identity();
-                        m[0][3] = sign * b;
-                        m
+                        crate::geometry::mat4_translation([sign * b, 0.0, 0.0])
                     }
                 };
                 stereo_t.insert(key, t);

@@ -13,7 +13,9 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, anyhow, bail, ensure};
 
-use crate::geometry::{Mat4, mat4_from_rt, mat4_identity, mat4_mul, mat4_rigid_inverse, rotation_xyz};
+use crate::geometry::{
+    Mat4, mat4_from_rt, mat4_identity, mat4_mul, mat4_rigid_inverse, mat4_translation, rotation_xyz,
+};
 
 /// Monodepth2's normalised KITTI intrinsics (fx/W, fy/H, cx/W, cy/H): `--kitti-default-k`,
 /// and the camera of the synthetic world.
@@ -411,8 +413,7 @@ impl Layout {
                 }
                 let t = odometry_calib(root, folder)?[side.camera() as usize];
                 // X_cam = X_0 + t, so the camera's pose is P_0 [I | -t].
-                let eye = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
-                let shift = mat4_from_rt(&eye, [-t[0], -t[1], -t[2]]);
+                let shift = mat4_translation([-t[0], -t[1], -t[2]]);
                 Ok(Some(read_poses(&path)?.iter().map(|p| mat4_mul(p, &shift)).collect()))
             }
         }
@@ -466,8 +467,7 @@ fn pair_transform(own: [f64; 3], other: [f64; 3], calib: &Path) -> Result<Mat4> 
             calib.display()
         );
     }
-    let eye = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
-    Ok(mat4_from_rt(&eye, t))
+    Ok(mat4_translation(t))
 }
 
 /// Paths inside a drive folder `DATE/DRIVE_sync`.

@@ -15,7 +15,7 @@ use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 
 use crate::data::kitti::{KITTI_DEFAULT_K, Side, SplitLine, calib_line, gt_depth_path, image_path, velodyne_path};
-use crate::geometry::{Mat4, mat3_mul, mat4_from_rt, mat4_mul, rotation_xyz};
+use crate::geometry::{Mat4, mat3_mul, mat4_from_rt, mat4_mul, mat4_translation, rotation_xyz};
 use crate::io::{save_rgb_png, save_u16_png, write_atomic, write_bytes_atomic};
 use world::World;
 
@@ -110,8 +110,6 @@ impl SynthOptions {
         (k[0] * w, k[1] * h, k[2] * w, k[3] * h)
     }
 }
-
-const IDENTITY3: [[f64; 3]; 3] = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
 
 /// Camera height above the road (KITTI's colour cameras: 1.65 m).
 const CAMERA_HEIGHT: f64 = 1.65;
@@ -261,9 +259,18 @@ pub fn scan_lidar(world: &World, cam_to_world: &Mat4) -> Vec<[f32; 4]> {
     rings.into_iter().flatten().collect()
 }
 
+/// The rectified projection `P = K [I | t]` (row-major 3x4) of KITTI camera `cam` (0, 2: the
+/// left grey and colour ones, the rendered camera; 1, 3: the right ones, `right_camera` metres
+/// to the right: `t_x = -B`).
+fn projection(opts: &SynthOptions, cam: u8) -> [f64; 12] {
+    let (fx, fy, cx, cy) = opts.intrinsics();
+    let offset = if cam % 2 == 1 { -fx * opts.right_camera.unwrap_or(0.0) } else { 0.0 };
+    [fx, 0.0, cx, offset, 0.0, fy, cy, 0.0, 0.0, 0.0, 1.0, 0.0]
+}
+
 /// Writes KITTI's `calib_cam_to_cam.txt` and `calib_velo_to_cam.txt` for the rendered camera
 /// (rectified camera 2 = the rendered camera; `R_rect_00` identity, no offset) and the right
-/// camera 3 (`P_rect_03`'s fourth column `-fx B` for the baseline `B`).
+/// cameras 1 and 3 at the baseline ([`projection`]).
 fn write_calib(date_dir: &Path, opts: &SynthOptions) -> Result<()> {
     let (fx, fy, cx, cy) = opts.intrinsics();
     let (w, h) = (opts.width as f64, opts.height as f64);
@@ -271,8 +278,7 @@ fn write_calib(date_dir: &Path, opts: &SynthOptions) -> Result<()> {
     let k = [fx, 0.0, cx, 0.0, fy, cy, 0.0, 0.0, 1.0];
     let mut text = String::from("calib_time: 01-Jan-2000 00:00:00\ncorner_dist: 9.950000e-02\n");
     for cam in 0..4 {
-        let offset = if cam == 3 { -fx * opts.right_camera.unwrap_or(0.0) } else { 0.0 };
-        let p = [fx, 0.0, cx, offset, 0.0, fy, cy, 0.0, 0.0, 0.0, 1.0, 0.0];
+        let p = projection(opts, cam);
         let _ = writeln!(text, "{}", calib_line(&format!("S_0{cam}"), &[w, h]));
         let _ = writeln!(text, "{}", calib_line(&format!("K_0{cam}"), &k));
         let _ = writeln!(text, "{}", calib_line(&format!("D_0{cam}"), &[0.0; 5]));
@@ -406,8 +412,7 @@ fn write_world(out: &Path, opts: &SynthOptions, progress: &(dyn Fn() + Sync)) ->
         let folder = drive_folder(drive);
         for (f, pose) in poses.iter().enumerate() {
             crate::stop::check()?;
-            let right =
-                opts.right_camera.map(|b| (Side::Right, mat4_mul(pose, &mat4_from_rt(&IDENTITY3, [b, 0.0, 0.0]))));
+            let right = opts.right_camera.map(|b| (Side::Right, mat4_mul(pose, &mat4_translation([b, 0.0, 0.0]))));
             for (side, cam_to_world) in std::iter::once((Side::Left, *pose)).chain(right) {
                 let frame = render(&world, &cam_to_world, opts);
                 save_rgb_png(&image_path(out, &folder, side, f as u32, "png"), opts.width, opts.height, &frame.rgb)?;
@@ -505,18 +510,10 @@ pub fn generate_odometry(out: &Path, opts: &SynthOptions, progress: &(dyn Fn() +
 
 /// The drive folders of the world in `kitti` as odometry sequences under `out`.
 fn write_odometry(kitti: &Path, out: &Path, opts: &SynthOptions) -> Result<()> {
-    let (fx, _, cx, cy) = opts.intrinsics();
-    let fy = opts.intrinsics().1;
     let sides: &[Side] = if opts.right_camera.is_some() { &[Side::Left, Side::Right] } else { &[Side::Left] };
     let mut calib = String::new();
     for cam in 0..4 {
-        // Cameras 1 and 3 (the right grey and colour ones) sit at the baseline.
-        let offset = if cam % 2 == 1 { -fx * opts.right_camera.unwrap_or(0.0) } else { 0.0 };
-        let _ = writeln!(
-            calib,
-            "{}",
-            calib_line(&format!("P{cam}"), &[fx, 0.0, cx, offset, 0.0, fy, cy, 0.0, 0.0, 0.0, 1.0, 0.0])
-        );
+        let _ = writeln!(calib, "{}", calib_line(&format!("P{cam}"), &projection(opts, cam)));
     }
     std::fs::create_dir_all(out.join("poses")).with_context(|| format!("cannot create {}", out.display()))?;
     for drive in 0..opts.drives {
@@ -537,13 +534,13 @@ fn write_odometry(kitti: &Path, out: &Path, opts: &SynthOptions) -> Result<()> {
         write_bytes_atomic(&out.join("poses").join(format!("{drive:02}.txt")), &poses)?;
     }
     let (train, val, test) = splits(opts);
+    let drive_of: std::collections::HashMap<String, usize> = (0..opts.drives).map(|d| (drive_folder(d), d)).collect();
     for (name, lines) in [("train", &train), ("val", &val), ("test", &test)] {
         if lines.is_empty() {
             continue;
         }
-        let drive_of = |folder: &str| (0..opts.drives).find(|&d| drive_folder(d) == folder).unwrap_or(0);
         let text: String =
-            lines.iter().map(|l| format!("{} {} {}\n", drive_of(&l.folder), l.frame, l.side.letter())).collect();
+            lines.iter().map(|l| format!("{} {} {}\n", drive_of[&l.folder], l.frame, l.side.letter())).collect();
         write_bytes_atomic(&out.join("splits").join(format!("{name}_files.txt")), text.as_bytes())?;
     }
     Ok(())
