@@ -336,14 +336,20 @@ impl Dataset {
             .frame_path(line, id)
             .with_context(|| format!("frame {} {id:+} is before the first frame", line.frame))?;
         ensure!(p.is_file(), "missing image {}", p.display());
-        let (w, h) = image::image_dimensions(&p).with_context(|| format!("cannot decode {}", p.display()))?;
-        crate::io::check_complete(&p)?;
-        if let Some(&(cw, ch)) = self.sizes.get(&(date_of(&line.folder), line.side.camera())) {
+        self.check_image(&p, line, line.side)
+    }
+
+    /// The image `p` of `line`'s drive seen by `side`'s camera: whole, and of the size its
+    /// calibration states (where the layout has one).
+    fn check_image(&self, p: &Path, line: &SplitLine, side: Side) -> Result<()> {
+        let (w, h) = image::image_dimensions(p).with_context(|| format!("cannot decode {}", p.display()))?;
+        crate::io::check_complete(p)?;
+        if let Some(&(cw, ch)) = self.sizes.get(&(date_of(&line.folder), side.camera())) {
             ensure!(
                 (w as usize, h as usize) == (cw, ch),
                 "{} is {w}x{h}, but the calibration's S_rect_0{} says {cw}x{ch}",
                 p.display(),
-                line.side.camera()
+                side.camera()
             );
         }
         Ok(())
@@ -360,17 +366,7 @@ impl Dataset {
             other.camera(),
             line.side.camera()
         );
-        let (w, h) = image::image_dimensions(&p).with_context(|| format!("cannot decode {}", p.display()))?;
-        crate::io::check_complete(&p)?;
-        if let Some(&(cw, ch)) = self.sizes.get(&(date_of(&line.folder), other.camera())) {
-            ensure!(
-                (w as usize, h as usize) == (cw, ch),
-                "{} is {w}x{h}, but the calibration's S_rect_0{} says {cw}x{ch}",
-                p.display(),
-                other.camera()
-            );
-        }
-        Ok(())
+        self.check_image(&p, line, other)
     }
 
     /// The true camera motion from line `index`'s target frame to its frame `frame + id`

@@ -203,10 +203,11 @@ pub fn objective(
 impl Frames {
     /// The frames the loss at decoder scale `scale` compares: the full-resolution ones, or
     /// with `v1_multiscale` the target, sources and intrinsics at that scale (Monodepth2's
-    /// `source_scale = scale`: `K` with its first two rows divided by `2^s`).
-    pub fn at_scale(&self, scale: usize, v1_multiscale: bool) -> Frames {
+    /// `source_scale = scale`: `K` with its first two rows divided by `2^s`); borrowed where
+    /// they are the frames themselves.
+    pub fn at_scale(&self, scale: usize, v1_multiscale: bool) -> std::borrow::Cow<'_, Frames> {
         if !v1_multiscale || scale == 0 {
-            return self.clone();
+            return std::borrow::Cow::Borrowed(self);
         }
         let b = self.k.dims()[0];
         let f = 1.0 / (1u32 << scale) as f64;
@@ -215,7 +216,7 @@ impl Frames {
         let device = self.k.device();
         let s = crate::geometry::mat4_tensor(&vec![s; b], &device);
         let inv = crate::geometry::mat4_tensor(&vec![inv; b], &device);
-        Frames {
+        std::borrow::Cow::Owned(Frames {
             target: self.target_scaled[scale].clone(),
             target_scaled: self.target_scaled.clone(),
             sources: self.sources_scaled[scale - 1].clone(),
@@ -224,7 +225,7 @@ impl Frames {
             inv_k: self.inv_k.clone().matmul(inv),
             learned_k: self.learned_k,
             features: self.features.clone(),
-        }
+        })
     }
 }
 
