@@ -249,6 +249,27 @@ fn tmp_path(path: &Path) -> PathBuf {
     path.with_file_name(format!(".{name}.{}.tmp", std::process::id()))
 }
 
+/// Puts the file `from` also at `to`, atomically (a whole file or the old one): a hard link
+/// where the file system allows (no bytes written again; a later atomic replacement of `from`
+/// leaves `to` as it was), else a copy, fsynced, renamed into place.
+pub fn link_or_copy_atomic(from: &Path, to: &Path) -> Result<()> {
+    let tmp = tmp_path(to);
+    let _ = fs::remove_file(&tmp);
+    let placed = fs::hard_link(from, &tmp).or_else(|_| {
+        fs::copy(from, &tmp)?;
+        File::open(&tmp)?.sync_all()
+    });
+    let result =
+        placed.with_context(|| format!("cannot write {} from {}", to.display(), from.display())).and_then(|()| {
+            fs::rename(&tmp, to).with_context(|| format!("cannot rename {} to {}", tmp.display(), to.display()))
+        });
+    if result.is_err() {
+        let _ = fs::remove_file(&tmp);
+    }
+    result?;
+    sync_dir(to.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(Path::new(".")))
+}
+
 /// Writes bytes atomically.
 pub fn write_bytes_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     write_atomic(path, |w| w.write_all(bytes).with_context(|| format!("cannot write {}", path.display())))

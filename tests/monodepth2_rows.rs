@@ -32,6 +32,15 @@ fn tiny_train(w: &Path, out: &Path, extra: &[&str]) -> Output {
     run(&[&base[..], &data, extra].concat())
 }
 
+/// A freshly initialised tiny network saved at `path` (untrained: its outputs are arbitrary
+/// but not mirror-symmetric), returned.
+fn tiny_weights(path: &Path) -> std::path::PathBuf {
+    let _guard = RNG_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+    let config = tiny_net();
+    swindepth::weights::save(path, &config.init(&Device::flex()).unwrap(), &config).unwrap();
+    path.to_path_buf()
+}
+
 /// Monodepth2's `batch_post_process_disparity` in float64, as NumPy computes it: `l` and `r`
 /// are `[h, w]` row-major, `r` already flipped back (`pred_disp[N:, :, ::-1]`).
 fn monodepth2_post_process(l: &[f32], r: &[f32], h: usize, w: usize) -> Vec<f64> {
@@ -84,13 +93,7 @@ fn post_processing_is_monodepth2s_blend() {
     let Some(images) = common::shared_data("test_images") else { return };
     let img = image::open(images.join("kitti_eigen_028.jpg")).unwrap().to_rgb8();
     let dir = TempDir::new("post-process");
-    let weights = dir.0.join("w.safetensors");
-    {
-        let _guard = RNG_LOCK.lock().unwrap_or_else(|e| e.into_inner());
-        let config = tiny_net();
-        let nets = config.init(&device).unwrap();
-        swindepth::weights::save(&weights, &nets, &config).unwrap();
-    }
+    let weights = tiny_weights(&dir.0.join("w.safetensors"));
     let mut predictor = Predictor::load(&weights, &device).unwrap();
     let (nh, nw) = (predictor.config.height, predictor.config.width);
     let x = swindepth::io::rgb_planar(&swindepth::io::resize_lanczos(img.clone(), nw, nh)).tensor(&device);
@@ -506,13 +509,7 @@ fn predict_ext_and_eval_no_eval() {
     let dir = TempDir::new("small-flags");
     let w = dir.0.join("W");
     tiny_world(&w);
-    let device = Device::flex();
-    let weights = dir.0.join("w.safetensors");
-    {
-        let _guard = RNG_LOCK.lock().unwrap_or_else(|e| e.into_inner());
-        let config = tiny_net();
-        swindepth::weights::save(&weights, &config.init(&device).unwrap(), &config).unwrap();
-    }
+    let weights = tiny_weights(&dir.0.join("w.safetensors"));
     // predict --ext: only the folder's images of that extension.
     let images = dir.0.join("images");
     std::fs::create_dir_all(&images).unwrap();

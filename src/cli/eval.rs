@@ -158,11 +158,15 @@ fn predict_lines(args: &EvalArgs, weights: &Path, lines: &[crate::data::kitti::S
     Ok(disps)
 }
 
+/// The split's frame list (`--split-file`, or the protocol's in `--splits-dir`).
+fn split_lines(args: &EvalArgs, protocol: Protocol) -> Result<Vec<crate::data::kitti::SplitLine>> {
+    crate::data::kitti::read_split(&protocol.split_list(args.split_file.as_deref(), args.splits_dir.as_deref())?)
+}
+
 /// The split's lines and its ground truth (`--gt`, or computed from `--data-path`).
 fn split_and_gt(args: &EvalArgs, protocol: Protocol) -> Result<(Vec<crate::data::kitti::SplitLine>, Vec<Map>)> {
     let data = args.data_path.as_ref().context("--weights needs --data-path")?;
-    let list = protocol.split_list(args.split_file.as_deref(), args.splits_dir.as_deref())?;
-    let lines = crate::data::kitti::read_split(&list)?;
+    let lines = split_lines(args, protocol)?;
     let gts = match &args.gt {
         Some(gt) => kitti_gt::read_gt_npz(gt)?,
         None => {
@@ -187,7 +191,6 @@ fn eigen_to_benchmark(args: &EvalArgs, protocol: Protocol, disps: Vec<Map>) -> R
         (None, Some(d)) => d.join("eigen").join("test_files.txt"),
         (None, None) => anyhow::bail!("--eigen-to-benchmark needs the Eigen list: --eigen-split-file or --splits-dir"),
     };
-    let bench_list = protocol.split_list(args.split_file.as_deref(), args.splits_dir.as_deref())?;
     let eigen = crate::data::kitti::read_split(&eigen_list)?;
     anyhow::ensure!(
         disps.len() == eigen.len(),
@@ -197,8 +200,8 @@ fn eigen_to_benchmark(args: &EvalArgs, protocol: Protocol, disps: Vec<Map>) -> R
         eigen_list.display(),
         eigen.len()
     );
-    let ids = kitti::eigen_to_benchmark_ids(&eigen, &crate::data::kitti::read_split(&bench_list)?)
-        .with_context(|| format!("{} against {}", bench_list.display(), eigen_list.display()))?;
+    let ids = kitti::eigen_to_benchmark_ids(&eigen, &split_lines(args, protocol)?)
+        .with_context(|| format!("the benchmark split against {}", eigen_list.display()))?;
     Ok(ids.into_iter().map(|i| disps[i].clone()).collect())
 }
 
@@ -258,8 +261,7 @@ pub fn run(args: EvalArgs) -> Result<()> {
         return run_epochs(&args, run, opts);
     }
     if args.no_eval {
-        let list = protocol.split_list(args.split_file.as_deref(), args.splits_dir.as_deref())?;
-        let lines = crate::data::kitti::read_split(&list)?;
+        let lines = split_lines(&args, protocol)?;
         let (weights, out) = (args.weights.as_ref().expect("clap: --weights"), args.save_disps.as_ref().expect("clap"));
         let disps = predict_lines(&args, weights, &lines)?;
         kitti::write_disps_npy(out, &disps)?;

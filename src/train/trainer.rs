@@ -511,8 +511,8 @@ impl Trainer {
         }
         self.checkpoint(state)?;
         if self.opts.keep_epoch_weights != Some(0) {
-            let range = (self.opts.objective.min_depth, self.opts.objective.max_depth);
-            crate::weights::save_trained(&self.run.epoch_weights(epoch), &state.nets, &self.opts.net, range)?;
+            // The checkpoint just wrote these weights: linked, not serialised again.
+            crate::io::link_or_copy_atomic(&self.run.weights(), &self.run.epoch_weights(epoch))?;
             if let Some(keep) = self.opts.keep_epoch_weights {
                 self.run.prune_epoch_weights(keep)?;
             }
