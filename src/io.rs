@@ -376,7 +376,7 @@ pub fn resize_lanczos(img: image::RgbImage, w: usize, h: usize) -> image::RgbIma
     if (img.width() as usize, img.height() as usize) == (w, h) {
         return img;
     }
-    image::imageops::resize(&img, w as u32, h as u32, image::imageops::FilterType::Lanczos3)
+    crate::resample::resize(&img, w, h, crate::resample::Filter::Lanczos3)
 }
 
 /// 8-bit RGB -> planar `[3, h, w]` in [0, 1].

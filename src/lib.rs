@@ -77,6 +77,7 @@ pub mod ops;
 #[warn(missing_docs)]
 pub mod predict;
 pub mod pretrain;
+pub mod resample;
 pub mod stop;
 pub mod synth;
 pub mod tensorboard;

@@ -541,7 +541,7 @@ fn cam_txt(dir: &Path, path: &Path, size: (usize, usize)) -> Result<Option<([f64
 /// Grey levels of `img` at about 1/8 of its size (the static-frame test's view).
 fn thumbnail(img: &RgbImage) -> Vec<f32> {
     let (w, h) = ((img.width() / 8).max(1), (img.height() / 8).max(1));
-    let small = image::imageops::resize(img, w, h, image::imageops::FilterType::Triangle);
+    let small = crate::resample::resize(img, w as usize, h as usize, crate::resample::Filter::Triangle);
     small.pixels().map(|p| (p[0] as f32 * 0.299 + p[1] as f32 * 0.587 + p[2] as f32 * 0.114) / 255.0).collect()
 }
 
