@@ -147,6 +147,11 @@ pub struct TrainArgs {
     /// static and dropped.
     #[arg(long, requires = "sequences", default_value_t = crate::data::sequences::DEFAULT_STATIC_THRESHOLD)]
     static_threshold: f64,
+    /// Where videos' decoded frames are cached at the training size, to be read per batch
+    /// (default: the run folder's frame-cache/; a folder shared between runs decodes each
+    /// video once for all of them).
+    #[arg(long, requires = "sequences")]
+    frame_cache: Option<PathBuf>,
     /// Validation split file (validated on at the end of every epoch).
     #[arg(long, conflicts_with = "resume")]
     val_split_file: Option<PathBuf>,
@@ -374,6 +379,7 @@ impl TrainArgs {
             fps: self.fps,
             source_fps: self.source_fps,
             static_threshold: self.static_threshold,
+            frame_cache: self.frame_cache.clone(),
             ..SequenceOptions::new(dir)
         }))
     }
@@ -466,6 +472,43 @@ impl TrainArgs {
     }
 }
 
+/// A bar for the videos' decoding when sequences open (frames/s and the time left), the
+/// frame cache's size printed above it before each video is written.
+pub fn decode_hook() -> crate::data::sequences::DecodeHook {
+    use crate::data::sequences::DecodeEvent;
+    let bar: std::sync::Mutex<Option<indicatif::ProgressBar>> = Default::default();
+    std::sync::Arc::new(move |e: DecodeEvent<'_>| {
+        let mut bar = bar.lock().expect("no poisoned bar");
+        let pb = bar.get_or_insert_with(|| super::bar(0, "decoding videos"));
+        match e {
+            DecodeEvent::Start { video, frames, cache, stale } => {
+                pb.inc_length(frames as u64);
+                let to = match cache {
+                    Some((dir, bytes)) => {
+                        format!(
+                            "into the frame cache {} (about {})",
+                            dir.display(),
+                            crate::io::human_bytes(bytes as u128)
+                        )
+                    }
+                    None => "into memory".into(),
+                };
+                let again = stale.map_or(String::new(), |why| format!(" again ({why})"));
+                pb.suspend(|| eprintln!("{}: decoding{again} about {frames} frames {to}", video.display()));
+            }
+            DecodeEvent::Decoded(n) => pb.inc(n as u64),
+            DecodeEvent::Done { correction } => {
+                let len = pb.length().unwrap_or(0) as i64;
+                pb.set_length((len + correction).max(pb.position() as i64) as u64);
+                if pb.position() >= pb.length().unwrap_or(0) {
+                    pb.finish_and_clear();
+                    *bar = None;
+                }
+            }
+        }
+    })
+}
+
 /// Progress hooks for a trainer: a bar that follows the steps, status lines printed above it.
 pub fn progress_hooks() -> (StepHook, MessageHook) {
     let pb = super::bar(0, "training");
@@ -507,6 +550,7 @@ pub fn run(args: TrainArgs) -> Result<()> {
     let mut trainer = Trainer::new(opts, RunDir(out), args.device.open()?.autodiff());
     let (on_step, on_message) = progress_hooks();
     (trainer.on_step, trainer.on_message) = (Some(on_step), Some(on_message));
+    trainer.on_decode = Some(decode_hook());
     trainer.overwrite = args.overwrite;
     trainer.stop = Some(super::stop_on_signals()?);
     let summary = trainer.run(resume)?;

@@ -234,6 +234,16 @@ impl Dataset {
     /// The `part` of a folder of sequences as a data set (every frame read once: sizes,
     /// static frames, intrinsics; see [`super::sequences`]). `opts.root` is the folder.
     pub fn open_sequences(opts: DatasetOptions, seq: &SequenceOptions, part: Part) -> Result<Self> {
+        Self::open_sequences_with(opts, seq, part, None)
+    }
+
+    /// [`Self::open_sequences`], reporting the videos' decoding to `progress`.
+    pub fn open_sequences_with(
+        opts: DatasetOptions,
+        seq: &SequenceOptions,
+        part: Part,
+        progress: Option<&super::sequences::DecodeHook>,
+    ) -> Result<Self> {
         ensure!(opts.frame_ids.first() == Some(&0), "frame ids {:?} must start with 0 (the target)", opts.frame_ids);
         ensure!(
             opts.stereo.is_none(),
@@ -241,7 +251,7 @@ impl Dataset {
              camera each",
             seq.dir.display()
         );
-        let set = SequenceSet::open(seq, part, &opts.frame_ids, (opts.width, opts.height))?;
+        let set = SequenceSet::open_with(seq, part, &opts.frame_ids, (opts.width, opts.height), progress)?;
         let dir =
             if part == Part::Val { seq.val_dir.clone().unwrap_or_else(|| seq.dir.clone()) } else { seq.dir.clone() };
         Ok(Self {

@@ -69,6 +69,11 @@ pub struct SequenceOptions {
     /// A frame whose mean absolute difference to the last kept frame (grey levels in [0, 1],
     /// at 1/8 of the size) is below this is static and dropped.
     pub static_threshold: f64,
+    /// Where videos' decoded frames are kept ([`super::frame_cache`]): a cache folder, or
+    /// `None` for memory (the library's default for a data set opened on its own; the
+    /// trainer always caches, in its run's `frame-cache/` unless `--frame-cache` names one).
+    #[serde(default, with = "crate::io::json_path::option")]
+    pub frame_cache: Option<PathBuf>,
 }
 
 impl SequenceOptions {
@@ -84,6 +89,7 @@ impl SequenceOptions {
             fps: None,
             source_fps: None,
             static_threshold: DEFAULT_STATIC_THRESHOLD,
+            frame_cache: None,
         }
     }
 
@@ -145,6 +151,8 @@ enum FrameData {
     File(PathBuf),
     /// A decoded video frame, already cropped and resized to the training size.
     Decoded(Arc<RgbImage>),
+    /// Frame `i` of a video's frame cache entry (at the training size).
+    Cached(Arc<super::frame_cache::Frames>, usize),
 }
 
 /// One sequence: its kept frames, its camera and what it has for validation and motion.
@@ -205,6 +213,7 @@ impl Sequence {
     pub fn frame(&self, i: usize) -> Result<RgbImage> {
         match &self.frames[i] {
             FrameData::Decoded(img) => Ok((**img).clone()),
+            FrameData::Cached(frames, i) => frames.read(*i),
             FrameData::File(p) => {
                 let img = crate::io::open_rgb8(p)?;
                 ensure!(
@@ -656,45 +665,192 @@ fn read_folder(opts: &SequenceOptions, path: &Path, selector: &mut Selector) -> 
     Ok(kept)
 }
 
-/// A video decoded once: its kept frames cropped and resized to the training size.
-fn read_video(path: &Path, (width, height): (usize, usize), selector: &mut Selector) -> Result<Kept> {
+/// What the opening of sequences reports while it decodes videos (for a progress bar).
+pub enum DecodeEvent<'a> {
+    /// A video is about to be decoded: about `frames` frames, kept in memory or written to
+    /// the frame cache folder (`cache`: the folder and about how many bytes).
+    Start {
+        /// The video.
+        video: &'a Path,
+        /// Frames it holds, about (its header's count).
+        frames: usize,
+        /// The cache folder and the bytes its entry will take, about; `None`: in memory.
+        cache: Option<(&'a Path, u64)>,
+        /// Why the cache's entry for it is not reused (the video changed), where it has one.
+        stale: Option<&'a str>,
+    },
+    /// This many more frames decoded.
+    Decoded(usize),
+    /// A video is done: it held `correction` frames more than its `Start` said (or fewer).
+    Done {
+        /// Decoded frames less the estimate.
+        correction: i64,
+    },
+}
+
+/// The receiver of [`DecodeEvent`]s (called from the decoding threads).
+pub type DecodeHook = Arc<dyn Fn(DecodeEvent<'_>) + Send + Sync>;
+
+/// Where a video's kept frames go while it decodes.
+enum Sink {
+    Memory,
+    Cache(super::frame_cache::Writer),
+}
+
+/// The error the decoding thread stops with when the frames' consumer stopped first.
+const CONSUMER_STOPPED: &str = "the frames' consumer stopped";
+
+/// A video decoded once, or read from its frame cache entry: its kept frames cropped and
+/// resized to the training size. The decoding runs on its own thread, and the selection,
+/// crop and resize (and the cache's writes) on this one, a few frames behind.
+fn read_video(
+    opts: &SequenceOptions,
+    path: &Path,
+    (width, height): (usize, usize),
+    selector: &mut Selector,
+    progress: Option<&DecodeHook>,
+) -> Result<Kept> {
+    use super::frame_cache::{Contents, Key, Lookup};
+    let (estimate, rate) = super::video::estimate(path)?;
+    // The frames kept, about: all of them, or --fps of the stream's rate.
+    let kept_estimate = match opts.fps {
+        Some(f) if rate > f => ((estimate as f64 * f / rate).ceil() as usize + 1).min(estimate),
+        _ => estimate,
+    };
+    let mut stale = None;
+    let mut sink = match &opts.frame_cache {
+        Some(dir) => {
+            let key = Key::of(path, (width, height), opts.fps, opts.static_threshold)?;
+            match super::frame_cache::lookup(dir, &key, kept_estimate)? {
+                Lookup::Hit(frames, contents) => return Ok(Kept::cached(path, dir, frames, contents, selector)),
+                Lookup::Miss(writer, why) => {
+                    stale = why;
+                    Sink::Cache(writer)
+                }
+            }
+        }
+        None => Sink::Memory,
+    };
+    let bytes = kept_estimate as u64 * (width * height * 3) as u64;
+    if let Some(p) = progress {
+        let cache = opts.frame_cache.as_deref().map(|d| (d, bytes));
+        p(DecodeEvent::Start { video: path, frames: estimate, cache, stale: stale.as_deref() });
+    }
     let mut kept = Kept::default();
-    let (mut size, mut crop) = (None, (0, 0, 0, 0));
-    let info = super::video::decode(path, &mut |i, time, img| {
-        let s = (img.width() as usize, img.height() as usize);
-        if size.is_none() {
-            size = Some(s);
-            crop = centre_crop(s, (width, height));
-        }
-        if selector.keep(time, &img) {
-            let (x0, y0, w, h) = crop;
-            let cropped = image::imageops::crop_imm(&img, x0 as u32, y0 as u32, w as u32, h as u32).to_image();
-            let data = FrameData::Decoded(Arc::new(crate::io::resize_lanczos(cropped, width, height)));
-            kept.push(data, time, i, format!("{i:06}"));
-        }
-        Ok(())
-    })?;
+    let (mut size, mut crop, mut decoded) = (None, (0, 0, 0, 0), 0usize);
+    let (info, consumed) = std::thread::scope(|scope| {
+        let (tx, rx) = std::sync::mpsc::sync_channel::<(usize, f64, RgbImage)>(4);
+        let decoder = scope.spawn(move || {
+            super::video::decode(path, &mut |i, time, img| {
+                tx.send((i, time, img)).map_err(|_| anyhow::anyhow!(CONSUMER_STOPPED))
+            })
+        });
+        let consumed = (|| -> Result<()> {
+            for (i, time, img) in rx {
+                decoded += 1;
+                if let Some(p) = progress {
+                    p(DecodeEvent::Decoded(1));
+                }
+                let s = (img.width() as usize, img.height() as usize);
+                if size.is_none() {
+                    size = Some(s);
+                    crop = centre_crop(s, (width, height));
+                }
+                if !selector.keep(time, &img) {
+                    continue;
+                }
+                let small =
+                    crate::resample::resize_region(&img, crop, width, height, crate::resample::Filter::Lanczos3);
+                let data = match &mut sink {
+                    Sink::Memory => FrameData::Decoded(Arc::new(small)),
+                    Sink::Cache(w) => {
+                        w.push(&small)?;
+                        FrameData::File(PathBuf::new())
+                    }
+                };
+                kept.push(data, time, i, format!("{i:06}"));
+            }
+            Ok(())
+        })();
+        (decoder.join().expect("the decoding thread does not panic"), consumed)
+    });
+    // The consumer's error first: the decoder then only says that it stopped.
+    consumed?;
+    let info = info?;
+    if let Some(p) = progress {
+        p(DecodeEvent::Done { correction: decoded as i64 - estimate as i64 });
+    }
     kept.notes = info.notes(path);
     kept.stored_size = size.with_context(|| format!("{}: no frames", path.display()))?;
-    let stem = path.file_stem().unwrap_or_default().to_string_lossy();
-    kept.poses_file = Some(path.with_file_name(format!("{stem}.poses.txt"))).filter(|p| p.is_file());
-    kept.speeds_file = Some(path.with_file_name(format!("{stem}.speeds.txt"))).filter(|p| p.is_file());
+    if let Sink::Cache(writer) = sink {
+        let contents = Contents {
+            stored_size: kept.stored_size,
+            stored_index: kept.stored_index.clone(),
+            times: kept.times.clone(),
+            dropped_static: selector.dropped_static,
+            dropped_fps: selector.dropped_fps,
+            notes: kept.notes.clone(),
+        };
+        let frames = Arc::new(writer.finish(contents)?);
+        kept.frames = (0..frames.len()).map(|i| FrameData::Cached(frames.clone(), i)).collect();
+    }
+    kept.beside_video(path);
     Ok(kept)
 }
 
+impl Kept {
+    /// A video's kept frames from its frame cache entry in `dir`, and the selection's counts
+    /// as they were.
+    fn cached(
+        path: &Path,
+        dir: &Path,
+        frames: super::frame_cache::Frames,
+        contents: super::frame_cache::Contents,
+        selector: &mut Selector,
+    ) -> Self {
+        let frames = Arc::new(frames);
+        let super::frame_cache::Contents { stored_size, stored_index, times, dropped_static, dropped_fps, mut notes } =
+            contents;
+        (selector.dropped_static, selector.dropped_fps) = (dropped_static, dropped_fps);
+        notes.push(format!("{}: {} frames from the frame cache {}", path.display(), frames.len(), dir.display()));
+        let mut kept = Kept {
+            frames: (0..frames.len()).map(|i| FrameData::Cached(frames.clone(), i)).collect(),
+            stems: stored_index.iter().map(|i| format!("{i:06}")).collect(),
+            stored_index,
+            times,
+            stored_size,
+            notes,
+            ..Kept::default()
+        };
+        kept.beside_video(path);
+        kept
+    }
+
+    /// The files beside a video: `<stem>.poses.txt` and `<stem>.speeds.txt`.
+    fn beside_video(&mut self, path: &Path) {
+        let stem = path.file_stem().unwrap_or_default().to_string_lossy();
+        self.poses_file = Some(path.with_file_name(format!("{stem}.poses.txt"))).filter(|p| p.is_file());
+        self.speeds_file = Some(path.with_file_name(format!("{stem}.speeds.txt"))).filter(|p| p.is_file());
+    }
+}
+
 /// Opens sequence `path` of folder `dir` for training at `width x height`: every frame is
-/// read once (sizes checked, static frames found; a video is decoded and kept at the
-/// training size).
+/// read once (sizes checked, static frames found; a video is decoded at the training size,
+/// into the frame cache where the options name one, else into memory).
 pub fn open_sequence(
     opts: &SequenceOptions,
     dir: &Path,
     name: &str,
     path: &Path,
     size: (usize, usize),
+    progress: Option<&DecodeHook>,
 ) -> Result<Sequence> {
     let mut selector = Selector::new(opts);
-    let kept =
-        if path.is_dir() { read_folder(opts, path, &mut selector)? } else { read_video(path, size, &mut selector)? };
+    let kept = if path.is_dir() {
+        read_folder(opts, path, &mut selector)?
+    } else {
+        read_video(opts, path, size, &mut selector, progress)?
+    };
     let Kept { frames, stored_index, stems, times, stored_size, depth_dir, poses_file, speeds_file, notes } = kept;
     let needed = stored_index.last().map_or(0, |&i| i + 1);
     // An image folder's frame times need its rate: without it, its speeds give no distance.
@@ -750,6 +906,40 @@ pub fn open_sequence(
     })
 }
 
+/// `open(item)` for every item, on as many threads at once as the machine has cores (each
+/// video's decoding takes a second thread of its own), the results in the items' order.
+fn open_parallel<T: Sync, R: Send>(items: &[T], open: impl Fn(&T) -> Result<R> + Sync) -> Vec<Result<R>> {
+    let workers = std::thread::available_parallelism().map_or(1, |n| n.get()).min(items.len()).max(1);
+    let next = std::sync::atomic::AtomicUsize::new(0);
+    let results: Vec<std::sync::Mutex<Option<Result<R>>>> = items.iter().map(|_| Default::default()).collect();
+    std::thread::scope(|scope| {
+        for _ in 0..workers {
+            scope.spawn(|| {
+                loop {
+                    let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                    let Some(item) = items.get(i) else { break };
+                    let r = open(item);
+                    // Past an error no other item is started: it is reported, in order.
+                    let failed = r.is_err();
+                    *results[i].lock().expect("no poisoned result") = Some(r);
+                    if failed {
+                        next.fetch_max(items.len(), std::sync::atomic::Ordering::Relaxed);
+                    }
+                }
+            });
+        }
+    });
+    let mut out = Vec::with_capacity(items.len());
+    for r in results {
+        match r.into_inner().expect("no poisoned result") {
+            Some(r) => out.push(r),
+            // Not started after an earlier item's error: that error comes first.
+            None => break,
+        }
+    }
+    out
+}
+
 /// Which part of the sequences a data set reads.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Part {
@@ -777,6 +967,19 @@ impl SequenceSet {
     /// folder, the last `val_fraction` of each sequence is the validation part (a sequence
     /// too short to give both parts a target trains whole).
     pub fn open(opts: &SequenceOptions, part: Part, frame_ids: &[i32], size: (usize, usize)) -> Result<Self> {
+        Self::open_with(opts, part, frame_ids, size, None)
+    }
+
+    /// [`Self::open`], reporting the videos' decoding to `progress`. The sequences are read in
+    /// parallel (as many at once as the machine has cores); the first error in name order is
+    /// the one returned.
+    pub fn open_with(
+        opts: &SequenceOptions,
+        part: Part,
+        frame_ids: &[i32],
+        size: (usize, usize),
+        progress: Option<&DecodeHook>,
+    ) -> Result<Self> {
         opts.check()?;
         let dir = match (part, &opts.val_dir) {
             (Part::Val, Some(v)) => v.clone(),
@@ -787,8 +990,10 @@ impl SequenceSet {
         let mut sequences = Vec::new();
         let mut ranges = Vec::new();
         let mut lines = Vec::new();
-        for (name, path) in discover(&dir)? {
-            let seq = open_sequence(opts, &dir, &name, &path, size)?;
+        let found = discover(&dir)?;
+        let opened = open_parallel(&found, |(name, path)| open_sequence(opts, &dir, name, path, size, progress));
+        for ((name, path), seq) in found.iter().zip(opened) {
+            let seq = seq?;
             let n = seq.len();
             let range = if opts.val_dir.is_some() {
                 0..n
@@ -823,6 +1028,29 @@ impl SequenceSet {
         }
         ensure!(part == Part::Val || !lines.is_empty(), "{}: no training samples", dir.display());
         Ok(Self { sequences, lines, ranges, learn: opts.learn_intrinsics })
+    }
+
+    /// The bytes the opened sequences hold in memory: videos' frames decoded into memory
+    /// (none with a frame cache: those are read per sample), and per kept frame its
+    /// bookkeeping (where its pixels are, its index, stem and time, its sample line).
+    pub fn resident_bytes(&self) -> u128 {
+        let per_frame = (std::mem::size_of::<FrameData>()
+            + std::mem::size_of::<usize>()
+            + std::mem::size_of::<String>()
+            + 8
+            + std::mem::size_of::<f64>()
+            + std::mem::size_of::<SplitLine>()
+            + self.sequences.first().map_or(0, |s| s.name.len())) as u128;
+        let pixels: u128 = self
+            .sequences
+            .iter()
+            .flat_map(|s| &s.frames)
+            .map(|f| match f {
+                FrameData::Decoded(img) => img.as_raw().len() as u128,
+                _ => 0,
+            })
+            .sum();
+        pixels + per_frame * self.sequences.iter().map(|s| s.len() as u128).sum::<u128>()
     }
 
     /// The sequence a line names.

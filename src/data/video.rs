@@ -110,6 +110,30 @@ pub fn frame_size(path: &Path) -> Result<(usize, usize)> {
     }
 }
 
+/// About how many frames `path` holds and at what rate, from its header (MP4/MOV: the first
+/// video track's sample count and duration; else ffprobe's frame count or duration), without
+/// decoding: what the frame cache and the progress bar are sized by.
+pub fn estimate(path: &Path) -> Result<(usize, f64)> {
+    let ext = path.extension().and_then(|e| e.to_str()).unwrap_or_default().to_ascii_lowercase();
+    if matches!(ext.as_str(), "mp4" | "mov") {
+        let file = std::fs::File::open(path).with_context(|| format!("cannot open {}", path.display()))?;
+        let size = file.metadata().with_context(|| format!("cannot read {}", path.display()))?.len();
+        let reader = mp4::Mp4Reader::read_header(BufReader::new(file), size)
+            .map_err(|e| anyhow::anyhow!("{}: not a readable MP4/MOV file (truncated?): {e}", path.display()))?;
+        let track = reader.moov.traks.iter().find(|t| &t.mdia.hdlr.handler_type.value == b"vide");
+        let Some(track) = track.and_then(|t| reader.tracks().get(&t.tkhd.track_id)) else {
+            bail!("{}: no video track", path.display())
+        };
+        let seconds = track.duration().as_secs_f64();
+        let n = track.sample_count() as usize;
+        return Ok((n, if seconds > 0.0 { n as f64 / seconds } else { 0.0 }));
+    }
+    let missing =
+        |tool: &str| anyhow::anyhow!("{}: reading it needs `{tool}` (apt-get install ffmpeg)", path.display());
+    let p = probe(path, &missing)?;
+    Ok((p.frames, p.fps))
+}
+
 /// The error [`frame_size`] stops decoding with.
 const FIRST_FRAME: &str = "the first frame is enough";
 
@@ -391,7 +415,7 @@ fn decode_ffmpeg(
             path.display()
         )
     };
-    let Probed { width, height, fps, rotation, streams } = probe(path, &missing)?;
+    let Probed { width, height, fps, rotation, streams, .. } = probe(path, &missing)?;
     let mut child = Command::new("ffmpeg")
         .args(["-v", "error", "-nostdin", "-i"])
         .arg(path)
@@ -447,13 +471,16 @@ struct Probed {
     fps: f64,
     rotation: u16,
     streams: usize,
+    /// Frames in the stream (its count where the container gives one, else duration x rate).
+    frames: usize,
 }
 
 /// Asks `ffprobe` about `path` (`missing`: the error where it is not installed).
 fn probe(path: &Path, missing: &dyn Fn(&str) -> anyhow::Error) -> Result<Probed> {
     let probe = Command::new("ffprobe")
         .args(["-v", "error", "-select_streams", "v", "-show_entries"])
-        .args(["stream=width,height,avg_frame_rate:stream_side_data=rotation", "-of", "json"])
+        .args(["stream=width,height,avg_frame_rate,nb_frames,duration:stream_side_data=rotation:format=duration"])
+        .args(["-of", "json"])
         .arg(path)
         .output()
         .map_err(|_| missing("ffprobe"))?;
@@ -485,7 +512,11 @@ fn probe(path: &Path, missing: &dyn Fn(&str) -> anyhow::Error) -> Result<Probed>
         })
         .filter(|f| f.is_finite() && *f > 0.0)
         .with_context(|| format!("{}: the video stream has no frame rate", path.display()))?;
-    Ok(Probed { width, height, fps, rotation, streams: streams.len() })
+    let number = |v: &serde_json::Value| v.as_str().and_then(|s| s.parse::<f64>().ok()).filter(|x| x.is_finite());
+    let frames = number(&stream["nb_frames"])
+        .or_else(|| Some(number(&stream["duration"]).or_else(|| number(&probed["format"]["duration"]))? * fps))
+        .map_or(0, |n| n.round() as usize);
+    Ok(Probed { width, height, fps, rotation, streams: streams.len(), frames })
 }
 
 /// Reads until `buf` is full or the stream ends; the bytes read.

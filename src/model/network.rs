@@ -276,11 +276,23 @@ impl NetConfig {
     /// ([`Self::memory_lower_bound`] against [`crate::device::host_memory`]); `what` names the
     /// options or the file the size comes from.
     pub fn check_memory(&self, batch: usize, frames: Option<usize>, what: &str) -> Result<()> {
-        let need = self.memory_lower_bound(batch, frames);
+        self.check_memory_holding(batch, frames, (0, ""), what)
+    }
+
+    /// [`Self::check_memory`] beside `held.0` bytes the data already holds (its frames and
+    /// their bookkeeping), which `held.1` says how to shrink.
+    pub fn check_memory_holding(
+        &self,
+        batch: usize,
+        frames: Option<usize>,
+        held: (u128, &str),
+        what: &str,
+    ) -> Result<()> {
+        let need = self.memory_lower_bound(batch, frames) + held.0;
         if let Some(have) = crate::device::host_memory() {
             ensure!(
                 need <= have as u128,
-                "{what}: {} at {}x{} needs at least {} of memory, this machine has {}",
+                "{what}: {} at {}x{} needs at least {} of memory{}, this machine has {}",
                 match frames {
                     Some(_) => format!("a training step on batches of {batch}"),
                     None => format!("the depth network on {batch} image{}", if batch == 1 { "" } else { "s" }),
@@ -288,6 +300,11 @@ impl NetConfig {
                 self.height,
                 self.width,
                 crate::io::human_bytes(need),
+                if held.0 > 0 {
+                    format!(" ({} of it the data's frames: {})", crate::io::human_bytes(held.0), held.1)
+                } else {
+                    String::new()
+                },
                 crate::io::human_bytes(have as u128)
             );
         }

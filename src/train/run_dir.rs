@@ -34,6 +34,9 @@ pub struct RunLock {
 /// A run folder and the names of its files.
 pub struct RunDir(pub PathBuf);
 
+/// The run folder's frame cache ([`RunDir::frame_cache`]).
+pub const FRAME_CACHE: &str = "frame-cache";
+
 /// Every entry a run writes into its folder (besides `lock` and the temporary files of
 /// atomic writes): what `--overwrite` may remove, and nothing else.
 pub const RUN_ENTRIES: [&str; 10] = [
@@ -149,6 +152,13 @@ impl RunDir {
     }
 
     /// The lock file held for a training's life.
+    /// The run's frame cache (`frame-cache/`: its videos' decoded frames, [`crate::data::frame_cache`]),
+    /// where `--frame-cache` names no other. Not a run entry: `--overwrite` keeps it, and a new
+    /// run in a folder that holds only it (and the lock) starts as in an empty one.
+    pub fn frame_cache(&self) -> PathBuf {
+        self.0.join(FRAME_CACHE)
+    }
+
     fn lock_path(&self) -> PathBuf {
         self.0.join("lock")
     }
@@ -199,6 +209,8 @@ impl RunDir {
         let _ = std::fs::remove_file(self.lock_path());
         let _ = self.clean_stale();
         if created {
+            // Its frame cache too: nothing of a refused run stays where there was nothing.
+            let _ = std::fs::remove_dir_all(self.frame_cache());
             let _ = std::fs::remove_dir(&self.0);
         }
     }
@@ -219,6 +231,7 @@ impl RunDir {
             .with_context(|| format!("cannot list {}", self.0.display()))?
             .filter_map(|e| e.ok().map(|e| e.path()))
             .filter(|p| *p != lock && !p.file_name().is_some_and(|n| crate::io::is_atomic_tmp(&n.to_string_lossy())))
+            .filter(|p| p.file_name().is_none_or(|n| n != FRAME_CACHE))
             .collect();
         if entries.is_empty() {
             return Ok(Vec::new());

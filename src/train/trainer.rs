@@ -68,6 +68,8 @@ pub struct Trainer {
     pub device: Device,
     pub on_step: Option<StepHook>,
     pub on_message: Option<MessageHook>,
+    /// Told of the videos' decoding when sequences open (a progress bar).
+    pub on_decode: Option<crate::data::sequences::DecodeHook>,
     /// A new run may replace what its folder holds (otherwise a non-empty folder is refused).
     pub overwrite: bool,
     /// Set to a signal number (by the caller's signal handler) to stop at the next step
@@ -96,7 +98,7 @@ pub struct RunState {
 
 impl Trainer {
     pub fn new(opts: TrainOptions, run: RunDir, device: Device) -> Self {
-        Self { opts, run, device, on_step: None, on_message: None, overwrite: false, stop: None }
+        Self { opts, run, device, on_step: None, on_message: None, on_decode: None, overwrite: false, stop: None }
     }
 
     fn message(&mut self, m: &str) {
@@ -121,7 +123,12 @@ impl Trainer {
             layout: o.layout,
         };
         match &o.sequences {
-            Some(seq) => Dataset::open_sequences(opts, seq, part),
+            Some(seq) => {
+                // Videos' frames go to the frame cache: --frame-cache, else the run's own.
+                let mut seq = seq.clone();
+                seq.frame_cache.get_or_insert_with(|| self.run.frame_cache());
+                Dataset::open_sequences_with(opts, &seq, part, self.on_decode.as_ref())
+            }
             None => Dataset::open(opts, split),
         }
     }
@@ -182,6 +189,23 @@ impl Trainer {
             }
             None => None,
         };
+        // What the data holds counts against the memory as the step's tensors do.
+        let held: u128 = [Some(&train), val.as_deref()]
+            .into_iter()
+            .flatten()
+            .filter_map(|d| d.sequences())
+            .map(|s| s.resident_bytes())
+            .sum();
+        let frames = match opts.objective.supervision.self_supervised() {
+            true => opts.frame_ids.len() + usize::from(opts.stereo.is_some()),
+            false => 1,
+        };
+        opts.net.check_memory_holding(
+            opts.batch_size,
+            Some(frames),
+            (held, "a video's frames are read from the frame cache; keep fewer with --fps"),
+            "--height/--width/--batch-size",
+        )?;
         Ok((Arc::new(train), val))
     }
 
