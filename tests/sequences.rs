@@ -6,56 +6,15 @@
 
 mod common;
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use common::TempDir;
 use common::training::*;
+use common::video::*;
 use swindepth::data::dataset::{Dataset, DatasetOptions};
 use swindepth::data::sequences::{
     GivenIntrinsics, Part, SequenceOptions, SequenceSet, centre_crop, default_width, fov_k,
 };
-
-fn have_ffmpeg() -> bool {
-    let ok = std::process::Command::new("ffmpeg").arg("-version").output().is_ok_and(|o| o.status.success());
-    if !ok {
-        eprintln!("skipped: no `ffmpeg` executable to make the test videos (apt-get install ffmpeg)");
-    }
-    ok
-}
-
-/// The tiny world's first drive (9 frames at 96x64) as a folder of frames `DIR/NAME/`.
-fn frame_folder(w: &Path, dir: &Path, name: &str) -> PathBuf {
-    let out = dir.join(name);
-    std::fs::create_dir_all(&out).unwrap();
-    let drive = swindepth::synth::drive_folder(0);
-    for f in 0..9 {
-        let src = swindepth::data::kitti::image_path(w, &drive, swindepth::data::kitti::Side::Left, f, "png");
-        std::fs::copy(src, out.join(format!("{f:06}.png"))).unwrap();
-    }
-    out
-}
-
-/// Writes the world's K (`cam.txt`, SC-Depth's 3x3) to `path`.
-fn write_cam(path: &Path) -> [f64; 4] {
-    let o = swindepth::synth::SynthOptions { width: W, height: H, ..Default::default() };
-    let (fx, fy, cx, cy) = o.intrinsics();
-    std::fs::write(path, format!("{fx} 0 {cx}\n0 {fy} {cy}\n0 0 1\n")).unwrap();
-    [fx, fy, cx, cy]
-}
-
-/// An H.264 High-profile MP4 (libx264's defaults: B-frames, CABAC) of a folder's frames.
-fn encode_mp4(frames: &Path, out: &Path, extra: &[&str]) {
-    let pattern = frames.join("%06d.png");
-    let status = std::process::Command::new("ffmpeg")
-        .args(["-v", "error", "-y", "-framerate", "10", "-i"])
-        .arg(&pattern)
-        .args(["-c:v", "libx264", "-profile:v", "high", "-pix_fmt", "yuv420p", "-crf", "12"])
-        .args(extra)
-        .arg(out)
-        .status()
-        .unwrap();
-    assert!(status.success());
-}
 
 fn dataset_opts(root: &Path, width: usize, height: usize) -> DatasetOptions {
     DatasetOptions { root: root.to_path_buf(), width, height, ..dataset_options(root) }
@@ -290,8 +249,12 @@ fn training_on_sequences_runs_and_resumes_exactly() {
     assert_eq!(o.sequences_read.as_ref().unwrap().as_array().unwrap().len(), 2);
     let part = dir.0.join("part");
     train(&part, &["--steps", "2"]);
+    // The video's frames went to the run's frame cache, and the resume reads them there.
+    assert_eq!(std::fs::read_dir(part.join("frame-cache")).unwrap().count(), 1);
     let o = std::process::Command::new(bin).args(["train", "--resume"]).arg(&part).args(["--steps", "4"]).output();
-    assert!(o.unwrap().status.success());
+    let o = o.unwrap();
+    let said = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success() && said.contains("b_video.mp4: 9 frames from the frame cache"), "{said}");
     assert_eq!(
         common::safetensors_bytes(&full.join("weights.safetensors")),
         common::safetensors_bytes(&part.join("weights.safetensors"))

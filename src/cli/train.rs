@@ -152,6 +152,10 @@ pub struct TrainArgs {
     /// video once for all of them).
     #[arg(long, requires = "sequences")]
     frame_cache: Option<PathBuf>,
+    /// Keep videos' decoded frames in memory instead of the frame cache (short clips: no
+    /// disk written; a minute of 30 fps at 192x352 is 365 MB).
+    #[arg(long, requires = "sequences", conflicts_with = "frame_cache")]
+    frames_in_memory: bool,
     /// Validation split file (validated on at the end of every epoch).
     #[arg(long, conflicts_with = "resume")]
     val_split_file: Option<PathBuf>,
@@ -380,6 +384,7 @@ impl TrainArgs {
             source_fps: self.source_fps,
             static_threshold: self.static_threshold,
             frame_cache: self.frame_cache.clone(),
+            frames_in_memory: self.frames_in_memory,
             ..SequenceOptions::new(dir)
         }))
     }
@@ -476,10 +481,11 @@ impl TrainArgs {
 /// frame cache's size printed above it before each video is written.
 pub fn decode_hook() -> crate::data::sequences::DecodeHook {
     use crate::data::sequences::DecodeEvent;
-    let bar: std::sync::Mutex<Option<indicatif::ProgressBar>> = Default::default();
+    // The bar, and when its first video started.
+    let bar: std::sync::Mutex<Option<(indicatif::ProgressBar, std::time::Instant)>> = Default::default();
     std::sync::Arc::new(move |e: DecodeEvent<'_>| {
         let mut bar = bar.lock().expect("no poisoned bar");
-        let pb = bar.get_or_insert_with(|| super::bar(0, "decoding videos"));
+        let (pb, started) = bar.get_or_insert_with(|| (super::bar(0, "decoding videos"), std::time::Instant::now()));
         match e {
             DecodeEvent::Start { video, frames, cache, stale } => {
                 pb.inc_length(frames as u64);
@@ -502,6 +508,8 @@ pub fn decode_hook() -> crate::data::sequences::DecodeHook {
                 pb.set_length((len + correction).max(pb.position() as i64) as u64);
                 if pb.position() >= pb.length().unwrap_or(0) {
                     pb.finish_and_clear();
+                    let (n, s) = (pb.position(), started.elapsed().as_secs_f64());
+                    eprintln!("decoded {n} frames in {s:.1} s ({:.1} frames/s)", n as f64 / s.max(1e-9));
                     *bar = None;
                 }
             }

@@ -241,11 +241,9 @@ pub enum Lookup {
 }
 
 /// Looks `key` up in the cache folder `dir`: the entry when it matches, else a writer for a
-/// new one, after checking that about `estimate` frames fit on its disk (`free`: the free
-/// bytes, where the system says). Temporary entries of processes that no longer run are
-/// removed first.
+/// new one, after checking that about `estimate` frames fit on its disk. Temporary entries of
+/// processes that no longer run are removed first.
 pub fn lookup(dir: &Path, key: &Key, estimate: usize) -> Result<Lookup> {
-    std::fs::create_dir_all(dir).with_context(|| format!("cannot create the frame cache {}", dir.display()))?;
     remove_dead_tmps(dir);
     let entry = dir.join(key.entry_name());
     let stale = match read_index(&entry) {
@@ -260,8 +258,10 @@ pub fn lookup(dir: &Path, key: &Key, estimate: usize) -> Result<Lookup> {
         Ok(Some(index)) => Some(mismatch(&index.key, key)),
         Err(e) => Some(format!("{e:#}")),
     };
+    // Refused before anything is created.
     let need = estimate as u64 * key.frame_bytes();
     check_space(dir, need, crate::io::free_space(dir), &key.source, estimate, key)?;
+    std::fs::create_dir_all(dir).with_context(|| format!("cannot create the frame cache {}", dir.display()))?;
     let tmp = dir.join(format!(".{}.{}.tmp", key.entry_name(), std::process::id()));
     let _ = std::fs::remove_dir_all(&tmp);
     std::fs::create_dir_all(&tmp).with_context(|| format!("cannot create {}", tmp.display()))?;

@@ -70,10 +70,14 @@ pub struct SequenceOptions {
     /// at 1/8 of the size) is below this is static and dropped.
     pub static_threshold: f64,
     /// Where videos' decoded frames are kept ([`super::frame_cache`]): a cache folder, or
-    /// `None` for memory (the library's default for a data set opened on its own; the
-    /// trainer always caches, in its run's `frame-cache/` unless `--frame-cache` names one).
+    /// `None` for memory (the default of a data set opened on its own; a trainer caches in
+    /// its run's `frame-cache/` where this names none, unless `frames_in_memory`).
     #[serde(default, with = "crate::io::json_path::option")]
     pub frame_cache: Option<PathBuf>,
+    /// Keep videos' decoded frames in memory even in a trainer (`--frames-in-memory`: short
+    /// clips, no disk written; the memory check counts them).
+    #[serde(default)]
+    pub frames_in_memory: bool,
 }
 
 impl SequenceOptions {
@@ -90,6 +94,7 @@ impl SequenceOptions {
             source_fps: None,
             static_threshold: DEFAULT_STATIC_THRESHOLD,
             frame_cache: None,
+            frames_in_memory: false,
         }
     }
 
@@ -118,6 +123,10 @@ impl SequenceOptions {
             ),
             _ => {}
         }
+        ensure!(
+            !(self.frames_in_memory && self.frame_cache.is_some()),
+            "--frames-in-memory and --frame-cache: the frames go to one of them; give one"
+        );
         for (name, v) in [("--fps", self.fps), ("--source-fps", self.source_fps)] {
             ensure!(
                 v.is_none_or(|f| f.is_finite() && f > 0.0),

@@ -126,7 +126,9 @@ impl Trainer {
             Some(seq) => {
                 // Videos' frames go to the frame cache: --frame-cache, else the run's own.
                 let mut seq = seq.clone();
-                seq.frame_cache.get_or_insert_with(|| self.run.frame_cache());
+                if !seq.frames_in_memory {
+                    seq.frame_cache.get_or_insert_with(|| self.run.frame_cache());
+                }
                 Dataset::open_sequences_with(opts, &seq, part, self.on_decode.as_ref())
             }
             None => Dataset::open(opts, split),
@@ -203,7 +205,10 @@ impl Trainer {
         opts.net.check_memory_holding(
             opts.batch_size,
             Some(frames),
-            (held, "a video's frames are read from the frame cache; keep fewer with --fps"),
+            (
+                held,
+                "leave out --frames-in-memory (frames are then read from the frame cache), or keep fewer with --fps",
+            ),
             "--height/--width/--batch-size",
         )?;
         Ok((Arc::new(train), val))
