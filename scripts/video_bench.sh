@@ -3,19 +3,22 @@
 # step of `swindepth train --sequences` on 1920x1080 30 fps H.264 clips of MINUTES minutes
 # (default 1 10 60), and the decode rate against ffmpeg's on the same file.
 #
-#   scripts/video_bench.sh [MINUTES...]      (WORK=/tmp/swindepth-video-bench by default)
+#   scripts/video_bench.sh [MINUTES...]      (WORK=/tmp/swindepth-video-bench, STEPS=20 by default)
 #
 # The clips: one minute of ffmpeg's testsrc2 pattern (libx264 veryfast: High profile, CABAC,
 # B-frames, as cameras write), the longer ones that minute joined end to end without
 # re-encoding. Every frame is kept (--static-threshold 0), the worst case for the cache.
 # Rows: the paper's network at 192x352 (batch 1, the first step), the demo preset at its own
 # size (batch 6), and the run opened alone (--steps 0: the frame source and the networks, no
-# step); the longest clip gets the first row only. Peak memory is GNU time's maximum resident set size.
+# step); the longest clip gets the first row only. Then a training step's time with frames
+# from the cache against frames in memory (--frames-in-memory), on the 1-minute clip, two
+# interleaved rounds of STEPS steps each (the mean of steps 3 to STEPS). Peak memory is GNU time's maximum resident set size.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 minutes=("${@:-1 10 60}")
 read -r -a minutes <<<"${minutes[*]}"
 work=${WORK:-/tmp/swindepth-video-bench}
+STEPS=${STEPS:-20}
 mkdir -p "$work"
 cargo build --release --quiet
 bin=$PWD/target/release/swindepth
@@ -66,6 +69,38 @@ for m in "${minutes[@]}"; do
         run "$m" "paper 192x352, open alone" --preset paper --height 192 --batch-size 1 --steps 0
         run "$m" "demo preset, first step" --preset demo --steps 1
     fi
+done
+echo
+echo "| run (1 min clip) | frames from | mean step (steps 3 to $STEPS), round 1 | round 2 (interleaved) |"
+echo "|---|---|---|---|"
+step_time() { # run folder: the mean step time over steps 3..end, from log.jsonl
+    python3 - "$1/log.jsonl" <<'PY'
+import json, sys
+rows = [json.loads(l) for l in open(sys.argv[1]) if '"kind":"train"' in l]
+t = [r["seconds"] for r in rows]
+d = [b - a for a, b in zip(t[2:], t[3:])]
+print(f"{1000 * sum(d) / len(d):.0f} ms")
+PY
+}
+dir=$(clip 1)
+declare -A times
+for round in 1 2; do
+    for label in "demo preset|--preset demo" "paper 192x352 b2|--preset paper --height 192 --batch-size 2"; do
+        read -r -a flags <<<"${label#*|}"
+        for mode in cache memory; do
+            extra=()
+            [ "$mode" = memory ] && extra=(--frames-in-memory)
+            out=$work/step_${mode}
+            rm -rf "$out"
+            "$bin" train --sequences "$dir" --fov 80 --static-threshold 0 --out "$out" --steps "$STEPS" \
+                "${flags[@]}" "${extra[@]}" >/dev/null 2>&1
+            times["${label%%|*}|$mode"]+=" $(step_time "$out") |"
+            rm -rf "$out"
+        done
+    done
+done
+for key in "demo preset|cache" "demo preset|memory" "paper 192x352 b2|cache" "paper 192x352 b2|memory"; do
+    echo "| ${key%%|*} | ${key#*|} |${times[$key]}"
 done
 echo
 echo "| footage | ffmpeg -threads 1 | ffmpeg (its default threads) |"

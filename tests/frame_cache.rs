@@ -131,3 +131,53 @@ fn the_memory_check_counts_what_the_data_holds() {
     let e = net.check_memory_holding(1, Some(3), (1 << 62, "keep fewer with --fps"), "--height").unwrap_err();
     assert!(e.to_string().contains("of it the data's frames: keep fewer with --fps"), "{e}");
 }
+
+#[test]
+fn a_clip_decoded_in_keyframe_ranges_on_several_threads_is_the_clip_decoded_in_order() {
+    if !have_ffmpeg() {
+        return;
+    }
+    let dir = TempDir::new("frame-ranges");
+    let w = dir.0.join("world");
+    tiny_world(&w);
+    let frames = frame_folder(&w, &dir.0, "frames");
+    // An IDR frame every 3 frames (B-frames between, libx264's High profile): 3 ranges.
+    let clip = dir.0.join("clip.mp4");
+    encode_mp4(&frames, &clip, &["-g", "3", "-keyint_min", "3", "-sc_threshold", "0"]);
+    let mut order = Vec::new();
+    let info = swindepth::data::video::decode(&clip, &mut |i, t, img| {
+        order.push((i, t, img));
+        Ok(())
+    })
+    .unwrap();
+    let mut ranged = Vec::new();
+    let identity = |img: image::RgbImage| img;
+    let got = swindepth::data::video::decode_parallel(&clip, 3, 2, &identity, &mut |i, t, img| {
+        ranged.push((i, t, img));
+        Ok(())
+    })
+    .unwrap();
+    assert_eq!(got, Some(info), "the same frames read");
+    assert_eq!(order.len(), 9);
+    for ((i, t, a), (j, u, b)) in order.iter().zip(&ranged) {
+        assert!((i, t) == (j, u) && a == b, "frame {i} at {t} s differs from the ranged frame {j} at {u} s");
+    }
+    // A range that stops early is the error the decoding in order gives, after the frames
+    // before it.
+    let cut = dir.0.join("cut.mp4");
+    encode_mp4(&frames, &cut, &["-g", "3", "-keyint_min", "3", "-sc_threshold", "0", "-movflags", "+faststart"]);
+    let whole = std::fs::read(&cut).unwrap();
+    std::fs::write(&cut, &whole[..whole.len() - whole.len() / 5]).unwrap();
+    let (mut a, mut b) = (0, 0);
+    let e1 = swindepth::data::video::decode(&cut, &mut |_, _, _| {
+        a += 1;
+        Ok(())
+    })
+    .unwrap_err();
+    let e2 = swindepth::data::video::decode_parallel(&cut, 3, 2, &identity, &mut |_, _, _| {
+        b += 1;
+        Ok(())
+    })
+    .unwrap_err();
+    assert_eq!((format!("{e1:#}"), a), (format!("{e2:#}"), b), "the same error after the same frames");
+}

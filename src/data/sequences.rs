@@ -558,9 +558,18 @@ fn cam_txt(dir: &Path, path: &Path, size: (usize, usize)) -> Result<Option<([f64
 
 /// Grey levels of `img` at about 1/8 of its size (the static-frame test's view).
 fn thumbnail(img: &RgbImage) -> Vec<f32> {
+    grey(&thumbnail_rgb(img))
+}
+
+/// `img` at about 1/8 of its size, the static-frame test's view in colour.
+fn thumbnail_rgb(img: &RgbImage) -> RgbImage {
     let (w, h) = ((img.width() / 8).max(1), (img.height() / 8).max(1));
-    let small = crate::resample::resize(img, w as usize, h as usize, crate::resample::Filter::Triangle);
-    small.pixels().map(|p| (p[0] as f32 * 0.299 + p[1] as f32 * 0.587 + p[2] as f32 * 0.114) / 255.0).collect()
+    crate::resample::resize(img, w as usize, h as usize, crate::resample::Filter::Triangle)
+}
+
+/// Grey levels in [0, 1] (BT.601 luma weights).
+fn grey(img: &RgbImage) -> Vec<f32> {
+    img.pixels().map(|p| (p[0] as f32 * 0.299 + p[1] as f32 * 0.587 + p[2] as f32 * 0.114) / 255.0).collect()
 }
 
 fn mean_abs_diff(a: &[f32], b: &[f32]) -> f64 {
@@ -592,6 +601,11 @@ impl Selector {
     }
 
     fn keep(&mut self, time: f64, img: &RgbImage) -> bool {
+        self.keep_with(time, || thumbnail(img))
+    }
+
+    /// [`Self::keep`] with the frame's thumbnail made only where it is needed.
+    fn keep_with(&mut self, time: f64, thumb: impl FnOnce() -> Vec<f32>) -> bool {
         if let Some(fps) = self.fps {
             // Half a frame of slack: a 30 fps clip at --fps 10 keeps every third frame.
             if time + 0.5 / fps < self.next_time {
@@ -599,7 +613,7 @@ impl Selector {
                 return false;
             }
         }
-        let thumb = thumbnail(img);
+        let thumb = thumb();
         if let Some(last) = &self.last
             && mean_abs_diff(last, &thumb) < self.threshold
         {
@@ -706,18 +720,28 @@ enum Sink {
     Cache(super::frame_cache::Writer),
 }
 
+/// The most threads one video decodes on (keyframe-aligned ranges; each holds a range of
+/// processed frames: about 75 MB for libx264's 250-frame ranges of a 1920x1080 clip at 192x352).
+const MAX_RANGE_WORKERS: usize = 4;
+
+/// The fewest frames in a range decoded on its own (ranges split at IDR frames only).
+const MIN_RANGE: u32 = 64;
+
 /// The error the decoding thread stops with when the frames' consumer stopped first.
 const CONSUMER_STOPPED: &str = "the frames' consumer stopped";
 
 /// A video decoded once, or read from its frame cache entry: its kept frames cropped and
-/// resized to the training size. The decoding runs on its own thread, and the selection,
-/// crop and resize (and the cache's writes) on this one, a few frames behind.
+/// resized to the training size. With `decode_threads` of 2 or more an MP4 in several
+/// keyframe-aligned ranges decodes on that many threads (at most [`MAX_RANGE_WORKERS`]);
+/// else the decoding runs on its own thread, and the selection, crop and resize (and the
+/// cache's writes) on this one, a few frames behind.
 fn read_video(
     opts: &SequenceOptions,
     path: &Path,
     (width, height): (usize, usize),
     selector: &mut Selector,
     progress: Option<&DecodeHook>,
+    decode_threads: usize,
 ) -> Result<Kept> {
     use super::frame_cache::{Contents, Key, Lookup};
     let (estimate, rate) = super::video::estimate(path)?;
@@ -746,46 +770,75 @@ fn read_video(
         p(DecodeEvent::Start { video: path, frames: estimate, cache, stale: stale.as_deref() });
     }
     let mut kept = Kept::default();
-    let (mut size, mut crop, mut decoded) = (None, (0, 0, 0, 0), 0usize);
-    let (info, consumed) = std::thread::scope(|scope| {
-        let (tx, rx) = std::sync::mpsc::sync_channel::<(usize, f64, RgbImage)>(4);
-        let decoder = scope.spawn(move || {
-            super::video::decode(path, &mut |i, time, img| {
-                tx.send((i, time, img)).map_err(|_| anyhow::anyhow!(CONSUMER_STOPPED))
-            })
-        });
-        let consumed = (|| -> Result<()> {
-            for (i, time, img) in rx {
-                decoded += 1;
-                if let Some(p) = progress {
-                    p(DecodeEvent::Decoded(1));
-                }
-                let s = (img.width() as usize, img.height() as usize);
-                if size.is_none() {
-                    size = Some(s);
-                    crop = centre_crop(s, (width, height));
-                }
-                if !selector.keep(time, &img) {
-                    continue;
-                }
-                let small =
-                    crate::resample::resize_region(&img, crop, width, height, crate::resample::Filter::Lanczos3);
-                let data = match &mut sink {
-                    Sink::Memory => FrameData::Decoded(Arc::new(small)),
-                    Sink::Cache(w) => {
-                        w.push(&small)?;
-                        FrameData::File(PathBuf::new())
-                    }
-                };
-                kept.push(data, time, i, format!("{i:06}"));
+    let (mut size, mut decoded) = (None, 0usize);
+    let info = {
+        // One decoded frame `i` at `time` of `stored` size: kept or not by its thumbnail,
+        // then its frame at the training size into the sink.
+        let mut accept = |i: usize,
+                          time: f64,
+                          stored: (usize, usize),
+                          thumb: &mut dyn FnMut() -> Vec<f32>,
+                          small: &mut dyn FnMut() -> RgbImage|
+         -> Result<()> {
+            decoded += 1;
+            if let Some(p) = progress {
+                p(DecodeEvent::Decoded(1));
             }
+            size.get_or_insert(stored);
+            if !selector.keep_with(time, thumb) {
+                return Ok(());
+            }
+            let data = match &mut sink {
+                Sink::Memory => FrameData::Decoded(Arc::new(small())),
+                Sink::Cache(w) => {
+                    w.push(&small())?;
+                    FrameData::File(PathBuf::new())
+                }
+            };
+            kept.push(data, time, i, format!("{i:06}"));
             Ok(())
-        })();
-        (decoder.join().expect("the decoding thread does not panic"), consumed)
-    });
-    // The consumer's error first: the decoder then only says that it stopped.
-    consumed?;
-    let info = info?;
+        };
+        let resized = |img: &RgbImage| {
+            let crop = centre_crop((img.width() as usize, img.height() as usize), (width, height));
+            crate::resample::resize_region(img, crop, width, height, crate::resample::Filter::Lanczos3)
+        };
+        // A long clip on several threads: keyframe-aligned ranges, each frame's thumbnail and
+        // training-size frame made beside its decoding (for every frame: which are kept is
+        // decided here, in order).
+        let process =
+            |img: RgbImage| ((img.width() as usize, img.height() as usize), thumbnail_rgb(&img), resized(&img));
+        let workers = decode_threads.min(MAX_RANGE_WORKERS);
+        let parallel = super::video::decode_parallel(path, workers, MIN_RANGE, &process, &mut |i, time, p| {
+            let (stored, thumb, small) = p;
+            let mut small = Some(small);
+            accept(i, time, stored, &mut || grey(&thumb), &mut || small.take().expect("made once"))
+        })?;
+        match parallel {
+            Some(info) => info,
+            // Else the decoding on its own thread, the selection and resize on this one.
+            None => {
+                let (info, consumed) = std::thread::scope(|scope| {
+                    let (tx, rx) = std::sync::mpsc::sync_channel::<(usize, f64, RgbImage)>(4);
+                    let decoder = scope.spawn(move || {
+                        super::video::decode(path, &mut |i, time, img| {
+                            tx.send((i, time, img)).map_err(|_| anyhow::anyhow!(CONSUMER_STOPPED))
+                        })
+                    });
+                    let consumed = (|| -> Result<()> {
+                        for (i, time, img) in rx {
+                            let stored = (img.width() as usize, img.height() as usize);
+                            accept(i, time, stored, &mut || thumbnail(&img), &mut || resized(&img))?;
+                        }
+                        Ok(())
+                    })();
+                    (decoder.join().expect("the decoding thread does not panic"), consumed)
+                });
+                // The consumer's error first: the decoder then only says that it stopped.
+                consumed?;
+                info?
+            }
+        }
+    };
     if let Some(p) = progress {
         p(DecodeEvent::Done { correction: decoded as i64 - estimate as i64 });
     }
@@ -845,7 +898,8 @@ impl Kept {
 
 /// Opens sequence `path` of folder `dir` for training at `width x height`: every frame is
 /// read once (sizes checked, static frames found; a video is decoded at the training size,
-/// into the frame cache where the options name one, else into memory).
+/// into the frame cache where the options name one, else into memory, on up to
+/// `decode_threads` threads).
 pub fn open_sequence(
     opts: &SequenceOptions,
     dir: &Path,
@@ -853,12 +907,13 @@ pub fn open_sequence(
     path: &Path,
     size: (usize, usize),
     progress: Option<&DecodeHook>,
+    decode_threads: usize,
 ) -> Result<Sequence> {
     let mut selector = Selector::new(opts);
     let kept = if path.is_dir() {
         read_folder(opts, path, &mut selector)?
     } else {
-        read_video(opts, path, size, &mut selector, progress)?
+        read_video(opts, path, size, &mut selector, progress, decode_threads)?
     };
     let Kept { frames, stored_index, stems, times, stored_size, depth_dir, poses_file, speeds_file, notes } = kept;
     let needed = stored_index.last().map_or(0, |&i| i + 1);
@@ -1000,7 +1055,11 @@ impl SequenceSet {
         let mut ranges = Vec::new();
         let mut lines = Vec::new();
         let found = discover(&dir)?;
-        let opened = open_parallel(&found, |(name, path)| open_sequence(opts, &dir, name, path, size, progress));
+        // The cores shared: the sequences opened at once, and each video's decoding threads.
+        let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+        let threads = (cores / found.len().min(cores)).max(1);
+        let opened =
+            open_parallel(&found, |(name, path)| open_sequence(opts, &dir, name, path, size, progress, threads));
         for ((name, path), seq) in found.iter().zip(opened) {
             let seq = seq?;
             let n = seq.len();

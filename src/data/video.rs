@@ -290,36 +290,35 @@ impl Mp4H264 {
         Ok(decoder)
     }
 
-    fn decode(mut self, path: &Path, frame: &mut dyn FnMut(usize, f64, RgbImage) -> Result<()>) -> Result<VideoInfo> {
+    /// Decodes samples `range` (1-based; the first of them an IDR frame, or the stream's
+    /// first) with a fresh decoder, calling `out(composition time in media ticks, picture as
+    /// shown)` for each frame in display order; the frames decoded and their stored size.
+    /// Frames of a range starting at an IDR frame neither reference nor display among those
+    /// before it, so ranges decode alone to the frames (and times) of the whole stream.
+    fn decode_samples(
+        &mut self,
+        path: &Path,
+        range: std::ops::Range<u32>,
+        out: &mut dyn FnMut(i64, RgbImage) -> Result<()>,
+    ) -> Result<(usize, Option<(usize, usize)>)> {
         use openh264::formats::YUVSource;
         let mut decoder = self.decoder(path)?;
         // Composition times in media ticks (decode time plus the sample's offset) not yet
         // shown: frames leave the decoder in display order, so each frame out is shown at
         // the smallest of them (a heap: a clip of hours is not sorted again per frame).
-        let mut times: BinaryHeap<Reverse<i64>> = BinaryHeap::with_capacity(self.samples as usize);
-        let (window, rotation, timescale) = (self.window, self.rotation, self.timescale);
-        let (mut decoded, mut shown, mut size) = (0usize, Vec::<i64>::new(), None);
-        let mut emit = |yuv: &openh264::decoder::DecodedYUV<'_>,
-                        times: &mut BinaryHeap<Reverse<i64>>,
-                        decoded: &mut usize| {
+        let mut times: BinaryHeap<Reverse<i64>> = BinaryHeap::with_capacity(range.len());
+        let rotation = self.rotation;
+        let (mut decoded, mut size) = (0usize, None);
+        let first = range.start;
+        let mut emit = |yuv: &openh264::decoder::DecodedYUV<'_>, times: &mut BinaryHeap<Reverse<i64>>| {
             let (w, h) = yuv.dimensions();
+            let n = first as usize - 1 + decoded;
             match size {
                 None => size = Some((w, h)),
-                Some(s) => {
-                    ensure!(s == (w, h), "{}: frame {decoded} is {w}x{h}, the first {}x{}", path.display(), s.0, s.1)
-                }
+                Some(s) => ensure!(s == (w, h), "{}: frame {n} is {w}x{h}, the first {}x{}", path.display(), s.0, s.1),
             }
             let t = times.pop().map(|Reverse(t)| t).unwrap_or_default();
-            *decoded += 1;
-            // Only the edit list's window is presented (as players and ffmpeg do), timed from
-            // the first frame shown (libx264's B-frames delay every composition time; an
-            // edit may start inside a frame, which ffmpeg shows from the start too).
-            if let Some((start, end)) = window
-                && (t < start || end.is_some_and(|e| t >= e))
-            {
-                return Ok(());
-            }
-            let origin = shown.first().copied().unwrap_or(t);
+            decoded += 1;
             let mut rgb = vec![0u8; w * h * 3];
             yuv.write_rgb8(&mut rgb);
             let img = RgbImage::from_raw(w as u32, h as u32, rgb).context("a decoded frame of the wrong size")?;
@@ -329,11 +328,9 @@ impl Mp4H264 {
                 270 => image::imageops::rotate270(&img),
                 _ => img,
             };
-            frame(shown.len(), (t - origin) as f64 / timescale, img)?;
-            shown.push(t);
-            Ok(())
+            out(t, img)
         };
-        for i in 1..=self.samples {
+        for i in range {
             crate::stop::check()?;
             let sample = match self.reader.read_sample(self.track, i) {
                 Ok(Some(s)) => s,
@@ -347,14 +344,19 @@ impl Mp4H264 {
                 .decode(&annexb)
                 .map_err(|e| anyhow::anyhow!("{}: frame {} does not decode: {e}", path.display(), i - 1))?;
             if let Some(yuv) = out {
-                emit(&yuv, &mut times, &mut decoded)?;
+                emit(&yuv, &mut times)?;
             }
         }
         let rest =
             decoder.flush_remaining().map_err(|e| anyhow::anyhow!("{}: the last frames: {e}", path.display()))?;
         for yuv in &rest {
-            emit(yuv, &mut times, &mut decoded)?;
+            emit(yuv, &mut times)?;
         }
+        Ok((decoded, size))
+    }
+
+    /// Checks that every sample decoded and some frame is presented; what was read.
+    fn finish(&self, path: &Path, decoded: usize, size: Option<(usize, usize)>, shown: &[i64]) -> Result<VideoInfo> {
         ensure!(
             decoded == self.samples as usize,
             "{}: {} of {} frames decoded (damaged or truncated stream)",
@@ -364,7 +366,50 @@ impl Mp4H264 {
         );
         let size = size.with_context(|| format!("{}: no frame", path.display()))?;
         ensure!(!shown.is_empty(), "{}: its edit list presents none of its {decoded} frames", path.display());
-        Ok(self.info(size, &shown, decoded))
+        Ok(self.info(size, shown, decoded))
+    }
+
+    fn decode(mut self, path: &Path, frame: &mut dyn FnMut(usize, f64, RgbImage) -> Result<()>) -> Result<VideoInfo> {
+        let mut shown = Vec::<i64>::new();
+        let (timescale, samples) = (self.timescale, self.samples);
+        let window = self.window;
+        let (decoded, size) = self.decode_samples(path, 1..samples + 1, &mut |t, img| {
+            if !presented(window, t) {
+                return Ok(());
+            }
+            // Timed from the first frame shown (libx264's B-frames delay every composition time).
+            let origin = shown.first().copied().unwrap_or(t);
+            frame(shown.len(), (t - origin) as f64 / timescale, img)?;
+            shown.push(t);
+            Ok(())
+        })?;
+        self.finish(path, decoded, size, &shown)
+    }
+
+    /// Keyframe-aligned ranges of samples (1-based) of at least `min_len` samples each: each
+    /// starts at a sync sample that is an IDR frame (checked in its bytes: an open GOP's
+    /// I-frame, marked sync too, has frames after it that reference those before).
+    fn ranges(&mut self, min_len: u32) -> Result<Vec<std::ops::Range<u32>>> {
+        let stbl = &self.reader.tracks()[&self.track].trak.mdia.minf.stbl;
+        // No sync sample table: every sample is one.
+        let syncs: Vec<u32> = match &stbl.stss {
+            Some(stss) => stss.entries.clone(),
+            None => (1..=self.samples).collect(),
+        };
+        let mut starts = vec![1u32];
+        for s in syncs {
+            let last = *starts.last().expect("one start");
+            if s < last + min_len.max(1) || s + min_len.max(1) > self.samples + 1 {
+                continue;
+            }
+            let Ok(Some(sample)) = self.reader.read_sample(self.track, s) else { continue };
+            if nal_types(&sample.bytes, self.length_size).contains(&5) {
+                starts.push(s);
+            }
+        }
+        let mut ends: Vec<u32> = starts[1..].to_vec();
+        ends.push(self.samples + 1);
+        Ok(starts.into_iter().zip(ends).map(|(a, b)| a..b).collect())
     }
 
     /// What was read: the frames as shown (`size` as stored), at the times `shown` (media
@@ -399,6 +444,171 @@ fn to_annexb(bytes: &[u8], length_size: usize) -> Result<Vec<u8>> {
         k += len;
     }
     Ok(out)
+}
+
+/// Whether a frame at media time `t` is presented: inside the edit list's `window` (as
+/// players and ffmpeg do; an edit may start inside a frame, which ffmpeg shows whole).
+fn presented(window: Option<(i64, Option<i64>)>, t: i64) -> bool {
+    window.is_none_or(|(start, end)| t >= start && end.is_none_or(|e| t < e))
+}
+
+/// One range's frames as processed, for [`decode_parallel`]: `(media time, processed)` in
+/// display order, the frames decoded and their stored size.
+type RangeFrames<P> = (Vec<(i64, P)>, usize, Option<(usize, usize)>);
+
+/// What [`decode_parallel`] handed over: the frames decoded, their stored size, and the
+/// presented frames' media times.
+type Handed = (usize, Option<(usize, usize)>, Vec<i64>);
+
+/// Decodes an MP4/MOV H.264 file in keyframe-aligned ranges of at least `min_range` frames
+/// on `workers` threads, for a long clip on a machine of many cores: `process(picture)` runs
+/// on the decoding threads, `frame(index, seconds, processed)` on this one, in display order,
+/// as [`decode`] would call it with the pictures. At most `workers` ranges are ahead of the
+/// one being handed over, so what is held is `workers` ranges of processed frames. `Ok(None)`:
+/// the file does not decode so (another container or codec, a single range, one worker):
+/// [`decode`] reads it.
+pub fn decode_parallel<P: Send>(
+    path: &Path,
+    workers: usize,
+    min_range: u32,
+    process: &(dyn Fn(RgbImage) -> P + Sync),
+    frame: &mut dyn FnMut(usize, f64, P) -> Result<()>,
+) -> Result<Option<VideoInfo>> {
+    use std::sync::atomic::{AtomicUsize, Ordering};
+    use std::sync::{Condvar, Mutex};
+    let ext = path.extension().and_then(|e| e.to_str()).unwrap_or_default().to_ascii_lowercase();
+    if workers < 2 || !matches!(ext.as_str(), "mp4" | "mov") || !path.is_file() {
+        return Ok(None);
+    }
+    let Ok(mut first) = Mp4H264::open(path)? else { return Ok(None) };
+    let ranges = first.ranges(min_range)?;
+    if ranges.len() < 2 {
+        return Ok(None);
+    }
+    let workers = workers.min(ranges.len());
+    // Under one lock: each range's result, how many were handed over, whether to stop.
+    struct State<P> {
+        slots: Vec<Option<Result<RangeFrames<P>>>>,
+        consumed: usize,
+        abort: bool,
+    }
+    let state = Mutex::new(State { slots: ranges.iter().map(|_| None).collect(), consumed: 0, abort: false });
+    let changed = Condvar::new();
+    let next = AtomicUsize::new(0);
+    let stop = |state: &Mutex<State<P>>| {
+        state.lock().expect("no poisoned state").abort = true;
+        changed.notify_all();
+    };
+    let (window, timescale) = (first.window, first.timescale);
+    let readers: Vec<Mutex<Option<Mp4H264>>> = (0..workers).map(|_| Mutex::new(None)).collect();
+    *readers[0].lock().expect("no poisoned reader") = Some(first);
+    let result = std::thread::scope(|scope| {
+        for reader in &readers {
+            let (state, changed, next, ranges) = (&state, &changed, &next, &ranges);
+            scope.spawn(move || {
+                let mut reader = reader.lock().expect("no poisoned reader");
+                loop {
+                    let k = next.fetch_add(1, Ordering::SeqCst);
+                    if k >= ranges.len() {
+                        break;
+                    }
+                    // Not more than `workers` ranges ahead of the one handed over.
+                    let mut s = state.lock().expect("no poisoned state");
+                    while k >= s.consumed + workers && !s.abort {
+                        s = changed.wait(s).expect("no poisoned state");
+                    }
+                    if s.abort {
+                        break;
+                    }
+                    drop(s);
+                    let aborted = || state.lock().map_or(true, |s| s.abort);
+                    let r = (|| -> Result<RangeFrames<P>> {
+                        if reader.is_none() {
+                            *reader = Some(Mp4H264::open(path)?.map_err(|why| anyhow::anyhow!("{why}"))?);
+                        }
+                        let v = reader.as_mut().expect("opened");
+                        let mut frames = Vec::with_capacity(ranges[k].len());
+                        let (decoded, size) = v.decode_samples(path, ranges[k].clone(), &mut |t, img| {
+                            ensure!(!aborted(), "stopped");
+                            frames.push((t, process(img)));
+                            Ok(())
+                        })?;
+                        Ok((frames, decoded, size))
+                    })();
+                    // An error is handed over in its range's turn (the frames before it first,
+                    // as the sequential decoding gives them); this worker stops there.
+                    let failed = r.is_err();
+                    state.lock().expect("no poisoned state").slots[k] = Some(r);
+                    changed.notify_all();
+                    if failed {
+                        break;
+                    }
+                }
+            });
+        }
+        // Hands the ranges over in order.
+        let handed = (|| -> Result<Handed> {
+            let (mut decoded, mut size, mut shown) = (0usize, None, Vec::<i64>::new());
+            for k in 0..ranges.len() {
+                let mut s = state.lock().expect("no poisoned state");
+                while s.slots[k].is_none() {
+                    s = changed.wait(s).expect("no poisoned state");
+                }
+                let taken = s.slots[k].take().expect("a result");
+                drop(s);
+                let (frames, n, sz) = taken?;
+                decoded += n;
+                match (size, sz) {
+                    (None, _) => size = sz,
+                    (Some(a), Some(b)) if a != b => bail!(
+                        "{}: frames from {} on are {}x{}, the first {}x{}",
+                        path.display(),
+                        ranges[k].start - 1,
+                        b.0,
+                        b.1,
+                        a.0,
+                        a.1
+                    ),
+                    _ => {}
+                }
+                for (t, p) in frames {
+                    if !presented(window, t) {
+                        continue;
+                    }
+                    let origin = shown.first().copied().unwrap_or(t);
+                    frame(shown.len(), (t - origin) as f64 / timescale, p)?;
+                    shown.push(t);
+                }
+                state.lock().expect("no poisoned state").consumed = k + 1;
+                changed.notify_all();
+            }
+            Ok((decoded, size, shown))
+        })();
+        if handed.is_err() {
+            stop(&state);
+        }
+        handed
+    });
+    let (decoded, size, shown) = result?;
+    let v = readers[0].lock().expect("no poisoned reader");
+    let v = v.as_ref().context("the first reader")?;
+    v.finish(path, decoded, size, &shown).map(Some)
+}
+
+/// The NAL unit types of a length-prefixed sample (5: an IDR slice); a malformed one gives
+/// those before the fault.
+fn nal_types(bytes: &[u8], length_size: usize) -> Vec<u8> {
+    let (mut types, mut k) = (Vec::new(), 0);
+    while k + length_size <= bytes.len() {
+        let len = bytes[k..k + length_size].iter().fold(0usize, |a, &b| (a << 8) | b as usize);
+        k += length_size;
+        match bytes.get(k) {
+            Some(b) if len > 0 => types.push(b & 0x1f),
+            _ => break,
+        }
+        k += len;
+    }
+    types
 }
 
 /// Decodes through the `ffmpeg` executable (raw RGB24 frames on a pipe), for what the
