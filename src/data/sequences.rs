@@ -765,6 +765,17 @@ fn read_video(
         None => Sink::Memory,
     };
     let bytes = kept_estimate as u64 * (width * height * 3) as u64;
+    if let (Sink::Memory, Some(have)) = (&sink, crate::device::host_memory()) {
+        // Refused before the decoding, not when the memory runs out half-way.
+        ensure!(
+            (bytes as u128) < have as u128,
+            "{}: keeping its {kept_estimate} frames at {width}x{height} in memory needs about {}, this machine has {}: \
+             leave out --frames-in-memory (the frames are then read from the frame cache), or keep fewer with --fps",
+            path.display(),
+            crate::io::human_bytes(bytes as u128),
+            crate::io::human_bytes(have as u128)
+        );
+    }
     if let Some(p) = progress {
         let cache = opts.frame_cache.as_deref().map(|d| (d, bytes));
         p(DecodeEvent::Start { video: path, frames: estimate, cache, stale: stale.as_deref() });
