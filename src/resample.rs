@@ -140,8 +140,10 @@ pub fn resize_region(
 /// `out` row `k` = the sum over `taps[k]` in order of weight x `src` row (`len` samples each,
 /// rows `stride` apart).
 fn combine_rows(src: &[u8], stride: usize, len: usize, taps: &[Taps], out: &mut [f32]) {
+    // The kernels' one instruction-set policy (`SWINDEPTH_SIMD` included); the copies sum
+    // alike, so the choice changes the time only.
     #[cfg(target_arch = "x86_64")]
-    if std::is_x86_feature_detected!("avx2") {
+    if crate::ops::has_avx2_fma() {
         #[target_feature(enable = "avx2")]
         unsafe fn avx2(src: &[u8], stride: usize, len: usize, taps: &[Taps], out: &mut [f32]) {
             combine(src, stride, len, taps, out)
