@@ -259,8 +259,7 @@ pub fn lookup(dir: &Path, key: &Key, estimate: usize) -> Result<Lookup> {
         Err(e) => Some(format!("{e:#}")),
     };
     // Refused before anything is created.
-    let need = estimate as u64 * key.frame_bytes();
-    check_space(dir, need, crate::io::free_space(dir), &key.source, estimate, key)?;
+    check_space(dir, key, estimate, crate::io::free_space(dir))?;
     std::fs::create_dir_all(dir).with_context(|| format!("cannot create the frame cache {}", dir.display()))?;
     let tmp = dir.join(format!(".{}.{}.tmp", key.entry_name(), std::process::id()));
     let _ = std::fs::remove_dir_all(&tmp);
@@ -272,17 +271,17 @@ pub fn lookup(dir: &Path, key: &Key, estimate: usize) -> Result<Lookup> {
     Ok(Lookup::Miss(writer, stale))
 }
 
-/// Refuses an entry of about `need` bytes (`frames` frames of `key`'s size, from `source`)
-/// where the cache folder `dir`'s disk has `free` bytes (less a margin of 1%, at least
-/// 64 MiB, for everything else the run writes).
-pub fn check_space(dir: &Path, need: u64, free: Option<u64>, source: &Path, frames: usize, key: &Key) -> Result<()> {
+/// Refuses an entry of `frames` frames of `key` where the cache folder `dir`'s disk has
+/// `free` bytes (less a margin of 1%, at least 64 MiB, for everything else the run writes).
+pub fn check_space(dir: &Path, key: &Key, frames: usize, free: Option<u64>) -> Result<()> {
     let Some(free) = free else { return Ok(()) };
+    let need = frames as u64 * key.frame_bytes();
     let margin = (free / 100).max(64 << 20);
     if need + margin > free {
         bail!(
             "{}: its frame cache needs about {} ({frames} frames at {}x{}), and {} has {} free: free space, give \
              --frame-cache DIR on a larger disk, or keep fewer frames (--fps)",
-            source.display(),
+            key.source.display(),
             crate::io::human_bytes(need as u128),
             key.width,
             key.height,
@@ -389,9 +388,10 @@ mod tests {
         let dir = std::env::temp_dir().join(format!("swindepth-frame-space-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let k = key(&dir);
-        let e = check_space(&dir, 1 << 30, Some(512 << 20), &k.source, 1000, &k).unwrap_err().to_string();
+        // 8x4 frames of 96 bytes: 11.2 million of them are 1.1 GB.
+        let e = check_space(&dir, &k, 11_184_811, Some(512 << 20)).unwrap_err().to_string();
         assert!(e.contains("clip.mp4") && e.contains("1.1 GB") && e.contains("--frame-cache"), "{e}");
-        assert!(check_space(&dir, 1 << 20, Some(512 << 20), &k.source, 1, &k).is_ok());
+        assert!(check_space(&dir, &k, 10_000, Some(512 << 20)).is_ok());
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }

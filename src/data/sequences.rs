@@ -646,6 +646,11 @@ struct Kept {
 impl Kept {
     fn push(&mut self, data: FrameData, time: f64, index: usize, stem: String) {
         self.frames.push(data);
+        self.push_times(time, index, stem);
+    }
+
+    /// A kept frame's time, stored index and stem (its pixels listed apart).
+    fn push_times(&mut self, time: f64, index: usize, stem: String) {
         self.times.push(time);
         self.stored_index.push(index);
         self.stems.push(stem);
@@ -799,14 +804,12 @@ fn read_video(
             if !selector.keep_with(time, thumb) {
                 return Ok(());
             }
-            let data = match &mut sink {
-                Sink::Memory => FrameData::Decoded(Arc::new(small())),
-                Sink::Cache(w) => {
-                    w.push(&small())?;
-                    FrameData::File(PathBuf::new())
-                }
-            };
-            kept.push(data, time, i, format!("{i:06}"));
+            match &mut sink {
+                Sink::Memory => kept.frames.push(FrameData::Decoded(Arc::new(small()))),
+                // The cached frames are listed once the entry is complete.
+                Sink::Cache(w) => w.push(&small())?,
+            }
+            kept.push_times(time, i, video_stem(i));
             Ok(())
         };
         let resized = |img: &RgbImage| {
@@ -871,6 +874,11 @@ fn read_video(
     Ok(kept)
 }
 
+/// A video frame's stem (`depth/` is matched by it): its decoded index, six digits.
+fn video_stem(index: usize) -> String {
+    format!("{index:06}")
+}
+
 impl Kept {
     /// A video's kept frames from its frame cache entry in `dir`, and the selection's counts
     /// as they were.
@@ -888,7 +896,7 @@ impl Kept {
         notes.push(format!("{}: {} frames from the frame cache {}", path.display(), frames.len(), dir.display()));
         let mut kept = Kept {
             frames: (0..frames.len()).map(|i| FrameData::Cached(frames.clone(), i)).collect(),
-            stems: stored_index.iter().map(|i| format!("{i:06}")).collect(),
+            stems: stored_index.iter().map(|&i| video_stem(i)).collect(),
             stored_index,
             times,
             stored_size,

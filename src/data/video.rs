@@ -116,14 +116,8 @@ pub fn frame_size(path: &Path) -> Result<(usize, usize)> {
 pub fn estimate(path: &Path) -> Result<(usize, f64)> {
     let ext = path.extension().and_then(|e| e.to_str()).unwrap_or_default().to_ascii_lowercase();
     if matches!(ext.as_str(), "mp4" | "mov") {
-        let file = std::fs::File::open(path).with_context(|| format!("cannot open {}", path.display()))?;
-        let size = file.metadata().with_context(|| format!("cannot read {}", path.display()))?.len();
-        let reader = mp4::Mp4Reader::read_header(BufReader::new(file), size)
-            .map_err(|e| anyhow::anyhow!("{}: not a readable MP4/MOV file (truncated?): {e}", path.display()))?;
-        let track = reader.moov.traks.iter().find(|t| &t.mdia.hdlr.handler_type.value == b"vide");
-        let Some(track) = track.and_then(|t| reader.tracks().get(&t.tkhd.track_id)) else {
-            bail!("{}: no video track", path.display())
-        };
+        let (reader, videos) = read_header(path)?;
+        let track = reader.tracks().get(&videos[0]).with_context(|| format!("{}: video track", path.display()))?;
         let seconds = track.duration().as_secs_f64();
         let n = track.sample_count() as usize;
         return Ok((n, if seconds > 0.0 { n as f64 / seconds } else { 0.0 }));
@@ -132,6 +126,25 @@ pub fn estimate(path: &Path) -> Result<(usize, f64)> {
         |tool: &str| anyhow::anyhow!("{}: reading it needs `{tool}` (apt-get install ffmpeg)", path.display());
     let p = probe(path, &missing)?;
     Ok((p.frames, p.fps))
+}
+
+/// An MP4/MOV file's header, and its video tracks in file order (the order ffmpeg numbers
+/// streams in; the crate's own map of tracks has none), at least one: the first is read, as
+/// ffmpeg's `-map 0:v:0`.
+fn read_header(path: &Path) -> Result<(mp4::Mp4Reader<BufReader<std::fs::File>>, Vec<u32>)> {
+    let file = std::fs::File::open(path).with_context(|| format!("cannot open {}", path.display()))?;
+    let size = file.metadata().with_context(|| format!("cannot read {}", path.display()))?.len();
+    let reader = mp4::Mp4Reader::read_header(BufReader::new(file), size)
+        .map_err(|e| anyhow::anyhow!("{}: not a readable MP4/MOV file (truncated?): {e}", path.display()))?;
+    let videos: Vec<u32> = reader
+        .moov
+        .traks
+        .iter()
+        .filter(|t| &t.mdia.hdlr.handler_type.value == b"vide")
+        .map(|t| t.tkhd.track_id)
+        .collect();
+    ensure!(!videos.is_empty(), "{}: no video track", path.display());
+    Ok((reader, videos))
 }
 
 /// The error [`frame_size`] stops decoding with.
@@ -215,20 +228,8 @@ impl Mp4H264 {
     /// OpenH264 decodes, an edit list of one segment, a rotation (not a mirror). `Ok(Err(why))`:
     /// the file is for ffmpeg, for that reason.
     fn open(path: &Path) -> Result<std::result::Result<Self, String>> {
-        let file = std::fs::File::open(path).with_context(|| format!("cannot open {}", path.display()))?;
-        let size = file.metadata().with_context(|| format!("cannot read {}", path.display()))?.len();
-        let reader = mp4::Mp4Reader::read_header(BufReader::new(file), size)
-            .map_err(|e| anyhow::anyhow!("{}: not a readable MP4/MOV file (truncated?): {e}", path.display()))?;
-        // The video tracks in file order (the order ffmpeg numbers streams in; the crate's
-        // own map of tracks has none): the first is read, as ffmpeg's `-map 0:v:0`.
-        let videos: Vec<u32> = reader
-            .moov
-            .traks
-            .iter()
-            .filter(|t| &t.mdia.hdlr.handler_type.value == b"vide")
-            .map(|t| t.tkhd.track_id)
-            .collect();
-        let Some(&track) = videos.first() else { bail!("{}: no video track", path.display()) };
+        let (reader, videos) = read_header(path)?;
+        let track = videos[0];
         let ignored_tracks = videos.len() - 1;
         let t = reader.tracks().get(&track).with_context(|| format!("{}: video track {track}", path.display()))?;
         let Some(avc) = t.trak.mdia.minf.stbl.stsd.avc1.as_ref() else {
@@ -370,20 +371,13 @@ impl Mp4H264 {
     }
 
     fn decode(mut self, path: &Path, frame: &mut dyn FnMut(usize, f64, RgbImage) -> Result<()>) -> Result<VideoInfo> {
-        let mut shown = Vec::<i64>::new();
-        let (timescale, samples) = (self.timescale, self.samples);
-        let window = self.window;
-        let (decoded, size) = self.decode_samples(path, 1..samples + 1, &mut |t, img| {
-            if !presented(window, t) {
-                return Ok(());
-            }
-            // Timed from the first frame shown (libx264's B-frames delay every composition time).
-            let origin = shown.first().copied().unwrap_or(t);
-            frame(shown.len(), (t - origin) as f64 / timescale, img)?;
-            shown.push(t);
-            Ok(())
+        let mut shown = Shown::of(&self);
+        let samples = self.samples;
+        let (decoded, size) = self.decode_samples(path, 1..samples + 1, &mut |t, img| match shown.present(t) {
+            Some((i, seconds)) => frame(i, seconds, img),
+            None => Ok(()),
         })?;
-        self.finish(path, decoded, size, &shown)
+        self.finish(path, decoded, size, &shown.times)
     }
 
     /// Keyframe-aligned ranges of samples (1-based) of at least `min_len` samples each: each
@@ -446,10 +440,33 @@ fn to_annexb(bytes: &[u8], length_size: usize) -> Result<Vec<u8>> {
     Ok(out)
 }
 
-/// Whether a frame at media time `t` is presented: inside the edit list's `window` (as
-/// players and ffmpeg do; an edit may start inside a frame, which ffmpeg shows whole).
-fn presented(window: Option<(i64, Option<i64>)>, t: i64) -> bool {
-    window.is_none_or(|(start, end)| t >= start && end.is_none_or(|e| t < e))
+/// The frames presented so far, numbered and timed as players show them.
+struct Shown {
+    /// The edit list's window in media ticks ([`Mp4H264::window`]).
+    window: Option<(i64, Option<i64>)>,
+    timescale: f64,
+    /// The media times of the frames presented, in display order.
+    times: Vec<i64>,
+}
+
+impl Shown {
+    fn of(v: &Mp4H264) -> Self {
+        Self { window: v.window, timescale: v.timescale, times: Vec::new() }
+    }
+
+    /// The next frame in display order, at media time `t`: its index among the presented
+    /// frames and its time in seconds from the first presented one, or `None` outside the
+    /// edit list's window (as players and ffmpeg do; an edit may start inside a frame, which
+    /// ffmpeg shows whole). Timed from the first frame shown: libx264's B-frames delay every
+    /// composition time.
+    fn present(&mut self, t: i64) -> Option<(usize, f64)> {
+        if !self.window.is_none_or(|(start, end)| t >= start && end.is_none_or(|e| t < e)) {
+            return None;
+        }
+        let origin = self.times.first().copied().unwrap_or(t);
+        self.times.push(t);
+        Some((self.times.len() - 1, (t - origin) as f64 / self.timescale))
+    }
 }
 
 /// One range's frames as processed, for [`decode_parallel`]: `(media time, processed)` in
@@ -499,7 +516,7 @@ pub fn decode_parallel<P: Send>(
         state.lock().expect("no poisoned state").abort = true;
         changed.notify_all();
     };
-    let (window, timescale) = (first.window, first.timescale);
+    let mut shown = Shown::of(&first);
     let readers: Vec<Mutex<Option<Mp4H264>>> = (0..workers).map(|_| Mutex::new(None)).collect();
     *readers[0].lock().expect("no poisoned reader") = Some(first);
     let result = std::thread::scope(|scope| {
@@ -548,7 +565,7 @@ pub fn decode_parallel<P: Send>(
         }
         // Hands the ranges over in order.
         let handed = (|| -> Result<Handed> {
-            let (mut decoded, mut size, mut shown) = (0usize, None, Vec::<i64>::new());
+            let (mut decoded, mut size) = (0usize, None);
             for k in 0..ranges.len() {
                 let mut s = state.lock().expect("no poisoned state");
                 while s.slots[k].is_none() {
@@ -572,17 +589,14 @@ pub fn decode_parallel<P: Send>(
                     _ => {}
                 }
                 for (t, p) in frames {
-                    if !presented(window, t) {
-                        continue;
+                    if let Some((i, seconds)) = shown.present(t) {
+                        frame(i, seconds, p)?;
                     }
-                    let origin = shown.first().copied().unwrap_or(t);
-                    frame(shown.len(), (t - origin) as f64 / timescale, p)?;
-                    shown.push(t);
                 }
                 state.lock().expect("no poisoned state").consumed = k + 1;
                 changed.notify_all();
             }
-            Ok((decoded, size, shown))
+            Ok((decoded, size, shown.times))
         })();
         if handed.is_err() {
             stop(&state);
