@@ -73,6 +73,8 @@ pub mod io;
 pub mod loss;
 pub mod map;
 pub mod model;
+#[warn(missing_docs)]
+pub mod onnx;
 pub mod ops;
 #[warn(missing_docs)]
 pub mod predict;

@@ -11,6 +11,7 @@ mod bench;
 mod demo;
 mod eval;
 mod eval_pose;
+mod export;
 mod export_gt;
 pub mod import;
 pub mod info;
@@ -61,6 +62,9 @@ enum Command {
     /// small SwinDepth on it self-supervised, evaluate on its test drives against the exact
     /// depth beside a constant-depth baseline, write depth PNGs and the loss plot.
     Demo(demo::DemoArgs),
+    /// Export a model for other runtimes: the depth network (and with --pose the pose
+    /// network) as ONNX files for ONNX Runtime, TensorRT, onnxruntime-web.
+    Export(export::ExportArgs),
     /// Export ground-truth depth for a KITTI test split as Monodepth2's export_gt_depth.py.
     ExportGt(export_gt::ExportGtArgs),
     /// Evaluate disparities (precomputed, or predicted by a model) on a KITTI test split, or a
@@ -130,6 +134,7 @@ fn dispatch(cli: Cli) -> u8 {
         Command::Train(args) => train::run(*args),
         Command::Pretrain(args) => pretrain::run(*args),
         Command::Demo(args) => demo::run(args),
+        Command::Export(args) => export::run(args),
         Command::ExportGt(args) => export_gt::run(args),
         Command::Eval(args) => eval::run(args),
         Command::EvalPose(args) => eval_pose::run(args),
