@@ -156,7 +156,7 @@ for c in json.loads(sys.argv[1]):
         if n == "depth":
             # Compared as the scaled disparity 1/depth (depth's error grows with the distance).
             g, want = 1 / g, 1 / want
-        out.append("%s %s %.3g" % (c["model"], n, float(np.abs(g - want).max())))
+        out.append("%s %s %.3g %.3g" % (c["model"], n, float(np.abs(want).max()), float(np.abs(g - want).max())))
 print("\n".join(out))
 "#;
     let spec: Vec<serde_json::Value> = cases
@@ -203,6 +203,8 @@ fn every_architecture_family_and_the_pose_network_run_in_onnx_runtime_as_our_for
     let configs = vec![
         // 96x160: the last stage's 6x10 map pads to whole windows.
         ("swindepth", base.clone()),
+        // The demo preset's network (64x224, its pose network on half-size frames, gain 100).
+        ("demo", swindepth::train::options::demo_net()),
         ("no_ppm", NetConfig { decoder: dcm(|d| d.ppm = false), height: 64, width: 96, ..base.clone() }),
         ("no_ta", NetConfig { decoder: dcm(|d| d.top_down = false), height: 64, width: 96, ..base.clone() }),
         ("no_dc", NetConfig { decoder: dcm(|d| d.dense = false), height: 64, width: 96, ..base.clone() }),
@@ -253,10 +255,14 @@ fn every_architecture_family_and_the_pose_network_run_in_onnx_runtime_as_our_for
     let Some(lines) = run_cases(&cases) else { return };
     assert_eq!(lines.len(), cases.iter().map(|c| c.outputs.len()).sum::<usize>(), "{lines:?}");
     for line in &lines {
-        let diff: f64 = line.rsplit(' ').next().unwrap().parse().unwrap();
+        let mut fields = line.rsplit(' ');
+        let diff: f64 = fields.next().unwrap().parse().unwrap();
+        let scale: f64 = fields.next().unwrap().parse().unwrap();
         // depth is compared as 1/depth, the disparity times (1/min - 1/max) = 9.99.
         let tol = if line.contains(" depth ") { 1e-3 } else { 1e-4 };
         assert!(diff <= tol, "{line}");
+        // The pose outputs are small (x0.01): relative to their size too.
+        assert!(diff <= 1e-3 * scale.max(1e-3), "{line} (relative)");
         println!("{line}");
     }
 }

@@ -377,6 +377,42 @@ fn import_checkpoint(
     })
 }
 
+/// `swindepth export --format onnx` with its flags as keywords; returns what it wrote.
+#[pyfunction]
+#[pyo3(signature = (out, weights = None, model = None, height = 192, width = 640, pose = false, scales = "all",
+    overwrite = false))]
+#[allow(clippy::too_many_arguments)]
+fn export_onnx(
+    py: Python<'_>,
+    out: PathBuf,
+    weights: Option<PathBuf>,
+    model: Option<&str>,
+    height: usize,
+    width: usize,
+    pose: bool,
+    scales: &str,
+    overwrite: bool,
+) -> PyResult<Py<PyAny>> {
+    use swindepth::cli::export::{ExportArgs, FormatArg, ScalesArg};
+    if let Some(w) = &weights {
+        must_exist(w, "checkpoint")?;
+    }
+    if weights.is_some() == model.is_some() {
+        return Err(PyValueError::new_err("give weights (a checkpoint) or model (an architecture name), not both"));
+    }
+    let model = model.map(Architecture::parse).transpose().map_err(py_err)?;
+    let scales = match scales {
+        "all" => ScalesArg::All,
+        "0" => ScalesArg::Finest,
+        other => return Err(PyValueError::new_err(format!("scales must be \"all\" or \"0\", not {other:?}"))),
+    };
+    let args = ExportArgs { weights, model, height, width, format: FormatArg::Onnx, out, pose, scales, overwrite };
+    guard(|| {
+        let exported = py.detach(|| swindepth::cli::export::export(&args)).map_err(py_err)?;
+        to_python(py, &exported)
+    })
+}
+
 /// Disparities given to `evaluate`: a path (an `(N, h, w)` `.npy`, or a folder of `.npy` maps
 /// in name order) or arrays (`(N, h, w)`, or a list of `(h, w)`).
 fn disparities_arg(obj: &Bound<'_, PyAny>) -> PyResult<Vec<Map>> {
@@ -579,6 +615,7 @@ fn _swindepth(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(load, m)?)?;
     m.add_function(wrap_pyfunction!(info, m)?)?;
     m.add_function(wrap_pyfunction!(import_checkpoint, m)?)?;
+    m.add_function(wrap_pyfunction!(export_onnx, m)?)?;
     m.add_function(wrap_pyfunction!(evaluate, m)?)?;
     m.add_function(wrap_pyfunction!(main, m)?)?;
     m.add_function(wrap_pyfunction!(predict, m)?)?;

@@ -1,7 +1,7 @@
 """swindepth: SwinDepth (Shim & Kim, ICRA 2023) self-supervised monocular depth, without PyTorch.
 
 The Rust library through PyO3: load a checkpoint and predict disparity, depth and pose; import
-official or Monodepth2 PyTorch checkpoints; evaluate disparities on KITTI; run the whole command
+official or Monodepth2 PyTorch checkpoints; export a model to ONNX; evaluate disparities on KITTI; run the whole command
 line. Arrays are NumPy's: images ``H x W x 3 uint8`` (RGB), maps ``H x W float32``.
 
 >>> import swindepth
@@ -25,6 +25,7 @@ from ._swindepth import (  # noqa: E402
     Model,
     __version__,
     evaluate,
+    export_onnx,
     import_checkpoint,
     info,
     load,
@@ -32,7 +33,7 @@ from ._swindepth import (  # noqa: E402
 )
 from ._swindepth import main as _main  # noqa: E402
 
-__all__ = ["Model", "load", "info", "import_checkpoint", "evaluate", "predict", "main", "__version__"]
+__all__ = ["Model", "load", "info", "import_checkpoint", "export_onnx", "evaluate", "predict", "main", "__version__"]
 
 
 def main(argv=None):

@@ -103,6 +103,22 @@ def import_checkpoint(
     torchvision, timm (pretrained encoders, with ``model``). Returns the configuration, the
     parameter counts and the parts written."""
 
+def export_onnx(
+    out: StrPath,
+    weights: Optional[StrPath] = None,
+    model: Optional[str] = None,
+    height: int = 192,
+    width: int = 640,
+    pose: bool = False,
+    scales: str = "all",
+    overwrite: bool = False,
+) -> Dict[str, Any]:
+    """``swindepth export --format onnx``: the checkpoint ``weights`` (or a freshly initialised
+    ``model`` of ``height`` x ``width``) as an ONNX file ``out`` (opset 17, dynamic batch;
+    input ``image`` [batch, 3, H, W] RGB in [0, 1]; outputs ``disp_0`` .. ``disp_3``, or
+    ``disp_0`` alone with ``scales="0"``, and ``depth``), with ``pose`` also the pose network
+    as ``<stem>_pose.onnx``. Returns the files written, their sizes and the graph's size."""
+
 def evaluate(
     gt: StrPath,
     disparities: Union[

@@ -8,7 +8,7 @@ use anyhow::Result;
 use clap::{Args, ValueEnum};
 
 use crate::model::architecture::Architecture;
-use crate::onnx::{ExportOptions, Scales, Source};
+use crate::onnx::{ExportOptions, Exported, Scales, Source};
 
 #[derive(Clone, Copy, ValueEnum)]
 pub enum FormatArg {
@@ -29,34 +29,35 @@ pub enum ScalesArg {
 pub struct ExportArgs {
     /// The checkpoint (ours, or imported with `swindepth import`).
     #[arg(long, required_unless_present = "model", conflicts_with = "model")]
-    weights: Option<PathBuf>,
+    pub weights: Option<PathBuf>,
     /// Instead of --weights: a freshly initialised network of this architecture (to try a
     /// runtime or time it before training).
     #[arg(long, value_parser = super::architecture_parser())]
-    model: Option<Architecture>,
+    pub model: Option<Architecture>,
     /// The input height of a --model network (a multiple of 32).
     #[arg(long, default_value_t = 192, requires = "model")]
-    height: usize,
+    pub height: usize,
     /// The input width of a --model network (a multiple of 32).
     #[arg(long, default_value_t = 640, requires = "model")]
-    width: usize,
+    pub width: usize,
     #[arg(long, value_enum, default_value = "onnx")]
-    format: FormatArg,
+    pub format: FormatArg,
     /// The depth model's file (.onnx); the pose model goes beside it as <stem>_pose.onnx.
     #[arg(long)]
-    out: PathBuf,
+    pub out: PathBuf,
     /// Also write the pose network (two frames in; axisangle, translation and transform out).
     #[arg(long)]
-    pose: bool,
+    pub pose: bool,
     /// The disparity scales the depth model outputs: all four, or 0 alone.
     #[arg(long, value_enum, default_value = "all")]
-    scales: ScalesArg,
+    pub scales: ScalesArg,
     /// Replace existing output files.
     #[arg(long)]
-    overwrite: bool,
+    pub overwrite: bool,
 }
 
-pub fn run(args: ExportArgs) -> Result<()> {
+/// The export `args` ask for (the command line's and `swindepth.export_onnx`'s).
+pub fn export(args: &ExportArgs) -> Result<Exported> {
     let FormatArg::Onnx = args.format;
     let opts = ExportOptions {
         pose: args.pose,
@@ -66,15 +67,19 @@ pub fn run(args: ExportArgs) -> Result<()> {
         },
         overwrite: args.overwrite,
     };
-    let start = Instant::now();
-    let exported = match (&args.weights, args.model) {
-        (Some(w), _) => crate::onnx::export(Source::Weights(w), &args.out, &opts)?,
+    match (&args.weights, args.model) {
+        (Some(w), _) => crate::onnx::export(Source::Weights(w), &args.out, &opts),
         (None, Some(m)) => {
             let config = crate::onnx::fresh_config(m.name(), args.height, args.width, args.pose)?;
-            crate::onnx::export(Source::Fresh(config), &args.out, &opts)?
+            crate::onnx::export(Source::Fresh(config), &args.out, &opts)
         }
-        (None, None) => unreachable!("clap requires --weights or --model"),
-    };
+        (None, None) => anyhow::bail!("give the checkpoint to export (--weights) or an architecture (--model)"),
+    }
+}
+
+pub fn run(args: ExportArgs) -> Result<()> {
+    let start = Instant::now();
+    let exported = export(&args)?;
     let secs = start.elapsed().as_secs_f64();
     println!(
         "wrote {} ({}, {}x{}, opset {}, {} nodes, {}) in {secs:.1} s",

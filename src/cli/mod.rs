@@ -11,7 +11,7 @@ mod bench;
 mod demo;
 mod eval;
 mod eval_pose;
-mod export;
+pub mod export;
 mod export_gt;
 pub mod import;
 pub mod info;

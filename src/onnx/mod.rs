@@ -143,11 +143,12 @@ pub fn export(source: Source, out: &Path, opts: &ExportOptions) -> Result<Export
         None => None,
     };
     crate::io::write_bytes_atomic(out, &depth_bytes)?;
-    if let (Some(p), Some(bytes)) = (&pose_out, &pose_bytes) {
-        if let Err(e) = crate::io::write_bytes_atomic(p, bytes) {
-            let _ = std::fs::remove_file(out);
-            return Err(e);
-        }
+    // The pair is whole or absent: a failed pose file takes the depth file with it.
+    if let (Some(p), Some(bytes)) = (&pose_out, &pose_bytes)
+        && let Err(e) = crate::io::write_bytes_atomic(p, bytes)
+    {
+        let _ = std::fs::remove_file(out);
+        return Err(e);
     }
     Ok(Exported {
         depth: out.to_path_buf(),
