@@ -8,7 +8,8 @@
 # Needs a release build (cargo build --release), data/synth (the demo's world: swindepth demo
 # renders it, or swindepth synth --out data/synth) and PYTHON (default ~/ref-venv/bin/python)
 # with torch, onnxruntime, onnxscript (../shared/reference/README.md, plus
-# `pip install onnxruntime onnxscript onnx`). Threads: 2 on both sides.
+# `pip install onnxruntime onnxscript onnx`). Threads: 2 on both sides. Each round's ONNX rows:
+# ONNX Runtime on the official model's dynamo export, then on `swindepth export`'s.
 set -euo pipefail
 ROUNDS=${1:-2}
 BIN=${SWINDEPTH_BIN:-target/release/swindepth}
@@ -24,12 +25,16 @@ CLIP=$(ls "$WORK"/clip/videos/test/*.mp4 | head -1)
 $BIN train --data-path data/synth --split-file data/synth/splits/train_files.txt --out "$WORK/paper" --preset paper --png \
   --batch-size 1 --steps 1 --num-workers 1 > /dev/null
 WEIGHTS=$(ls "$WORK"/paper/weights.safetensors 2>/dev/null || ls "$WORK"/paper/*/weights.safetensors | tail -1)
+# Our export of those weights (swindepth export), timed by scripts/onnx_bench.py as
+# side_by_side.py times the official model's export.
+$BIN export --weights "$WEIGHTS" --out "$WORK/ours.onnx" > /dev/null
 
 for r in $(seq "$ROUNDS"); do
   echo "## round $r ($(date -u +%H:%M))"
   $BIN bench --batch 0 --iterations 5
   $PY $S forward --config paper --height 192 --width 640 --batch 1
   $PY $S onnx --config paper --height 192 --width 640 --batch 1 --onnx-cache "$WORK/depth.onnx"
+  $PY scripts/onnx_bench.py "$WORK/ours.onnx" --batch 1
   $BIN bench --model demo --height 64 --width 224 --forward-batch 1 --batch 6
   $PY $S step --config demo --height 64 --width 224 --batch 6 --world data/synth
   $BIN bench --batch 2 --warmup 1 --iterations 3

@@ -65,13 +65,8 @@ fn trained_checkpoint(config: &NetConfig, path: &Path) -> Networks {
     nets
 }
 
-fn write(path: &Path, t: Tensor<4>) {
-    let dims = t.dims();
-    let v = t.into_data().convert::<f32>().try_to_vec::<f32>().unwrap();
-    swindepth::io::write_npy_f32(path, &dims, &v).unwrap();
-}
-
-fn write3(path: &Path, t: Tensor<3>) {
+/// `t` as a float32 `.npy` file.
+fn write<const D: usize>(path: &Path, t: Tensor<D>) {
     let dims = t.dims();
     let v = t.into_data().convert::<f32>().try_to_vec::<f32>().unwrap();
     swindepth::io::write_npy_f32(path, &dims, &v).unwrap();
@@ -121,9 +116,9 @@ fn case(dir: &Path, name: &str, config: NetConfig) -> Vec<Case> {
         let m = net.transform(x, second, false);
         let (pa, pt, pm) =
             (dir.join(format!("{name}.aa.npy")), dir.join(format!("{name}.t.npy")), dir.join(format!("{name}.m.npy")));
-        write3(&pa, aa);
-        write3(&pt, t);
-        write3(&pm, m);
+        write(&pa, aa);
+        write(&pt, t);
+        write(&pm, m);
         cases.push(Case {
             model: exported.pose.expect("a pose file"),
             inputs: vec![("first".into(), dir.join(format!("{name}.image.npy"))), ("second".into(), p2)],

@@ -42,7 +42,7 @@ pub struct ExportArgs {
     pub width: usize,
     #[arg(long, value_enum, default_value = "onnx")]
     pub format: FormatArg,
-    /// The depth model's file (.onnx); the pose model goes beside it as <stem>_pose.onnx.
+    /// The depth model's file (.onnx); the pose model goes beside it (model.onnx: model_pose.onnx).
     #[arg(long)]
     pub out: PathBuf,
     /// Also write the pose network (two frames in; axisangle, translation and transform out).

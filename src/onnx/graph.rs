@@ -369,17 +369,13 @@ impl Graph {
 }
 
 /// The bilinear resize from `n_in` to `n_out` samples as a matrix `[n_out, n_in]` (row `o`
-/// holds the two weights of output sample `o`): half-pixel centres, the source coordinate
-/// clamped at 0 and the upper neighbour at `n_in - 1`, as [`crate::ops::resize`].
+/// holds the two weights of output sample `o`): [`crate::ops::resize::taps`], the forward's
+/// own half-pixel taps.
 pub fn resize_matrix(n_in: usize, n_out: usize) -> Vec<f64> {
     let mut m = vec![0.0; n_out * n_in];
-    for o in 0..n_out {
-        let src = ((o as f64 + 0.5) * n_in as f64 / n_out as f64 - 0.5).max(0.0);
-        let i0 = (src.floor() as usize).min(n_in - 1);
-        let i1 = (i0 + 1).min(n_in - 1);
-        let l = src - i0 as f64;
-        m[o * n_in + i0] += 1.0 - l;
-        m[o * n_in + i1] += l;
+    for (o, (i0, i1, w)) in crate::ops::resize::taps(n_in, n_out).into_iter().enumerate() {
+        m[o * n_in + i0] += 1.0 - w as f64;
+        m[o * n_in + i1] += w as f64;
     }
     m
 }

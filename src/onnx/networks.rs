@@ -6,7 +6,7 @@
 //! convolution before it, the attention scale folded into the query projection, and DCMNet's
 //! 3x3 bottleneck of resized maps computed as swindepth's own forward does
 //! ([`crate::ops::resize_conv`]), its channel products before the upsampling
-//! ([`resized_conv3x3`]).
+//! (`resized_conv3x3`).
 
 use burn::module::Param;
 use burn::nn::conv::Conv2d;

@@ -22,8 +22,9 @@ use rayon::prelude::*;
 
 use super::{dims, flex_from_vec, flex_to_vec, kernel_runs};
 
-/// Per output coordinate: the two source indices and the weight of the second.
-pub(super) fn taps(input: usize, output: usize) -> Vec<(usize, usize, f32)> {
+/// Per output coordinate: the two source indices and the weight of the second (also the
+/// ONNX export's tabulated resizes, `onnx::graph::resize_matrix`).
+pub fn taps(input: usize, output: usize) -> Vec<(usize, usize, f32)> {
     let ratio = input as f64 / output as f64;
     (0..output)
         .map(|o| {
