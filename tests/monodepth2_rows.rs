@@ -618,3 +618,88 @@ fn eigen_predictions_scored_on_the_improved_ground_truth() {
     assert_eq!(o.status.code(), Some(1));
     assert!(stderr(&o).contains(&format!("{} disparities, but the Eigen split", bench.len())), "{}", stderr(&o));
 }
+
+#[test]
+fn benchmark_submission_pngs_follow_monodepth2s_formula() {
+    use swindepth::eval::kitti::{BENCHMARK_SIZE, benchmark_depth_png};
+    use swindepth::map::Map;
+    let (bh, bw) = BENCHMARK_SIZE;
+    assert_eq!((bh, bw), (352, 1216));
+    // A constant disparity: 5.4 / 0.5 = 10.8 m, x256 = 2764.8, truncated as np.uint16.
+    let v = benchmark_depth_png(&Map::new(2, 3, vec![0.5; 6]), 5.4);
+    assert_eq!(v.len(), bh * bw);
+    assert!(v.iter().all(|&x| x == 2764));
+    // Far (5.4 / 0.01 = 540 m) clips to 80 m; 0 and negative disparities to 80 and 0 m.
+    assert!(benchmark_depth_png(&Map::new(1, 1, vec![0.01]), 5.4).iter().all(|&x| x == 80 * 256));
+    assert!(benchmark_depth_png(&Map::new(1, 1, vec![0.0]), 5.4).iter().all(|&x| x == 80 * 256));
+    assert!(benchmark_depth_png(&Map::new(1, 1, vec![-1.0]), 5.4).iter().all(|&x| x == 0));
+    // Two columns 0.2 | 0.4 resized to 1216 (cv2.resize's half-pixel bilinear): the ends keep
+    // their values (the source coordinate clamped), column x blends with weight
+    // (x + 0.5) * 2 / 1216 - 0.5.
+    let v = benchmark_depth_png(&Map::new(1, 2, vec![0.2, 0.4]), 5.4);
+    for x in [0usize, 100, 303, 304, 608, 911, 912, 1215] {
+        let src = ((x as f64 + 0.5) * 2.0 / 1216.0 - 0.5).clamp(0.0, 1.0);
+        let disp = 0.2 * (1.0 - src) + 0.4 * src;
+        let want = ((5.4 / disp).clamp(0.0, 80.0) * 256.0).floor();
+        for y in [0, 351] {
+            let got = v[y * bw + x] as f64;
+            assert!((got - want).abs() <= 1.0, "column {x}: {got} against {want}");
+        }
+    }
+
+    // End to end: a folder of benchmark-layout images (`image/NNNNNNNNNN.png`), predicted.
+    let dir = TempDir::new("benchmark-pngs");
+    let w = dir.0.join("W");
+    tiny_world(&w);
+    let weights = tiny_weights(&dir.0.join("w.safetensors"));
+    let data = dir.0.join("test_depth_prediction_anonymous");
+    std::fs::create_dir_all(data.join("image")).unwrap();
+    for i in 0..3u32 {
+        let frame = swindepth::data::kitti::image_path(
+            &w,
+            &swindepth::synth::drive_folder(0),
+            swindepth::data::kitti::Side::Left,
+            i + 1,
+            "png",
+        );
+        std::fs::copy(&frame, data.join("image").join(format!("{i:010}.png"))).unwrap();
+    }
+    let list = dir.0.join("test_files.txt");
+    std::fs::write(&list, "image 0\nimage 1\nimage 2\n").unwrap();
+    let out = dir.0.join("submission");
+    let npy = dir.0.join("disps.npy");
+    let eval = ["eval", "--split", "benchmark", "--weights", &p(&weights), "--data-path", &p(&data)];
+    let o = run(&[&eval[..], &["--split-file", &p(&list), "--out", &p(&out), "--save-disps", &p(&npy)]].concat());
+    assert!(o.status.success(), "{}", stderr(&o));
+    let mut names: Vec<String> =
+        std::fs::read_dir(&out).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().into_owned()).collect();
+    names.sort();
+    assert_eq!(names, ["0000000000.png", "0000000001.png", "0000000002.png"]);
+    // Each file is the formula on the saved disparity (scale 1: --pred-depth-scale's default).
+    let disps = swindepth::eval::kitti::read_disps_npy(&npy).unwrap();
+    for (i, d) in disps.iter().enumerate() {
+        let img = image::open(out.join(format!("{i:010}.png"))).unwrap().into_luma16();
+        assert_eq!(img.dimensions(), (bw as u32, bh as u32));
+        assert_eq!(img.into_raw(), benchmark_depth_png(d, 1.0), "image {i}");
+    }
+    // From the saved disparities with Monodepth2's scale: the same files as its formula.
+    let out2 = dir.0.join("submission2");
+    let o =
+        run(&["eval", "--split", "benchmark", "--disps", &p(&npy), "--out", &p(&out2), "--pred-depth-scale", "5.4"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let img = image::open(out2.join("0000000001.png")).unwrap().into_luma16();
+    assert_eq!(img.into_raw(), benchmark_depth_png(&disps[1], 5.4));
+    // Refusals: the folder exists; a malformed line; --out with another split.
+    let o = run(&["eval", "--split", "benchmark", "--disps", &p(&npy), "--out", &p(&out2)]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(stderr(&o).contains("exists") && stderr(&o).contains("submission2"), "{}", stderr(&o));
+    std::fs::write(&list, "image 0\n2011_09_26/2011_09_26_drive_0001_sync 5 l\n").unwrap();
+    let out3 = dir.0.join("submission3");
+    let o = run(&[&eval[..], &["--split-file", &p(&list), "--out", &p(&out3)]].concat());
+    assert_eq!(o.status.code(), Some(1));
+    assert!(stderr(&o).contains("test_files.txt:2") && stderr(&o).contains("FOLDER N"), "{}", stderr(&o));
+    assert!(!out3.exists());
+    let o = run(&["eval", "--split", "eigen", "--disps", &p(&npy), "--gt", &p(&npy), "--out", &p(&out3)]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(stderr(&o).contains("--out is the submission folder"), "{}", stderr(&o));
+}

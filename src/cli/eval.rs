@@ -33,15 +33,19 @@ enum EvalSplit {
     Eigen,
     EigenBenchmark,
     Make3d,
+    /// The KITTI depth prediction benchmark's test images: no ground truth, the submission
+    /// PNGs written to --out (Monodepth2's `--eval_split benchmark`).
+    Benchmark,
 }
 
 #[derive(Args)]
 pub struct EvalArgs {
-    /// eigen / eigen-benchmark (KITTI) or make3d (Test134 with --data-path and --weights).
+    /// eigen / eigen-benchmark (KITTI), make3d (Test134 with --data-path and --weights), or
+    /// benchmark (the KITTI benchmark's test images: submission PNGs to --out).
     #[arg(long, value_enum)]
     split: EvalSplit,
     /// Ground truth from `swindepth export-gt` (or Monodepth2's gt_depths.npz).
-    #[arg(long, required_unless_present = "weights")]
+    #[arg(long, required_unless_present_any = ["weights", "out"])]
     gt: Option<PathBuf>,
     /// Precomputed disparities: float32 (N, h, w) .npy in split order.
     #[arg(long, conflicts_with = "weights")]
@@ -90,6 +94,11 @@ pub struct EvalArgs {
     /// the mirrored image (with --weights).
     #[arg(long, requires = "weights")]
     post_process: bool,
+    /// --split benchmark: the new folder the submission PNGs go to (0000000000.png, ... in
+    /// split order; depth = --pred-depth-scale / disparity, x256, 16-bit; Monodepth2's
+    /// models need --pred-depth-scale 5.4, its STEREO_SCALE_FACTOR).
+    #[arg(long)]
+    out: Option<PathBuf>,
     /// Make3D: skip (and count) unreadable ground-truth files instead of stopping.
     #[arg(long)]
     skip_bad: bool,
@@ -248,9 +257,79 @@ fn run_epochs(args: &EvalArgs, run: &Path, opts: EvalOptions) -> Result<()> {
     Ok(())
 }
 
+/// `--split benchmark`: the submission PNGs of predicted (`--weights`) or given (`--disps`)
+/// disparities.
+fn run_benchmark(args: &EvalArgs) -> Result<()> {
+    use crate::io::Input;
+    let out = args.out.as_ref().context("--split benchmark writes the submission PNGs: give --out FOLDER")?;
+    anyhow::ensure!(
+        args.gt.is_none(),
+        "--split benchmark has no ground truth (the benchmark's server scores it): drop --gt"
+    );
+    let list = match (&args.split_file, &args.splits_dir) {
+        (Some(f), _) => Some(f.clone()),
+        (None, Some(d)) => Some(d.join("benchmark").join("test_files.txt")),
+        (None, None) => None,
+    };
+    let inputs: Vec<Input> = [
+        Input::given("--disps", &args.disps),
+        Input::given("--weights", &args.weights),
+        Input::given("--data-path", &args.data_path),
+        Input::given(if args.split_file.is_some() { "--split-file" } else { "--splits-dir" }, &list),
+    ]
+    .into_iter()
+    .flatten()
+    .collect();
+    let outputs: Vec<Input> =
+        [Some(Input { option: "--out", path: out }), Input::given("--save-disps", &args.save_disps)]
+            .into_iter()
+            .flatten()
+            .collect();
+    crate::io::check_outputs_apart(&outputs, &inputs)?;
+    anyhow::ensure!(
+        !out.exists(),
+        "{}: exists; the submission folder must be new (remove it or give another --out)",
+        out.display()
+    );
+    let disps = match (&args.weights, &args.disps) {
+        (Some(weights), _) => {
+            let data = args.data_path.as_ref().context("--weights needs --data-path (the benchmark's test images)")?;
+            let list = list.context("give --split-file or --splits-dir (DIR/benchmark/test_files.txt)")?;
+            let lines = crate::data::kitti::read_benchmark_split(&list)?;
+            let mut predictor = Predictor::load(weights, &args.device.open()?)?;
+            predictor.post_process = args.post_process;
+            let pb = super::bar(lines.len() as u64, "predicting");
+            let disps = kitti::predict_benchmark(&predictor, data, &lines, &|| pb.inc(1))?;
+            pb.finish_and_clear();
+            if let Some(path) = &args.save_disps {
+                kitti::write_disps_npy(path, &disps)?;
+            }
+            disps
+        }
+        (None, Some(d)) => kitti::read_disps_npy(d)?,
+        (None, None) => anyhow::bail!("give --weights (with --data-path) or --disps"),
+    };
+    let pb = super::bar(disps.len() as u64, "writing");
+    kitti::write_benchmark_pngs(out, &disps, args.pred_depth_scale, &|| pb.inc(1))?;
+    pb.finish_and_clear();
+    println!(
+        "wrote {} submission PNGs ({}x{}, depth = {} / disparity, x256) to {} (no ground truth: not evaluated)",
+        disps.len(),
+        kitti::BENCHMARK_SIZE.1,
+        kitti::BENCHMARK_SIZE.0,
+        args.pred_depth_scale,
+        out.display()
+    );
+    Ok(())
+}
+
 pub fn run(args: EvalArgs) -> Result<()> {
+    if args.out.is_some() && args.split != EvalSplit::Benchmark {
+        anyhow::bail!("--out is the submission folder of --split benchmark; the other splits print their scores");
+    }
     let protocol = match args.split {
         EvalSplit::Make3d => return run_make3d(&args),
+        EvalSplit::Benchmark => return run_benchmark(&args),
         EvalSplit::Eigen => Protocol::Eigen,
         EvalSplit::EigenBenchmark => Protocol::EigenBenchmark,
     };

@@ -533,6 +533,38 @@ fn parse_lines<T>(path: &Path, what: &str, parse: impl Fn(&str) -> Result<T>) ->
         .collect()
 }
 
+/// One line of Monodepth2's `benchmark` split (`splits/benchmark/test_files.txt`): `FOLDER N`,
+/// the KITTI depth prediction benchmark's test image `FOLDER/NNNNNNNNNN.png` (its
+/// `test_depth_prediction_anonymous` folder holds `image/0000000000.png` ..).
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct BenchmarkLine {
+    /// The folder under the data path (`image`).
+    pub folder: String,
+    /// The image's number.
+    pub frame: u32,
+}
+
+impl BenchmarkLine {
+    /// The image file under `root`.
+    pub fn image_path(&self, root: &Path) -> PathBuf {
+        root.join(&self.folder).join(format!("{:010}.png", self.frame))
+    }
+}
+
+/// Reads a `benchmark` split file: `FOLDER N` per line; anything else is an error naming the
+/// line.
+pub fn read_benchmark_split(path: &Path) -> Result<Vec<BenchmarkLine>> {
+    let lines = parse_lines(path, "benchmark split file", |l| {
+        let parts: Vec<&str> = l.split_whitespace().collect();
+        ensure!(parts.len() == 2, "malformed benchmark split line '{l}': expected FOLDER N (as `image 0`)");
+        let frame =
+            parts[1].parse().with_context(|| format!("malformed benchmark split line '{l}': N is not a number"))?;
+        Ok(BenchmarkLine { folder: parts[0].to_string(), frame })
+    })?;
+    ensure!(!lines.is_empty(), "{}: the split file lists no images", path.display());
+    Ok(lines)
+}
+
 /// Reads a pose file in KITTI odometry's format (`poses/NN.txt`, and the synthetic world's
 /// `poses.txt`): one camera-to-world 3x4 row-major matrix per line, 12 numbers.
 pub fn read_poses(path: &Path) -> Result<Vec<Mat4>> {

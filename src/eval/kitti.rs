@@ -179,3 +179,71 @@ pub fn write_disps_npy(path: &Path, disps: &[Map]) -> Result<()> {
     let flat: Vec<f32> = disps.iter().flat_map(|d| d.data.iter().copied()).collect();
     crate::io::write_npy_f32(path, &[disps.len(), h, w], &flat)
 }
+
+/// The KITTI depth prediction benchmark's image size, `(height, width)`.
+pub const BENCHMARK_SIZE: (usize, usize) = (352, 1216);
+
+/// A submission file's values for the KITTI depth prediction benchmark, as Monodepth2's
+/// `evaluate_depth.py --eval_split benchmark` writes them: the evaluation disparity resized
+/// bilinearly to 1216x352 (`cv2.resize`), depth `scale / disparity` (Monodepth2's `scale` is
+/// its `STEREO_SCALE_FACTOR`, 5.4), clipped to [0, 80] m, times 256, truncated to `u16`
+/// (`np.uint16`); row-major, 352 rows.
+pub fn benchmark_depth_png(disp: &Map, scale: f32) -> Vec<u16> {
+    let (h, w) = BENCHMARK_SIZE;
+    let resized = disp.resize_bilinear(h, w);
+    resized
+        .data
+        .iter()
+        .map(|&d| {
+            let depth = (scale / d).clamp(0.0, 80.0);
+            // NaN (0 / 0) clamps to NaN; it and any other non-number write 0 (no depth).
+            if depth.is_nan() { 0 } else { (depth * 256.0) as u16 }
+        })
+        .collect()
+}
+
+/// Writes one submission PNG per disparity (`0000000000.png`, ... in split order, 16-bit
+/// grey, 1216x352) into the new folder `out`: written into a temporary sibling and renamed
+/// into place when all are there, so `out` is whole or absent. `out` must not exist.
+pub fn write_benchmark_pngs(out: &Path, disps: &[Map], scale: f32, progress: &dyn Fn()) -> Result<()> {
+    anyhow::ensure!(
+        !out.exists(),
+        "{}: exists; the submission folder must be new (remove it or give another --out)",
+        out.display()
+    );
+    let name = out.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| "benchmark".into());
+    let tmp = out.with_file_name(format!(".{name}.{}.tmp", std::process::id()));
+    let _ = std::fs::remove_dir_all(&tmp);
+    std::fs::create_dir_all(&tmp).with_context(|| format!("cannot create {}", tmp.display()))?;
+    let result = (|| {
+        let (h, w) = BENCHMARK_SIZE;
+        for (i, d) in disps.iter().enumerate() {
+            crate::stop::check()?;
+            crate::io::save_u16_png(&tmp.join(format!("{i:010}.png")), w, h, &benchmark_depth_png(d, scale))?;
+            progress();
+        }
+        std::fs::rename(&tmp, out).with_context(|| format!("cannot rename {} to {}", tmp.display(), out.display()))?;
+        crate::io::sync_dir(out.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new(".")))
+    })();
+    if result.is_err() {
+        let _ = std::fs::remove_dir_all(&tmp);
+    }
+    result
+}
+
+/// The evaluation disparities of the benchmark split's images (its test images are the
+/// benchmark's own 1216x352 frames; any size is resized to the network's).
+pub fn predict_benchmark(
+    predictor: &Predictor,
+    root: &Path,
+    lines: &[crate::data::kitti::BenchmarkLine],
+    progress: &dyn Fn(),
+) -> Result<Vec<Map>> {
+    let mut disps = Vec::with_capacity(lines.len());
+    for l in lines {
+        crate::stop::check()?;
+        disps.push(predictor.scaled_disparity(crate::io::open_rgb8(&l.image_path(root))?));
+        progress();
+    }
+    Ok(disps)
+}
