@@ -244,7 +244,9 @@ pub fn is_atomic_tmp(name: &str) -> bool {
     name.starts_with('.') && name.ends_with(".tmp")
 }
 
-fn tmp_path(path: &Path) -> PathBuf {
+/// The temporary sibling `.NAME.PID.tmp` a file or folder `path` is written as before it is
+/// renamed into place ([`is_atomic_tmp`] recognises it).
+pub fn tmp_path(path: &Path) -> PathBuf {
     let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
     path.with_file_name(format!(".{name}.{}.tmp", std::process::id()))
 }

@@ -48,6 +48,19 @@ fn dcm(f: impl Fn(&mut DcmConfig)) -> DecoderConfig {
     DecoderConfig::Dcmnet(d)
 }
 
+/// A small SwinDepth (the paper's structure, fewer channels) at `height` x `width`, no pose
+/// network.
+fn small_swindepth(height: usize, width: usize) -> NetConfig {
+    NetConfig {
+        encoder: EncoderConfig::Swin(small_swin()),
+        decoder: dcm(|_| {}),
+        height,
+        width,
+        pose: false,
+        ..NetConfig::swindepth()
+    }
+}
+
 /// A network of `config` with its BatchNorm statistics moved by one training-mode forward
 /// and every parameter perturbed, saved to `path`.
 fn trained_checkpoint(config: &NetConfig, path: &Path) -> Networks {
@@ -187,14 +200,7 @@ print("\n".join(out))
 fn every_architecture_family_and_the_pose_network_run_in_onnx_runtime_as_our_forward() {
     let dir = common::TempDir::new("onnx-families");
     let dir = &dir.0;
-    let base = NetConfig {
-        encoder: EncoderConfig::Swin(small_swin()),
-        decoder: dcm(|_| {}),
-        height: 96,
-        width: 160,
-        pose: false,
-        ..NetConfig::swindepth()
-    };
+    let base = small_swindepth(96, 160);
     let configs = vec![
         // 96x160: the last stage's 6x10 map pads to whole windows.
         ("swindepth", base.clone()),
@@ -266,14 +272,7 @@ fn every_architecture_family_and_the_pose_network_run_in_onnx_runtime_as_our_for
 fn refusals_name_the_file_and_leave_nothing() {
     let dir = common::TempDir::new("onnx-refusals");
     let dir = &dir.0;
-    let config = NetConfig {
-        encoder: EncoderConfig::Swin(small_swin()),
-        decoder: dcm(|_| {}),
-        height: 64,
-        width: 96,
-        pose: false,
-        ..NetConfig::swindepth()
-    };
+    let config = small_swindepth(64, 96);
     let weights = dir.join("w.safetensors");
     trained_checkpoint(&config, &weights);
     let out = dir.join("m.onnx");

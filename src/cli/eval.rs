@@ -286,11 +286,8 @@ fn run_benchmark(args: &EvalArgs) -> Result<()> {
             .flatten()
             .collect();
     crate::io::check_outputs_apart(&outputs, &inputs)?;
-    anyhow::ensure!(
-        !out.exists(),
-        "{}: exists; the submission folder must be new (remove it or give another --out)",
-        out.display()
-    );
+    // Before the predictions, which take minutes.
+    kitti::check_submission_folder(out)?;
     let disps = match (&args.weights, &args.disps) {
         (Some(weights), _) => {
             let data = args.data_path.as_ref().context("--weights needs --data-path (the benchmark's test images)")?;

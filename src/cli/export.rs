@@ -70,7 +70,7 @@ pub fn export(args: &ExportArgs) -> Result<Exported> {
     match (&args.weights, args.model) {
         (Some(w), _) => crate::onnx::export(Source::Weights(w), &args.out, &opts),
         (None, Some(m)) => {
-            let config = crate::onnx::fresh_config(m.name(), args.height, args.width, args.pose)?;
+            let config = crate::onnx::fresh_config(m, args.height, args.width, args.pose)?;
             crate::onnx::export(Source::Fresh(config), &args.out, &opts)
         }
         (None, None) => anyhow::bail!("give the checkpoint to export (--weights) or an architecture (--model)"),

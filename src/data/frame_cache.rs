@@ -261,7 +261,7 @@ pub fn lookup(dir: &Path, key: &Key, estimate: usize) -> Result<Lookup> {
     // Refused before anything is created.
     check_space(dir, key, estimate, crate::io::free_space(dir))?;
     std::fs::create_dir_all(dir).with_context(|| format!("cannot create the frame cache {}", dir.display()))?;
-    let tmp = dir.join(format!(".{}.{}.tmp", key.entry_name(), std::process::id()));
+    let tmp = crate::io::tmp_path(&entry);
     let _ = std::fs::remove_dir_all(&tmp);
     std::fs::create_dir_all(&tmp).with_context(|| format!("cannot create {}", tmp.display()))?;
     let file =

@@ -50,10 +50,19 @@ pub fn predict_split(
     ext: &str,
     progress: &dyn Fn(),
 ) -> Result<Vec<Map>> {
-    let mut disps = Vec::with_capacity(lines.len());
-    for l in lines {
+    let paths = lines.iter().map(|l| crate::data::kitti::image_path(root, &l.folder, l.side, l.frame, ext));
+    predict_images(predictor, paths, progress)
+}
+
+/// The evaluation disparities of the image files `paths`, in order.
+fn predict_images(
+    predictor: &Predictor,
+    paths: impl ExactSizeIterator<Item = PathBuf>,
+    progress: &dyn Fn(),
+) -> Result<Vec<Map>> {
+    let mut disps = Vec::with_capacity(paths.len());
+    for path in paths {
         crate::stop::check()?;
-        let path = crate::data::kitti::image_path(root, &l.folder, l.side, l.frame, ext);
         disps.push(predictor.scaled_disparity(crate::io::open_rgb8(&path)?));
         progress();
     }
@@ -202,17 +211,22 @@ pub fn benchmark_depth_png(disp: &Map, scale: f32) -> Vec<u16> {
         .collect()
 }
 
-/// Writes one submission PNG per disparity (`0000000000.png`, ... in split order, 16-bit
-/// grey, 1216x352) into the new folder `out`: written into a temporary sibling and renamed
-/// into place when all are there, so `out` is whole or absent. `out` must not exist.
-pub fn write_benchmark_pngs(out: &Path, disps: &[Map], scale: f32, progress: &dyn Fn()) -> Result<()> {
-    anyhow::ensure!(
+/// Refuses a submission folder that exists (it must be new: [`write_benchmark_pngs`]).
+pub fn check_submission_folder(out: &Path) -> Result<()> {
+    ensure!(
         !out.exists(),
         "{}: exists; the submission folder must be new (remove it or give another --out)",
         out.display()
     );
-    let name = out.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| "benchmark".into());
-    let tmp = out.with_file_name(format!(".{name}.{}.tmp", std::process::id()));
+    Ok(())
+}
+
+/// Writes one submission PNG per disparity (`0000000000.png`, ... in split order, 16-bit
+/// grey, 1216x352) into the new folder `out`: written into a temporary sibling and renamed
+/// into place when all are there, so `out` is whole or absent. `out` must not exist.
+pub fn write_benchmark_pngs(out: &Path, disps: &[Map], scale: f32, progress: &dyn Fn()) -> Result<()> {
+    check_submission_folder(out)?;
+    let tmp = crate::io::tmp_path(out);
     let _ = std::fs::remove_dir_all(&tmp);
     std::fs::create_dir_all(&tmp).with_context(|| format!("cannot create {}", tmp.display()))?;
     let result = (|| {
@@ -239,11 +253,5 @@ pub fn predict_benchmark(
     lines: &[crate::data::kitti::BenchmarkLine],
     progress: &dyn Fn(),
 ) -> Result<Vec<Map>> {
-    let mut disps = Vec::with_capacity(lines.len());
-    for l in lines {
-        crate::stop::check()?;
-        disps.push(predictor.scaled_disparity(crate::io::open_rgb8(&l.image_path(root))?));
-        progress();
-    }
-    Ok(disps)
+    predict_images(predictor, lines.iter().map(|l| l.image_path(root)), progress)
 }

@@ -6,7 +6,7 @@
 //! Every value is batched: its first dimension is the graph's dynamic batch, the rest
 //! ([`V::dims`]) are fixed by the network's input size, so reshapes write the batch as -1.
 
-use std::collections::HashMap;
+use std::collections::{HashMap, HashSet};
 
 use super::proto::{AttributeProto, FLOAT, INT64, NodeProto, TensorProto};
 
@@ -51,8 +51,9 @@ pub struct Graph {
     pub nodes: Vec<NodeProto>,
     /// Weights and constants.
     pub initializers: Vec<TensorProto>,
-    /// Names taken, for unique value names.
-    taken: HashMap<String, usize>,
+    /// Every name given out, and per hint the next suffix to try.
+    taken: HashSet<String>,
+    next: HashMap<String, usize>,
     /// Small int64 constants (shapes, axes), shared.
     ints: HashMap<Vec<i64>, String>,
     /// Float scalars, shared.
@@ -72,33 +73,32 @@ pub struct ConvGeometry {
     pub groups: usize,
 }
 
-impl ConvGeometry {
-    /// Stride 1, `pad` on every side, no dilation, one group.
-    pub fn same(pad: usize) -> Self {
-        Self { stride: [1, 1], pads: [pad; 4], dilation: [1, 1], groups: 1 }
-    }
-}
-
 impl Graph {
-    /// A fresh value name from `hint` (unique within the graph).
+    /// A fresh value name from `hint`: `hint` itself, else `hint.1`, `hint.2`, ... (unique
+    /// within the graph, whatever names the other hints gave).
     pub fn fresh(&mut self, hint: &str) -> String {
-        let n = self.taken.entry(hint.to_string()).or_insert(0);
-        *n += 1;
-        if *n == 1 { hint.to_string() } else { format!("{hint}.{}", *n - 1) }
+        let n = self.next.entry(hint.to_string()).or_insert(0);
+        loop {
+            let name = if *n == 0 { hint.to_string() } else { format!("{hint}.{n}") };
+            *n += 1;
+            if self.taken.insert(name.clone()) {
+                return name;
+            }
+        }
+    }
+
+    /// An initializer named from `hint` of shape `dims` (not batched), little-endian `raw`.
+    fn initializer(&mut self, hint: &str, dims: &[usize], data_type: i32, raw: Vec<u8>) -> String {
+        let name = self.fresh(hint);
+        let dims = dims.iter().map(|&d| d as i64).collect();
+        self.initializers.push(TensorProto { dims, data_type, name: name.clone(), raw_data: raw });
+        name
     }
 
     /// A float initializer `name` of shape `dims` (not batched).
     pub fn weight(&mut self, name: &str, dims: &[usize], data: &[f32]) -> String {
         assert_eq!(dims.iter().product::<usize>(), data.len(), "{name}: {dims:?} does not hold {} values", data.len());
-        let name = self.fresh(name);
-        let raw = data.iter().flat_map(|v| v.to_le_bytes()).collect();
-        self.initializers.push(TensorProto {
-            dims: dims.iter().map(|&d| d as i64).collect(),
-            data_type: FLOAT,
-            name: name.clone(),
-            raw_data: raw,
-        });
-        name
+        self.initializer(name, dims, FLOAT, data.iter().flat_map(|v| v.to_le_bytes()).collect())
     }
 
     /// A 1-D int64 constant (shared between nodes).
@@ -106,13 +106,8 @@ impl Graph {
         if let Some(n) = self.ints.get(values) {
             return n.clone();
         }
-        let name = self.fresh("const.ints");
-        self.initializers.push(TensorProto {
-            dims: vec![values.len() as i64],
-            data_type: INT64,
-            name: name.clone(),
-            raw_data: values.iter().flat_map(|v| v.to_le_bytes()).collect(),
-        });
+        let raw = values.iter().flat_map(|v| v.to_le_bytes()).collect();
+        let name = self.initializer("const.ints", &[values.len()], INT64, raw);
         self.ints.insert(values.to_vec(), name.clone());
         name
     }
@@ -122,13 +117,7 @@ impl Graph {
         if let Some(n) = self.scalars.get(&value.to_bits()) {
             return n.clone();
         }
-        let name = self.fresh("const.scalar");
-        self.initializers.push(TensorProto {
-            dims: vec![],
-            data_type: FLOAT,
-            name: name.clone(),
-            raw_data: value.to_le_bytes().to_vec(),
-        });
+        let name = self.initializer("const.scalar", &[], FLOAT, value.to_le_bytes().to_vec());
         self.scalars.insert(value.to_bits(), name.clone());
         name
     }
@@ -326,8 +315,8 @@ impl Graph {
     }
 
     /// `[batch, dims[..k]]` of `x` as an int64 value (the leading dimensions, batch
-    /// included, for `Resize`'s sizes).
-    fn leading_shape(&mut self, x: &V, k: usize) -> String {
+    /// included: `Resize`'s sizes, an `Expand` over the batch).
+    pub fn leading_shape(&mut self, x: &V, k: usize) -> String {
         let hint = format!("{}.shape", x.name);
         let shape = self.node("Shape", &[&x.name], vec![], &hint);
         let (s, e) = (self.ints(&[0]), self.ints(&[k as i64 + 1]));
@@ -371,23 +360,24 @@ impl Graph {
 /// The bilinear resize from `n_in` to `n_out` samples as a matrix `[n_out, n_in]` (row `o`
 /// holds the two weights of output sample `o`): [`crate::ops::resize::taps`], the forward's
 /// own half-pixel taps.
-pub fn resize_matrix(n_in: usize, n_out: usize) -> Vec<f64> {
+pub fn resize_matrix(n_in: usize, n_out: usize) -> Vec<f32> {
     let mut m = vec![0.0; n_out * n_in];
     for (o, (i0, i1, w)) in crate::ops::resize::taps(n_in, n_out).into_iter().enumerate() {
-        m[o * n_in + i0] += 1.0 - w as f64;
-        m[o * n_in + i1] += w as f64;
+        m[o * n_in + i0] += 1.0 - w;
+        m[o * n_in + i1] += w;
     }
     m
 }
 
 /// Adaptive average pooling from `n_in` to `n_out` bins as a matrix `[n_out, n_in]`: bin `o`
-/// averages `floor(o n_in / n_out) .. ceil((o + 1) n_in / n_out)` (PyTorch's bins).
-pub fn pool_matrix(n_in: usize, n_out: usize) -> Vec<f64> {
+/// averages `floor(o n_in / n_out) .. ceil((o + 1) n_in / n_out)` (PyTorch's bins). With
+/// `transposed`, the matrix `[n_in, n_out]` (for a product on the right).
+pub fn pool_matrix(n_in: usize, n_out: usize, transposed: bool) -> Vec<f32> {
     let mut m = vec![0.0; n_out * n_in];
     for o in 0..n_out {
         let (s, e) = (o * n_in / n_out, ((o + 1) * n_in).div_ceil(n_out));
         for i in s..e {
-            m[o * n_in + i] = 1.0 / (e - s) as f64;
+            m[if transposed { i * n_out + o } else { o * n_in + i }] = 1.0 / (e - s) as f32;
         }
     }
     m

@@ -127,7 +127,7 @@ pub fn export(source: Source, out: &Path, opts: &ExportOptions) -> Result<Export
         }
         Source::Fresh(config) => {
             let nets = config.init(&device)?;
-            (config, nets, (0.1, 100.0), "freshly initialised".to_string())
+            (config, nets, crate::geometry::DEPTH_RANGE, "freshly initialised".to_string())
         }
     };
     if opts.pose && nets.pose.is_none() {
@@ -322,17 +322,8 @@ fn pose_model(nets: &Networks, config: &NetConfig, architecture: &str, origin: &
     model(g, "swindepth_pose", inputs, outputs, meta)
 }
 
-/// Refuses an unknown format name (only `onnx` is written).
-pub fn check_format(format: &str) -> Result<()> {
-    if format != "onnx" {
-        bail!("unknown export format {format:?}: only \"onnx\" is written");
-    }
-    Ok(())
-}
-
 /// The configuration of a named architecture at `height` x `width` (for [`Source::Fresh`]).
-pub fn fresh_config(name: &str, height: usize, width: usize, pose: bool) -> Result<NetConfig> {
-    let arch = Architecture::parse(name)?;
+pub fn fresh_config(arch: Architecture, height: usize, width: usize, pose: bool) -> Result<NetConfig> {
     let mut config = arch.config();
     config.height = height;
     config.width = width;

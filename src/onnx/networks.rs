@@ -36,12 +36,7 @@ fn geometry(conv: &Conv2d) -> ConvGeometry {
     let pads = match conv.padding {
         PaddingConfig2d::Valid => [0; 4],
         PaddingConfig2d::Explicit(t, l, b, r) => [t, l, b, r],
-        PaddingConfig2d::Same => {
-            let [kh, kw] = conv.kernel_size;
-            let [dh, dw] = conv.dilation;
-            let (ph, pw) = (dh * (kh - 1), dw * (kw - 1));
-            [ph / 2, pw / 2, ph - ph / 2, pw - pw / 2]
-        }
+        PaddingConfig2d::Same => unreachable!("no network of crate::model pads a convolution with Same"),
     };
     ConvGeometry { stride: conv.stride, pads, dilation: conv.dilation, groups: conv.groups }
 }
@@ -121,6 +116,29 @@ fn qkv_projections(g: &mut Graph, y: &V, name: &str, qkv: &Linear, heads: usize)
     })
 }
 
+/// `softmax(q kᵀ + biases) v` per head: `q`, `v` `[..., N, d]`, `kt` `[..., d, N]`, each
+/// of `biases` broadcast onto the logits `[..., N, N]`.
+fn attention(g: &mut Graph, q: &V, kt: &V, v: &V, biases: &[&str], name: &str) -> V {
+    let mut logits = q.dims.clone();
+    *logits.last_mut().expect("token axes") = q.dims[q.dims.len() - 2];
+    let mut attn = g.op("MatMul", &[&q.name, &kt.name], vec![], logits, &format!("{name}.logits"));
+    for b in biases {
+        attn = g.binary("Add", &attn, b);
+    }
+    let attn =
+        g.op("Softmax", &[&attn.name], vec![Attr::Int("axis", -1)], attn.dims.clone(), &format!("{name}.softmax"));
+    g.op("MatMul", &[&attn.name, &v.name], vec![], v.dims.clone(), &format!("{name}.out"))
+}
+
+/// The Transformer block's second half: `x + fc2(gelu(fc1(norm(x))))`.
+fn mlp_residual(g: &mut Graph, x: &V, name: &str, norm: &LayerNorm, fc: [&Linear; 2], eps: f64) -> V {
+    let m = layer_norm(g, x, &format!("{name}.norm2"), norm, eps);
+    let m = linear(g, &m, &format!("{name}.mlp.fc1"), fc[0]);
+    let m = g.gelu(&m);
+    let m = linear(g, &m, &format!("{name}.mlp.fc2"), fc[1]);
+    g.add(x, &m)
+}
+
 // --- Swin ---
 
 /// One Swin block on `x` `[h, w, C]`; `mask` the stage's shift mask `[nW, 1, N, N]`.
@@ -148,15 +166,9 @@ fn swin_block(g: &mut Graph, x: &V, name: &str, b: &Block, mask: &str) -> V {
     let q = split(&q, [0, 2, 4, 1, 3, 5], [nh * nw, heads, n, hd]);
     let kt = split(&k, [0, 2, 4, 5, 1, 3], [nh * nw, heads, hd, n]);
     let v = split(&v, [0, 2, 4, 1, 3, 5], [nh * nw, heads, n, hd]);
-    let attn = g.op("MatMul", &[&q.name, &kt.name], vec![], vec![nh * nw, heads, n, n], &format!("{name}.attn.logits"));
     let bias = g.weight(&format!("{name}.attn.relative_position_bias"), &[heads, n, n], &vals(b.attn.bias()));
-    let mut attn = g.binary("Add", &attn, &bias);
-    if shift > 0 {
-        attn = g.binary("Add", &attn, mask);
-    }
-    let attn =
-        g.op("Softmax", &[&attn.name], vec![Attr::Int("axis", -1)], attn.dims.clone(), &format!("{name}.attn.softmax"));
-    let out = g.op("MatMul", &[&attn.name, &v.name], vec![], vec![nh * nw, heads, n, hd], &format!("{name}.attn.out"));
+    let biases: &[&str] = if shift > 0 { &[&bias, mask] } else { &[&bias] };
+    let out = attention(g, &q, &kt, &v, biases, &format!("{name}.attn"));
     let out = g.reshape(&out, &[nh, nw, heads, win, win, hd]);
     let out = g.transpose(&out, &[0, 3, 1, 4, 2, 5]);
     let mut out = g.reshape(&out, &[hp, wp, c]);
@@ -170,11 +182,7 @@ fn swin_block(g: &mut Graph, x: &V, name: &str, b: &Block, mask: &str) -> V {
     }
     let out = linear(g, &out, &format!("{name}.attn.proj"), &b.attn.proj);
     let x = g.add(x, &out);
-    let m = layer_norm(g, &x, &format!("{name}.norm2"), &b.norm2, LN_EPS);
-    let m = linear(g, &m, &format!("{name}.mlp.fc1"), &b.fc1);
-    let m = g.gelu(&m);
-    let m = linear(g, &m, &format!("{name}.mlp.fc2"), &b.fc2);
-    g.add(&x, &m)
+    mlp_residual(g, &x, name, &b.norm2, [&b.fc1, &b.fc2], LN_EPS)
 }
 
 /// Patch merging on `x` `[h, w, C]` -> `[ceil(h/2), ceil(w/2), 2C]`.
@@ -251,7 +259,7 @@ fn resnet(g: &mut Graph, img: &V, e: &ResnetEncoder, prefix: &str) -> Vec<V> {
     let dims = vec![f.dims[0], out(f.dims[1], 0), out(f.dims[2], 1)];
     let mut x = g.op(
         "MaxPool",
-        &[&f.name.clone()],
+        &[&f.name],
         vec![
             Attr::Ints("kernel_shape", vec![kh as i64, kw as i64]),
             Attr::Ints("strides", p.stride.iter().map(|&s| s as i64).collect()),
@@ -277,28 +285,18 @@ fn vit_block(g: &mut Graph, x: &V, name: &str, b: &VitBlock) -> V {
     let d = c / heads;
     let y = layer_norm(g, x, &format!("{name}.norm1"), &b.norm1, VIT_LN_EPS);
     let [q, k, v] = qkv_projections(g, &y, &format!("{name}.attn"), &b.qkv, heads);
-    let mut split = |t_: &V, perm: [usize; 3], dims: [usize; 3]| {
-        let r = g.reshape(t_, &[t, heads, d]);
-        let r = g.transpose(&r, &perm);
-        debug_assert_eq!(r.dims, dims);
-        r
+    // [T, C] -> [T, heads, d] -> heads first ([heads, T, d]; the key as [heads, d, T]).
+    let mut split = |x: &V, perm: [usize; 3]| {
+        let r = g.reshape(x, &[t, heads, d]);
+        g.transpose(&r, &perm)
     };
-    let q = split(&q, [1, 0, 2], [heads, t, d]);
-    let kt = split(&k, [1, 2, 0], [heads, d, t]);
-    let v = split(&v, [1, 0, 2], [heads, t, d]);
-    let attn = g.op("MatMul", &[&q.name, &kt.name], vec![], vec![heads, t, t], &format!("{name}.attn.logits"));
-    let attn =
-        g.op("Softmax", &[&attn.name], vec![Attr::Int("axis", -1)], attn.dims.clone(), &format!("{name}.attn.softmax"));
-    let out = g.op("MatMul", &[&attn.name, &v.name], vec![], vec![heads, t, d], &format!("{name}.attn.out"));
+    let (q, kt, v) = (split(&q, [1, 0, 2]), split(&k, [1, 2, 0]), split(&v, [1, 0, 2]));
+    let out = attention(g, &q, &kt, &v, &[], &format!("{name}.attn"));
     let out = g.transpose(&out, &[1, 0, 2]);
     let out = g.reshape(&out, &[t, c]);
     let out = linear(g, &out, &format!("{name}.attn.proj"), &b.proj);
     let x = g.add(x, &out);
-    let m = layer_norm(g, &x, &format!("{name}.norm2"), &b.norm2, VIT_LN_EPS);
-    let m = linear(g, &m, &format!("{name}.mlp.fc1"), &b.fc1);
-    let m = g.gelu(&m);
-    let m = linear(g, &m, &format!("{name}.mlp.fc2"), &b.fc2);
-    g.add(&x, &m)
+    mlp_residual(g, &x, name, &b.norm2, [&b.fc1, &b.fc2], VIT_LN_EPS)
 }
 
 fn vit(g: &mut Graph, img: &V, e: &VitEncoder) -> Vec<V> {
@@ -314,11 +312,7 @@ fn vit(g: &mut Graph, img: &V, e: &VitEncoder) -> Vec<V> {
     let p = prefix.len() / c;
     let prefix = g.weight("encoder.prefix_tokens", &[1, p, c], &prefix);
     // The prefix tokens repeated over the batch: Expand to [batch, p, C].
-    let batch = {
-        let shape = g.node("Shape", &[&x.name], vec![], "encoder.batch_shape");
-        let (s, e_) = (g.ints(&[0]), g.ints(&[1]));
-        g.node("Slice", &[&shape, &s, &e_], vec![], "encoder.batch")
-    };
+    let batch = g.leading_shape(&x, 0);
     let pc = g.ints(&[p as i64, c as i64]);
     let shape = g.node("Concat", &[&batch, &pc], vec![Attr::Int("axis", 0)], "encoder.prefix_shape");
     let prefix = g.op("Expand", &[&prefix, &shape], vec![], vec![p, c], "encoder.prefix");
@@ -349,8 +343,11 @@ fn resized_conv3x3(g: &mut Graph, parts: &[V], name: &str, m: &ConvModule, heigh
     assert_eq!((kh, kw), (3, 3), "{name}: a 3x3 bottleneck");
     let w = param(&m.conv.weight);
     let (scale, shift) = bn_affine(&m.bn);
+    // The height product's matrix `[height, Σ 3 h_i]`, the parts' blocks side by side.
+    let k: usize = parts.iter().map(|p| 3 * p.dims[1]).sum();
+    let mut mat = vec![0.0f32; height * k];
+    let mut column = 0;
     let mut stacked = Vec::new();
-    let mut blocks: Vec<Vec<f64>> = Vec::new();
     let mut offset = 0;
     for (j, part) in parts.iter().enumerate() {
         let [cin, h, _] = [part.dims[0], part.dims[1], part.dims[2]];
@@ -376,29 +373,19 @@ fn resized_conv3x3(g: &mut Graph, parts: &[V], name: &str, m: &ConvModule, heigh
             ConvGeometry { stride: [1, 1], pads: [0, 1, 0, 1], dilation: [1, 1], groups: 1 },
         );
         stacked.push(g.reshape(&y, &[co, 3 * h, width]));
-        // Row y of the output takes row y + ky - 1 of the part resized to `height`.
+        // Row y of the output takes, for kernel row ky, row y + ky - 1 of the part resized
+        // to `height` (zero outside: the convolution's padding).
         let r = resize_matrix(h, height);
-        let mut block = vec![0.0f64; height * 3 * h];
         for yo in 0..height {
             for ky in 0..3 {
-                let src = yo as i64 + ky as i64 - 1;
-                if (0..height as i64).contains(&src) {
-                    let src = src as usize;
-                    block[yo * 3 * h + ky * h..yo * 3 * h + (ky + 1) * h].copy_from_slice(&r[src * h..(src + 1) * h]);
-                }
+                let Some(src) = (yo + ky).checked_sub(1).filter(|&s| s < height) else { continue };
+                let at = yo * k + column + ky * h;
+                mat[at..at + h].copy_from_slice(&r[src * h..(src + 1) * h]);
             }
         }
-        blocks.push(block);
+        column += 3 * h;
     }
     assert_eq!(offset, cin_all, "{name}: the parts' channels");
-    let k: usize = parts.iter().map(|p| 3 * p.dims[1]).sum();
-    let mut mat = Vec::with_capacity(height * k);
-    for yo in 0..height {
-        for (block, part) in blocks.iter().zip(parts) {
-            let kj = 3 * part.dims[1];
-            mat.extend(block[yo * kj..(yo + 1) * kj].iter().map(|&v| v as f32));
-        }
-    }
     let cat = g.concat(&stacked, 1, &format!("{name}.rows"));
     let mat = g.weight(&format!("{name}.row_resize"), &[height, k], &mat);
     let y = g.op("MatMul", &[&mat, &cat.name], vec![], vec![co, height, width], name);
@@ -426,11 +413,9 @@ fn dcmnet(g: &mut Graph, feats: &[V], d: &DcmNet) -> Vec<V> {
             for (i, (m, &s)) in ppm.pools.iter().zip(&ppm.scales).enumerate() {
                 let name = format!("decoder.psp_modules.{i}");
                 // Adaptive average pooling as two products with the bins' averaging matrices.
-                let pw: Vec<f32> = transpose(&pool_matrix(w, s), s, w).iter().map(|&v| v as f32).collect();
-                let pw = g.weight(&format!("{name}.pool_w"), &[w, s], &pw);
+                let pw = g.weight(&format!("{name}.pool_w"), &[w, s], &pool_matrix(w, s, true));
                 let t = g.op("MatMul", &[&top.name, &pw], vec![], vec![c, h, s], &format!("{name}.pool_cols"));
-                let ph: Vec<f32> = pool_matrix(h, s).iter().map(|&v| v as f32).collect();
-                let ph = g.weight(&format!("{name}.pool_h"), &[s, h], &ph);
+                let ph = g.weight(&format!("{name}.pool_h"), &[s, h], &pool_matrix(h, s, false));
                 let t = g.op("MatMul", &[&ph, &t.name], vec![], vec![c, s, s], &format!("{name}.pool"));
                 let t = conv_module(g, &t, &name, m);
                 parts.push(g.resize(&t, h, w));
@@ -463,10 +448,6 @@ fn dcmnet(g: &mut Graph, feats: &[V], d: &DcmNet) -> Vec<V> {
         disps[s] = Some(g.unary("Sigmoid", &y));
     }
     disps.into_iter().map(|d| d.expect("every scale")).collect()
-}
-
-fn transpose(m: &[f64], rows: usize, cols: usize) -> Vec<f64> {
-    (0..cols * rows).map(|i| m[(i % rows) * cols + i / rows]).collect()
 }
 
 // --- U-Net ---
