@@ -49,7 +49,7 @@ fn cached_frames_are_the_decoded_ones_reused_and_decoded_again_when_the_video_ch
         }
     });
     // A crop and a resize on the way (3:2 frames at 4:3), as training does.
-    let open = |o: &SequenceOptions| SequenceSet::open_with(o, Part::Train, &[0, -1, 1], (64, 48), Some(&hook));
+    let open = |o: &SequenceOptions| SequenceSet::open_with(o, Part::Train, &[0, -1, 1], (64, 48), Some(&hook), None);
     let same = |a: &SequenceSet, b: &SequenceSet| {
         let (a, b) = (&a.sequences[0], &b.sequences[0]);
         assert_eq!((a.len(), &a.stored_index), (b.len(), &b.stored_index));

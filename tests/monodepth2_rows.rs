@@ -703,3 +703,143 @@ fn benchmark_submission_pngs_follow_monodepth2s_formula() {
     assert_eq!(o.status.code(), Some(1));
     assert!(stderr(&o).contains("--out is the submission folder"), "{}", stderr(&o));
 }
+
+/// The tiny world's first drive seen by `side`'s camera as a folder of frames `DIR/NAME/`.
+fn camera_folder(w: &Path, dir: &Path, name: &str, side: swindepth::data::kitti::Side) -> std::path::PathBuf {
+    let out = dir.join(name);
+    std::fs::create_dir_all(&out).unwrap();
+    for f in 0..9 {
+        let src = swindepth::data::kitti::image_path(w, &swindepth::synth::drive_folder(0), side, f, "png");
+        std::fs::copy(src, out.join(format!("{f:06}.png"))).unwrap();
+    }
+    out
+}
+
+#[test]
+fn a_stereo_rig_through_sequences_gives_the_kitti_layouts_samples() {
+    use swindepth::data::dataset::{Dataset, DatasetOptions, Stereo};
+    use swindepth::data::kitti::Side;
+    use swindepth::data::sequences::{Part, SequenceOptions};
+    let dir = TempDir::new("stereo-rig");
+    let w = dir.0.join("W");
+    tiny_world(&w);
+    // A rig: rig/ (left), rig.right/ (right), the K in cam.txt, the baseline in stereo.txt.
+    let seqs = dir.0.join("seqs");
+    let left = camera_folder(&w, &seqs, "rig", Side::Left);
+    let right = camera_folder(&w, &seqs, "rig.right", Side::Right);
+    common::video::write_cam(&left.join("cam.txt"));
+    std::fs::write(left.join("stereo.txt"), "0.54\n").unwrap();
+    let s_opts = |root: &Path| DatasetOptions {
+        root: root.to_path_buf(),
+        frame_ids: vec![0],
+        stereo: Some(Stereo::Calibrated),
+        ..dataset_options(root)
+    };
+    let open = |seq: &SequenceOptions, stereo: Stereo| {
+        Dataset::open_sequences(DatasetOptions { stereo: Some(stereo), ..s_opts(&seq.dir) }, seq, Part::Train)
+    };
+    let rig = open(&SequenceOptions::new(seqs.clone()), Stereo::Calibrated).unwrap();
+    // The second view is not a sequence of its own.
+    assert_eq!(rig.sequences().unwrap().sequences.len(), 1);
+    assert_eq!(rig.len(), 8, "9 frames, the last held out for validation");
+    // The same frames in KITTI's layout with its calibration give the same samples.
+    let split = dir.0.join("kitti.txt");
+    let lines: String = (0..8).map(|f| format!("{} {f} l\n", swindepth::synth::drive_folder(0))).collect();
+    std::fs::write(&split, lines).unwrap();
+    let kitti = Dataset::open(s_opts(&w), &split).unwrap();
+    let mut flipped = Vec::new();
+    for (i, seed) in [(3, None), (5, Some(7)), (1, Some(11)), (6, Some(12)), (2, Some(13))] {
+        let (a, b) = (rig.load(i, seed, false).unwrap(), kitti.load(i, seed, false).unwrap());
+        flipped.push(a.flipped);
+        assert_eq!(a.color, b.color, "sample {i}: the target and the right image");
+        assert_eq!((a.color_aug, a.flipped), (b.color_aug, b.flipped), "sample {i}: augmented as KITTI's");
+        let (ta, tb) = (a.stereo.unwrap(), b.stereo.unwrap());
+        assert!((0..3).all(|r| (0..4).all(|c| (ta[r][c] - tb[r][c]).abs() < 1e-9)), "{ta:?} vs {tb:?}");
+        assert!((ta[0][3] + if a.flipped { -0.54 } else { 0.54 }).abs() < 1e-12, "{ta:?}");
+        assert!(a.k.iter().zip(b.k).all(|(x, y)| (x - y).abs() < 1e-9), "{:?} vs {:?}", a.k, b.k);
+    }
+    assert!(flipped.contains(&true) && flipped.contains(&false), "mirrored and plain samples: {flipped:?}");
+    // --stereo-baseline B replaces stereo.txt; three numbers are the right camera's centre.
+    let given = open(&SequenceOptions::new(seqs.clone()), Stereo::Baseline(0.3)).unwrap();
+    assert!((given.load(0, None, false).unwrap().stereo.unwrap()[0][3] + 0.3).abs() < 1e-12);
+    std::fs::write(left.join("stereo.txt"), "0.5 0.01 0\n").unwrap();
+    let t = open(&SequenceOptions::new(seqs.clone()), Stereo::Calibrated).unwrap().load(0, None, false).unwrap();
+    let t = t.stereo.unwrap();
+    assert!((t[0][3] + 0.5).abs() < 1e-12 && (t[1][3] + 0.01).abs() < 1e-12 && t[2][3] == 0.0, "{t:?}");
+
+    // Refusals, each naming the file.
+    let err = |seq: &SequenceOptions| format!("{:#}", open(seq, Stereo::Calibrated).err().expect("refused"));
+    for (text, what) in [("abc", "not a list of numbers"), ("0", "coincide"), ("1 2", "2 numbers")] {
+        std::fs::write(left.join("stereo.txt"), text).unwrap();
+        let e = err(&SequenceOptions::new(seqs.clone()));
+        assert!(e.contains("stereo.txt") && e.contains(what), "{text}: {e}");
+    }
+    std::fs::remove_file(left.join("stereo.txt")).unwrap();
+    let e = err(&SequenceOptions::new(seqs.clone()));
+    assert!(e.contains("no stereo baseline") && e.contains("stereo.txt") && e.contains("--stereo-baseline"), "{e}");
+    std::fs::write(seqs.join("stereo.txt"), "0.54").unwrap();
+    assert!(open(&SequenceOptions::new(seqs.clone()), Stereo::Calibrated).is_ok(), "DIR/stereo.txt for all");
+    std::fs::remove_file(right.join("000004.png")).unwrap();
+    let e = err(&SequenceOptions::new(seqs.clone()));
+    assert!(e.contains("rig.right") && e.contains("8 frames") && e.contains("has 9"), "{e}");
+    std::fs::remove_dir_all(&right).unwrap();
+    let e = err(&SequenceOptions::new(seqs.clone()));
+    assert!(e.contains("rig.right") && e.contains("--stereo") && e.contains("not there"), "{e}");
+    // From the command line: a rig trains S; a missing second view is refused before any output.
+    camera_folder(&w, &seqs, "rig.right", Side::Right);
+    let train = |out: &Path, seqs: &Path| {
+        let base = ["train", "--preset", "demo", "--height", "64", "--width", "96", "--batch-size", "2"];
+        let rest = ["--steps", "2", "--sequences", &p(seqs), "--out", &p(out), "--frame-ids", "0", "--stereo"];
+        run(&[&base[..], &rest, &["--feature-metric", "0", "--val-samples", "1"]].concat())
+    };
+    let out = dir.0.join("S");
+    let o = train(&out, &seqs);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(out.join("weights.safetensors").is_file());
+    let options: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("options.json")).unwrap()).unwrap();
+    let read = &options["sequences_read"][0]["right"];
+    assert!(read["path"].as_str().unwrap().ends_with("rig.right"), "{read}");
+    assert!(read["transform_from"].as_str().unwrap().ends_with("seqs/stereo.txt"), "{read}");
+    assert!((read["baseline_m"].as_f64().unwrap() - 0.54).abs() < 1e-12, "{read}");
+    assert!(stderr(&o).contains("second view"), "{}", stderr(&o));
+    let mono = dir.0.join("mono");
+    camera_folder(&w, &mono, "cam", Side::Left);
+    common::video::write_cam(&mono.join("cam").join("cam.txt"));
+    let out = dir.0.join("refused");
+    let o = train(&out, &mono);
+    assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
+    assert!(stderr(&o).contains("cam.right") && !stderr(&o).contains("panicked"), "{}", stderr(&o));
+    assert!(!out.exists(), "a refused run wrote {}", out.display());
+
+    // Videos: the second view keeps the first view's frames (here every other one, --fps 5
+    // of 10), through the frame cache too.
+    if !common::video::have_ffmpeg() {
+        return;
+    }
+    let vids = dir.0.join("vids");
+    std::fs::create_dir_all(&vids).unwrap();
+    common::video::encode_mp4(&left, &vids.join("rig.mp4"), &[]);
+    common::video::encode_mp4(&seqs.join("rig.right"), &vids.join("rig.right.mp4"), &[]);
+    common::video::write_cam(&vids.join("rig.cam.txt"));
+    std::fs::write(vids.join("rig.stereo.txt"), "0.54").unwrap();
+    let cache = dir.0.join("cache");
+    let v = SequenceOptions { fps: Some(5.0), frame_cache: Some(cache.clone()), ..SequenceOptions::new(vids.clone()) };
+    let (a, b) = (open(&v, Stereo::Calibrated).unwrap(), open(&v, Stereo::Calibrated).unwrap());
+    let seq = &a.sequences().unwrap().sequences[0];
+    assert_eq!(seq.stored_index, vec![0, 2, 4, 6, 8]);
+    assert_eq!(std::fs::read_dir(&cache).unwrap().count(), 2, "one entry per view");
+    for i in 0..seq.len() {
+        let got = seq.right_frame(i).unwrap();
+        assert_eq!(got, b.sequences().unwrap().sequences[0].right_frame(i).unwrap(), "cached frame {i}");
+        let want = swindepth::io::open_rgb8(&seqs.join("rig.right").join(format!("{:06}.png", seq.stored_index[i])));
+        let want = want.unwrap();
+        let mad = got.as_raw().iter().zip(want.as_raw()).map(|(x, y)| (*x as f64 - *y as f64).abs()).sum::<f64>()
+            / got.as_raw().len() as f64
+            / 255.0;
+        assert!(mad < 0.05, "frame {i}: {mad} from the right camera's stored frame {}", seq.stored_index[i]);
+    }
+    // A second view with another frame count is refused, naming both.
+    common::video::encode_mp4(&seqs.join("rig.right"), &vids.join("rig.right.mp4"), &["-frames:v", "7"]);
+    let e = format!("{:#}", open(&SequenceOptions::new(vids.clone()), Stereo::Calibrated).err().unwrap());
+    assert!(e.contains("rig.right.mp4") && e.contains("7 frames") && e.contains("has 9"), "{e}");
+}

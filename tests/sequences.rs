@@ -390,7 +390,13 @@ fn synth_writes_sequences_that_train() {
             .join(format!("drive_000{}", ["train", "val", "test"].iter().position(|p| *p == part).unwrap() + 1));
         assert!(seq.join("000005.png").is_file() && seq.join("depth/000005.png").is_file(), "{}", seq.display());
         assert!(seq.join("cam.txt").is_file() && seq.join("poses.txt").is_file());
+        // The right camera as the stereo rig's second view, its baseline beside.
+        let right = seq.with_file_name(format!("{}.right", seq.file_name().unwrap().to_string_lossy()));
+        assert!(right.join("000005.png").is_file() && !right.join("depth").exists(), "{}", right.display());
+        assert_eq!(std::fs::read_to_string(seq.join("stereo.txt")).unwrap().trim(), "0.54");
     }
+    assert!(out.join("videos/train/drive_0001.right.mp4").is_file());
+    assert!(out.join("videos/train/drive_0001.stereo.txt").is_file());
     assert!(!dir.0.join(".seqs.kitti").exists() && !dir.0.join(".seqs.sequences").exists());
     // Frames and video give the same sequence; validation on frames has depth.
     let frames = SequenceOptions { val_dir: Some(out.join("val")), ..SequenceOptions::new(out.join("train")) };

@@ -46,7 +46,8 @@ pub struct SynthArgs {
     no_right_camera: bool,
     /// Write the world as sequences for `train --sequences` instead of KITTI's layout: frame
     /// folders (with cam.txt, depth/, poses.txt) and H.264 MP4s per drive, in train/, val/,
-    /// test/ and videos/{train,val,test}/.
+    /// test/ and videos/{train,val,test}/; with the right camera a stereo rig's second view
+    /// beside each (NAME.right/, NAME.right.mp4, the baseline in stereo.txt).
     #[arg(long, conflicts_with = "preview")]
     sequences: bool,
     /// Write the world in KITTI odometry's layout instead (sequences/DD/image_2 and image_3,

@@ -222,7 +222,11 @@ pub struct TrainArgs {
     /// pair (image_03 for an `l` line, image_02 for `r`) as one more source view with the
     /// pair's transform from the calibration (P_rect_02/P_rect_03), so that the depth comes
     /// out in metres. --frame-ids 0 --stereo is Monodepth2's S (no pose network), the default
-    /// frames with --stereo its MS.
+    /// frames with --stereo its MS. With --sequences, a stereo rig: each sequence's second
+    /// camera is NAME.right/ beside NAME/ (or NAME.right.mp4 beside NAME.mp4), the same
+    /// frames, and its baseline is in stereo.txt (the sequence folder's, <stem>.stereo.txt
+    /// beside a video, or DIR/stereo.txt: the baseline in metres, or the right camera's
+    /// centre x y z in the left camera's frame).
     #[arg(long, conflicts_with = "resume")]
     stereo: bool,
     /// The layout of --data-path (Monodepth2's --dataset): KITTI raw, or KITTI odometry

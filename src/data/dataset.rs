@@ -245,13 +245,7 @@ impl Dataset {
         progress: Option<&super::sequences::DecodeHook>,
     ) -> Result<Self> {
         ensure!(opts.frame_ids.first() == Some(&0), "frame ids {:?} must start with 0 (the target)", opts.frame_ids);
-        ensure!(
-            opts.stereo.is_none(),
-            "{}: stereo reads the KITTI raw layout (image_02 and image_03 with their calibration); sequences are one \
-             camera each",
-            seq.dir.display()
-        );
-        let set = SequenceSet::open_with(seq, part, &opts.frame_ids, (opts.width, opts.height), progress)?;
+        let set = SequenceSet::open_with(seq, part, &opts.frame_ids, (opts.width, opts.height), progress, opts.stereo)?;
         let dir =
             if part == Part::Val { seq.val_dir.clone().unwrap_or_else(|| seq.dir.clone()) } else { seq.dir.clone() };
         Ok(Self {
@@ -596,8 +590,19 @@ impl Dataset {
             }
             add(img, id == 0);
         }
-        let stereo = match self.opts.stereo {
-            Some(_) => {
+        let stereo = match (self.opts.stereo, &self.sequences) {
+            (Some(_), Some(set)) => {
+                // A stereo rig's second view, its transform from the sequence's stereo.txt.
+                let seq = set.sequence(line);
+                let mut img = seq.right_frame(line.frame as usize)?;
+                if flip {
+                    image::imageops::flip_horizontal_in_place(&mut img);
+                }
+                add(img, false);
+                let t = seq.right.as_ref().expect("opened with its second view").transform;
+                Some(if flip { mirror_x(&t) } else { t })
+            }
+            (Some(_), None) => {
                 let path = self.opts.layout.image_path(
                     &self.opts.root,
                     &line.folder,
@@ -613,7 +618,7 @@ impl Dataset {
                 let t = self.stereo_t[&(date_of(&line.folder), line.side)];
                 Some(if flip { mirror_x(&t) } else { t })
             }
-            None => None,
+            (None, _) => None,
         };
         let color_aug = match &jitter {
             Some(j) => color.iter().map(|c| j.apply(c, w * h)).collect(),

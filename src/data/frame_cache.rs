@@ -22,7 +22,7 @@ use anyhow::{Context, Result, bail, ensure};
 use image::RgbImage;
 
 /// The layout version of an entry (an older one is decoded again).
-const VERSION: u32 = 1;
+const VERSION: u32 = 2;
 
 /// The frames file of an entry.
 const FRAMES: &str = "frames.rgb";
@@ -47,6 +47,10 @@ pub struct Key {
     pub fps: Option<f64>,
     /// The static-frame threshold: which frames were kept by motion.
     pub static_threshold: f64,
+    /// A stereo rig's second view keeps the frames its first view kept: a hash of their
+    /// stored indices (`None`: kept by `fps` and `static_threshold`).
+    #[serde(default)]
+    pub selection: Option<u64>,
     /// The entry layout's version.
     pub version: u32,
 }
@@ -70,6 +74,7 @@ impl Key {
             height,
             fps,
             static_threshold,
+            selection: None,
             version: VERSION,
         })
     }
@@ -77,7 +82,10 @@ impl Key {
     /// The entry's folder name: the video's file name and a hash of what selects the frames
     /// (not the video's size and time: a changed video finds its old entry and replaces it).
     fn entry_name(&self) -> String {
-        let selects = serde_json::json!([self.source, self.width, self.height, self.fps, self.static_threshold]);
+        let mut selects = serde_json::json!([self.source, self.width, self.height, self.fps, self.static_threshold]);
+        if let Some(h) = self.selection {
+            selects.as_array_mut().expect("an array").push(h.into());
+        }
         let name = self.source.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
         format!("{name}-{:016x}", fnv1a(selects.to_string().as_bytes()))
     }
@@ -89,7 +97,7 @@ impl Key {
 }
 
 /// FNV-1a, 64 bits: a hash that stays the same across builds and platforms (entry names).
-fn fnv1a(bytes: &[u8]) -> u64 {
+pub fn fnv1a(bytes: &[u8]) -> u64 {
     bytes.iter().fold(0xcbf2_9ce4_8422_2325u64, |h, &b| (h ^ b as u64).wrapping_mul(0x100_0000_01b3))
 }
 
@@ -102,6 +110,8 @@ pub struct Contents {
     pub stored_index: Vec<usize>,
     /// Each kept frame's time in seconds.
     pub times: Vec<f64>,
+    /// Frames the video held (decoded), kept or not.
+    pub decoded: usize,
     /// Frames dropped as static.
     pub dropped_static: usize,
     /// Frames dropped by `--fps`.

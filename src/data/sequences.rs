@@ -17,6 +17,7 @@ use std::sync::Arc;
 use anyhow::{Context, Result, bail, ensure};
 use image::RgbImage;
 
+use super::dataset::Stereo;
 use super::kitti::{Side, SplitLine};
 use crate::geometry::Mat4;
 
@@ -198,12 +199,31 @@ pub struct Sequence {
     pub speeds_without_rate: Option<PathBuf>,
     /// `depth/` beside the frames.
     depth_dir: Option<PathBuf>,
+    /// Frames the sequence holds (kept or not).
+    pub stored_frames: usize,
+    /// A stereo rig's second camera (`--stereo`), its frames beside the kept ones.
+    pub right: Option<RightView>,
     /// Frames dropped as static, and by `--fps`.
     pub dropped_static: usize,
     /// Frames dropped by `--fps`.
     pub dropped_fps: usize,
     /// How a video was read, for the user ([`super::video::VideoInfo::notes`]).
     pub notes: Vec<String>,
+}
+
+/// The second camera of a stereo rig: `NAME.right/` beside a frame folder `NAME/`,
+/// `NAME.right.mp4` beside a video `NAME.mp4` ([`right_view_path`]). A rectified pair: the
+/// same K and stored size as the first view, and the same frames (one per stored frame of
+/// the first view, in the same order); the kept frames are the first view's.
+pub struct RightView {
+    /// The folder or video.
+    pub path: PathBuf,
+    frames: Vec<FrameData>,
+    /// The pair's transform: left-camera points into the right camera (a translation by
+    /// minus the right camera's centre in the left camera's frame).
+    pub transform: Mat4,
+    /// Where the transform came from (`stereo.txt`'s path, `--stereo-baseline`).
+    pub transform_source: String,
 }
 
 impl Sequence {
@@ -220,7 +240,17 @@ impl Sequence {
     /// Kept frame `i` cropped to the training aspect ratio (videos: already at the
     /// training size).
     pub fn frame(&self, i: usize) -> Result<RgbImage> {
-        match &self.frames[i] {
+        self.read(&self.frames[i])
+    }
+
+    /// Kept frame `i` as the stereo rig's second camera saw it (cropped as [`Self::frame`]).
+    pub fn right_frame(&self, i: usize) -> Result<RgbImage> {
+        let right = self.right.as_ref().with_context(|| format!("{}: no second view", self.path.display()))?;
+        self.read(&right.frames[i])
+    }
+
+    fn read(&self, data: &FrameData) -> Result<RgbImage> {
+        match data {
             FrameData::Decoded(img) => Ok((**img).clone()),
             FrameData::Cached(frames, i) => frames.read(*i),
             FrameData::File(p) => {
@@ -457,6 +487,9 @@ pub fn discover(dir: &Path) -> Result<Vec<(String, PathBuf)>> {
         }
     }
     found.sort();
+    // A stereo rig's second views are read with their first ones, not as sequences.
+    let seconds: Vec<PathBuf> = found.iter().filter_map(|(_, p)| right_view_path(p)).collect();
+    found.retain(|(_, p)| !seconds.contains(p));
     ensure!(
         !found.is_empty(),
         "{}: no sequences (subfolders of png/jpg frames, or {} videos)",
@@ -464,6 +497,78 @@ pub fn discover(dir: &Path) -> Result<Vec<(String, PathBuf)>> {
         super::video::VIDEO_EXTENSIONS.join("/")
     );
     Ok(found)
+}
+
+/// The name suffix of a stereo rig's second view.
+pub const RIGHT_SUFFIX: &str = ".right";
+
+/// The stereo rig's second view of sequence `path`, where there is one: `NAME.right/` (a
+/// folder of frames) beside a frame folder `NAME/`, `NAME.right.EXT` (a video) beside a video
+/// `NAME.EXT`.
+pub fn right_view_path(path: &Path) -> Option<PathBuf> {
+    let name = path.file_name()?.to_string_lossy().into_owned();
+    if path.is_dir() {
+        let p = path.with_file_name(format!("{name}{RIGHT_SUFFIX}"));
+        return (p.is_dir() && image_files(&p).is_ok_and(|f| !f.is_empty())).then_some(p);
+    }
+    let stem = path.file_stem()?.to_string_lossy().into_owned();
+    super::video::VIDEO_EXTENSIONS
+        .iter()
+        .flat_map(|e| [e.to_string(), e.to_uppercase()])
+        .map(|e| path.with_file_name(format!("{stem}{RIGHT_SUFFIX}.{e}")))
+        .find(|p| p.is_file())
+}
+
+/// Where a sequence's second view is looked for, for messages.
+fn right_view_expected(path: &Path) -> String {
+    let name = path.file_name().unwrap_or_default().to_string_lossy().into_owned();
+    match path.is_dir() {
+        true => path.with_file_name(format!("{name}{RIGHT_SUFFIX}")).display().to_string(),
+        false => {
+            let stem = path.file_stem().unwrap_or_default().to_string_lossy().into_owned();
+            let ext = path.extension().unwrap_or_default().to_string_lossy().into_owned();
+            path.with_file_name(format!("{stem}{RIGHT_SUFFIX}.{ext}")).display().to_string()
+        }
+    }
+}
+
+/// Reads a stereo rig's `stereo.txt`: one number, the baseline in metres (the second camera
+/// that far along the first camera's +x, a rectified pair), or three, the second camera's
+/// centre `x y z` in the first camera's frame in metres. The pair's transform (first-camera
+/// points into the second camera) is the translation by minus that centre.
+pub fn read_stereo_txt(path: &Path) -> Result<Mat4> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let v: Vec<f64> =
+        text.split_whitespace().map(|t| t.trim_matches(',').parse::<f64>()).collect::<Result<_, _>>().map_err(
+            |_| anyhow::anyhow!("{}: not a list of numbers (the stereo baseline in metres)", path.display()),
+        )?;
+    let centre = match v[..] {
+        [b] => [b, 0.0, 0.0],
+        [x, y, z] => [x, y, z],
+        _ => bail!(
+            "{}: {} numbers: give one (the baseline in metres, the second camera along +x) or three (its centre x y z              in the first camera's frame, metres)",
+            path.display(),
+            v.len()
+        ),
+    };
+    let length = centre.iter().map(|c| c * c).sum::<f64>().sqrt();
+    ensure!(
+        length.is_finite() && length > 1e-6,
+        "{}: the two cameras coincide ({length} m apart): stereo needs a baseline",
+        path.display()
+    );
+    Ok(crate::geometry::mat4_translation([-centre[0], -centre[1], -centre[2]]))
+}
+
+/// Where a sequence's `stereo.txt` may be: its own (`stereo.txt` in the folder,
+/// `<stem>.stereo.txt` beside a video), and `DIR/stereo.txt`.
+fn stereo_txt_paths(dir: &Path, path: &Path) -> (PathBuf, PathBuf) {
+    let own = if path.is_dir() {
+        path.join("stereo.txt")
+    } else {
+        path.with_file_name(format!("{}.stereo.txt", path.file_stem().unwrap_or_default().to_string_lossy()))
+    };
+    (own, dir.join("stereo.txt"))
 }
 
 /// The image files of a folder, sorted by name. A frame that is a symbolic link to nothing
@@ -578,11 +683,16 @@ fn mean_abs_diff(a: &[f32], b: &[f32]) -> f64 {
 
 /// Keeps frames by time (`--fps`) and motion (static frames dropped): `keep(time, thumb)`
 /// is asked per frame in order and says whether it is kept; the counts of frames dropped by
-/// rate and as static.
+/// rate and as static. By time: the first frame (not static) of each `1 / fps` interval of
+/// the timeline, so that a 30 fps clip at `--fps 10` keeps frames 0, 3, 6, ... and one at
+/// 10 fps with `--fps 8` keeps 8 frames a second.
 struct Selector {
+    /// A stereo rig's second view: exactly these stored frames (the first view's), sorted.
+    only: Option<Vec<usize>>,
     fps: Option<f64>,
     threshold: f64,
-    next_time: f64,
+    /// The interval (`floor(time x fps)`) of the last kept frame.
+    last_interval: Option<i64>,
     last: Option<Vec<f32>>,
     dropped_fps: usize,
     dropped_static: usize,
@@ -591,27 +701,37 @@ struct Selector {
 impl Selector {
     fn new(opts: &SequenceOptions) -> Self {
         Self {
+            only: None,
             fps: opts.fps,
             threshold: opts.static_threshold,
-            next_time: f64::NEG_INFINITY,
+            last_interval: None,
             last: None,
             dropped_fps: 0,
             dropped_static: 0,
         }
     }
 
-    fn keep(&mut self, time: f64, img: &RgbImage) -> bool {
-        self.keep_with(time, || thumbnail(img))
+    /// Keeps the stored frames `indices` (sorted), whatever their time and motion: a stereo
+    /// rig's second view, whose frames are the first view's.
+    fn fixed(indices: Vec<usize>) -> Self {
+        Self { only: Some(indices), ..Self::new(&SequenceOptions::new(PathBuf::new())) }
+    }
+
+    fn keep(&mut self, index: usize, time: f64, img: &RgbImage) -> bool {
+        self.keep_with(index, time, || thumbnail(img))
     }
 
     /// [`Self::keep`] with the frame's thumbnail made only where it is needed.
-    fn keep_with(&mut self, time: f64, thumb: impl FnOnce() -> Vec<f32>) -> bool {
-        if let Some(fps) = self.fps {
-            // Half a frame of slack: a 30 fps clip at --fps 10 keeps every third frame.
-            if time + 0.5 / fps < self.next_time {
-                self.dropped_fps += 1;
-                return false;
-            }
+    fn keep_with(&mut self, index: usize, time: f64, thumb: impl FnOnce() -> Vec<f32>) -> bool {
+        if let Some(only) = &self.only {
+            return only.binary_search(&index).is_ok();
+        }
+        // A tenth of an interval of slack for timestamps' rounding (a frame at 0.0999 s is the
+        // 0.1 s one).
+        let interval = self.fps.map(|fps| (time * fps + 0.1).floor() as i64);
+        if interval.is_some() && interval <= self.last_interval {
+            self.dropped_fps += 1;
+            return false;
         }
         let thumb = thumb();
         if let Some(last) = &self.last
@@ -620,9 +740,7 @@ impl Selector {
             self.dropped_static += 1;
             return false;
         }
-        if let Some(fps) = self.fps {
-            self.next_time = time.max(self.next_time) + 1.0 / fps;
-        }
+        self.last_interval = interval;
         self.last = Some(thumb);
         true
     }
@@ -637,6 +755,8 @@ struct Kept {
     stems: Vec<String>,
     times: Vec<f64>,
     stored_size: (usize, usize),
+    /// Frames the sequence holds, kept or not.
+    decoded: usize,
     depth_dir: Option<PathBuf>,
     poses_file: Option<PathBuf>,
     speeds_file: Option<PathBuf>,
@@ -667,7 +787,7 @@ fn read_folder(opts: &SequenceOptions, path: &Path, selector: &mut Selector) -> 
         "{}: --fps needs --source-fps for image folders (their frames have no timestamps)",
         path.display()
     );
-    let mut kept = Kept { stored_size: (w0 as usize, h0 as usize), ..Kept::default() };
+    let mut kept = Kept { stored_size: (w0 as usize, h0 as usize), decoded: files.len(), ..Kept::default() };
     for (i, f) in files.iter().enumerate() {
         crate::stop::check()?;
         let img = crate::io::open_rgb8(f)?;
@@ -681,7 +801,7 @@ fn read_folder(opts: &SequenceOptions, path: &Path, selector: &mut Selector) -> 
             first.file_name().unwrap_or_default().to_string_lossy()
         );
         let time = i as f64 / opts.source_fps.unwrap_or(1.0);
-        if selector.keep(time, &img) {
+        if selector.keep(i, time, &img) {
             let stem = f.file_stem().unwrap_or_default().to_string_lossy().into_owned();
             kept.push(FrameData::File(f.clone()), time, i, stem);
         }
@@ -750,15 +870,21 @@ fn read_video(
 ) -> Result<Kept> {
     use super::frame_cache::{Contents, Key, Lookup};
     let (estimate, rate) = super::video::estimate(path)?;
-    // The frames kept, about: all of them, or --fps of the stream's rate.
-    let kept_estimate = match opts.fps {
-        Some(f) if rate > f => ((estimate as f64 * f / rate).ceil() as usize + 1).min(estimate),
+    // The frames kept, about: all of them, or --fps of the stream's rate (a second view: the
+    // first view's).
+    let kept_estimate = match (&selector.only, opts.fps) {
+        (Some(only), _) => only.len(),
+        (None, Some(f)) if rate > f => ((estimate as f64 * f / rate).ceil() as usize + 1).min(estimate),
         _ => estimate,
     };
     let mut stale = None;
     let mut sink = match &opts.frame_cache {
         Some(dir) => {
-            let key = Key::of(path, (width, height), opts.fps, opts.static_threshold)?;
+            let mut key = Key::of(path, (width, height), opts.fps, opts.static_threshold)?;
+            key.selection = selector.only.as_ref().map(|only| {
+                let list: Vec<u8> = only.iter().flat_map(|i| (*i as u64).to_le_bytes()).collect();
+                super::frame_cache::fnv1a(&list)
+            });
             match super::frame_cache::lookup(dir, &key, kept_estimate)? {
                 Lookup::Hit(frames, contents) => return Ok(Kept::cached(path, dir, frames, contents, selector)),
                 Lookup::Miss(writer, why) => {
@@ -801,7 +927,7 @@ fn read_video(
                 p(DecodeEvent::Decoded(1));
             }
             size.get_or_insert(stored);
-            if !selector.keep_with(time, thumb) {
+            if !selector.keep_with(i, time, thumb) {
                 return Ok(());
             }
             match &mut sink {
@@ -857,12 +983,14 @@ fn read_video(
         p(DecodeEvent::Done { correction: decoded as i64 - estimate as i64 });
     }
     kept.notes = info.notes(path);
+    kept.decoded = decoded;
     kept.stored_size = size.with_context(|| format!("{}: no frames", path.display()))?;
     if let Sink::Cache(writer) = sink {
         let contents = Contents {
             stored_size: kept.stored_size,
             stored_index: kept.stored_index.clone(),
             times: kept.times.clone(),
+            decoded,
             dropped_static: selector.dropped_static,
             dropped_fps: selector.dropped_fps,
             notes: kept.notes.clone(),
@@ -890,8 +1018,15 @@ impl Kept {
         selector: &mut Selector,
     ) -> Self {
         let frames = Arc::new(frames);
-        let super::frame_cache::Contents { stored_size, stored_index, times, dropped_static, dropped_fps, mut notes } =
-            contents;
+        let super::frame_cache::Contents {
+            stored_size,
+            stored_index,
+            times,
+            decoded,
+            dropped_static,
+            dropped_fps,
+            mut notes,
+        } = contents;
         (selector.dropped_static, selector.dropped_fps) = (dropped_static, dropped_fps);
         notes.push(format!("{}: {} frames from the frame cache {}", path.display(), frames.len(), dir.display()));
         let mut kept = Kept {
@@ -900,6 +1035,7 @@ impl Kept {
             stored_index,
             times,
             stored_size,
+            decoded,
             notes,
             ..Kept::default()
         };
@@ -918,7 +1054,8 @@ impl Kept {
 /// Opens sequence `path` of folder `dir` for training at `width x height`: every frame is
 /// read once (sizes checked, static frames found; a video is decoded at the training size,
 /// into the frame cache where the options name one, else into memory, on up to
-/// `decode_threads` threads).
+/// `decode_threads` threads); with `stereo`, its stereo rig's second view too.
+#[allow(clippy::too_many_arguments)]
 pub fn open_sequence(
     opts: &SequenceOptions,
     dir: &Path,
@@ -927,6 +1064,7 @@ pub fn open_sequence(
     size: (usize, usize),
     progress: Option<&DecodeHook>,
     decode_threads: usize,
+    stereo: Option<Stereo>,
 ) -> Result<Sequence> {
     let mut selector = Selector::new(opts);
     let kept = if path.is_dir() {
@@ -934,7 +1072,35 @@ pub fn open_sequence(
     } else {
         read_video(opts, path, size, &mut selector, progress, decode_threads)?
     };
-    let Kept { frames, stored_index, stems, times, stored_size, depth_dir, poses_file, speeds_file, notes } = kept;
+    let Kept {
+        frames,
+        stored_index,
+        stems,
+        times,
+        stored_size,
+        decoded,
+        depth_dir,
+        poses_file,
+        speeds_file,
+        mut notes,
+    } = kept;
+    let right = match stereo {
+        Some(stereo) => {
+            let (right, note) = open_right_view(
+                opts,
+                dir,
+                path,
+                size,
+                (stored_size, decoded, &stored_index),
+                progress,
+                decode_threads,
+                stereo,
+            )?;
+            notes.extend(note);
+            Some(right)
+        }
+        None => None,
+    };
     let needed = stored_index.last().map_or(0, |&i| i + 1);
     // An image folder's frame times need its rate: without it, its speeds give no distance.
     let timed = !path.is_dir() || opts.source_fps.is_some();
@@ -983,10 +1149,100 @@ pub fn open_sequence(
         speeds_without_rate,
         times,
         depth_dir,
+        stored_frames: decoded,
+        right,
         dropped_static: selector.dropped_static,
         dropped_fps: selector.dropped_fps,
         notes,
     })
+}
+
+/// The stereo rig's second view of sequence `path` (`first`: the first view's stored size,
+/// frame count and kept stored frames): the same frames kept, its size and frame count
+/// checked against the first view's, and the pair's transform (`--stereo-baseline`, else
+/// `stereo.txt`); with the notes of its decoding.
+#[allow(clippy::too_many_arguments)]
+fn open_right_view(
+    opts: &SequenceOptions,
+    dir: &Path,
+    path: &Path,
+    size: (usize, usize),
+    (stored_size, stored_frames, kept): ((usize, usize), usize, &[usize]),
+    progress: Option<&DecodeHook>,
+    decode_threads: usize,
+    stereo: Stereo,
+) -> Result<(RightView, Vec<String>)> {
+    let right = right_view_path(path).with_context(|| {
+        format!(
+            "{}: --stereo reads each sequence's second camera, and {} is not there (a stereo rig: the right camera's \
+             frames in NAME{RIGHT_SUFFIX}/ beside NAME/, or its video NAME{RIGHT_SUFFIX}.mp4 beside NAME.mp4)",
+            path.display(),
+            right_view_expected(path)
+        )
+    })?;
+    let (transform, transform_source) = match stereo {
+        Stereo::Baseline(b) => (crate::geometry::mat4_translation([-b, 0.0, 0.0]), format!("--stereo-baseline {b}")),
+        Stereo::Calibrated => {
+            let (own, shared) = stereo_txt_paths(dir, path);
+            let file = [&own, &shared].into_iter().find(|p| p.is_file()).with_context(|| {
+                format!(
+                    "{}: no stereo baseline: write it to {} or {} (one number: the baseline in metres, the right \
+                     camera along +x; or three: its centre x y z in the left camera's frame), or give --stereo-baseline B",
+                    path.display(),
+                    own.display(),
+                    shared.display()
+                )
+            })?;
+            (read_stereo_txt(file)?, file.display().to_string())
+        }
+    };
+    let mismatch = |n: usize| {
+        anyhow::anyhow!(
+            "{}: {n} frames, and {} has {stored_frames}: a stereo rig's two views hold the same frames, one per \
+             moment",
+            right.display(),
+            path.display()
+        )
+    };
+    let (frames, notes) = if right.is_dir() {
+        let files = image_files(&right)?;
+        if files.len() != stored_frames {
+            return Err(mismatch(files.len()));
+        }
+        let mut frames = Vec::with_capacity(kept.len());
+        for &i in kept {
+            crate::stop::check()?;
+            let (w, h) =
+                image::image_dimensions(&files[i]).with_context(|| format!("cannot read {}", files[i].display()))?;
+            ensure!(
+                (w as usize, h as usize) == stored_size,
+                "{} is {w}x{h}, the first view's frames {}x{}: a stereo rig's two views share one size",
+                files[i].display(),
+                stored_size.0,
+                stored_size.1
+            );
+            frames.push(FrameData::File(files[i].clone()));
+        }
+        (frames, Vec::new())
+    } else {
+        let mut selector = Selector::fixed(kept.to_vec());
+        let got = read_video(opts, &right, size, &mut selector, progress, decode_threads)?;
+        if got.decoded != stored_frames {
+            return Err(mismatch(got.decoded));
+        }
+        ensure!(
+            got.stored_size == stored_size,
+            "{} is {}x{}, {} is {}x{}: a stereo rig's two views share one size",
+            right.display(),
+            got.stored_size.0,
+            got.stored_size.1,
+            path.display(),
+            stored_size.0,
+            stored_size.1
+        );
+        (got.frames, got.notes)
+    };
+    Ok((RightView { path: right, frames, transform, transform_source }, notes))
 }
 
 /// `open(item)` for every item, on as many threads at once as the machine has cores (each
@@ -1050,18 +1306,20 @@ impl SequenceSet {
     /// folder, the last `val_fraction` of each sequence is the validation part (a sequence
     /// too short to give both parts a target trains whole).
     pub fn open(opts: &SequenceOptions, part: Part, frame_ids: &[i32], size: (usize, usize)) -> Result<Self> {
-        Self::open_with(opts, part, frame_ids, size, None)
+        Self::open_with(opts, part, frame_ids, size, None, None)
     }
 
-    /// [`Self::open`], reporting the videos' decoding to `progress`. The sequences are read in
-    /// parallel (as many at once as the machine has cores); the first error in name order is
-    /// the one returned.
+    /// [`Self::open`], reporting the videos' decoding to `progress`, with each sequence's
+    /// stereo rig's second view where `stereo` is given ([`RightView`]). The sequences are
+    /// read in parallel (as many at once as the machine has cores); the first error in name
+    /// order is the one returned.
     pub fn open_with(
         opts: &SequenceOptions,
         part: Part,
         frame_ids: &[i32],
         size: (usize, usize),
         progress: Option<&DecodeHook>,
+        stereo: Option<Stereo>,
     ) -> Result<Self> {
         opts.check()?;
         let dir = match (part, &opts.val_dir) {
@@ -1077,8 +1335,9 @@ impl SequenceSet {
         // The cores shared: the sequences opened at once, and each video's decoding threads.
         let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
         let threads = (cores / found.len().min(cores)).max(1);
-        let opened =
-            open_parallel(&found, |(name, path)| open_sequence(opts, &dir, name, path, size, progress, threads));
+        let opened = open_parallel(&found, |(name, path)| {
+            open_sequence(opts, &dir, name, path, size, progress, threads, stereo)
+        });
         for ((name, path), seq) in found.iter().zip(opened) {
             let seq = seq?;
             let n = seq.len();
@@ -1131,13 +1390,15 @@ impl SequenceSet {
         let pixels: u128 = self
             .sequences
             .iter()
-            .flat_map(|s| &s.frames)
+            .flat_map(|s| s.frames.iter().chain(s.right.iter().flat_map(|r| &r.frames)))
             .map(|f| match f {
                 FrameData::Decoded(img) => img.as_raw().len() as u128,
                 _ => 0,
             })
             .sum();
-        pixels + per_frame * self.sequences.iter().map(|s| s.len() as u128).sum::<u128>()
+        let second = std::mem::size_of::<FrameData>() as u128;
+        let frames = |s: &Sequence| s.len() as u128 * (per_frame + if s.right.is_some() { second } else { 0 });
+        pixels + self.sequences.iter().map(frames).sum::<u128>()
     }
 
     /// The sequence a line names.
@@ -1218,9 +1479,39 @@ impl SequenceSet {
                 serde_json::json!({"name": s.name, "frames": s.len(), "in_part": r.len(),
                     "dropped_static": s.dropped_static, "dropped_fps": s.dropped_fps,
                     "size": [s.stored_size.0, s.stored_size.1], "k": s.k_stored, "k_from": s.k_source,
-                    "k_reference": s.k_reference.as_ref().map(|r| serde_json::json!({"k": r.0, "from": r.1}))})
+                    "k_reference": s.k_reference.as_ref().map(|r| serde_json::json!({"k": r.0, "from": r.1})),
+                    "right": s.right.as_ref().map(|r| serde_json::json!({"path": r.path, "transform_from": r.transform_source,
+                        "baseline_m": crate::geometry::translation_length(&r.transform)}))})
             })
             .collect();
         serde_json::Value::Array(per)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The stored frames `--fps target` keeps of a clip at `rate` (no frame static).
+    fn kept(rate: f64, target: f64, frames: usize) -> Vec<usize> {
+        let opts = SequenceOptions { fps: Some(target), static_threshold: 0.0, ..SequenceOptions::new(PathBuf::new()) };
+        let mut s = Selector::new(&opts);
+        // Each frame differs from the last (a rising grey level), so none is static.
+        (0..frames).filter(|&i| s.keep_with(i, i as f64 / rate, || vec![i as f32])).collect()
+    }
+
+    #[test]
+    fn fps_keeps_the_first_frame_of_each_interval() {
+        assert_eq!(kept(30.0, 10.0, 10), vec![0, 3, 6, 9]);
+        assert_eq!(kept(10.0, 5.0, 9), vec![0, 2, 4, 6, 8]);
+        assert_eq!(kept(10.0, 8.0, 20).len(), 16, "8 of every 10 frames");
+        assert_eq!(kept(10.0, 20.0, 5), vec![0, 1, 2, 3, 4], "a rate above the clip's keeps every frame");
+        // Timestamps a little early still fall in their interval.
+        let opts = SequenceOptions { fps: Some(10.0), static_threshold: 0.0, ..SequenceOptions::new(PathBuf::new()) };
+        let mut s = Selector::new(&opts);
+        let times = [0.0, 0.0333, 0.0666, 0.0999, 0.1333, 0.1666, 0.1999];
+        let got: Vec<usize> = (0..7).filter(|&i| s.keep_with(i, times[i], || vec![i as f32])).collect();
+        assert_eq!(got, vec![0, 3, 6]);
+        assert_eq!(s.dropped_fps, 4);
     }
 }

@@ -453,7 +453,9 @@ fn write_world(out: &Path, opts: &SynthOptions, progress: &(dyn Fn() + Sync)) ->
 /// with two drives there is no validation drive) a frame folder `OUT/PART/drive_NNNN/`
 /// (`%06d.png`, SC-Depth's `cam.txt`, the exact depth as `depth/%06d.png`, `poses.txt`) and
 /// the same frames as an H.264 MP4 `OUT/videos/PART/drive_NNNN.mp4` at 10 fps (KITTI's rate)
-/// with `drive_NNNN.cam.txt` and `drive_NNNN.poses.txt` beside it. Atomic as [`generate`]:
+/// with `drive_NNNN.cam.txt` and `drive_NNNN.poses.txt` beside it. With the right camera, a
+/// stereo rig (`train --sequences --stereo`): its frames in `drive_NNNN.right/` and
+/// `drive_NNNN.right.mp4`, the baseline in `stereo.txt` / `drive_NNNN.stereo.txt`. Atomic as [`generate`]:
 /// the KITTI layout is rendered in a hidden folder, converted, then renamed into place.
 pub fn generate_sequences(out: &Path, opts: &SynthOptions, progress: &(dyn Fn() + Sync)) -> Result<()> {
     anyhow::ensure!(
@@ -567,23 +569,36 @@ fn write_sequences(kitti: &Path, out: &Path, opts: &SynthOptions) -> Result<()> 
         let seq = out.join(part).join(&name);
         std::fs::create_dir_all(seq.join("depth")).with_context(|| format!("cannot create {}", seq.display()))?;
         let videos = out.join("videos").join(part);
-        let mut video = crate::data::video::VideoWriter::create(
-            &videos.join(format!("{name}.mp4")),
-            opts.width,
-            opts.height,
-            10.0,
-        )?;
-        for f in 0..opts.frames as u32 {
-            crate::stop::check()?;
-            let img = image_path(kitti, &folder, Side::Left, f, "png");
-            let dst = seq.join(format!("{f:06}.png"));
-            std::fs::copy(&img, &dst).with_context(|| format!("cannot write {}", dst.display()))?;
-            let depth = seq.join("depth").join(format!("{f:06}.png"));
-            std::fs::copy(gt_depth_path(kitti, &folder, Side::Left, f), &depth)
-                .with_context(|| format!("cannot write {}", depth.display()))?;
-            video.push(&crate::io::open_rgb8(&img)?, f as f64 / 10.0)?;
+        let sides: &[Side] = if opts.right_camera.is_some() { &[Side::Left, Side::Right] } else { &[Side::Left] };
+        for &side in sides {
+            let suffix = if side == Side::Right { crate::data::sequences::RIGHT_SUFFIX } else { "" };
+            let frames = out.join(part).join(format!("{name}{suffix}"));
+            std::fs::create_dir_all(&frames).with_context(|| format!("cannot create {}", frames.display()))?;
+            let mut video = crate::data::video::VideoWriter::create(
+                &videos.join(format!("{name}{suffix}.mp4")),
+                opts.width,
+                opts.height,
+                10.0,
+            )?;
+            for f in 0..opts.frames as u32 {
+                crate::stop::check()?;
+                let img = image_path(kitti, &folder, side, f, "png");
+                let dst = frames.join(format!("{f:06}.png"));
+                std::fs::copy(&img, &dst).with_context(|| format!("cannot write {}", dst.display()))?;
+                if side == Side::Left {
+                    let depth = seq.join("depth").join(format!("{f:06}.png"));
+                    std::fs::copy(gt_depth_path(kitti, &folder, Side::Left, f), &depth)
+                        .with_context(|| format!("cannot write {}", depth.display()))?;
+                }
+                video.push(&crate::io::open_rgb8(&img)?, f as f64 / 10.0)?;
+            }
+            video.finish()?;
         }
-        video.finish()?;
+        if let Some(b) = opts.right_camera {
+            let baseline = format!("{b}\n");
+            write_bytes_atomic(&seq.join("stereo.txt"), baseline.as_bytes())?;
+            write_bytes_atomic(&videos.join(format!("{name}.stereo.txt")), baseline.as_bytes())?;
+        }
         let poses = std::fs::read(kitti.join(&folder).join("poses.txt")).context("the drive's poses")?;
         for (path, bytes) in [
             (seq.join("cam.txt"), cam.as_bytes()),

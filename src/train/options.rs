@@ -277,11 +277,6 @@ impl TrainOptions {
                 ensure!(b.is_finite() && b > 0.0, "--stereo-baseline must be a positive number of metres (got {b})");
             }
             ensure!(
-                self.sequences.is_none(),
-                "--stereo reads the KITTI raw layout (image_02 and image_03 with their calibration); sequences are \
-                 one camera each"
-            );
-            ensure!(
                 ids.len() >= 2 || self.objective.motion == crate::loss::velocity::Motion::None,
                 "--motion needs temporal source frames (--frame-ids 0,-1,1); with --frame-ids 0 the stereo pair's \
                  baseline already gives the scale"

@@ -264,8 +264,17 @@ impl Trainer {
             }
             let summary = set.summary();
             for s in summary.as_array().into_iter().flatten() {
+                let right = match &s["right"] {
+                    serde_json::Value::Null => String::new(),
+                    r => format!(
+                        "; second view {} ({:.4} m, {})",
+                        r["path"].as_str().unwrap_or_default(),
+                        r["baseline_m"].as_f64().unwrap_or(f64::NAN),
+                        r["transform_from"].as_str().unwrap_or_default()
+                    ),
+                };
                 self.message(&format!(
-                    "sequence {}: {} frames kept ({} static, {} by --fps dropped), {} for training; K {} ({})",
+                    "sequence {}: {} frames kept ({} static, {} by --fps dropped), {} for training; K {} ({}){right}",
                     s["name"].as_str().unwrap_or_default(),
                     s["frames"],
                     s["dropped_static"],
