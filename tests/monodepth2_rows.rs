@@ -407,6 +407,60 @@ fn the_loss_ablations_follow_their_formulas() {
 }
 
 #[test]
+fn the_predictive_mask_follows_monodepth2s_formula() {
+    use swindepth::loss::objective::{ObjectiveOptions, Scales, objective, objective_masked, warp_grid};
+    use swindepth::loss::{min_reprojection, photometric_error};
+    use swindepth::ops::grid_sample::grid_sample_border;
+    let dir = TempDir::new("predictive-mask");
+    let w = dir.0.join("W");
+    tiny_world(&w);
+    let (batch, disps, poses) = ablation_batch(&w);
+    let frames = &batch.frames;
+    let device = Device::flex();
+    let mut base = ObjectiveOptions { smoothness: 0.0, predictive_mask: true, ..Default::default() };
+    base.reprojection.disable_automasking = true;
+    let close = |a: f64, b: f64, what: &str| assert!((a - b).abs() <= 2e-5 * b.abs(), "{what}: {a} vs {b}");
+    // A mask per source at each scale's size, varying over pixels and between sources.
+    let masks: Vec<_> = (0..4)
+        .map(|s| {
+            let (h, w) = (H >> s, W >> s);
+            let v: Vec<f32> = (0..2 * 2 * h * w).map(|i| 0.1 + 0.8 * ((i * 2654435761) % 97) as f32 / 97.0).collect();
+            tensor(v, [2, 2, h, w], &device)
+        })
+        .collect();
+    let value = |t: burn::tensor::Tensor<1>| values(t)[0] as f64;
+    // Scale 0 and scale 1 (the mask upsampled as the disparity is) by hand: each warped
+    // source's error times its mask, the per-pixel minimum's mean, plus 0.2 BCE(mask, 1).
+    let got = objective_masked(&disps, Some(&masks), &poses, frames, &base, &mut common::rng(0));
+    for scale in [0, 1] {
+        let up = |t: &burn::tensor::Tensor<4>| swindepth::ops::resize::resize(t.clone(), H, W);
+        let depth = swindepth::geometry::disp_to_depth(up(&disps[scale]), base.min_depth, base.max_depth).1;
+        let mask = up(&masks[scale]);
+        let errs: Vec<_> = (0..2)
+            .map(|i| {
+                let warped = grid_sample_border(frames.sources[i].clone(), warp_grid(&depth, &poses[i], frames));
+                photometric_error(warped, frames.target.clone()) * mask.clone().slice([0..2, i..i + 1, 0..H, 0..W])
+            })
+            .collect();
+        let reprojection = value(min_reprojection(errs, None, base.reprojection, &mut common::rng(1)).0);
+        let m = values(mask);
+        let bce = m.iter().map(|&x| -(x as f64).ln()).sum::<f64>() / m.len() as f64;
+        close(value(got.per_scale[scale].clone()), reprojection + 0.2 * bce, &format!("scale {scale}"));
+    }
+    // Masks of one: no weighting and no penalty, the plain objective's terms.
+    let ones: Vec<_> = masks.iter().map(|m| m.ones_like()).collect();
+    let plain =
+        objective(&disps, &poses, frames, &ObjectiveOptions { predictive_mask: false, ..base }, &mut common::rng(0));
+    let masked = objective_masked(&disps, Some(&ones), &poses, frames, &base, &mut common::rng(0));
+    close(value(masked.total), value(plain.total), "masks of one");
+    // A mask of exactly 0 costs BCE's clamp (100), not infinity.
+    let zeros: Vec<_> = masks.iter().map(|m| m.zeros_like()).collect();
+    let scale0 = ObjectiveOptions { scales: Scales::try_from(vec![0]).unwrap(), ..base };
+    let z = value(objective_masked(&disps, Some(&zeros), &poses, frames, &scale0, &mut common::rng(0)).total);
+    close(z * 1.111, 0.2 * 100.0, "a mask of 0");
+}
+
+#[test]
 fn the_loss_ablations_train_from_the_command_line() {
     let dir = TempDir::new("ablation-cli");
     let w = dir.0.join("W");
@@ -419,10 +473,31 @@ fn the_loss_ablations_train_from_the_command_line() {
     let options: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("options.json")).unwrap()).unwrap();
     let obj = &options["objective"];
     assert!(obj["no_ssim"] == true && obj["v1_multiscale"] == true && obj["scales"] == serde_json::json!([0, 2]));
+    // --predictive-mask: the mask decoder trains and resumes with the run, and stays out of
+    // the weights a model predicts with.
+    let masked = dir.0.join("masked");
+    let o = train(&masked, &["--predictive-mask", "--disable-automasking", "--stereo", "--feature-metric", "0"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let options: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(masked.join("options.json")).unwrap()).unwrap();
+    assert_eq!(options["objective"]["predictive_mask"], true);
+    let o = run(&["train", "--resume", &p(&masked), "--steps", "3"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let log = std::fs::read_to_string(masked.join("log.jsonl")).unwrap();
+    assert_eq!(log.lines().filter(|l| l.contains("\"kind\":\"train\"")).count(), 3, "{log}");
+    let (_, nets) = load_weights(&masked.join("weights.safetensors"));
+    assert!(nets.mask.is_none());
+    let tensors = common::safetensors_bytes(&masked.join("weights.safetensors"));
+    assert!(
+        tensors.keys().all(|k| !k.starts_with("mask")),
+        "{:?}",
+        tensors.keys().filter(|k| k.contains("mask")).collect::<Vec<_>>()
+    );
     for (extra, what) in [
         (&["--scales", "1,2"][..], "--scales must include 0"),
         (&["--scales", "0,0"][..], "given twice"),
         (&["--v1-multiscale"][..], "--feature-metric 0"),
+        (&["--predictive-mask"][..], "--disable-automasking"),
     ] {
         let refused = dir.0.join("refused");
         let o = train(&refused, extra);

@@ -307,6 +307,12 @@ pub struct TrainArgs {
     /// (Monodepth2's --v1_multiscale).
     #[arg(long, conflicts_with = "resume")]
     v1_multiscale: bool,
+    /// Loss ablation: Monodepth2's predictive-mask baseline (--predictive_mask, Zhou et al.'s
+    /// explainability mask): a second decoder of the depth decoder's architecture predicts
+    /// one mask per source frame that multiplies its reprojection error, with 0.2 BCE(mask,
+    /// 1); it replaces auto-masking, so it needs --disable-automasking.
+    #[arg(long, conflicts_with = "resume")]
+    predictive_mask: bool,
     #[arg(long, conflicts_with = "resume")]
     seed: Option<u64>,
     /// Threads decoding and augmenting images in the background.
@@ -435,6 +441,7 @@ impl TrainArgs {
                 .transpose()
                 .map_err(anyhow::Error::msg)?,
             v1_multiscale: self.v1_multiscale,
+            predictive_mask: self.predictive_mask,
             layout: self.dataset.map(|d| match d {
                 DatasetArg::Kitti => crate::data::kitti::Layout::Raw,
                 DatasetArg::KittiOdom => crate::data::kitti::Layout::Odometry,

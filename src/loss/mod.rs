@@ -4,13 +4,14 @@
 //! (`reprojection`), edge-aware smoothness (`smoothness`), the multi-scale view-synthesis
 //! objective that combines them (`objective`), known motion as supervision (`velocity`) and
 //! ground-truth depth as supervision (`supervision`), FeatDepth's feature-metric loss
-//! (`feature_metric`).
+//! (`feature_metric`), Monodepth2's predictive-mask baseline (`predictive_mask`).
 //! For ImageNet pretraining of the encoder: label-smoothed cross-entropy and top-k hits
 //! (`classification`).
 
 pub mod classification;
 pub mod feature_metric;
 pub mod objective;
+pub mod predictive_mask;
 pub mod reprojection;
 pub mod scales;
 pub mod smoothness;

@@ -57,6 +57,10 @@ pub struct ObjectiveOptions {
     /// (Monodepth2's `--v1_multiscale`, Monodepth1's way).
     #[serde(default)]
     pub v1_multiscale: bool,
+    /// Monodepth2's predictive-mask baseline (`--predictive_mask`, [`super::predictive_mask`]):
+    /// a decoder's mask per source multiplies its error; needs auto-masking disabled.
+    #[serde(default)]
+    pub predictive_mask: bool,
 }
 
 fn supervision_weight() -> f32 {
@@ -93,6 +97,7 @@ impl Default for ObjectiveOptions {
             no_ssim: false,
             scales: Scales::ALL,
             v1_multiscale: false,
+            predictive_mask: false,
         }
     }
 }
@@ -143,7 +148,22 @@ pub fn objective(
     opts: &ObjectiveOptions,
     rng: &mut impl Rng,
 ) -> ObjectiveOutput {
+    objective_masked(disps, None, poses, frames, opts, rng)
+}
+
+/// [`objective`] with Monodepth2's predictive masks (`masks[s]`: the mask decoder's scale
+/// `s`, `[B, sources, H/2^s, W/2^s]`): each source's error times its mask, plus `0.2 BCE(mask,
+/// 1)` in each scale's term ([`super::predictive_mask`]).
+pub fn objective_masked(
+    disps: &[Tensor<4>],
+    masks: Option<&[Tensor<4>]>,
+    poses: &[Tensor<3>],
+    frames: &Frames,
+    opts: &ObjectiveOptions,
+    rng: &mut impl Rng,
+) -> ObjectiveOutput {
     assert_eq!(poses.len(), frames.sources.len(), "objective: one pose per source frame");
+    assert!(masks.is_none_or(|m| m.len() == disps.len()), "objective: one mask per scale");
     assert_eq!(disps.len(), frames.target_scaled.len(), "objective: one target per scale");
     let error = |pred: Tensor<4>, target: Tensor<4>| {
         if opts.no_ssim { l1_error(pred, target) } else { photometric_error(pred, target) }
@@ -191,9 +211,21 @@ pub fn objective(
             })
             .collect();
         let identity = if opts.v1_multiscale { identity_at(scale) } else { shared_identity.clone() };
+        let (reprojection, mask_loss) = match masks {
+            Some(masks) => {
+                let mask = super::predictive_mask::at_size(&masks[scale], h, w);
+                let loss = super::predictive_mask::regularisation(&mask);
+                (super::predictive_mask::apply(reprojection, &mask), Some(loss))
+            }
+            None => (reprojection, None),
+        };
         let (reproj_loss, _) = min_reprojection(reprojection, identity, opts.reprojection, rng);
         let smooth = normalised_smooth_loss(disp.clone(), frames.target_scaled[scale].clone());
-        per_scale.push(reproj_loss + smooth.mul_scalar(opts.smoothness / (1u32 << scale) as f32));
+        let term = reproj_loss + smooth.mul_scalar(opts.smoothness / (1u32 << scale) as f32);
+        per_scale.push(match mask_loss {
+            Some(m) => term + m,
+            None => term,
+        });
         used.push(scale);
     }
     let total = combine_scales_at(&per_scale, &used, opts.scale_weighting);

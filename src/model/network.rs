@@ -331,7 +331,31 @@ impl NetConfig {
             input_scale: self.pose_input_scale,
             translation_gain: self.translation_gain,
         });
-        Ok(Networks { depth: DepthNet { encoder, decoder }, pose, intrinsics: None, features: None })
+        Ok(Networks { depth: DepthNet { encoder, decoder }, pose, intrinsics: None, features: None, mask: None })
+    }
+
+    /// Monodepth2's predictive mask (`--predictive_mask`, Zhou et al.'s explainability mask):
+    /// a second decoder of the depth decoder's architecture on the depth encoder's features,
+    /// with `sources` sigmoid outputs per scale (one mask per source frame, the stereo one
+    /// included), `[B, sources, H/2^s, W/2^s]`.
+    pub fn init_mask(&self, sources: usize, device: &Device) -> Result<Decoder> {
+        self.check()?;
+        ensure!(sources >= 1, "the predictive mask needs a source frame");
+        Ok(match (&self.decoder, &self.encoder) {
+            (DecoderConfig::Dcmnet(c), _) => {
+                let mut d = c.init_with(self.init, device);
+                d.last_layer = (0..d.last_layer.len())
+                    .map(|_| burn::nn::conv::Conv2dConfig::new([c.channels, sources], [1, 1]).init(device))
+                    .collect();
+                Decoder::Dcmnet(d)
+            }
+            (DecoderConfig::Unet, EncoderConfig::Vit(v)) => {
+                Decoder::Unet(UnetDecoder::single(v.embed_dim, device).with_outputs(sources, device))
+            }
+            (DecoderConfig::Unet, _) => {
+                Decoder::Unet(UnetDecoder::new(&self.encoder_channels(), device).with_outputs(sources, device))
+            }
+        })
     }
 }
 
@@ -352,6 +376,18 @@ pub enum Decoder {
     Unet(UnetDecoder),
 }
 
+impl Decoder {
+    /// The encoder's features (finest first) of an image of `size` (height, width) -> the
+    /// sigmoid outputs at scales 0..3, finest first, `[B, C, H/2^s, W/2^s]` (C = 1 for
+    /// disparity).
+    pub fn forward(&self, feats: &[Tensor<4>], size: [usize; 2]) -> Vec<Tensor<4>> {
+        match self {
+            Decoder::Dcmnet(d) => d.forward(feats),
+            Decoder::Unet(d) => d.forward(feats, size),
+        }
+    }
+}
+
 /// The depth network (the official code's `encoder` + `depth` models).
 #[derive(Module, Debug)]
 pub struct DepthNet {
@@ -363,14 +399,15 @@ impl DepthNet {
     /// `img` `[B, 3, H, W]` in [0, 1] -> sigmoid disparities at scales 0..3, `[B, 1, H/2^s, W/2^s]`.
     pub fn forward(&self, img: Tensor<4>) -> Vec<Tensor<4>> {
         let [_, _, h, w] = img.dims();
-        let feats = match &self.encoder {
+        self.decoder.forward(&self.encode(img), [h, w])
+    }
+
+    /// The encoder's features of `img` `[B, 3, H, W]`, finest first.
+    pub fn encode(&self, img: Tensor<4>) -> Vec<Tensor<4>> {
+        match &self.encoder {
             Encoder::Swin(e) => e.forward(img),
             Encoder::Resnet(e) => e.forward(img),
             Encoder::Vit(e) => e.forward(img),
-        };
-        match &self.decoder {
-            Decoder::Dcmnet(d) => d.forward(&feats),
-            Decoder::Unet(d) => d.forward(&feats, [h, w]),
         }
     }
 
@@ -482,6 +519,9 @@ pub struct Networks {
     pub intrinsics: Option<super::intrinsics::LearnedIntrinsics>,
     /// FeatDepth's feature network (`train --feature-metric`); a training-time part too.
     pub features: Option<super::feature::FeatureNet>,
+    /// Monodepth2's predictive mask decoder (`train --predictive-mask`,
+    /// [`NetConfig::init_mask`]); a training-time part too.
+    pub mask: Option<Decoder>,
 }
 
 impl Networks {

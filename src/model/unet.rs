@@ -81,6 +81,12 @@ impl UnetDecoder {
         Self { stages, dispconvs: (0..4).map(|s| Conv3x3::new(NUM_CH_DEC[s], 1, device)).collect() }
     }
 
+    /// The decoder with `outputs` channels per head instead of one (Monodepth2's
+    /// `num_output_channels`: the predictive mask's one per source).
+    pub fn with_outputs(self, outputs: usize, device: &Device) -> Self {
+        Self { dispconvs: (0..4).map(|s| Conv3x3::new(NUM_CH_DEC[s], outputs, device)).collect(), ..self }
+    }
+
     /// Encoder features (finest first; one map for [`Self::single`]) of an image of `size`
     /// (height, width) -> sigmoid disparities at scales 0..3, finest first, `[B, 1, H/2^s, W/2^s]`.
     pub fn forward(&self, feats: &[Tensor<4>], size: [usize; 2]) -> Vec<Tensor<4>> {

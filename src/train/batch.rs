@@ -10,7 +10,7 @@ use rand_chacha::ChaCha8Rng;
 use crate::data::dataset::Sample;
 use crate::geometry::{Mat4, intrinsics, mat4_tensor};
 use crate::loss::feature_metric::feature_net_loss;
-use crate::loss::objective::{FrameFeatures, Frames, ObjectiveOptions, combine_scales, objective};
+use crate::loss::objective::{FrameFeatures, Frames, ObjectiveOptions, combine_scales, objective_masked};
 use crate::loss::supervision::supervised_loss;
 use crate::loss::velocity::{Motion, velocity_loss_to};
 use crate::model::feature::FeatureNet;
@@ -146,7 +146,12 @@ pub fn batch_loss(
     opts: &ObjectiveOptions,
     rng: &mut ChaCha8Rng,
 ) -> BatchLoss {
-    let disps = nets.depth.forward(batch.color_aug[0].clone());
+    // The depth encoder's features feed the depth decoder and, with the predictive mask,
+    // its decoder too (Monodepth2: both on the same features, both training the encoder).
+    let [_, _, h, w] = batch.color_aug[0].dims();
+    let encoded = nets.depth.encode(batch.color_aug[0].clone());
+    let disps = nets.depth.decoder.forward(&encoded, [h, w]);
+    let masks = nets.mask.as_ref().map(|m| m.forward(&encoded, [h, w]));
     let supervised = opts.supervision.supervised().then(|| {
         let gt = batch.depth_gt.as_ref().expect("ground truth: checked when each sample is read");
         let range = (opts.min_depth, opts.max_depth);
@@ -169,7 +174,7 @@ pub fn batch_loss(
         frames.features = Some(features);
         loss
     });
-    let mut out = objective(&disps, &poses, &frames, opts, rng);
+    let mut out = objective_masked(&disps, masks.as_deref(), &poses, &frames, opts, rng);
     if let Some(l) = feature_loss {
         // Only the feature network depends on it (its maps enter the objective detached).
         out.total = out.total + l;

@@ -222,6 +222,16 @@ impl TrainOptions {
             fm == 0.0 || supervision.self_supervised(),
             "--feature-metric goes with the view-synthesis loss: --supervision both, not depth"
         );
+        if self.objective.predictive_mask {
+            ensure!(
+                self.objective.reprojection.disable_automasking,
+                "--predictive-mask replaces auto-masking: add --disable-automasking (Monodepth2 asserts the same)"
+            );
+            ensure!(
+                supervision.self_supervised(),
+                "--predictive-mask masks the view-synthesis loss: --supervision both, not depth"
+            );
+        }
         Ok(())
     }
 
@@ -583,6 +593,8 @@ pub struct Overrides {
     pub scales: Option<crate::loss::objective::Scales>,
     /// `--v1-multiscale`: each scale's loss at its own resolution.
     pub v1_multiscale: bool,
+    /// `--predictive-mask`: Monodepth2's predictive-mask baseline (a mask decoder).
+    pub predictive_mask: bool,
     /// `--seed`.
     pub seed: Option<u64>,
     /// `--log-every`: steps between log lines.
@@ -636,6 +648,7 @@ impl Overrides {
         obj.no_ssim |= self.no_ssim;
         obj.scales = self.scales.unwrap_or(obj.scales);
         obj.v1_multiscale |= self.v1_multiscale;
+        obj.predictive_mask |= self.predictive_mask;
         if let Some(supervision) = self.supervision {
             if !supervision.self_supervised() {
                 // The depth loss alone: no pose network to train, the target frame only (what

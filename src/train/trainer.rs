@@ -358,6 +358,12 @@ impl Trainer {
         let mut nets = self.opts.net.init(&cpu)?;
         nets.intrinsics = cameras.map(|c| LearnedIntrinsics::new(&c, self.opts.net.width, self.opts.net.height, &cpu));
         nets.features = (self.opts.objective.feature_metric > 0.0).then(|| FeatureNet::new(&cpu));
+        if self.opts.objective.predictive_mask {
+            // One mask per source frame, the stereo pair's included (Monodepth2's
+            // `len(frame_ids) - 1` after its "s").
+            let sources = self.opts.frame_ids.len() - 1 + usize::from(self.opts.stereo.is_some());
+            nets.mask = Some(self.opts.net.init_mask(sources, &cpu)?);
+        }
         if !from_checkpoint {
             // Drawn here, not at the first step's forward pass (which would draw them from
             // the training device's generator, after stochastic depth's reseeding).
@@ -479,6 +485,9 @@ impl Trainer {
             groups.push((lr, GradientsParams::from_module(&mut grads, &state.nets.depth)));
             if let Some(features) = &state.nets.features {
                 groups.push((lr, GradientsParams::from_module(&mut grads, features)));
+            }
+            if let Some(mask) = &state.nets.mask {
+                groups.push((lr, GradientsParams::from_module(&mut grads, mask)));
             }
             for (rate, g) in groups {
                 state.nets = state.optim.step(rate, state.nets.clone(), g);

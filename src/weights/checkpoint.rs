@@ -41,7 +41,7 @@ pub fn save_trained(path: &Path, nets: &Networks, config: &NetConfig, depth_rang
     let store = SafetensorsStore::from_bytes(None)
         .metadata(META_KEY, serde_json::to_string(config)?)
         .metadata(RANGE_KEY, serde_json::to_string(&[depth_range.0, depth_range.1])?);
-    let model = Networks { intrinsics: None, features: None, ..nets.clone() };
+    let model = Networks { intrinsics: None, features: None, mask: None, ..nets.clone() };
     write_store(path, &model, store)
 }
 
