@@ -70,6 +70,8 @@ fn swin_with_unet_decoder_gives_four_scales() {
         pose_input_scale: 1,
         init: Default::default(),
         translation_gain: 1.0,
+        pose_model: Default::default(),
+        pose_frames: 2,
     };
     let nets = config.init(&dev).unwrap();
     let mut r = rng(51);

@@ -512,6 +512,8 @@ fn tiny_checkpoint(path: &std::path::Path, height: usize, width: usize, pose: bo
         pose_input_scale: 1,
         init: Default::default(),
         translation_gain: 1.0,
+        pose_model: Default::default(),
+        pose_frames: 2,
     };
     let nets = config.init(&burn::tensor::Device::flex()).unwrap();
     swindepth::weights::save(path, &nets, &config).unwrap();

@@ -408,7 +408,7 @@ fn the_loss_ablations_follow_their_formulas() {
 
 #[test]
 fn the_predictive_mask_follows_monodepth2s_formula() {
-    use swindepth::loss::objective::{ObjectiveOptions, Scales, objective, objective_masked, warp_grid};
+    use swindepth::loss::objective::{Extras, ObjectiveOptions, Scales, objective, objective_with, warp_grid};
     use swindepth::loss::{min_reprojection, photometric_error};
     use swindepth::ops::grid_sample::grid_sample_border;
     let dir = TempDir::new("predictive-mask");
@@ -431,7 +431,14 @@ fn the_predictive_mask_follows_monodepth2s_formula() {
     let value = |t: burn::tensor::Tensor<1>| values(t)[0] as f64;
     // Scale 0 and scale 1 (the mask upsampled as the disparity is) by hand: each warped
     // source's error times its mask, the per-pixel minimum's mean, plus 0.2 BCE(mask, 1).
-    let got = objective_masked(&disps, Some(&masks), &poses, frames, &base, &mut common::rng(0));
+    let got = objective_with(
+        &disps,
+        &poses,
+        frames,
+        &base,
+        &mut common::rng(0),
+        Extras { masks: Some(&masks), ..Default::default() },
+    );
     for scale in [0, 1] {
         let up = |t: &burn::tensor::Tensor<4>| swindepth::ops::resize::resize(t.clone(), H, W);
         let depth = swindepth::geometry::disp_to_depth(up(&disps[scale]), base.min_depth, base.max_depth).1;
@@ -451,12 +458,20 @@ fn the_predictive_mask_follows_monodepth2s_formula() {
     let ones: Vec<_> = masks.iter().map(|m| m.ones_like()).collect();
     let plain =
         objective(&disps, &poses, frames, &ObjectiveOptions { predictive_mask: false, ..base }, &mut common::rng(0));
-    let masked = objective_masked(&disps, Some(&ones), &poses, frames, &base, &mut common::rng(0));
+    let masked = objective_with(
+        &disps,
+        &poses,
+        frames,
+        &base,
+        &mut common::rng(0),
+        Extras { masks: Some(&ones), ..Default::default() },
+    );
     close(value(masked.total), value(plain.total), "masks of one");
     // A mask of exactly 0 costs BCE's clamp (100), not infinity.
     let zeros: Vec<_> = masks.iter().map(|m| m.zeros_like()).collect();
     let scale0 = ObjectiveOptions { scales: Scales::try_from(vec![0]).unwrap(), ..base };
-    let z = value(objective_masked(&disps, Some(&zeros), &poses, frames, &scale0, &mut common::rng(0)).total);
+    let extras = Extras { masks: Some(&zeros), ..Default::default() };
+    let z = value(objective_with(&disps, &poses, frames, &scale0, &mut common::rng(0), extras).total);
     close(z * 1.111, 0.2 * 100.0, "a mask of 0");
 }
 
@@ -917,4 +932,158 @@ fn a_stereo_rig_through_sequences_gives_the_kitti_layouts_samples() {
     common::video::encode_mp4(&seqs.join("rig.right"), &vids.join("rig.right.mp4"), &["-frames:v", "7"]);
     let e = format!("{:#}", open(&SequenceOptions::new(vids.clone()), Stereo::Calibrated).err().unwrap());
     assert!(e.contains("rig.right.mp4") && e.contains("7 frames") && e.contains("has 9"), "{e}");
+}
+
+#[test]
+fn the_pose_ablations_follow_monodepth2() {
+    use swindepth::geometry::transformation_from_parameters;
+    use swindepth::loss::objective::translations_by_mean_inverse_depth;
+    use swindepth::loss::objective::{Extras, ObjectiveOptions, objective, objective_with};
+    use swindepth::model::network::{NetConfig, PoseAblation, PoseModel};
+    use swindepth::model::trainable_params;
+    let dir = TempDir::new("pose-ablations");
+    let w = dir.0.join("W");
+    tiny_world(&w);
+    let device = Device::flex();
+    let samples: Vec<_> = {
+        let d = dataset(&w, "train_files.txt");
+        (0..2).map(|i| d.load(i, None, false).unwrap()).collect()
+    };
+    let batch = swindepth::train::batch::collate(&samples, H, W, &device);
+    let ids = [0, -1, 1];
+    let config = |model: PoseModel, frames: usize| NetConfig {
+        pose_model: model,
+        pose_frames: frames,
+        pose_input_scale: 1,
+        ..tiny_net()
+    };
+    let nets = |c: &NetConfig| {
+        let _guard = RNG_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+        c.init(&device).unwrap()
+    };
+    let opts = ObjectiveOptions::default();
+    let poses = |n: &swindepth::model::network::Networks| {
+        swindepth::train::batch_loss(n, &batch, &ids, &opts, &mut common::rng(0)).poses
+    };
+    let close = |a: burn::tensor::Tensor<3>, b: burn::tensor::Tensor<3>, what: &str| {
+        common::assert_close(&values(a), &values(b), 1e-6, 1e-5, what)
+    };
+    let slot = |aa: &burn::tensor::Tensor<3>, t: &burn::tensor::Tensor<3>, i: usize, invert: bool| {
+        let pick = |x: &burn::tensor::Tensor<3>| x.clone().slice([0..2, i..i + 1, 0..3]).reshape([2, 3]);
+        transformation_from_parameters(pick(aa), pick(t), invert)
+    };
+    let [prev, target, next] = [&batch.color_aug[1], &batch.color_aug[0], &batch.color_aug[2]];
+    let cat = |v: Vec<&burn::tensor::Tensor<4>>| burn::tensor::Tensor::cat(v.into_iter().cloned().collect(), 1);
+
+    // --pose-model-input all: ResNet-18 on the three frames in frame_ids order (9 channels),
+    // transform i to source i, not inverted.
+    let all = nets(&config(PoseModel::SeparateResnet, 3));
+    let pose = all.pose.as_ref().unwrap();
+    assert_eq!(pose.encoder.in_channels(), 9);
+    let (aa, t) = pose.forward(cat(vec![target, prev, next]));
+    let got = poses(&all);
+    close(got[0].clone(), slot(&aa, &t, 0, false), "all: the -1 source");
+    close(got[1].clone(), slot(&aa, &t, 1, false), "all: the +1 source");
+
+    // shared: Monodepth2's PoseDecoder(num_ch_enc, 2) on the depth encoder's last features of
+    // the pair in temporal order (every frame through the encoder as one batch), one slot.
+    let shared = nets(&config(PoseModel::Shared, 2));
+    assert!(shared.pose.is_none());
+    let Some(PoseAblation::Shared(decoder)) = &shared.pose_ablation else { panic!("the shared pose network") };
+    let c = *tiny_net().encoder_channels().last().unwrap();
+    // squeeze 1x1 C->256, pose_0 3x3 2x256->256, pose_1 3x3, pose_2 1x1 to 6 x 1.
+    let want = (c * 256 + 256) + (2 * 256 * 256 * 9 + 256) + (256 * 256 * 9 + 256) + (256 * 6 + 6);
+    assert_eq!((trainable_params(decoder), decoder.frames()), (want, 1));
+    let feats = shared.depth.encode(burn::tensor::Tensor::cat(vec![target.clone(), prev.clone(), next.clone()], 0));
+    let lasts = feats.last().unwrap().clone().chunk(3, 0);
+    let got = poses(&shared);
+    let (aa, t) = decoder.forward_features(&[lasts[1].clone(), lasts[0].clone()]);
+    close(got[0].clone(), slot(&aa, &t, 0, true), "shared: the -1 source, inverted");
+    let (aa, t) = decoder.forward_features(&[lasts[0].clone(), lasts[2].clone()]);
+    close(got[1].clone(), slot(&aa, &t, 0, false), "shared: the +1 source");
+    // shared, all: the three frames' features at once, two slots.
+    let shared_all = nets(&config(PoseModel::Shared, 3));
+    let Some(PoseAblation::Shared(decoder)) = &shared_all.pose_ablation else { panic!("the shared pose network") };
+    assert_eq!(decoder.frames(), 2);
+    let feats = shared_all.depth.encode(burn::tensor::Tensor::cat(vec![target.clone(), prev.clone(), next.clone()], 0));
+    let lasts = feats.last().unwrap().clone().chunk(3, 0);
+    let (aa, t) = decoder.forward_features(&lasts);
+    let got = poses(&shared_all);
+    close(got[1].clone(), slot(&aa, &t, 1, false), "shared all: the +1 source");
+
+    // posecnn: Monodepth2's PoseCNN(2) (1,586,774 parameters), its translation times the mean
+    // inverse depth of each scale.
+    let cnn_nets = nets(&config(PoseModel::Posecnn, 2));
+    let Some(PoseAblation::Cnn(cnn)) = &cnn_nets.pose_ablation else { panic!("PoseCNN") };
+    assert_eq!(trainable_params(cnn), 1_586_774);
+    let (aa, t) = cnn.forward(cat(vec![prev, target]));
+    let raw = slot(&aa, &t, 0, true);
+    let disps = cnn_nets.depth.forward(target.clone());
+    let depth = |s: usize| {
+        let up = swindepth::ops::resize::resize(disps[s].clone(), H, W);
+        swindepth::geometry::disp_to_depth(up, opts.min_depth, opts.max_depth).1
+    };
+    let got = poses(&cnn_nets);
+    let scaled = translations_by_mean_inverse_depth(std::slice::from_ref(&raw), &depth(0)).remove(0);
+    close(got[0].clone(), scaled.clone(), "posecnn: scale 0's mean inverse depth");
+    // By hand: the translation column times mean(1 / depth), the rotation kept.
+    let (r, s) = (values(raw.clone()), values(scaled));
+    let m: Vec<f64> = (0..2)
+        .map(|b| {
+            let d = values(depth(0));
+            let n = H * W;
+            d[b * n..(b + 1) * n].iter().map(|&z| 1.0 / z as f64).sum::<f64>() / n as f64
+        })
+        .collect();
+    for b in 0..2 {
+        for i in 0..16 {
+            let want = if i % 4 == 3 && i < 12 { r[b * 16 + i] as f64 * m[b] } else { r[b * 16 + i] as f64 };
+            assert!((s[b * 16 + i] as f64 - want).abs() <= 1e-6 + 1e-5 * want.abs(), "{b} {i}");
+        }
+    }
+    // In the objective each scale takes its own depth's mean: scale 1's term equals the
+    // plain objective's with the poses scaled by scale 1's depth.
+    let frames = &batch.frames;
+    let raw_poses = vec![raw.clone(), raw.clone()];
+    let extras = Extras { depth_scaled_poses: 2, ..Default::default() };
+    let with = objective_with(&disps, &raw_poses, frames, &opts, &mut common::rng(3), extras);
+    let pre = translations_by_mean_inverse_depth(&raw_poses, &depth(1));
+    let plain = objective(&disps, &pre, frames, &opts, &mut common::rng(3));
+    let (a, b) = (values(with.per_scale[1].clone())[0], values(plain.per_scale[1].clone())[0]);
+    assert!((a - b).abs() <= 1e-6 * b.abs(), "scale 1: {a} vs {b}");
+
+    // posecnn on every frame at once is refused (Monodepth2 uses its first transform for
+    // every source there).
+    let e = config(PoseModel::Posecnn, 3).check().unwrap_err().to_string();
+    assert!(e.contains("posecnn") && e.contains("all"), "{e}");
+
+    // From the command line: each trains; eval-pose and export --pose refuse them.
+    let runs = [
+        ("shared", vec!["--pose-model-type", "shared"]),
+        ("posecnn", vec!["--pose-model-type", "posecnn", "--initial-motion", "0"]),
+        ("all", vec!["--pose-model-input", "all"]),
+    ];
+    for (name, extra) in &runs {
+        let out = dir.0.join(name);
+        let o = tiny_train(&w, &out, &[&extra[..], &["--feature-metric", "0"]].concat());
+        assert!(o.status.success(), "{name}: {}", stderr(&o));
+    }
+    let weights = dir.0.join("shared/weights.safetensors");
+    let o = run(&["eval-pose", "--data-path", &p(&w), "--sequence", "0", "--weights", &p(&weights)]);
+    assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
+    assert!(stderr(&o).contains("pose ablation") && !stderr(&o).contains("panicked"), "{}", stderr(&o));
+    let onnx = dir.0.join("m.onnx");
+    let o = run(&["export", "--weights", &p(&dir.0.join("all/weights.safetensors")), "--out", &p(&onnx), "--pose"]);
+    assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
+    assert!(stderr(&o).contains("pose ablation") && !onnx.exists(), "{}", stderr(&o));
+    for (extra, what) in [
+        (&["--pose-model-type", "posecnn"][..], "--initial-motion 0"),
+        (&["--pose-model-type", "posecnn", "--initial-motion", "0", "--pose-model-input", "all"][..], "posecnn"),
+    ] {
+        let refused = dir.0.join("refused");
+        let o = tiny_train(&w, &refused, &[extra, &["--feature-metric", "0"]].concat());
+        assert_eq!(o.status.code(), Some(1), "{extra:?}: {}", stderr(&o));
+        assert!(stderr(&o).contains(what), "{}", stderr(&o));
+        assert!(!refused.exists());
+    }
 }

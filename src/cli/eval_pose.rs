@@ -43,7 +43,12 @@ pub fn run(args: EvalPoseArgs) -> Result<()> {
         crate::io::check_outputs_apart(&outputs, &inputs)?;
     }
     let predictor = Predictor::load(&args.weights, &args.device.open()?)?;
-    anyhow::ensure!(predictor.nets.pose.is_some(), "{}: the checkpoint has no pose network", args.weights.display());
+    anyhow::ensure!(
+        predictor.nets.pose.is_some() || predictor.config.pose,
+        "{}: the checkpoint has no pose network",
+        args.weights.display()
+    );
+    predictor.config.check_pairwise_pose(&format!("eval-pose {}", args.weights.display()))?;
     let pb = super::bar(0, "poses");
     let ext = if args.png { "png" } else { "jpg" };
     let report = crate::eval::pose::evaluate_odometry(&predictor, &args.data_path, args.sequence, ext, &|n| {

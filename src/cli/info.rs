@@ -34,7 +34,7 @@ fn counts(config: &NetConfig, device: &burn::tensor::Device) -> Result<Counts> {
     let nets = config.init(device)?;
     let encoder = trainable_params(&nets.depth.encoder);
     let depth_decoder = trainable_params(&nets.depth.decoder);
-    let pose = nets.pose.as_ref().map_or(0, trainable_params);
+    let pose = nets.pose.as_ref().map_or(0, trainable_params) + nets.pose_ablation.as_ref().map_or(0, trainable_params);
     Ok(Counts { encoder, depth_decoder, depth_total: encoder + depth_decoder, pose })
 }
 

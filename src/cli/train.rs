@@ -96,6 +96,26 @@ fn parse_intrinsics(s: &str) -> Result<IntrinsicsArg, String> {
     }
 }
 
+/// `--pose-model-type`: Monodepth2's pose networks.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+enum PoseModelArg {
+    /// ResNet-18 on the stacked frames (the default, the paper's).
+    SeparateResnet,
+    /// Monodepth2's PoseDecoder on the depth encoder's features of each frame.
+    Shared,
+    /// Monodepth2's PoseCNN (Wang et al.), its translation times the mean inverse depth.
+    Posecnn,
+}
+
+/// `--pose-model-input`: what the pose network sees at once.
+#[derive(Clone, Copy, clap::ValueEnum)]
+enum PoseInputArg {
+    /// Each source with the target, in temporal order (the default).
+    Pairs,
+    /// Every frame at once, one transform per source.
+    All,
+}
+
 /// `--dataset`: which KITTI layout `--data-path` is in.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 enum DatasetArg {
@@ -211,6 +231,14 @@ pub struct TrainArgs {
     /// known motion in metres lets a fresh pose network reach metres per frame).
     #[arg(long, conflicts_with = "resume")]
     translation_gain: Option<f32>,
+    /// Monodepth2's pose ablation (--pose_model_type): separate-resnet (default), shared (its
+    /// PoseDecoder on the depth encoder's features) or posecnn.
+    #[arg(long, conflicts_with = "resume", value_enum)]
+    pose_model_type: Option<PoseModelArg>,
+    /// Monodepth2's --pose_model_input: pairs (default) or all (every frame at once, one
+    /// transform per source; not with posecnn).
+    #[arg(long, conflicts_with = "resume", value_enum)]
+    pose_model_input: Option<PoseInputArg>,
     #[arg(long, conflicts_with = "resume")]
     height: Option<usize>,
     #[arg(long, conflicts_with = "resume")]
@@ -431,6 +459,12 @@ impl TrainArgs {
             pose_learning_rate: self.pose_learning_rate,
             intrinsics_learning_rate: self.intrinsics_learning_rate,
             translation_gain: self.translation_gain,
+            pose_model: self.pose_model_type.map(|m| match m {
+                PoseModelArg::SeparateResnet => crate::model::network::PoseModel::SeparateResnet,
+                PoseModelArg::Shared => crate::model::network::PoseModel::Shared,
+                PoseModelArg::Posecnn => crate::model::network::PoseModel::Posecnn,
+            }),
+            pose_input_all: matches!(self.pose_model_input, Some(PoseInputArg::All)),
             height: self.height,
             width: self.width,
             no_ssim: self.no_ssim,

@@ -148,21 +148,34 @@ pub fn objective(
     opts: &ObjectiveOptions,
     rng: &mut impl Rng,
 ) -> ObjectiveOutput {
-    objective_masked(disps, None, poses, frames, opts, rng)
+    objective_with(disps, poses, frames, opts, rng, Extras::default())
 }
 
-/// [`objective`] with Monodepth2's predictive masks (`masks[s]`: the mask decoder's scale
-/// `s`, `[B, sources, H/2^s, W/2^s]`): each source's error times its mask, plus `0.2 BCE(mask,
-/// 1)` in each scale's term ([`super::predictive_mask`]).
-pub fn objective_masked(
+/// What a training step may bring beyond the networks' disparities and poses (Monodepth2's
+/// ablations).
+#[derive(Clone, Copy, Default)]
+pub struct Extras<'a> {
+    /// The predictive masks (`masks[s]`: the mask decoder's scale `s`, `[B, sources,
+    /// H/2^s, W/2^s]`): each source's error times its mask, plus `0.2 BCE(mask, 1)` in each
+    /// scale's term ([`super::predictive_mask`]).
+    pub masks: Option<&'a [Tensor<4>]>,
+    /// The first this many poses have their translation in units of the depth's mean
+    /// inverse (PoseCNN's): at each scale it is multiplied by the mean inverse depth of
+    /// that scale's depth ([`translations_by_mean_inverse_depth`]).
+    pub depth_scaled_poses: usize,
+}
+
+/// [`objective`] with Monodepth2's ablations' extras.
+pub fn objective_with(
     disps: &[Tensor<4>],
-    masks: Option<&[Tensor<4>]>,
     poses: &[Tensor<3>],
     frames: &Frames,
     opts: &ObjectiveOptions,
     rng: &mut impl Rng,
+    extras: Extras<'_>,
 ) -> ObjectiveOutput {
     assert_eq!(poses.len(), frames.sources.len(), "objective: one pose per source frame");
+    let masks = extras.masks;
     assert!(masks.is_none_or(|m| m.len() == disps.len()), "objective: one mask per scale");
     assert_eq!(disps.len(), frames.target_scaled.len(), "objective: one target per scale");
     let error = |pred: Tensor<4>, target: Tensor<4>| {
@@ -197,6 +210,14 @@ pub fn objective_masked(
         let [_, _, h, w] = level.target.dims();
         let full = if opts.v1_multiscale { disp.clone() } else { resize(disp.clone(), h, w) };
         let (_, depth) = disp_to_depth(full, opts.min_depth, opts.max_depth);
+        let scaled;
+        let poses = match extras.depth_scaled_poses {
+            0 => poses,
+            n => {
+                scaled = [translations_by_mean_inverse_depth(&poses[..n], &depth), poses[n..].to_vec()].concat();
+                &scaled[..]
+            }
+        };
         let reprojection: Vec<Tensor<4>> = (0..poses.len())
             .map(|i| {
                 let grid = warp_grid(&depth, &poses[i], &level);
@@ -230,6 +251,24 @@ pub fn objective_masked(
     }
     let total = combine_scales_at(&per_scale, &used, opts.scale_weighting);
     ObjectiveOutput { total, per_scale }
+}
+
+/// PoseCNN's poses made metric-free at one scale (Monodepth2's `generate_images_pred` with
+/// `posecnn`: `translation * mean_inv_depth` before `transformation_from_parameters`): each
+/// transform's translation column times the mean over pixels of `1 / depth` (`depth` `[B, 1,
+/// H, W]`, per batch element). Scaling the translation before the (inverted or not)
+/// transform scales its translation column, so the matrices are scaled here.
+pub fn translations_by_mean_inverse_depth(poses: &[Tensor<3>], depth: &Tensor<4>) -> Vec<Tensor<3>> {
+    let b = depth.dims()[0];
+    let m = depth.clone().recip().mean_dim(3).mean_dim(2).reshape([b, 1, 1]);
+    let mut column = [[0.0f32; 4]; 4];
+    for row in column.iter_mut().take(3) {
+        row[3] = 1.0;
+    }
+    let column = Tensor::<3>::from_data(burn::tensor::TensorData::new(column.concat(), [1, 4, 4]), &depth.device());
+    // T + T * E * (m - 1): the translation column times m, the rest kept.
+    let factor = column * m.sub_scalar(1.0);
+    poses.iter().map(|t| t.clone() + t.clone() * factor.clone()).collect()
 }
 
 impl Frames {

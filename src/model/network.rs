@@ -7,7 +7,7 @@ use burn::tensor::{Device, Tensor};
 
 use super::dcmnet::{DcmConfig, DcmNet};
 use super::init::Init;
-use super::pose::PoseDecoder;
+use super::pose::{PoseCnn, PoseDecoder};
 use super::resnet::{ResnetEncoder, ResnetLayers};
 use super::swin::{SwinConfig, SwinEncoder};
 use super::unet::UnetDecoder;
@@ -69,6 +69,32 @@ pub struct NetConfig {
     /// reach a metre per frame without growing its last layer a hundredfold.
     #[serde(default = "unit_gain")]
     pub translation_gain: f32,
+    /// Which pose network (Monodepth2's `--pose_model_type`; its ablation).
+    #[serde(default)]
+    pub pose_model: PoseModel,
+    /// Frames the pose network sees at once (Monodepth2's `num_pose_frames`): 2, a pair
+    /// (`--pose_model_input pairs`), or every frame of the sample (`all`), predicting the
+    /// transform to each source at once.
+    #[serde(default = "two")]
+    pub pose_frames: usize,
+}
+
+fn two() -> usize {
+    2
+}
+
+/// Monodepth2's pose networks (`--pose_model_type`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PoseModel {
+    /// ResNet-18 on the stacked frames + `PoseDecoder` (the paper's and Monodepth2's default).
+    #[default]
+    SeparateResnet,
+    /// `PoseDecoder` on the depth encoder's features of each frame (Monodepth1's sharing).
+    Shared,
+    /// Wang et al.'s small `PoseCNN` on the stacked frames, its translation scaled by the
+    /// mean inverse depth.
+    Posecnn,
 }
 
 fn unit_gain() -> f32 {
@@ -91,6 +117,8 @@ impl NetConfig {
             pose_input_scale: 1,
             init: Init::Official,
             translation_gain: 1.0,
+            pose_model: PoseModel::SeparateResnet,
+            pose_frames: 2,
         }
     }
 
@@ -105,7 +133,29 @@ impl NetConfig {
             pose_input_scale: 1,
             init: Init::Official,
             translation_gain: 1.0,
+            pose_model: PoseModel::SeparateResnet,
+            pose_frames: 2,
         }
+    }
+
+    /// Whether the pose network is the default one, ResNet-18 on a pair (what `eval-pose`,
+    /// `predict`'s poses, the ONNX pose model and the imports read).
+    pub fn pose_is_pairwise_resnet(&self) -> bool {
+        self.pose && self.pose_model == PoseModel::SeparateResnet && self.pose_frames == 2
+    }
+
+    /// Refuses a pose network other than ResNet-18 on a pair for `what` (as Monodepth2's
+    /// `evaluate_pose.py` reads only that one).
+    pub fn check_pairwise_pose(&self, what: &str) -> Result<()> {
+        ensure!(self.pose, "{what}: the checkpoint has no pose network");
+        ensure!(
+            self.pose_is_pairwise_resnet(),
+            "{what}: the pose network is Monodepth2's pose ablation ({:?} on {} frames at once); this reads the \
+             default one, ResNet-18 on a pair, as Monodepth2's evaluate_pose.py does",
+            self.pose_model,
+            self.pose_frames
+        );
+        Ok(())
     }
 
     /// Channels of the encoder's features, finest first.
@@ -136,6 +186,16 @@ impl NetConfig {
             "the translation gain must be positive (--translation-gain)"
         );
         if self.pose {
+            ensure!(
+                self.pose_frames >= 2,
+                "the pose network sees at least two frames (pose_frames {})",
+                self.pose_frames
+            );
+            ensure!(
+                !(self.pose_model == PoseModel::Posecnn && self.pose_frames > 2),
+                "--pose-model-type posecnn with --pose-model-input all is not reproduced: Monodepth2's \
+                 generate_images_pred uses PoseCNN's first transform for every source there; use pairs"
+            );
             let k = self.pose_input_scale;
             ensure!(
                 k >= 1 && self.height / k.max(1) >= MIN_POSE_SIDE && self.width / k.max(1) >= MIN_POSE_SIDE,
@@ -325,13 +385,34 @@ impl NetConfig {
             (DecoderConfig::Unet, _) => Decoder::Unet(UnetDecoder::new(&self.encoder_channels(), device)),
         };
         ensure!(self.pose_input_scale >= 1, "pose_input_scale must be at least 1");
-        let pose = self.pose.then(|| PoseNet {
-            encoder: ResnetLayers::R18.init_with(2, self.init, device),
-            decoder: PoseDecoder::new(ResnetLayers::R18.num_ch_enc()[4], device),
+        let n = self.pose_frames;
+        let pose = (self.pose && self.pose_model == PoseModel::SeparateResnet).then(|| PoseNet {
+            encoder: ResnetLayers::R18.init_with(n, self.init, device),
+            // Monodepth2 predicts two transforms here whatever the frames (one per source
+            // with three frames at once).
+            decoder: PoseDecoder::with_inputs(ResnetLayers::R18.num_ch_enc()[4], 1, (n - 1).max(2), device),
             input_scale: self.pose_input_scale,
             translation_gain: self.translation_gain,
         });
-        Ok(Networks { depth: DepthNet { encoder, decoder }, pose, intrinsics: None, features: None, mask: None })
+        let pose_ablation = match (self.pose, self.pose_model) {
+            (true, PoseModel::Shared) => {
+                let last = *self.encoder_channels().last().expect("encoder features");
+                let decoder = PoseDecoder::with_inputs(last, n, n - 1, device);
+                Some(PoseAblation::Shared(SharedPose { decoder, translation_gain: self.translation_gain }))
+            }
+            (true, PoseModel::Posecnn) => {
+                Some(PoseAblation::Cnn(PoseCnn::new(n, self.pose_input_scale, self.translation_gain, device)))
+            }
+            _ => None,
+        };
+        Ok(Networks {
+            depth: DepthNet { encoder, decoder },
+            pose,
+            pose_ablation,
+            intrinsics: None,
+            features: None,
+            mask: None,
+        })
     }
 
     /// Monodepth2's predictive mask (`--predictive_mask`, Zhou et al.'s explainability mask):
@@ -476,22 +557,15 @@ impl PoseNet {
     /// no rotation, before its input's contribution: a prior on the motion (beyond the
     /// official code, whose biases start at PyTorch's default). A camera driving forward by
     /// `d` per frame is `[0, 0, -d]`.
-    pub fn set_initial_translation(mut self, translation: [f32; 3]) -> Self {
+    pub fn set_initial_translation(self, translation: [f32; 3]) -> Self {
+        let slots = self.decoder.frames();
+        self.set_initial_translations(&vec![translation; slots])
+    }
+
+    /// [`Self::set_initial_translation`] with a translation per predicted slot.
+    pub fn set_initial_translations(mut self, translations: &[[f32; 3]]) -> Self {
         let last = self.decoder.convs.pop().expect("the pose decoder's last layer");
-        // The decoder's outputs are scaled by 0.01 and then by the gain.
-        let per_unit = 0.01 * self.translation_gain;
-        let bias = last.bias.map(|b| {
-            b.map(|t| {
-                let mut values = vec![0.0f32; t.dims()[0]];
-                for slot in 0..super::pose::POSE_FRAMES {
-                    for k in 0..3 {
-                        values[slot * 6 + 3 + k] = translation[k] / per_unit;
-                    }
-                }
-                Tensor::from_floats(values.as_slice(), &t.device()).set_require_grad(t.is_require_grad())
-            })
-        });
-        self.decoder.convs.push(burn::nn::conv::Conv2d { bias, ..last });
+        self.decoder.convs.push(super::pose::translation_bias(last, translations, self.translation_gain));
         self
     }
 
@@ -508,12 +582,73 @@ impl PoseNet {
     }
 }
 
+/// Monodepth2's other pose networks (its pose ablations, [`PoseModel`]).
+#[allow(clippy::large_enum_variant)]
+#[derive(Module, Debug)]
+pub enum PoseAblation {
+    /// `PoseDecoder` on the depth encoder's features of the frames (`shared`).
+    Shared(SharedPose),
+    /// `PoseCNN` on the stacked frames (`posecnn`).
+    Cnn(PoseCnn),
+}
+
+/// Monodepth2's `PoseDecoder` on the depth encoder's last features of `inputs` frames
+/// (`pose_model_type shared`).
+#[derive(Module, Debug)]
+pub struct SharedPose {
+    pub decoder: PoseDecoder,
+    /// Multiplies the translation ([`NetConfig::translation_gain`]).
+    #[module(skip)]
+    pub translation_gain: f32,
+}
+
+impl Networks {
+    /// The pose network's start on a camera driving forward `d` metres per frame (the prior
+    /// of [`PoseNet::set_initial_translation`]): on pairs `[0, 0, -d]` for each (frames in
+    /// temporal order); on every frame at once `[0, 0, -d f]` for the source at offset `f`
+    /// (the transform from the target to it). PoseCNN's translation is in units of the mean
+    /// inverse depth and takes no prior in metres (the options refuse it).
+    pub fn set_initial_motion(mut self, d: f32, frame_ids: &[i32]) -> Self {
+        let per_source: Vec<[f32; 3]> = frame_ids[1..].iter().map(|&f| [0.0, 0.0, -d * f as f32]).collect();
+        self.pose = self.pose.take().map(|pose| match pose.encoder.in_channels() > 6 {
+            true => pose.set_initial_translations(&per_source),
+            false => pose.set_initial_translation([0.0, 0.0, -d]),
+        });
+        self.pose_ablation = self.pose_ablation.take().map(|p| match p {
+            PoseAblation::Shared(mut s) => {
+                let last = s.decoder.convs.pop().expect("the pose decoder's last layer");
+                let slots = if s.frames() == 1 { vec![[0.0, 0.0, -d]] } else { per_source.clone() };
+                s.decoder.convs.push(super::pose::translation_bias(last, &slots, s.translation_gain));
+                PoseAblation::Shared(s)
+            }
+            cnn => cnn,
+        });
+        self
+    }
+}
+
+impl SharedPose {
+    /// The transforms predicted at once: one (a pair) or one per source (every frame).
+    pub fn frames(&self) -> usize {
+        self.decoder.frames()
+    }
+
+    /// The frames' last depth-encoder features -> `(axisangle, translation)`, `[B, frames, 3]`.
+    pub fn forward_features(&self, lasts: &[Tensor<4>]) -> (Tensor<3>, Tensor<3>) {
+        let (aa, t) = self.decoder.forward_features(lasts);
+        (aa, if self.translation_gain == 1.0 { t } else { t.mul_scalar(self.translation_gain) })
+    }
+}
+
 /// Depth and (optionally) pose networks in one module, so one optimizer and one checkpoint
 /// cover both.
 #[derive(Module, Debug)]
 pub struct Networks {
     pub depth: DepthNet,
+    /// The pose network: ResNet-18 on the stacked frames ([`PoseModel::SeparateResnet`]).
     pub pose: Option<PoseNet>,
+    /// Or one of Monodepth2's pose ablations.
+    pub pose_ablation: Option<PoseAblation>,
     /// The cameras' learned intrinsics (`train --intrinsics learn`); a training-time part,
     /// not written to the weights a model predicts with.
     pub intrinsics: Option<super::intrinsics::LearnedIntrinsics>,

@@ -46,3 +46,120 @@ impl PoseDecoder {
         (out.clone().slice([0..b, 0..POSE_FRAMES, 0..3]), out.slice([0..b, 0..POSE_FRAMES, 3..6]))
     }
 }
+
+/// `last` (a pose network's last 1x1 convolution, `6 x slots` outputs, the translation at
+/// `6 slot + 3 ..`) with its bias set so that, before its input's contribution, slot `i`
+/// predicts `translations[i]` metres after the x0.01 and the `gain`.
+pub fn translation_bias(last: Conv2d, translations: &[[f32; 3]], gain: f32) -> Conv2d {
+    let per_unit = 0.01 * gain;
+    let bias = last.bias.map(|b| {
+        b.map(|t| {
+            let mut values = vec![0.0f32; t.dims()[0]];
+            for (slot, tr) in translations.iter().enumerate().take(values.len() / 6) {
+                for k in 0..3 {
+                    values[slot * 6 + 3 + k] = tr[k] / per_unit;
+                }
+            }
+            Tensor::from_floats(values.as_slice(), &t.device()).set_require_grad(t.is_require_grad())
+        })
+    });
+    Conv2d { bias, ..last }
+}
+
+impl PoseDecoder {
+    /// Monodepth2's `PoseDecoder(num_ch_enc, num_input_features = inputs,
+    /// num_frames_to_predict_for = frames)`: each of `inputs` feature maps squeezed (the one
+    /// 1x1 convolution, shared) and concatenated, then the same three convolutions to
+    /// `6 x frames` (`pose_model_type shared`: the depth encoder's features of each frame).
+    pub fn with_inputs(channels: usize, inputs: usize, frames: usize, device: &Device) -> Self {
+        let c3 = |cin, cout| {
+            Conv2dConfig::new([cin, cout], [3, 3]).with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1)).init(device)
+        };
+        Self {
+            squeeze: Conv2dConfig::new([channels, 256], [1, 1]).init(device),
+            convs: vec![c3(inputs * 256, 256), c3(256, 256), Conv2dConfig::new([256, 6 * frames], [1, 1]).init(device)],
+        }
+    }
+
+    /// The transforms this decoder predicts per input (its last layer's `6 x frames`).
+    pub fn frames(&self) -> usize {
+        self.convs.last().expect("three convolutions").weight.dims()[0] / 6
+    }
+
+    /// Several frames' last features `[B, C, h, w]` -> `(axisangle, translation)`, each
+    /// `[B, frames, 3]` (each squeezed + ReLU, concatenated on channels, as Monodepth2).
+    pub fn forward_features(&self, lasts: &[Tensor<4>]) -> (Tensor<3>, Tensor<3>) {
+        let squeezed: Vec<Tensor<4>> = lasts.iter().map(|f| relu(conv2d(&self.squeeze, f.clone()))).collect();
+        let mut x = Tensor::cat(squeezed, 1);
+        for (i, c) in self.convs.iter().enumerate() {
+            x = conv2d(c, x);
+            if i + 1 < self.convs.len() {
+                x = relu(x);
+            }
+        }
+        let (b, n) = (x.dims()[0], self.frames());
+        let out = x.mean_dim(3).mean_dim(2).mul_scalar(0.01).reshape([b, n, 6]);
+        (out.clone().slice([0..b, 0..n, 0..3]), out.slice([0..b, 0..n, 3..6]))
+    }
+}
+
+/// Monodepth2's `PoseCNN` (`pose_model_type posecnn`, after Wang et al. 2018): seven strided
+/// convolutions with ReLU on the stacked frames (3 x frames channels to 16, 32, 64, 128,
+/// 256, 256, 256; kernels 7, 5, then 3), a 1x1 convolution to `6 x (frames - 1)`, the spatial
+/// mean, x0.01. Its translation is in units of the depth's mean inverse: the objective
+/// multiplies it by the mean inverse depth of each scale (Monodepth2's
+/// `generate_images_pred`).
+#[derive(Module, Debug)]
+pub struct PoseCnn {
+    pub convs: Vec<Conv2d>,
+    pub pose_conv: Conv2d,
+    /// Average-pooling factor of the input (`NetConfig::pose_input_scale`).
+    #[module(skip)]
+    pub input_scale: usize,
+    /// Multiplies the translation (`NetConfig::translation_gain`).
+    #[module(skip)]
+    pub translation_gain: f32,
+}
+
+impl PoseCnn {
+    /// The network on `frames` stacked frames, predicting `frames - 1` transforms, its input
+    /// pooled by `input_scale`, its translation times `translation_gain`.
+    pub fn new(frames: usize, input_scale: usize, translation_gain: f32, device: &Device) -> Self {
+        let layers =
+            [(3 * frames, 16, 7), (16, 32, 5), (32, 64, 3), (64, 128, 3), (128, 256, 3), (256, 256, 3), (256, 256, 3)];
+        let conv = |(cin, cout, k): (usize, usize, usize)| {
+            Conv2dConfig::new([cin, cout], [k, k])
+                .with_stride([2, 2])
+                .with_padding(PaddingConfig2d::Explicit(k / 2, k / 2, k / 2, k / 2))
+                .init(device)
+        };
+        Self {
+            convs: layers.into_iter().map(conv).collect(),
+            pose_conv: Conv2dConfig::new([256, 6 * (frames - 1)], [1, 1]).init(device),
+            input_scale,
+            translation_gain,
+        }
+    }
+
+    /// Stacked frames `[B, 3 x frames, H, W]` -> `(axisangle, translation)`, each
+    /// `[B, frames - 1, 3]`.
+    pub fn forward(&self, x: Tensor<4>) -> (Tensor<3>, Tensor<3>) {
+        let mut x = if self.input_scale > 1 {
+            let k = [self.input_scale, self.input_scale];
+            burn::tensor::module::avg_pool2d(x, burn::tensor::ops::AvgPoolOptions::new(k))
+        } else {
+            x
+        };
+        for c in &self.convs {
+            x = relu(conv2d(c, x));
+        }
+        let x = conv2d(&self.pose_conv, x);
+        let (b, n) = (x.dims()[0], self.pose_conv.weight.dims()[0] / 6);
+        let out = x.mean_dim(3).mean_dim(2).mul_scalar(0.01).reshape([b, n, 6]);
+        let t = out.clone().slice([0..b, 0..n, 3..6]);
+        (
+            out.slice([0..b, 0..n, 0..3]),
+            if self.translation_gain == 1.0 { t } else { t.mul_scalar(self.translation_gain) },
+        )
+    }
+}

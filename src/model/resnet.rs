@@ -200,6 +200,11 @@ pub struct ResnetEncoder {
 }
 
 impl ResnetEncoder {
+    /// The input channels (3 per stacked image).
+    pub fn in_channels(&self) -> usize {
+        self.conv1.weight.dims()[1]
+    }
+
     /// `img` `[B, 3 * in_images, H, W]` in [0, 1] -> five feature maps, 1/2 .. 1/32.
     pub fn forward(&self, img: Tensor<4>) -> Vec<Tensor<4>> {
         let x = img.sub_scalar(0.45).div_scalar(0.225);

@@ -130,6 +130,9 @@ pub fn export(source: Source, out: &Path, opts: &ExportOptions) -> Result<Export
             (config, nets, crate::geometry::DEPTH_RANGE, "freshly initialised".to_string())
         }
     };
+    if opts.pose && config.pose && !config.pose_is_pairwise_resnet() {
+        config.check_pairwise_pose(&format!("{origin}: --pose"))?;
+    }
     if opts.pose && nets.pose.is_none() {
         bail!("{origin}: has no pose network (trained or imported without one): drop --pose");
     }

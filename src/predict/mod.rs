@@ -155,6 +155,7 @@ impl Predictor {
     /// The pose network on frames (`first`, `second`) at the network's size: the transform of
     /// slot 0, as `evaluate_pose.py` takes it, row-major 4x4.
     pub fn relative_pose(&self, first: image::RgbImage, second: image::RgbImage) -> Result<Mat4> {
+        self.config.check_pairwise_pose("the pose of a frame pair")?;
         let pose = self.nets.pose.as_ref().context("the checkpoint has no pose network")?;
         let m = pose.transform(self.input(first), self.input(second), false);
         let v = m.into_data().try_to_vec::<f32>().expect("float32");

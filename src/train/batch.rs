@@ -10,11 +10,13 @@ use rand_chacha::ChaCha8Rng;
 use crate::data::dataset::Sample;
 use crate::geometry::{Mat4, intrinsics, mat4_tensor};
 use crate::loss::feature_metric::feature_net_loss;
-use crate::loss::objective::{FrameFeatures, Frames, ObjectiveOptions, combine_scales, objective_masked};
+use crate::loss::objective::{
+    Extras, FrameFeatures, Frames, ObjectiveOptions, combine_scales, objective_with, translations_by_mean_inverse_depth,
+};
 use crate::loss::supervision::supervised_loss;
 use crate::loss::velocity::{Motion, velocity_loss_to};
 use crate::model::feature::FeatureNet;
-use crate::model::network::Networks;
+use crate::model::network::{Networks, PoseAblation, PoseNet};
 
 /// splitmix64 of the pair: independent random streams per (seed, position).
 pub fn mix(a: u64, b: u64) -> u64 {
@@ -148,8 +150,18 @@ pub fn batch_loss(
 ) -> BatchLoss {
     // The depth encoder's features feed the depth decoder and, with the predictive mask,
     // its decoder too (Monodepth2: both on the same features, both training the encoder).
-    let [_, _, h, w] = batch.color_aug[0].dims();
-    let encoded = nets.depth.encode(batch.color_aug[0].clone());
+    let [b, _, h, w] = batch.color_aug[0].dims();
+    // With the shared pose network, every frame goes through the depth encoder as one batch
+    // (Monodepth2's `pose_model_type shared`), the target's features first.
+    let shared = matches!(nets.pose_ablation, Some(PoseAblation::Shared(_))) && frame_ids.len() > 1;
+    let (encoded, last_features) = if shared {
+        let all = nets.depth.encode(Tensor::cat(batch.color_aug[..frame_ids.len()].to_vec(), 0));
+        let per_frame: Vec<Tensor<4>> = all.last().expect("encoder features").clone().chunk(frame_ids.len(), 0);
+        let target = all.into_iter().map(|f| f.slice_dim(0, 0..b)).collect::<Vec<_>>();
+        (target, Some(per_frame))
+    } else {
+        (nets.depth.encode(batch.color_aug[0].clone()), None)
+    };
     let disps = nets.depth.decoder.forward(&encoded, [h, w]);
     let masks = nets.mask.as_ref().map(|m| m.forward(&encoded, [h, w]));
     let supervised = opts.supervision.supervised().then(|| {
@@ -164,7 +176,9 @@ pub fn batch_loss(
         return BatchLoss { total, per_scale, disps, poses: Vec::new() };
     }
     let known = || batch.motions.clone().expect("known motion: checked when the data set is opened");
-    let mut poses = if opts.motion == Motion::Poses { known() } else { predicted_poses(nets, batch, frame_ids) };
+    let predicted = opts.motion != Motion::Poses;
+    let mut poses = if predicted { predicted_poses(nets, batch, frame_ids, last_features.as_deref()) } else { known() };
+    let posecnn = predicted && matches!(nets.pose_ablation, Some(PoseAblation::Cnn(_)));
     // The stereo pair's fixed transform for its last source (Monodepth2's `stereo_T`).
     let temporal = poses.len();
     poses.extend(batch.stereo.clone());
@@ -174,7 +188,15 @@ pub fn batch_loss(
         frames.features = Some(features);
         loss
     });
-    let mut out = objective_masked(&disps, masks.as_deref(), &poses, &frames, opts, rng);
+    let extras = Extras { masks: masks.as_deref(), depth_scaled_poses: if posecnn { temporal } else { 0 } };
+    let mut out = objective_with(&disps, &poses, &frames, opts, rng, extras);
+    if posecnn {
+        // PoseCNN's translations made metric-free as at scale 0, for validation and the log.
+        let full = crate::ops::resize::resize(disps[0].clone(), h, w);
+        let (_, depth) = crate::geometry::disp_to_depth(full, opts.min_depth, opts.max_depth);
+        let scaled = translations_by_mean_inverse_depth(&poses[..temporal], &depth);
+        poses.splice(..temporal, scaled);
+    }
     if let Some(l) = feature_loss {
         // Only the feature network depends on it (its maps enter the objective detached).
         out.total = out.total + l;
@@ -229,23 +251,64 @@ pub fn learned_frames(nets: &Networks, batch: &BatchTensors) -> Option<Frames> {
     })
 }
 
-/// The pose network's transform from the target into each source frame (frames in temporal
-/// order, the transform inverted for earlier sources), `[B, 4, 4]` each.
-fn predicted_poses(nets: &Networks, batch: &BatchTensors, frame_ids: &[i32]) -> Vec<Tensor<3>> {
+/// The pose network's transform from the target into each source frame, `[B, 4, 4]` each,
+/// as Monodepth2's `predict_poses`: on pairs, the two frames in temporal order and the
+/// transform inverted for earlier sources; on every frame at once (`pose_model_input all`),
+/// the frames in `frame_ids` order and transform `i` the one to source `i`, not inverted.
+/// `frame_features`: with the shared pose network, each frame's last depth-encoder feature.
+/// PoseCNN's translations come out in units of the mean inverse depth
+/// ([`translations_by_mean_inverse_depth`]).
+fn predicted_poses(
+    nets: &Networks,
+    batch: &BatchTensors,
+    frame_ids: &[i32],
+    frame_features: Option<&[Tensor<4>]>,
+) -> Vec<Tensor<3>> {
     if frame_ids.len() < 2 {
         // Stereo alone (S): no temporal source, no pose network.
         return Vec::new();
     }
-    let pose = nets.pose.as_ref().expect("training needs the pose network");
-    let target = &batch.color_aug[0];
-    frame_ids[1..]
-        .iter()
-        .zip(&batch.color_aug[1..])
-        .map(|(&f, source)| {
-            let (first, second) = if f < 0 { (source, target) } else { (target, source) };
-            pose.transform(first.clone(), second.clone(), f < 0)
-        })
-        .collect()
+    let n = frame_ids.len();
+    let frames = &batch.color_aug[..n];
+    let slot = |aa: &Tensor<3>, t: &Tensor<3>, i: usize, invert: bool| {
+        let b = aa.dims()[0];
+        let pick = |x: &Tensor<3>| x.clone().slice([0..b, i..i + 1, 0..3]).reshape([b, 3]);
+        crate::geometry::transformation_from_parameters(pick(aa), pick(t), invert)
+    };
+    // Pairs: the target and each source, in temporal order.
+    let pairs = |predict: &dyn Fn(usize, usize) -> (Tensor<3>, Tensor<3>)| -> Vec<Tensor<3>> {
+        (1..n)
+            .map(|i| {
+                let f = frame_ids[i];
+                let (first, second) = if f < 0 { (i, 0) } else { (0, i) };
+                let (aa, t) = predict(first, second);
+                slot(&aa, &t, 0, f < 0)
+            })
+            .collect()
+    };
+    let all = |(aa, t): (Tensor<3>, Tensor<3>)| (0..n - 1).map(|i| slot(&aa, &t, i, false)).collect();
+    match (&nets.pose, &nets.pose_ablation) {
+        (Some(pose), _) if n > 2 && pose_frames(pose) == n => all(pose.forward(Tensor::cat(frames.to_vec(), 1))),
+        (Some(pose), _) => pairs(&|a, b| pose.forward(Tensor::cat(vec![frames[a].clone(), frames[b].clone()], 1))),
+        (None, Some(PoseAblation::Shared(decoder))) => {
+            let lasts = frame_features.expect("the shared pose network's features");
+            if decoder.frames() == n - 1 && n > 2 {
+                all(decoder.forward_features(lasts))
+            } else {
+                pairs(&|a, b| decoder.forward_features(&[lasts[a].clone(), lasts[b].clone()]))
+            }
+        }
+        (None, Some(PoseAblation::Cnn(cnn))) => {
+            pairs(&|a, b| cnn.forward(Tensor::cat(vec![frames[a].clone(), frames[b].clone()], 1)))
+        }
+        (None, None) => panic!("training needs the pose network"),
+    }
+}
+
+/// The frames a separate pose network's ResNet takes at once (its first convolution's input
+/// channels / 3).
+fn pose_frames(pose: &PoseNet) -> usize {
+    pose.encoder.in_channels() / 3
 }
 
 /// The value of a one-element loss.

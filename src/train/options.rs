@@ -8,7 +8,7 @@ use anyhow::{Context, Result, ensure};
 use crate::loss::objective::ObjectiveOptions;
 use crate::model::dcmnet::DcmConfig;
 use crate::model::init::Init;
-use crate::model::network::{DecoderConfig, EncoderConfig, NetConfig};
+use crate::model::network::{DecoderConfig, EncoderConfig, NetConfig, PoseModel};
 use crate::model::resnet::ResnetLayers;
 use crate::model::swin::SwinConfig;
 use crate::weights::InitPart;
@@ -196,6 +196,11 @@ impl TrainOptions {
             self.initial_motion.is_none_or(f32::is_finite),
             "--initial-motion must be a number of metres per frame"
         );
+        ensure!(
+            self.net.pose_model != PoseModel::Posecnn || self.initial_motion.is_none_or(|d| d == 0.0),
+            "--pose-model-type posecnn predicts its translation in units of the mean inverse depth, so a prior in \
+             metres does not apply: give --initial-motion 0 (the demo preset sets one)"
+        );
         let supervision = self.objective.supervision;
         ensure!(
             self.objective.supervision_weight.is_finite() && self.objective.supervision_weight > 0.0,
@@ -376,6 +381,8 @@ pub fn demo_net() -> NetConfig {
         init: Init::Uniform,
         // Translation in metres from the start (with `initial_motion`, see Preset::Demo).
         translation_gain: 100.0,
+        pose_model: PoseModel::SeparateResnet,
+        pose_frames: 2,
     }
 }
 
@@ -532,6 +539,10 @@ pub struct Overrides {
     pub pose_input_scale: Option<usize>,
     /// `--translation-gain`: the pose translation's factor over Monodepth2's x0.01.
     pub translation_gain: Option<f32>,
+    /// `--pose-model-type`: Monodepth2's pose ablation.
+    pub pose_model: Option<PoseModel>,
+    /// `--pose-model-input all`: the pose network sees every frame at once.
+    pub pose_input_all: bool,
     /// `--initial-depth`: the disparity heads' start, metres.
     pub initial_depth: Option<f32>,
     /// `--initial-motion`: the pose network's start, metres per frame forward.
@@ -617,6 +628,10 @@ impl Overrides {
         o.val_split_file = self.val_split_file.as_deref().map(absolute).transpose()?;
         o.net = self.network(o.net)?;
         o.frame_ids = self.frame_ids.clone().unwrap_or(o.frame_ids);
+        if self.pose_input_all {
+            // Monodepth2's `num_pose_frames`: every input frame (the stereo view aside).
+            o.net.pose_frames = o.frame_ids.len().max(2);
+        }
         o.layout = self.layout.unwrap_or(o.layout);
         if let Some(stereo) = self.stereo {
             o.stereo = Some(stereo);
@@ -741,6 +756,7 @@ impl Overrides {
         net.init = self.init.unwrap_or(net.init);
         net.pose_input_scale = self.pose_input_scale.unwrap_or(net.pose_input_scale);
         net.translation_gain = self.translation_gain.unwrap_or(net.translation_gain);
+        net.pose_model = self.pose_model.unwrap_or(net.pose_model);
         net.height = self.height.unwrap_or(net.height);
         net.width = self.width.unwrap_or(net.width);
         net.check()?;

@@ -385,7 +385,7 @@ impl Trainer {
                 nets.depth = nets.depth.set_initial_disparity(sigmoid);
             }
             if let Some(d) = self.opts.initial_motion {
-                nets.pose = nets.pose.take().map(|pose| pose.set_initial_translation([0.0, 0.0, -d]));
+                nets = nets.set_initial_motion(d, &self.opts.frame_ids);
             }
             for init in &self.opts.weights_init {
                 crate::weights::load_into(init, &mut nets, self.opts.weights_init_part)?;
@@ -469,7 +469,8 @@ impl Trainer {
         let mut grads = loss.backward();
         let pose_lr = pose_learning_rate(opts, state.pos.epoch);
         let k_lr = intrinsics_learning_rate(opts, state.pos.epoch);
-        if state.nets.intrinsics.is_none() && (state.nets.pose.is_none() || pose_lr == lr) {
+        let has_pose = state.nets.pose.is_some() || state.nets.pose_ablation.is_some();
+        if state.nets.intrinsics.is_none() && (!has_pose || pose_lr == lr) {
             let grads = GradientsParams::from_grads(grads, &state.nets);
             state.nets = state.optim.step(lr, state.nets.clone(), grads);
         } else {
@@ -477,6 +478,9 @@ impl Trainer {
             // state per parameter is the same as one step's.
             let mut groups = Vec::new();
             if let Some(pose) = &state.nets.pose {
+                groups.push((pose_lr, GradientsParams::from_module(&mut grads, pose)));
+            }
+            if let Some(pose) = &state.nets.pose_ablation {
                 groups.push((pose_lr, GradientsParams::from_module(&mut grads, pose)));
             }
             if let Some(cameras) = &state.nets.intrinsics {

@@ -73,7 +73,18 @@ pub fn import(
     };
     let pose = paths.pose.is_some();
     let init = Default::default(); // replaced by the imported tensors
-    let config = NetConfig { encoder, decoder, height, width, pose, pose_input_scale: 1, init, translation_gain: 1.0 };
+    let config = NetConfig {
+        encoder,
+        decoder,
+        height,
+        width,
+        pose,
+        pose_input_scale: 1,
+        init,
+        translation_gain: 1.0,
+        pose_model: Default::default(),
+        pose_frames: 2,
+    };
     config.check().with_context(|| format!("{}: inferred configuration", paths.encoder.display()))?;
     let mut nets = config.init(device)?;
     let mut out = Converted::default();

@@ -37,6 +37,8 @@ pub fn tiny_net() -> NetConfig {
         pose_input_scale: 2,
         init: Default::default(),
         translation_gain: 1.0,
+        pose_model: Default::default(),
+        pose_frames: 2,
     }
 }
 
