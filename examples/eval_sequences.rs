@@ -32,6 +32,7 @@ fn main() -> Result<()> {
         kitti_default_k: false,
         stereo: None,
         scaled_sources: false,
+        color_jitter: Default::default(),
         layout: Default::default(),
     };
     let seq = SequenceOptions { val_fraction: 0.0, ..SequenceOptions::new(dir.clone()) };

@@ -49,6 +49,7 @@ fn main() -> Result<()> {
         kitti_default_k: false,
         stereo: None,
         scaled_sources: false,
+        color_jitter: Default::default(),
         layout: Default::default(),
     };
     let ds = Dataset::open(opts, &root.join("splits").join(format!("{split}_files.txt")))?;

@@ -1087,3 +1087,46 @@ fn the_pose_ablations_follow_monodepth2() {
         assert!(!refused.exists());
     }
 }
+
+#[test]
+fn the_paper_preset_jitters_each_frame_as_the_official_trainer() {
+    use rand::{Rng, SeedableRng};
+    use swindepth::data::augment::{ColorJitter, JitterDraws};
+    use swindepth::data::dataset::{Dataset, DatasetOptions};
+    use swindepth::train::Preset;
+    let dir = TempDir::new("jitter");
+    let w = dir.0.join("W");
+    tiny_world(&w);
+    let (paper, demo) = (Preset::Paper.options(w.clone(), w.clone()), Preset::Demo.options(w.clone(), w.clone()));
+    assert_eq!((paper.color_jitter, demo.color_jitter), (JitterDraws::PerFrame, JitterDraws::PerSample));
+    let split = w.join("splits/train_files.txt");
+    let open = |mode| Dataset::open(DatasetOptions { color_jitter: mode, ..dataset_options(&w) }, &split).unwrap();
+    let (per_frame, per_sample) = (open(JitterDraws::PerFrame), open(JitterDraws::PerSample));
+    let n = H * W;
+    let mut jittered = 0;
+    for seed in 0..12u64 {
+        // The draws in order: jitter or not, (one jitter,) flip, (one jitter per frame).
+        let mut r = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let on = r.random::<f64>() > 0.5;
+        let _flip = r.random::<f64>() > 0.5;
+        let frames: Vec<ColorJitter> = (0..3).map(|_| ColorJitter::sample(&mut r)).collect();
+        let s = per_frame.load(2, Some(seed), false).unwrap();
+        for i in 0..3 {
+            let want = if on { frames[i].apply(&s.color[i], n) } else { s.color[i].clone() };
+            assert_eq!(s.color_aug[i], want, "seed {seed}, frame {i}");
+        }
+        if on {
+            jittered += 1;
+            assert!(frames[0].brightness != frames[1].brightness, "independent draws");
+            // One jitter for the sample: the same factors on every frame.
+            let mut r = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+            let _ = r.random::<f64>();
+            let one = ColorJitter::sample(&mut r);
+            let s = per_sample.load(2, Some(seed), false).unwrap();
+            for i in 0..3 {
+                assert_eq!(s.color_aug[i], one.apply(&s.color[i], n), "per sample: seed {seed}, frame {i}");
+            }
+        }
+    }
+    assert!((3..12).contains(&jittered), "{jittered} of 12 samples jittered");
+}

@@ -321,6 +321,7 @@ fn kitti_lidar_supervises_the_real_kitti_tiny_frames() {
             kitti_default_k: false,
             stereo: None,
             scaled_sources: false,
+            color_jitter: Default::default(),
             layout: Default::default(),
         },
         &split,

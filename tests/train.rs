@@ -230,6 +230,7 @@ fn kitti_tiny_options(root: &Path, height: usize, width: usize) -> DatasetOption
         kitti_default_k: false,
         stereo: None,
         scaled_sources: false,
+        color_jitter: Default::default(),
         layout: Default::default(),
     }
 }

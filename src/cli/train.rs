@@ -116,6 +116,15 @@ enum PoseInputArg {
     All,
 }
 
+/// `--color-jitter`: how often the colour jitter is drawn.
+#[derive(Clone, Copy, clap::ValueEnum)]
+enum JitterArg {
+    /// One jitter for all the sample's frames (Monodepth2).
+    PerSample,
+    /// One per frame (the official SwinDepth trainer).
+    PerFrame,
+}
+
 /// `--dataset`: which KITTI layout `--data-path` is in.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 enum DatasetArg {
@@ -239,6 +248,10 @@ pub struct TrainArgs {
     /// transform per source; not with posecnn).
     #[arg(long, conflicts_with = "resume", value_enum)]
     pose_model_input: Option<PoseInputArg>,
+    /// The colour jitter drawn once per sample for all its frames (Monodepth2's; the demo
+    /// preset's) or per frame (the official SwinDepth trainer's; the paper preset's).
+    #[arg(long, conflicts_with = "resume", value_enum)]
+    color_jitter: Option<JitterArg>,
     #[arg(long, conflicts_with = "resume")]
     height: Option<usize>,
     #[arg(long, conflicts_with = "resume")]
@@ -465,6 +478,10 @@ impl TrainArgs {
                 PoseModelArg::Posecnn => crate::model::network::PoseModel::Posecnn,
             }),
             pose_input_all: matches!(self.pose_model_input, Some(PoseInputArg::All)),
+            color_jitter: self.color_jitter.map(|j| match j {
+                JitterArg::PerSample => crate::data::augment::JitterDraws::PerSample,
+                JitterArg::PerFrame => crate::data::augment::JitterDraws::PerFrame,
+            }),
             height: self.height,
             width: self.width,
             no_ssim: self.no_ssim,

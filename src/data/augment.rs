@@ -1,9 +1,23 @@
-//! Monodepth2's training augmentation: torchvision's `ColorJitter` with Monodepth2's ranges
-//! (the horizontal flip is applied where the images are read), and the HSV conversions it
+//! Monodepth2's training augmentation: torchvision's `ColorJitter` with Monodepth2's ranges,
+//! drawn per sample or per frame (the horizontal flip is applied where the images are read), and the HSV conversions it
 //! and the synthetic world's palette use.
 
 use rand::Rng;
 use rand::seq::SliceRandom;
+
+/// How often a training sample's colour jitter is drawn.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum JitterDraws {
+    /// One jitter for every frame of the sample (Monodepth2: `ColorJitter.get_params` once,
+    /// so that the pose network sees its frames jittered alike).
+    #[default]
+    PerSample,
+    /// A jitter drawn for each frame (the official SwinDepth trainer: its `ColorJitter`
+    /// module draws new factors at every call, once per frame and scale; only scale 0's
+    /// jittered frames reach the networks).
+    PerFrame,
+}
 
 /// torchvision's `ColorJitter` with Monodepth2's ranges: factors drawn once per sample and
 /// the four adjustments applied in a random order, on float images as torchvision does on

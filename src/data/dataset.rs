@@ -3,10 +3,10 @@
 //! training size (Lanczos, PIL's filter), the target also at 1/2 .. 1/8 for smoothness, and
 //! normalised intrinsics from the calibration files (or Monodepth2's KITTI default) scaled to
 //! the training size. Training samples are augmented as Monodepth2 does: horizontal flip with
-//! p = 0.5 and, with p = 0.5, one colour jitter (brightness, contrast, saturation in 0.8–1.2,
-//! hue ± 0.1, in a random order) applied identically to every frame (the official SwinDepth
-//! trainer redraws it per frame and scale: not reproduced); the networks see the jittered
-//! frames, the loss the plain ones. With stereo the other camera of the pair is one more
+//! p = 0.5 and, with p = 0.5, colour jitter (brightness, contrast, saturation in 0.8–1.2, hue
+//! ± 0.1, in a random order), one for every frame (Monodepth2) or one per frame (the official
+//! SwinDepth trainer, [`JitterDraws`]); the networks see the jittered frames, the loss the
+//! plain ones. With stereo the other camera of the pair is one more
 //! source; the KITTI odometry layout reads as Monodepth2's `KITTIOdomDataset`. The synthetic
 //! world is in the same layout.
 
@@ -19,7 +19,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 
-use super::augment::ColorJitter;
+use super::augment::{ColorJitter, JitterDraws};
 use super::kitti::{
     CameraCalib, KITTI_DEFAULT_K, Layout, Side, SplitLine, gt_depth_path, lidar_depth_map, read_velodyne, velodyne_path,
 };
@@ -55,6 +55,9 @@ pub struct DatasetOptions {
     /// The KITTI folder layout under `root` (raw, or odometry with Monodepth2's intrinsics).
     #[serde(default)]
     pub layout: Layout,
+    /// One colour jitter per sample (Monodepth2) or per frame (the official trainer).
+    #[serde(default)]
+    pub color_jitter: JitterDraws,
 }
 
 /// Where the stereo pair's transform comes from.
@@ -83,6 +86,7 @@ impl DatasetOptions {
             stereo: None,
             scaled_sources: false,
             layout: Layout::Raw,
+            color_jitter: JitterDraws::PerSample,
         }
     }
 }
@@ -562,8 +566,11 @@ impl Dataset {
         let line = &self.lines[index];
         let (w, h) = (self.opts.width, self.opts.height);
         let mut rng = augment.map(ChaCha8Rng::seed_from_u64);
-        // Monodepth2 draws colour first, then flip.
-        let jitter = rng.as_mut().and_then(|r| (r.random::<f64>() > 0.5).then(|| ColorJitter::sample(r)));
+        // Monodepth2 draws colour first, then flip; one jitter for the sample there, and with
+        // the official trainer's per-frame draws one per frame after the flip.
+        let jitter_on = rng.as_mut().is_some_and(|r| r.random::<f64>() > 0.5);
+        let per_frame = self.opts.color_jitter == JitterDraws::PerFrame;
+        let jitter = rng.as_mut().filter(|_| jitter_on && !per_frame).map(ColorJitter::sample);
         let flip = rng.as_mut().is_some_and(|r| r.random::<f64>() > 0.5);
         let mut color = Vec::with_capacity(self.opts.frame_ids.len());
         let mut target_scaled = Vec::new();
@@ -620,9 +627,10 @@ impl Dataset {
             }
             (None, _) => None,
         };
-        let color_aug = match &jitter {
-            Some(j) => color.iter().map(|c| j.apply(c, w * h)).collect(),
-            None => color.clone(),
+        let color_aug = match (&jitter, rng.as_mut().filter(|_| jitter_on && per_frame)) {
+            (Some(j), _) => color.iter().map(|c| j.apply(c, w * h)).collect(),
+            (None, Some(r)) => color.iter().map(|c| ColorJitter::sample(r).apply(c, w * h)).collect(),
+            (None, None) => color.clone(),
         };
         let depth_gt = match (&self.sequences, with_depth) {
             (_, false) => None,

@@ -107,6 +107,10 @@ pub struct TrainOptions {
     /// the depth network's); without it [`INTRINSICS_RATE_FACTOR`] times `learning_rate`.
     #[serde(default)]
     pub intrinsics_learning_rate: Option<f64>,
+    /// The colour jitter drawn once per sample (Monodepth2's, the demo's) or per frame (the
+    /// official trainer's, the paper preset's). Runs from before this option: per sample.
+    #[serde(default)]
+    pub color_jitter: crate::data::augment::JitterDraws,
 }
 
 /// The learned intrinsics' rate against the networks' without `--intrinsics-learning-rate`:
@@ -423,6 +427,7 @@ impl Preset {
             initial_motion: None,
             pose_learning_rate: None,
             intrinsics_learning_rate: None,
+            color_jitter: crate::data::augment::JitterDraws::PerFrame,
         };
         match self {
             Preset::Paper => paper,
@@ -445,6 +450,8 @@ impl Preset {
                 learning_rate: 3e-4,
                 scheduler_step: 6,
                 val_samples: Some(48),
+                // Monodepth2's one jitter per sample: the pose network sees its frames alike.
+                color_jitter: crate::data::augment::JitterDraws::PerSample,
                 ..paper
             },
         }
@@ -543,6 +550,8 @@ pub struct Overrides {
     pub pose_model: Option<PoseModel>,
     /// `--pose-model-input all`: the pose network sees every frame at once.
     pub pose_input_all: bool,
+    /// `--color-jitter`: one jitter per sample or per frame.
+    pub color_jitter: Option<crate::data::augment::JitterDraws>,
     /// `--initial-depth`: the disparity heads' start, metres.
     pub initial_depth: Option<f32>,
     /// `--initial-motion`: the pose network's start, metres per frame forward.
@@ -649,6 +658,7 @@ impl Overrides {
         o.initial_depth = self.initial_depth.or(o.initial_depth);
         o.initial_motion = self.initial_motion.or(o.initial_motion);
         o.scheduler_step = self.scheduler_step.unwrap_or(o.scheduler_step);
+        o.color_jitter = self.color_jitter.unwrap_or(o.color_jitter);
         let obj = &mut o.objective;
         obj.scale_weighting = self.scale_weighting.unwrap_or(obj.scale_weighting);
         obj.smoothness = self.disparity_smoothness.unwrap_or(obj.smoothness);

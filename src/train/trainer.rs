@@ -121,6 +121,7 @@ impl Trainer {
             stereo: o.stereo,
             scaled_sources: o.objective.v1_multiscale,
             layout: o.layout,
+            color_jitter: o.color_jitter,
         };
         match &o.sequences {
             Some(seq) => {

@@ -65,6 +65,7 @@ pub fn dataset_options(world: &Path) -> DatasetOptions {
         kitti_default_k: false,
         stereo: None,
         scaled_sources: false,
+        color_jitter: Default::default(),
         layout: Default::default(),
     }
 }
