@@ -560,17 +560,6 @@ pub fn read_stereo_txt(path: &Path) -> Result<Mat4> {
     Ok(crate::geometry::mat4_translation([-centre[0], -centre[1], -centre[2]]))
 }
 
-/// Where a sequence's `stereo.txt` may be: its own (`stereo.txt` in the folder,
-/// `<stem>.stereo.txt` beside a video), and `DIR/stereo.txt`.
-fn stereo_txt_paths(dir: &Path, path: &Path) -> (PathBuf, PathBuf) {
-    let own = if path.is_dir() {
-        path.join("stereo.txt")
-    } else {
-        path.with_file_name(format!("{}.stereo.txt", path.file_stem().unwrap_or_default().to_string_lossy()))
-    };
-    (own, dir.join("stereo.txt"))
-}
-
 /// The image files of a folder, sorted by name. A frame that is a symbolic link to nothing
 /// is an error naming it (left out, its neighbours would become neighbours).
 fn image_files(dir: &Path) -> Result<Vec<PathBuf>> {
@@ -626,7 +615,7 @@ fn intrinsics(opts: &SequenceOptions, dir: &Path, path: &Path, size: (usize, usi
         Some(GivenIntrinsics::Fov(f)) => return Ok((fov_k(f, size), format!("--fov {f}"))),
         None => {}
     }
-    let (own, shared) = cam_txt_paths(dir, path);
+    let (own, shared) = sidecar_paths(dir, path, "cam.txt");
     if let Some(found) = cam_txt(dir, path, size)? {
         return Ok(found);
     }
@@ -639,20 +628,20 @@ fn intrinsics(opts: &SequenceOptions, dir: &Path, path: &Path, size: (usize, usi
     )
 }
 
-/// Where a sequence's `cam.txt` may be: its own (`cam.txt` in the folder, `<stem>.cam.txt`
-/// beside a video), and `DIR/cam.txt`.
-fn cam_txt_paths(dir: &Path, path: &Path) -> (PathBuf, PathBuf) {
+/// Where a sequence's file `name` (`cam.txt`, `stereo.txt`) may be: its own (`name` in the
+/// folder, `<stem>.name` beside a video), and `DIR/name`.
+fn sidecar_paths(dir: &Path, path: &Path, name: &str) -> (PathBuf, PathBuf) {
     let own = if path.is_dir() {
-        path.join("cam.txt")
+        path.join(name)
     } else {
-        path.with_file_name(format!("{}.cam.txt", path.file_stem().unwrap_or_default().to_string_lossy()))
+        path.with_file_name(format!("{}.{name}", path.file_stem().unwrap_or_default().to_string_lossy()))
     };
-    (own, dir.join("cam.txt"))
+    (own, dir.join(name))
 }
 
 /// The first `cam.txt` of a sequence that exists, read, and its path.
 fn cam_txt(dir: &Path, path: &Path, size: (usize, usize)) -> Result<Option<([f64; 4], String)>> {
-    let (own, shared) = cam_txt_paths(dir, path);
+    let (own, shared) = sidecar_paths(dir, path, "cam.txt");
     for cam in [own, shared] {
         if cam.is_file() {
             return Ok(Some((read_cam_txt(&cam, size)?, cam.display().to_string())));
@@ -1183,7 +1172,7 @@ fn open_right_view(
     let (transform, transform_source) = match stereo {
         Stereo::Baseline(b) => (crate::geometry::mat4_translation([-b, 0.0, 0.0]), format!("--stereo-baseline {b}")),
         Stereo::Calibrated => {
-            let (own, shared) = stereo_txt_paths(dir, path);
+            let (own, shared) = sidecar_paths(dir, path, "stereo.txt");
             let file = [&own, &shared].into_iter().find(|p| p.is_file()).with_context(|| {
                 format!(
                     "{}: no stereo baseline: write it to {} or {} (one number: the baseline in metres, the right \
