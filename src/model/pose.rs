@@ -22,29 +22,23 @@ pub struct PoseDecoder {
 impl PoseDecoder {
     /// `channels`: the encoder's last feature channels.
     pub fn new(channels: usize, device: &Device) -> Self {
-        let c3 = |cin, cout| {
-            Conv2dConfig::new([cin, cout], [3, 3]).with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1)).init(device)
-        };
-        Self {
-            squeeze: Conv2dConfig::new([channels, 256], [1, 1]).init(device),
-            convs: vec![c3(256, 256), c3(256, 256), Conv2dConfig::new([256, 6 * POSE_FRAMES], [1, 1]).init(device)],
-        }
+        Self::with_inputs(channels, 1, POSE_FRAMES, device)
     }
 
     /// The encoder's last feature `[B, C, h, w]` -> `(axisangle, translation)`, each
-    /// `[B, POSE_FRAMES, 3]`.
+    /// `[B, frames, 3]`.
     pub fn forward(&self, last: Tensor<4>) -> (Tensor<3>, Tensor<3>) {
-        let mut x = relu(conv2d(&self.squeeze, last));
-        for (i, c) in self.convs.iter().enumerate() {
-            x = conv2d(c, x);
-            if i + 1 < self.convs.len() {
-                x = relu(x);
-            }
-        }
-        let b = x.dims()[0];
-        let out = x.mean_dim(3).mean_dim(2).mul_scalar(0.01).reshape([b, POSE_FRAMES, 6]);
-        (out.clone().slice([0..b, 0..POSE_FRAMES, 0..3]), out.slice([0..b, 0..POSE_FRAMES, 3..6]))
+        self.forward_features(&[last])
     }
+}
+
+/// A pose head's output map `[B, 6 n, h, w]` -> its spatial mean x0.01 as `(axisangle,
+/// translation)`, each `[B, n, 3]` (Monodepth2's `0.01 * out.mean(3).mean(2).view(-1, n, 1, 6)`).
+fn pose_outputs(x: Tensor<4>) -> (Tensor<3>, Tensor<3>) {
+    let [b, c, _, _] = x.dims();
+    let n = c / 6;
+    let out = x.mean_dim(3).mean_dim(2).mul_scalar(0.01).reshape([b, n, 6]);
+    (out.clone().slice([0..b, 0..n, 0..3]), out.slice([0..b, 0..n, 3..6]))
 }
 
 /// `last` (a pose network's last 1x1 convolution, `6 x slots` outputs, the translation at
@@ -97,9 +91,7 @@ impl PoseDecoder {
                 x = relu(x);
             }
         }
-        let (b, n) = (x.dims()[0], self.frames());
-        let out = x.mean_dim(3).mean_dim(2).mul_scalar(0.01).reshape([b, n, 6]);
-        (out.clone().slice([0..b, 0..n, 0..3]), out.slice([0..b, 0..n, 3..6]))
+        pose_outputs(x)
     }
 }
 
@@ -153,13 +145,7 @@ impl PoseCnn {
         for c in &self.convs {
             x = relu(conv2d(c, x));
         }
-        let x = conv2d(&self.pose_conv, x);
-        let (b, n) = (x.dims()[0], self.pose_conv.weight.dims()[0] / 6);
-        let out = x.mean_dim(3).mean_dim(2).mul_scalar(0.01).reshape([b, n, 6]);
-        let t = out.clone().slice([0..b, 0..n, 3..6]);
-        (
-            out.slice([0..b, 0..n, 0..3]),
-            if self.translation_gain == 1.0 { t } else { t.mul_scalar(self.translation_gain) },
-        )
+        let (aa, t) = pose_outputs(conv2d(&self.pose_conv, x));
+        (aa, if self.translation_gain == 1.0 { t } else { t.mul_scalar(self.translation_gain) })
     }
 }
